@@ -1,0 +1,126 @@
+"""Multi-head self-attention with a boolean mask, a causal flag, XLA/cuDNN kernels and a KV cache.
+
+Shapes: x [B, T, D]; heads H, head width Dh = D / H; keys S (= T, or the cache length).
+Masks are boolean, True = may attend, broadcastable to [B, H, T, S] (a [T, S] or [B, T, S] mask
+is accepted and broadcast over heads). Softmax runs in fp32 whatever the compute dtype.
+
+`implementation="xla"` is our own einsum path (runs everywhere, fp32 logits); `"cudnn"` calls
+`jax.nn.dot_product_attention(implementation="cudnn")`, the fused kernel that is the largest
+single win on an H100 (see shared/reference/h100.md); it needs bf16/fp16 and Dh % 8 == 0.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from gr2jax.nn.core import Array, Params, dense, init_dense
+
+IMPLEMENTATIONS = ("xla", "cudnn")
+_MASKED = -1e30  # finite, so a fully masked row gives a uniform softmax instead of NaN
+
+
+def init_attention(key: Array, width: int, *, out_std: float | None = None) -> Params:
+    """{"qkv": dense(D -> 3D), "out": dense(D -> D)}."""
+    k1, k2 = jax.random.split(key)
+    return {"qkv": init_dense(k1, width, 3 * width), "out": init_dense(k2, width, width, std=out_std)}
+
+
+def init_kv_cache(batch: int, max_len: int, heads: int, head_dim: int, dtype=jnp.float32) -> dict:
+    """An empty decoding cache: keys/values [B, S_max, H, Dh] and the number of filled slots."""
+    zeros = jnp.zeros((batch, max_len, heads, head_dim), dtype)
+    return {"k": zeros, "v": zeros, "length": jnp.zeros((), jnp.int32)}
+
+
+def _as_4d_mask(mask: Array | None) -> Array | None:
+    if mask is None:
+        return None
+    mask = jnp.asarray(mask, bool)
+    if mask.ndim == 2:
+        return mask[None, None]
+    if mask.ndim == 3:
+        return mask[:, None]
+    if mask.ndim == 4:
+        return mask
+    raise ValueError(f"attention mask must have 2, 3 or 4 dims ([T,S], [B,T,S], [B,H,T,S]), got {mask.shape}")
+
+
+def _combine(a: Array | None, b: Array | None) -> Array | None:
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return jnp.logical_and(a, b)
+
+
+def causal_mask(t: int, s: int | None = None, offset: int | Array = 0) -> Array:
+    """[T, S] bool: query t (at absolute position offset + t) may see keys at positions <= it."""
+    s = t if s is None else s
+    q_pos = jnp.arange(t)[:, None] + offset
+    return jnp.arange(s)[None, :] <= q_pos
+
+
+def dot_product_attention_xla(q: Array, k: Array, v: Array, mask: Array | None) -> Array:
+    """q [B, T, H, Dh], k/v [B, S, H, Dh], mask [B|1, H|1, T, S] -> [B, T, H, Dh]."""
+    scale = q.shape[-1] ** -0.5
+    logits = jnp.einsum("bthd,bshd->bhts", q, k, preferred_element_type=jnp.float32) * scale
+    if mask is not None:
+        logits = jnp.where(mask, logits, _MASKED)
+    probs = jax.nn.softmax(logits, axis=-1)
+    return jnp.einsum("bhts,bshd->bthd", probs.astype(v.dtype), v)
+
+
+def _dot_product_attention_cudnn(q: Array, k: Array, v: Array, mask: Array | None, causal: bool) -> Array:
+    # A boolean mask goes in as an additive bias so that any broadcastable block pattern works.
+    bias = None if mask is None else jnp.where(mask, 0.0, _MASKED).astype(q.dtype)
+    return jax.nn.dot_product_attention(q, k, v, bias=bias, is_causal=causal, implementation="cudnn")
+
+
+def attention(
+    params: Params,
+    x: Array,
+    *,
+    heads: int,
+    mask: Array | None = None,
+    causal: bool = False,
+    implementation: str = "xla",
+    dtype=None,
+    cache: dict | None = None,
+):
+    """Self-attention over x [B, T, D] -> [B, T, D].
+
+    With `cache` (from `init_kv_cache`), the T new positions are written after the
+    `cache["length"]` filled ones, attention runs over the whole cache (unfilled slots masked),
+    `mask` (if any) is indexed [.., T, S_max], and the result is `(y, new_cache)`.
+    """
+    if implementation not in IMPLEMENTATIONS:
+        raise ValueError(f"attention implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
+    b, t, d = x.shape
+    if d % heads:
+        raise ValueError(f"width {d} is not divisible by heads={heads}")
+    dtype = x.dtype if dtype is None else dtype
+    qkv = dense(params["qkv"], x, dtype=dtype).reshape(b, t, 3, heads, d // heads)
+    q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]
+    mask = _as_4d_mask(mask)
+
+    new_cache = None
+    if cache is not None:
+        start = cache["length"]
+        k_all = jax.lax.dynamic_update_slice(cache["k"], k.astype(cache["k"].dtype), (0, start, 0, 0))
+        v_all = jax.lax.dynamic_update_slice(cache["v"], v.astype(cache["v"].dtype), (0, start, 0, 0))
+        new_cache = {"k": k_all, "v": v_all, "length": start + t}
+        s_max = k_all.shape[1]
+        filled = (jnp.arange(s_max) < start + t)[None, None, None, :]
+        mask = _combine(mask, filled)
+        if causal:
+            mask = _combine(mask, causal_mask(t, s_max, offset=start)[None, None])
+        k, v, causal = k_all.astype(dtype), v_all.astype(dtype), False
+
+    if implementation == "cudnn":
+        y = _dot_product_attention_cudnn(q, k, v, mask, causal)
+    else:
+        if causal:
+            mask = _combine(mask, causal_mask(t, k.shape[1])[None, None])
+        y = dot_product_attention_xla(q, k, v, mask)
+    y = dense(params["out"], y.reshape(b, t, d), dtype=dtype)
+    return y if cache is None else (y, new_cache)

@@ -1,0 +1,233 @@
+"""Each layer against a NumPy reference on random inputs, plus gradient checks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from gr2jax import nn
+
+RTOL = 1e-5
+ATOL = 1e-5
+
+
+def _rng(seed=0):
+    return np.random.default_rng(seed)
+
+
+def _np_layernorm(x, scale, bias, eps=1e-5):
+    mu = x.mean(-1, keepdims=True)
+    var = ((x - mu) ** 2).mean(-1, keepdims=True)
+    return (x - mu) / np.sqrt(var + eps) * scale + bias
+
+
+def _np_gelu_tanh(x):
+    return 0.5 * x * (1 + np.tanh(np.sqrt(2 / np.pi) * (x + 0.044715 * x**3)))
+
+
+def _np_softmax(z):
+    z = z - z.max(-1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(-1, keepdims=True)
+
+
+def _np_attention(x, wqkv, bqkv, wo, bo, heads, mask):
+    b, t, d = x.shape
+    qkv = (x @ wqkv + bqkv).reshape(b, t, 3, heads, d // heads)
+    q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]
+    logits = np.einsum("bthd,bshd->bhts", q, k) / np.sqrt(d // heads)
+    logits = np.where(mask, logits, -1e30)
+    y = np.einsum("bhts,bshd->bthd", _np_softmax(logits), v).reshape(b, t, d)
+    return y @ wo + bo
+
+
+def _np_conv_same(x, w, b, stride=1):
+    kh, kw, _, c_out = w.shape
+    ph, pw = (kh - 1) // 2, (kw - 1) // 2
+    xp = np.pad(x, ((0, 0), (ph, kh - 1 - ph), (pw, kw - 1 - pw), (0, 0)))
+    bsz, h, wd, _ = x.shape
+    out = np.zeros((bsz, h, wd, c_out))
+    for i in range(h):
+        for j in range(wd):
+            patch = xp[:, i : i + kh, j : j + kw, :]
+            out[:, i, j] = np.einsum("bhwc,hwco->bo", patch, w)
+    return (out + b)[:, ::stride, ::stride]
+
+
+def _np_groupnorm(x, groups, scale, bias, eps=1e-6):
+    b, h, w, c = x.shape
+    xg = x.reshape(b, h, w, groups, c // groups)
+    mu = xg.mean(axis=(1, 2, 4), keepdims=True)
+    var = xg.var(axis=(1, 2, 4), keepdims=True)
+    return ((xg - mu) / np.sqrt(var + eps)).reshape(b, h, w, c) * scale + bias
+
+
+def test_dense_matches_numpy():
+    params = nn.init_dense(jax.random.key(0), 5, 7)
+    x = _rng().normal(size=(3, 4, 5)).astype(np.float32)
+    want = x @ np.asarray(params["w"]) + np.asarray(params["b"])
+    np.testing.assert_allclose(nn.dense(params, jnp.asarray(x)), want, rtol=RTOL, atol=ATOL)
+
+
+def test_dense_compute_dtype_bf16_keeps_fp32_params():
+    params = nn.init_dense(jax.random.key(0), 8, 8)
+    y = nn.dense(params, jnp.ones((2, 8)), dtype=jnp.bfloat16)
+    assert y.dtype == jnp.bfloat16 and params["w"].dtype == jnp.float32
+
+
+def test_embedding_lookup():
+    params = nn.init_embedding(jax.random.key(1), 11, 4)
+    ids = np.array([[0, 3], [10, 3]])
+    np.testing.assert_array_equal(nn.embedding(params, ids), np.asarray(params["table"])[ids])
+
+
+def test_layernorm_and_rmsnorm_match_numpy():
+    x = _rng(1).normal(size=(2, 3, 6)).astype(np.float32) * 3 + 1
+    params = {"scale": jnp.asarray(_rng(2).normal(size=6), jnp.float32),
+              "bias": jnp.asarray(_rng(3).normal(size=6), jnp.float32)}
+    want = _np_layernorm(x, np.asarray(params["scale"]), np.asarray(params["bias"]))
+    np.testing.assert_allclose(nn.layernorm(params, jnp.asarray(x)), want, rtol=1e-4, atol=1e-5)
+    rms = x / np.sqrt((x**2).mean(-1, keepdims=True) + 1e-6) * np.asarray(params["scale"])
+    got = nn.rmsnorm({"scale": params["scale"]}, jnp.asarray(x))
+    np.testing.assert_allclose(got, rms, rtol=1e-4, atol=1e-5)
+
+
+def test_norms_compute_in_fp32_for_bf16_inputs():
+    # Large offset: a bf16 mean/variance would lose the signal entirely.
+    x = (jnp.arange(8, dtype=jnp.float32) + 1000.0).astype(jnp.bfloat16)[None]
+    y = nn.layernorm(nn.init_layernorm(8), x)
+    assert y.dtype == jnp.bfloat16
+    assert float(jnp.std(y.astype(jnp.float32))) > 0.9
+
+
+def test_mlp_matches_numpy():
+    params = nn.init_mlp(jax.random.key(2), 6, 12)
+    x = _rng(4).normal(size=(2, 6)).astype(np.float32)
+    p = jax.tree.map(np.asarray, params)
+    h = _np_gelu_tanh(x @ p["fc"]["w"] + p["fc"]["b"])
+    want = h @ p["proj"]["w"] + p["proj"]["b"]
+    np.testing.assert_allclose(nn.mlp(params, jnp.asarray(x)), want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_attention_matches_numpy(causal):
+    b, t, d, heads = 2, 5, 8, 2
+    params = nn.init_attention(jax.random.key(3), d)
+    x = _rng(5).normal(size=(b, t, d)).astype(np.float32)
+    mask = _rng(6).random((b, t, t)) > 0.3
+    mask[:, :, 0] = True  # every query sees at least one key
+    full = mask[:, None] & (np.tril(np.ones((t, t), bool)) if causal else True)
+    p = jax.tree.map(np.asarray, params)
+    want = _np_attention(x, p["qkv"]["w"], p["qkv"]["b"], p["out"]["w"], p["out"]["b"], heads, full)
+    got = nn.attention(params, jnp.asarray(x), heads=heads, mask=mask, causal=causal)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_attention_rejects_bad_arguments():
+    params = nn.init_attention(jax.random.key(0), 8)
+    with pytest.raises(ValueError, match="implementation"):
+        nn.attention(params, jnp.ones((1, 2, 8)), heads=2, implementation="flash")
+    with pytest.raises(ValueError, match="divisible"):
+        nn.attention(params, jnp.ones((1, 2, 8)), heads=3)
+
+
+def test_kv_cache_decoding_equals_full_causal_pass():
+    b, t, d, heads = 2, 6, 8, 2
+    params = nn.init_attention(jax.random.key(4), d)
+    x = jnp.asarray(_rng(7).normal(size=(b, t, d)), jnp.float32)
+    full = nn.attention(params, x, heads=heads, causal=True)
+    cache = nn.init_kv_cache(b, 8, heads, d // heads)
+    # Prefill 3 positions, then decode one at a time.
+    y0, cache = nn.attention(params, x[:, :3], heads=heads, causal=True, cache=cache)
+    outs = [y0]
+    for i in range(3, t):
+        yi, cache = nn.attention(params, x[:, i : i + 1], heads=heads, causal=True, cache=cache)
+        outs.append(yi)
+    np.testing.assert_allclose(jnp.concatenate(outs, 1), full, rtol=1e-5, atol=1e-5)
+    assert int(cache["length"]) == t
+
+
+def test_conv2d_matches_numpy_same_and_strided():
+    params = nn.init_conv2d(jax.random.key(5), 3, 4, kernel=3)
+    x = _rng(8).normal(size=(2, 6, 6, 3)).astype(np.float32)
+    p = jax.tree.map(np.asarray, params)
+    want = _np_conv_same(x, p["w"], p["b"])
+    np.testing.assert_allclose(nn.conv2d(params, jnp.asarray(x)), want, rtol=1e-4, atol=1e-5)
+    # Stride 2 with SAME padding on an even size samples pixels 0, 2, 4 with padding (0, 1): the
+    # NumPy reference pads (1, 1) so compare against an explicit-padding conv instead.
+    y = nn.conv2d(params, jnp.asarray(x), stride=2, padding=((1, 1), (1, 1)))
+    np.testing.assert_allclose(y, want[:, ::2, ::2], rtol=1e-4, atol=1e-5)
+
+
+def test_groupnorm_matches_numpy():
+    x = _rng(9).normal(size=(2, 4, 4, 8)).astype(np.float32) * 2 + 3
+    params = {"scale": jnp.asarray(_rng(10).normal(size=8), jnp.float32),
+              "bias": jnp.asarray(_rng(11).normal(size=8), jnp.float32)}
+    want = _np_groupnorm(x, 4, np.asarray(params["scale"]), np.asarray(params["bias"]))
+    got = nn.groupnorm(params, jnp.asarray(x), groups=4)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="divisible"):
+        nn.groupnorm(params, jnp.asarray(x), groups=3)
+
+
+def test_resblock_is_identity_at_init_and_projects_width():
+    x = jnp.asarray(_rng(12).normal(size=(1, 4, 4, 8)), jnp.float32)
+    same = nn.init_resblock(jax.random.key(6), 8, 8)
+    np.testing.assert_allclose(nn.resblock(same, x, groups=4), x, atol=1e-5)
+    wider = nn.init_resblock(jax.random.key(7), 8, 16)
+    assert nn.resblock(wider, x, groups=4).shape == (1, 4, 4, 16)
+
+
+def test_upsample_nearest():
+    x = jnp.arange(4.0).reshape(1, 2, 2, 1)
+    y = nn.upsample_nearest(x)
+    assert y.shape == (1, 4, 4, 1)
+    np.testing.assert_array_equal(y[0, :2, :2, 0], jnp.zeros((2, 2)))
+
+
+def test_stack_scan_equals_python_loop_and_remat_policies():
+    depth, d, heads = 3, 8, 2
+    params = nn.init_stack(jax.random.key(8), depth, d)
+    x = jnp.asarray(_rng(13).normal(size=(2, 5, d)), jnp.float32)
+    h = x
+    for i in range(depth):
+        h = nn.block(jax.tree.map(lambda p, i=i: p[i], params), h, heads=heads, causal=True)
+    for remat in ("none", "full", "dots"):
+        y = nn.stack(params, x, heads=heads, causal=True, remat=remat)
+        np.testing.assert_allclose(y, h, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="remat"):
+        nn.stack(params, x, heads=heads, remat="sometimes")
+
+
+def test_stack_with_cache_matches_full_pass():
+    depth, d, heads, t = 2, 8, 2, 4
+    params = nn.init_stack(jax.random.key(9), depth, d)
+    x = jnp.asarray(_rng(14).normal(size=(1, t, d)), jnp.float32)
+    full = nn.stack(params, x, heads=heads, causal=True)
+    cache = nn.init_stack_cache(params, 1, t, heads)
+    y1, cache = nn.stack(params, x[:, :2], heads=heads, causal=True, cache=cache)
+    y2, cache = nn.stack(params, x[:, 2:], heads=heads, causal=True, cache=cache)
+    np.testing.assert_allclose(jnp.concatenate([y1, y2], 1), full, rtol=1e-5, atol=1e-5)
+
+
+# --- gradients of the layers we write by hand (attention, norms, conv, resblock) ------------------
+def test_gradients_layernorm_rmsnorm_groupnorm():
+    with jax.enable_x64():
+        x = jnp.asarray(_rng(15).normal(size=(2, 2, 2, 4)), jnp.float64)
+        ln = jax.tree.map(lambda a: a.astype(jnp.float64) + 0.1, nn.init_layernorm(4))
+        check_grads(lambda p, x: nn.layernorm(p, x), (ln, x), order=1, modes=["rev"], eps=1e-4)
+        check_grads(lambda p, x: nn.rmsnorm(p, x), ({"scale": ln["scale"]}, x), order=1, modes=["rev"])
+        check_grads(lambda p, x: nn.groupnorm(p, x, groups=2), (ln, x), order=1, modes=["rev"])
+
+
+def test_gradients_attention_and_resblock():
+    with jax.enable_x64():
+        params = jax.tree.map(lambda a: a.astype(jnp.float64), nn.init_attention(jax.random.key(10), 4))
+        x = jnp.asarray(_rng(16).normal(size=(1, 3, 4)), jnp.float64)
+        check_grads(lambda p, x: nn.attention(p, x, heads=2, causal=True), (params, x), order=1,
+                    modes=["rev"], atol=1e-4, rtol=1e-4)
+        res = jax.tree.map(lambda a: a.astype(jnp.float64) + 0.01, nn.init_resblock(jax.random.key(11), 4, 4))
+        xi = jnp.asarray(_rng(17).normal(size=(1, 3, 3, 4)), jnp.float64)
+        check_grads(lambda p, x: nn.resblock(p, x, groups=2), (res, xi), order=1, modes=["rev"],
+                    atol=1e-4, rtol=1e-4)
