@@ -5,7 +5,8 @@ Two host devices let the data-parallel tests run on this GPU-less machine; singl
 is unaffected (it runs on device 0).
 """
 
-import gr2jax  # noqa: F401  (sets XLA_FLAGS before jax initialises)
 import jax
+
+import gr2jax  # noqa: F401  (sets XLA_FLAGS before jax initialises)
 
 jax.config.update("jax_num_cpu_devices", 2)

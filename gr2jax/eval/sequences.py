@@ -258,18 +258,58 @@ def symbolic_initial_states() -> list[State]:
     return [dict(items) for items in _initial_states()]
 
 
-def _draw_sequences(state: Mapping[str, object], count: int, seed: int) -> list[tuple[str, ...]]:
-    """CALVIN's ``get_sequences_for_state2``: rejection-sample ``count`` valid 5-task draws.
+# One legacy ``choice(34 names, size=5, replace=False)`` is ``permutation(34)[:5]``: a
+# Fisher-Yates shuffle of arange(34) that, for i = 33 down to 1, swaps position i with a
+# position j drawn uniformly from [0, i] by masked rejection sampling of 32-bit words.
+_NUM_TASKS = len(TASK_NAMES)
+_SWAP_BOUNDS = np.arange(_NUM_TASKS - 1, 0, -1)
+_CATEGORY_OF = np.array([task_category(t) for t in TASK_NAMES])
+_DRAWS_PER_CHUNK = 4096
 
-    Duplicates are allowed (CALVIN does not filter them), and every rejected draw consumes RNG
-    state, so the loop must draw exactly as CALVIN does to land on the same sequences.
+
+def _legacy_choice_heads(rng: np.random.RandomState, k: int) -> np.ndarray:
+    """Task indices of ``k`` successive ``rng.choice(TASK_NAMES, 5, replace=False)``, (k, 5).
+
+    Why not call ``choice`` in a loop: a state needs ~36000 draws on average (about 1 in 7000 is
+    valid), ~7 million in all, and per-call overhead made that take minutes. The legacy
+    ``randint`` with an array of upper bounds draws each j with the same masked rejection
+    sampling as the shuffle, consuming the same 32-bit words, so one call yields every swap of
+    ``k`` shuffles; the first 5 outputs are then traced back through the swaps. Equality with the
+    literal ``np.random.seed``/``np.random.choice`` loop is tested in tests/eval/.
+    """
+    swaps = rng.randint(0, np.tile(_SWAP_BOUNDS + 1, k), dtype=np.int64).reshape(k, -1)
+    # Where did the value at output position p come from? Undo the swaps last-to-first; since
+    # the shuffle starts from arange, the origin position is the task index.
+    origin = np.broadcast_to(np.arange(SEQUENCE_LENGTH), (k, SEQUENCE_LENGTH)).copy()
+    for col in range(len(_SWAP_BOUNDS) - 1, -1, -1):
+        i, j = _SWAP_BOUNDS[col], swaps[:, col : col + 1]
+        origin = np.where(origin == i, j, np.where(origin == j, i, origin))
+    return origin
+
+
+def _plausible(state: Mapping[str, object], heads: np.ndarray) -> np.ndarray:
+    """Cheap vectorised necessary conditions: a valid first task and 5 distinct categories."""
+    first_ok = np.array([len(matching_branches(state, t)) == 1 for t in TASK_NAMES])
+    cats = np.sort(_CATEGORY_OF[heads], axis=1)
+    return first_ok[heads[:, 0]] & np.all(np.diff(cats, axis=1) != 0, axis=1)
+
+
+def _draw_sequences(state: Mapping[str, object], count: int, seed: int) -> list[tuple[str, ...]]:
+    """CALVIN's ``get_sequences_for_state2``: the first ``count`` valid draws of a seeded RNG.
+
+    Duplicates are kept (CALVIN does not filter them). Draws are made in chunks; RNG state left
+    unused after the last needed draw does not matter, as every state has its own seed.
     """
     rng = np.random.RandomState(seed)
     found: list[tuple[str, ...]] = []
     while len(found) < count:
-        draw = tuple(rng.choice(TASK_NAMES, size=SEQUENCE_LENGTH, replace=False).tolist())
-        if is_valid_sequence(state, draw):
-            found.append(draw)
+        heads = _legacy_choice_heads(rng, _DRAWS_PER_CHUNK)
+        for row in heads[_plausible(state, heads)].tolist():
+            draw = tuple(TASK_NAMES[k] for k in row)
+            if is_valid_sequence(state, draw):
+                found.append(draw)
+                if len(found) == count:
+                    break
     return found
 
 

@@ -23,7 +23,10 @@ _MASKED = -1e30  # finite, so a fully masked row gives a uniform softmax instead
 def init_attention(key: Array, width: int, *, out_std: float | None = None) -> Params:
     """{"qkv": dense(D -> 3D), "out": dense(D -> D)}."""
     k1, k2 = jax.random.split(key)
-    return {"qkv": init_dense(k1, width, 3 * width), "out": init_dense(k2, width, width, std=out_std)}
+    return {
+        "qkv": init_dense(k1, width, 3 * width),
+        "out": init_dense(k2, width, width, std=out_std),
+    }
 
 
 def init_kv_cache(batch: int, max_len: int, heads: int, head_dim: int, dtype=jnp.float32) -> dict:
@@ -42,7 +45,9 @@ def _as_4d_mask(mask: Array | None) -> Array | None:
         return mask[:, None]
     if mask.ndim == 4:
         return mask
-    raise ValueError(f"attention mask must have 2, 3 or 4 dims ([T,S], [B,T,S], [B,H,T,S]), got {mask.shape}")
+    raise ValueError(
+        f"attention mask must have 2, 3 or 4 dims ([T,S], [B,T,S], [B,H,T,S]), got {mask.shape}"
+    )
 
 
 def _combine(a: Array | None, b: Array | None) -> Array | None:
@@ -70,10 +75,14 @@ def dot_product_attention_xla(q: Array, k: Array, v: Array, mask: Array | None) 
     return jnp.einsum("bhts,bshd->bthd", probs.astype(v.dtype), v)
 
 
-def _dot_product_attention_cudnn(q: Array, k: Array, v: Array, mask: Array | None, causal: bool) -> Array:
+def _dot_product_attention_cudnn(
+    q: Array, k: Array, v: Array, mask: Array | None, causal: bool
+) -> Array:
     # A boolean mask goes in as an additive bias so that any broadcastable block pattern works.
     bias = None if mask is None else jnp.where(mask, 0.0, _MASKED).astype(q.dtype)
-    return jax.nn.dot_product_attention(q, k, v, bias=bias, is_causal=causal, implementation="cudnn")
+    return jax.nn.dot_product_attention(
+        q, k, v, bias=bias, is_causal=causal, implementation="cudnn"
+    )
 
 
 def attention(
@@ -94,7 +103,9 @@ def attention(
     `mask` (if any) is indexed [.., T, S_max], and the result is `(y, new_cache)`.
     """
     if implementation not in IMPLEMENTATIONS:
-        raise ValueError(f"attention implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
+        raise ValueError(
+            f"attention implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}"
+        )
     b, t, d = x.shape
     if d % heads:
         raise ValueError(f"width {d} is not divisible by heads={heads}")
@@ -106,8 +117,12 @@ def attention(
     new_cache = None
     if cache is not None:
         start = cache["length"]
-        k_all = jax.lax.dynamic_update_slice(cache["k"], k.astype(cache["k"].dtype), (0, start, 0, 0))
-        v_all = jax.lax.dynamic_update_slice(cache["v"], v.astype(cache["v"].dtype), (0, start, 0, 0))
+        k_all = jax.lax.dynamic_update_slice(
+            cache["k"], k.astype(cache["k"].dtype), (0, start, 0, 0)
+        )
+        v_all = jax.lax.dynamic_update_slice(
+            cache["v"], v.astype(cache["v"].dtype), (0, start, 0, 0)
+        )
         new_cache = {"k": k_all, "v": v_all, "length": start + t}
         s_max = k_all.shape[1]
         filled = (jnp.arange(s_max) < start + t)[None, None, None, :]

@@ -13,8 +13,15 @@ import jax.numpy as jnp
 from gr2jax.nn.core import Array, Params, truncated_normal
 
 
-def init_conv2d(key: Array, c_in: int, c_out: int, *, kernel: int = 3, bias: bool = True,
-                std: float | None = None) -> Params:
+def init_conv2d(
+    key: Array,
+    c_in: int,
+    c_out: int,
+    *,
+    kernel: int = 3,
+    bias: bool = True,
+    std: float | None = None,
+) -> Params:
     std = 1.0 / math.sqrt(kernel * kernel * c_in) if std is None else std
     params = {"w": truncated_normal(key, (kernel, kernel, c_in, c_out), std)}
     if bias:
@@ -22,11 +29,16 @@ def init_conv2d(key: Array, c_in: int, c_out: int, *, kernel: int = 3, bias: boo
     return params
 
 
-def conv2d(params: Params, x: Array, *, stride: int = 1, padding: str = "SAME", dtype=None) -> Array:
+def conv2d(
+    params: Params, x: Array, *, stride: int = 1, padding: str = "SAME", dtype=None
+) -> Array:
     """x [B, H, W, C_in] -> [B, H/stride, W/stride, C_out]."""
     dtype = x.dtype if dtype is None else dtype
     y = jax.lax.conv_general_dilated(
-        x.astype(dtype), params["w"].astype(dtype), window_strides=(stride, stride), padding=padding,
+        x.astype(dtype),
+        params["w"].astype(dtype),
+        window_strides=(stride, stride),
+        padding=padding,
         dimension_numbers=("NHWC", "HWIO", "NHWC"),
     )
     if "b" in params:
@@ -35,7 +47,10 @@ def conv2d(params: Params, x: Array, *, stride: int = 1, padding: str = "SAME", 
 
 
 def init_groupnorm(channels: int) -> Params:
-    return {"scale": jnp.ones((channels,), jnp.float32), "bias": jnp.zeros((channels,), jnp.float32)}
+    return {
+        "scale": jnp.ones((channels,), jnp.float32),
+        "bias": jnp.zeros((channels,), jnp.float32),
+    }
 
 
 def groupnorm(params: Params, x: Array, *, groups: int, eps: float = 1e-6) -> Array:

@@ -23,7 +23,9 @@ def truncated_normal(key: Array, shape: tuple[int, ...], std: float) -> Array:
 
 
 # --- dense ---------------------------------------------------------------------------------------
-def init_dense(key: Array, d_in: int, d_out: int, *, bias: bool = True, std: float | None = None) -> Params:
+def init_dense(
+    key: Array, d_in: int, d_out: int, *, bias: bool = True, std: float | None = None
+) -> Params:
     """{"w": [d_in, d_out], "b": [d_out]}; default std 1/sqrt(d_in) keeps activations O(1)."""
     std = 1.0 / math.sqrt(d_in) if std is None else std
     params = {"w": truncated_normal(key, (d_in, d_out), std)}

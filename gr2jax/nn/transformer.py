@@ -34,11 +34,28 @@ def init_block(key: Array, width: int, *, mlp_ratio: int = 4, depth: int = 1) ->
     }
 
 
-def block(params: Params, x: Array, *, heads: int, mask=None, causal=False, implementation="xla",
-          dtype=None, cache=None):
+def block(
+    params: Params,
+    x: Array,
+    *,
+    heads: int,
+    mask=None,
+    causal=False,
+    implementation="xla",
+    dtype=None,
+    cache=None,
+):
     """x [B, T, D] -> [B, T, D] (and the new cache when one is given)."""
-    h = attention(params["attn"], layernorm(params["ln1"], x), heads=heads, mask=mask, causal=causal,
-                  implementation=implementation, dtype=dtype, cache=cache)
+    h = attention(
+        params["attn"],
+        layernorm(params["ln1"], x),
+        heads=heads,
+        mask=mask,
+        causal=causal,
+        implementation=implementation,
+        dtype=dtype,
+        cache=cache,
+    )
     if cache is not None:
         h, cache = h
     x = x + h.astype(x.dtype)
@@ -56,7 +73,9 @@ def stack_depth(params: Params) -> int:
     return jax.tree_util.tree_leaves(params)[0].shape[0]
 
 
-def init_stack_cache(params: Params, batch: int, max_len: int, heads: int, dtype=jnp.float32) -> dict:
+def init_stack_cache(
+    params: Params, batch: int, max_len: int, heads: int, dtype=jnp.float32
+) -> dict:
     """A KV cache per layer, stacked along [L] like the parameters."""
     depth = stack_depth(params)
     width = params["ln1"]["scale"].shape[-1]
@@ -64,16 +83,34 @@ def init_stack_cache(params: Params, batch: int, max_len: int, heads: int, dtype
     return {"k": zeros, "v": zeros, "length": jnp.zeros((depth,), jnp.int32)}
 
 
-def stack(params: Params, x: Array, *, heads: int, mask=None, causal=False, implementation="xla",
-          dtype=None, remat: str = "none", cache=None):
+def stack(
+    params: Params,
+    x: Array,
+    *,
+    heads: int,
+    mask=None,
+    causal=False,
+    implementation="xla",
+    dtype=None,
+    remat: str = "none",
+    cache=None,
+):
     """Run all stacked blocks over x [B, T, D] with `lax.scan`; returns y (and the new cache)."""
     if remat not in REMAT_POLICIES:
         raise ValueError(f"remat must be one of {sorted(REMAT_POLICIES)}, got {remat!r}")
 
     def one_layer(h, layer):
         layer_params, layer_cache = layer
-        out = block(layer_params, h, heads=heads, mask=mask, causal=causal,
-                    implementation=implementation, dtype=dtype, cache=layer_cache)
+        out = block(
+            layer_params,
+            h,
+            heads=heads,
+            mask=mask,
+            causal=causal,
+            implementation=implementation,
+            dtype=dtype,
+            cache=layer_cache,
+        )
         return (out, None) if layer_cache is None else out
 
     if remat != "none":

@@ -84,8 +84,10 @@ def test_embedding_lookup():
 
 def test_layernorm_and_rmsnorm_match_numpy():
     x = _rng(1).normal(size=(2, 3, 6)).astype(np.float32) * 3 + 1
-    params = {"scale": jnp.asarray(_rng(2).normal(size=6), jnp.float32),
-              "bias": jnp.asarray(_rng(3).normal(size=6), jnp.float32)}
+    params = {
+        "scale": jnp.asarray(_rng(2).normal(size=6), jnp.float32),
+        "bias": jnp.asarray(_rng(3).normal(size=6), jnp.float32),
+    }
     want = _np_layernorm(x, np.asarray(params["scale"]), np.asarray(params["bias"]))
     np.testing.assert_allclose(nn.layernorm(params, jnp.asarray(x)), want, rtol=1e-4, atol=1e-5)
     rms = x / np.sqrt((x**2).mean(-1, keepdims=True) + 1e-6) * np.asarray(params["scale"])
@@ -162,8 +164,10 @@ def test_conv2d_matches_numpy_same_and_strided():
 
 def test_groupnorm_matches_numpy():
     x = _rng(9).normal(size=(2, 4, 4, 8)).astype(np.float32) * 2 + 3
-    params = {"scale": jnp.asarray(_rng(10).normal(size=8), jnp.float32),
-              "bias": jnp.asarray(_rng(11).normal(size=8), jnp.float32)}
+    params = {
+        "scale": jnp.asarray(_rng(10).normal(size=8), jnp.float32),
+        "bias": jnp.asarray(_rng(11).normal(size=8), jnp.float32),
+    }
     want = _np_groupnorm(x, 4, np.asarray(params["scale"]), np.asarray(params["bias"]))
     got = nn.groupnorm(params, jnp.asarray(x), groups=4)
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
@@ -217,17 +221,35 @@ def test_gradients_layernorm_rmsnorm_groupnorm():
         x = jnp.asarray(_rng(15).normal(size=(2, 2, 2, 4)), jnp.float64)
         ln = jax.tree.map(lambda a: a.astype(jnp.float64) + 0.1, nn.init_layernorm(4))
         check_grads(lambda p, x: nn.layernorm(p, x), (ln, x), order=1, modes=["rev"], eps=1e-4)
-        check_grads(lambda p, x: nn.rmsnorm(p, x), ({"scale": ln["scale"]}, x), order=1, modes=["rev"])
+        check_grads(
+            lambda p, x: nn.rmsnorm(p, x), ({"scale": ln["scale"]}, x), order=1, modes=["rev"]
+        )
         check_grads(lambda p, x: nn.groupnorm(p, x, groups=2), (ln, x), order=1, modes=["rev"])
 
 
 def test_gradients_attention_and_resblock():
     with jax.enable_x64():
-        params = jax.tree.map(lambda a: a.astype(jnp.float64), nn.init_attention(jax.random.key(10), 4))
+        params = jax.tree.map(
+            lambda a: a.astype(jnp.float64), nn.init_attention(jax.random.key(10), 4)
+        )
         x = jnp.asarray(_rng(16).normal(size=(1, 3, 4)), jnp.float64)
-        check_grads(lambda p, x: nn.attention(p, x, heads=2, causal=True), (params, x), order=1,
-                    modes=["rev"], atol=1e-4, rtol=1e-4)
-        res = jax.tree.map(lambda a: a.astype(jnp.float64) + 0.01, nn.init_resblock(jax.random.key(11), 4, 4))
+        check_grads(
+            lambda p, x: nn.attention(p, x, heads=2, causal=True),
+            (params, x),
+            order=1,
+            modes=["rev"],
+            atol=1e-4,
+            rtol=1e-4,
+        )
+        res = jax.tree.map(
+            lambda a: a.astype(jnp.float64) + 0.01, nn.init_resblock(jax.random.key(11), 4, 4)
+        )
         xi = jnp.asarray(_rng(17).normal(size=(1, 3, 3, 4)), jnp.float64)
-        check_grads(lambda p, x: nn.resblock(p, x, groups=2), (res, xi), order=1, modes=["rev"],
-                    atol=1e-4, rtol=1e-4)
+        check_grads(
+            lambda p, x: nn.resblock(p, x, groups=2),
+            (res, xi),
+            order=1,
+            modes=["rev"],
+            atol=1e-4,
+            rtol=1e-4,
+        )

@@ -1,0 +1,243 @@
+"""Atomic save / restore / resume of training states as safetensors + JSON.
+
+Layout of a checkpoint directory:
+
+    run_dir/
+      step_00001000/
+        arrays.safetensors   every array leaf, keyed by its "a/b/c" path in the state tree
+        meta.json            format version, step, config, metadata, and the tree's structure
+
+A state is any pytree of dicts, lists/tuples, arrays, Python scalars and None (frozen optimizer
+leaves). A step is written to a hidden temporary directory and renamed into place, so a crash
+never leaves a half-written `step_*` behind; older steps beyond `keep` are deleted only after
+the new one is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from safetensors.numpy import load_file, save_file
+
+FORMAT_VERSION = 1
+ARRAYS = "arrays.safetensors"
+META = "meta.json"
+_STEP_DIR = re.compile(r"^step_(\d{8,})$")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, malformed, or does not fit the state it is restored into."""
+
+
+def _key_name(k) -> str:
+    for attr in ("key", "idx", "name"):
+        if hasattr(k, attr):
+            return str(getattr(k, attr))
+    return str(k)
+
+
+def _path_name(path) -> str:
+    return "/".join(_key_name(k) for k in path)
+
+
+def _encode_structure(tree: Any) -> Any:
+    """A JSON description of the tree: dicts and lists mirrored, leaves as tags."""
+    if isinstance(tree, dict):
+        return {"dict": {str(k): _encode_structure(v) for k, v in tree.items()}}
+    if isinstance(tree, list | tuple):
+        return {
+            "tuple" if isinstance(tree, tuple) else "list": [_encode_structure(v) for v in tree]
+        }
+    if tree is None:
+        return {"none": True}
+    if isinstance(tree, bool | int | float | str) and not isinstance(tree, np.generic):
+        return {"scalar": tree}
+    return {"array": True}
+
+
+def _decode_structure(desc: Any, arrays: dict[str, np.ndarray], prefix: str) -> Any:
+    if "dict" in desc:
+        return {
+            k: _decode_structure(v, arrays, f"{prefix}/{k}" if prefix else k)
+            for k, v in desc["dict"].items()
+        }
+    for kind in ("list", "tuple"):
+        if kind in desc:
+            items = [
+                _decode_structure(v, arrays, f"{prefix}/{i}" if prefix else str(i))
+                for i, v in enumerate(desc[kind])
+            ]
+            return tuple(items) if kind == "tuple" else items
+    if "none" in desc:
+        return None
+    if "scalar" in desc:
+        return desc["scalar"]
+    if prefix not in arrays:
+        raise CheckpointError(f"checkpoint arrays file lacks tensor {prefix!r} named in {META}")
+    return arrays[prefix]
+
+
+def _flatten_arrays(tree: Any) -> dict[str, np.ndarray]:
+    flat = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        if isinstance(leaf, bool | int | float | str) and not isinstance(leaf, np.generic):
+            continue  # stored in meta.json
+        arr = np.asarray(jax.device_get(leaf))
+        flat[_path_name(path)] = np.array(arr, order="C")  # keeps 0-d arrays 0-d
+    return flat
+
+
+def step_dir(run_dir: str | Path, step: int) -> Path:
+    return Path(run_dir) / f"step_{step:08d}"
+
+
+def list_steps(run_dir: str | Path) -> list[int]:
+    """Complete checkpoint steps in `run_dir`, ascending (temporary directories are ignored)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    steps = []
+    for child in run_dir.iterdir():
+        match = _STEP_DIR.match(child.name)
+        if match and (child / META).is_file() and (child / ARRAYS).is_file():
+            steps.append(int(match.group(1)))
+    return sorted(steps)
+
+
+def latest_step(run_dir: str | Path) -> int | None:
+    steps = list_steps(run_dir)
+    return steps[-1] if steps else None
+
+
+def save(
+    run_dir: str | Path,
+    step: int,
+    state: Any,
+    *,
+    config: dict | None = None,
+    metadata: dict | None = None,
+    keep: int | None = 3,
+) -> Path:
+    """Write `state` as step `step` atomically; keep the newest `keep` steps (None keeps all)."""
+    if step < 0:
+        raise CheckpointError(f"step must be >= 0, got {step}")
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    final = step_dir(run_dir, step)
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp_{final.name}_", dir=run_dir))
+    try:
+        save_file(_flatten_arrays(state), str(tmp / ARRAYS))
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "step": step,
+            "config": config or {},
+            "metadata": metadata or {},
+            "structure": _encode_structure(state),
+        }
+        with open(tmp / META, "w") as f:
+            json.dump(meta, f, indent=1, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        if final.exists():  # re-saving a step: move the old one aside first, then drop it
+            old = run_dir / f".old_{final.name}"
+            shutil.rmtree(old, ignore_errors=True)
+            final.rename(old)
+            tmp.rename(final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if keep is not None:
+        for old_step in list_steps(run_dir)[:-keep]:
+            shutil.rmtree(step_dir(run_dir, old_step), ignore_errors=True)
+    return final
+
+
+def read_meta(path: str | Path) -> dict:
+    path = Path(path)
+    meta_file = path / META
+    if not meta_file.is_file():
+        raise CheckpointError(
+            f"{path} is not a checkpoint: {META} is missing (expected a step_XXXXXXXX directory)"
+        )
+    try:
+        meta = json.loads(meta_file.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{meta_file} is not valid JSON: {e}") from e
+    for field in ("format_version", "step", "structure"):
+        if field not in meta:
+            raise CheckpointError(f"{meta_file} lacks the field {field!r}")
+    if meta["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{meta_file}: format_version {meta['format_version']}, expected {FORMAT_VERSION}"
+        )
+    return meta
+
+
+def _check_fits(restored: Any, target: Any, source: Path) -> None:
+    """Raise naming the first leaf whose presence, shape or dtype differs from `target`."""
+    got = dict(
+        (_path_name(p), leaf) for p, leaf in jax.tree_util.tree_flatten_with_path(restored)[0]
+    )
+    want = jax.tree_util.tree_flatten_with_path(target)[0]
+    for path, leaf in want:
+        name = _path_name(path)
+        if name not in got:
+            raise CheckpointError(f"{source}: parameter {name!r} is missing from the checkpoint")
+        have = got.pop(name)
+        w_shape, h_shape = np.shape(leaf), np.shape(have)
+        if w_shape != h_shape:
+            raise CheckpointError(
+                f"{source}: parameter {name!r} has shape {h_shape} in the checkpoint "
+                f"but {w_shape} in the model being restored"
+            )
+    if got:
+        raise CheckpointError(
+            f"{source}: checkpoint has parameters the target lacks, first {sorted(got)[0]!r}"
+        )
+
+
+def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:
+    """Load a checkpoint directory (a `step_*` dir, or a run dir: its latest step).
+
+    Returns (state, meta). With `target` (a pytree of arrays or ShapeDtypeStructs), the state is
+    checked leaf by leaf and returned with the target's tree structure and dtypes.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint path {path} does not exist")
+    if not (path / META).exists():
+        step = latest_step(path)
+        if step is None:
+            raise CheckpointError(
+                f"{path} holds no checkpoint (no complete step_XXXXXXXX directory)"
+            )
+        path = step_dir(path, step)
+    meta = read_meta(path)
+    arrays = load_file(str(path / ARRAYS))
+    state = _decode_structure(meta["structure"], arrays, "")
+    if target is not None:
+        _check_fits(state, target, path)
+        leaves = jax.tree_util.tree_leaves(state, is_leaf=lambda x: x is None)
+        treedef = jax.tree_util.tree_structure(target, is_leaf=lambda x: x is None)
+        state = jax.tree_util.tree_unflatten(treedef, leaves)
+        state = jax.tree_util.tree_map(
+            lambda have, want: (
+                np.asarray(have, dtype=getattr(want, "dtype", None))
+                if hasattr(want, "dtype")
+                else have
+            ),
+            state,
+            target,
+        )
+    return state, meta

@@ -1,0 +1,237 @@
+"""Frozen dataclass configs, a registry of named presets, and `key=value` overrides.
+
+    cfg = get_preset("transformer", "S")
+    cfg = apply_overrides(cfg, ["depth=4", "attention=cudnn"])   # from the command line
+    cfg = from_dict(TransformerConfig, json.load(f))               # from a checkpoint
+
+Unknown keys, wrong types and invalid values are rejected with the valid choices listed.
+Nested dataclasses are addressed with dots (`model.width=256`). Configs are hashable, so they
+can be passed to `jax.jit` as static arguments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from typing import Any, Literal, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """An invalid config key, value or preset name."""
+
+
+# --- the backbone config and its presets
+DTYPES = ("float32", "bfloat16", "float16")
+
+
+@dataclasses.dataclass(frozen=True)
+class TransformerConfig:
+    """The GPT-style backbone: `depth` pre-LN blocks of `width` with `heads` heads."""
+
+    depth: int = 2
+    width: int = 64
+    heads: int = 4
+    mlp_ratio: int = 4
+    dtype: Literal["float32", "bfloat16", "float16"] = "float32"  # compute dtype; params stay fp32
+    attention: Literal["xla", "cudnn"] = "xla"
+    remat: Literal["none", "full", "dots", "dots_no_batch"] = "none"
+
+    def __post_init__(self):
+        for name in ("depth", "width", "heads", "mlp_ratio"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(
+                    f"TransformerConfig.{name} must be positive, got {getattr(self, name)}"
+                )
+        if self.width % self.heads:
+            raise ConfigError(
+                f"TransformerConfig.width={self.width} must be divisible by heads={self.heads}"
+            )
+
+
+_PRESETS: dict[str, dict[str, Any]] = {}
+
+
+def register_preset(kind: str, name: str, config: Any) -> None:
+    if not dataclasses.is_dataclass(config):
+        raise ConfigError(
+            f"preset {kind}/{name} must be a dataclass instance, got {type(config).__name__}"
+        )
+    _PRESETS.setdefault(kind, {})[name] = config
+
+
+def preset_names(kind: str) -> tuple[str, ...]:
+    return tuple(_PRESETS.get(kind, {}))
+
+
+def get_preset(kind: str, name: str) -> Any:
+    if kind not in _PRESETS:
+        raise ConfigError(
+            f"no presets of kind {kind!r}; known kinds: {', '.join(sorted(_PRESETS))}"
+        )
+    if name not in _PRESETS[kind]:
+        raise ConfigError(
+            f"unknown {kind} preset {name!r}; choose one of {', '.join(_PRESETS[kind])}"
+        )
+    return _PRESETS[kind][name]
+
+
+# GPT-2-like shapes that fit GR-2's published trainable counts (shared/reference/gr_models.md).
+for _name, _depth, _width, _heads in (
+    ("tiny", 2, 64, 4),
+    ("S", 10, 512, 8),
+    ("B", 12, 768, 12),
+    ("L", 24, 1024, 16),
+    ("XL", 36, 1280, 20),
+):
+    register_preset(
+        "transformer", _name, TransformerConfig(depth=_depth, width=_width, heads=_heads)
+    )
+
+
+# --- parsing and overrides
+def _type_hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _describe(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    return getattr(tp, "__name__", str(tp))
+
+
+def parse_value(text: str, tp, *, where: str) -> Any:
+    """Parse command-line text into `tp` (int, float, bool, str, Literal, tuple[...], X | None)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if text.lower() in ("none", "null") and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return parse_value(text, arg, where=where)
+            except ConfigError:
+                continue
+        raise ConfigError(
+            f"{where}: cannot read {text!r} as {' or '.join(_describe(a) for a in args)}"
+        )
+    if origin is Literal:
+        for choice in args:
+            if str(choice) == text:
+                return choice
+        raise ConfigError(f"{where}: {text!r} is not valid; expected {_describe(tp)}")
+    if origin is tuple:
+        items = [s for s in text.strip("()[] ").split(",") if s.strip()]
+        item_type = args[0] if args else str
+        return tuple(parse_value(s.strip(), item_type, where=where) for s in items)
+    if tp is bool:
+        if text.lower() in ("1", "true", "yes", "on"):
+            return True
+        if text.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ConfigError(f"{where}: {text!r} is not a bool (true/false)")
+    if tp in (int, float):
+        try:
+            return tp(text)
+        except ValueError:
+            raise ConfigError(f"{where}: {text!r} is not a valid {tp.__name__}") from None
+    if tp is str:
+        return text
+    raise ConfigError(f"{where}: fields of type {tp} cannot be set from the command line")
+
+
+def _check_value(value: Any, tp, *, where: str) -> Any:
+    """Type-check a value coming from JSON (ints accepted for floats, lists for tuples)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _check_value(value, arg, where=where)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"{where}: None not allowed")
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{where}: {value!r} is not valid; expected {_describe(tp)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__}")
+        return tuple(_check_value(v, args[0] if args else Any, where=where) for v in value)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, where=where) if isinstance(value, dict) else value
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if tp in (int, float, str, bool) and not (
+        isinstance(value, tp) and not (tp is int and isinstance(value, bool))
+    ):
+        raise ConfigError(f"{where}: expected {tp.__name__}, got {value!r}")
+    return value
+
+
+def _field_names(cls) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls)]
+
+
+def apply_overrides(config: T, overrides: list[str] | tuple[str, ...]) -> T:
+    """Return a copy of `config` with each `key=value` (dotted keys for nested configs) applied."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key=value")
+        key, text = item.split("=", 1)
+        config = _set_path(config, key.strip().split("."), text.strip(), key.strip())
+    return config
+
+
+def _set_path(config, parts: list[str], text: str, full_key: str):
+    cls = type(config)
+    name = parts[0]
+    if name not in _field_names(cls):
+        raise ConfigError(
+            f"unknown config key {full_key!r} for {cls.__name__}; valid keys: "
+            f"{', '.join(_field_names(cls))}"
+        )
+    tp = _type_hints(cls)[name]
+    if len(parts) > 1:
+        child = getattr(config, name)
+        if not dataclasses.is_dataclass(child):
+            raise ConfigError(f"{full_key!r}: {cls.__name__}.{name} is not a nested config")
+        return dataclasses.replace(config, **{name: _set_path(child, parts[1:], text, full_key)})
+    value = parse_value(text, tp, where=f"{cls.__name__}.{name}")
+    try:
+        return dataclasses.replace(config, **{name: value})
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{full_key}={text}: {e}") from e
+
+
+def to_dict(config: Any) -> dict:
+    """JSON-ready dict (tuples become lists)."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type[T], data: dict, *, where: str | None = None) -> T:
+    """Build `cls` from a dict, rejecting unknown keys and wrong types by name."""
+    where = where or cls.__name__
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    names, hints = _field_names(cls), _type_hints(cls)
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(names)}"
+        )
+    values = {k: _check_value(v, hints[k], where=f"{where}.{k}") for k, v in data.items()}
+    return cls(**values)

@@ -1,0 +1,76 @@
+import dataclasses
+
+import jax
+import pytest
+
+from gr2jax.config import (
+    ConfigError,
+    TransformerConfig,
+    apply_overrides,
+    from_dict,
+    get_preset,
+    preset_names,
+    to_dict,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Train:
+    lr: float = 1e-3
+    steps: int = 10
+    name: str = "run"
+    shuffle: bool = True
+    views: tuple[str, ...] = ("static", "wrist")
+    resume: str | None = None
+    model: TransformerConfig = TransformerConfig()
+
+
+def test_presets_exist_and_unknown_is_listed():
+    assert preset_names("transformer") == ("tiny", "S", "B", "L", "XL")
+    assert get_preset("transformer", "B").width == 768
+    with pytest.raises(ConfigError, match="choose one of tiny, S, B, L, XL"):
+        get_preset("transformer", "M")
+    with pytest.raises(ConfigError, match="known kinds"):
+        get_preset("nothing", "S")
+
+
+def test_overrides_parse_types_and_nested_keys():
+    cfg = apply_overrides(
+        _Train(),
+        [
+            "lr=3e-4",
+            "steps=5",
+            "shuffle=false",
+            "views=static",
+            "resume=runs/a",
+            "model.width=128",
+            "model.attention=cudnn",
+        ],
+    )
+    assert cfg.lr == 3e-4 and cfg.steps == 5 and cfg.shuffle is False and cfg.views == ("static",)
+    assert cfg.resume == "runs/a" and cfg.model.width == 128 and cfg.model.attention == "cudnn"
+    assert apply_overrides(cfg, ["resume=none"]).resume is None
+    hash(cfg)  # usable as a jit static argument
+    jax.jit(lambda x, c: x * c.steps, static_argnums=1)(1.0, cfg)
+
+
+def test_bad_overrides_name_the_problem():
+    with pytest.raises(ConfigError, match="unknown config key 'lrr'.*valid keys: lr, steps"):
+        apply_overrides(_Train(), ["lrr=1"])
+    with pytest.raises(ConfigError, match="'ten' is not a valid int"):
+        apply_overrides(_Train(), ["steps=ten"])
+    with pytest.raises(ConfigError, match="expected one of 'xla', 'cudnn'"):
+        apply_overrides(_Train(), ["model.attention=flash"])
+    with pytest.raises(ConfigError, match="key=value"):
+        apply_overrides(_Train(), ["steps"])
+    with pytest.raises(ConfigError, match="divisible by heads"):
+        apply_overrides(_Train(), ["model.heads=3"])
+
+
+def test_dict_round_trip_and_validation():
+    cfg = apply_overrides(_Train(), ["model.depth=3"])
+    assert from_dict(_Train, to_dict(cfg)) == cfg
+    with pytest.raises(ConfigError, match="unknown key.*bogus"):
+        from_dict(TransformerConfig, {"bogus": 1})
+    with pytest.raises(ConfigError, match="TransformerConfig.depth: expected int"):
+        from_dict(TransformerConfig, {"depth": "2"})

@@ -1,0 +1,76 @@
+"""One data-parallel step on 2 simulated CPU devices equals one single-device step (conftest
+sets jax_num_cpu_devices=2), for both the shard_map and the pmap path."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gr2jax import nn, optim
+from gr2jax.parallel import DATA_AXIS, DataParallel, check_divisible, make_mesh
+
+pytestmark = pytest.mark.skipif(jax.device_count() < 2, reason="needs 2 (simulated) devices")
+
+OPT = optim.adamw(1e-2, weight_decay=0.01, max_grad_norm=1.0)
+
+
+def _loss(params, batch):
+    h = jax.nn.gelu(nn.dense(params["l1"], batch["x"]))
+    pred = nn.dense(params["l2"], h)[..., 0]
+    return jnp.mean(jnp.square(pred - batch["y"]))
+
+
+def _make_step(axis_name):
+    def step(state, batch):
+        loss, grads = jax.value_and_grad(_loss)(state["params"], batch)
+        if axis_name is not None:
+            grads = jax.lax.pmean(grads, axis_name)
+            loss = jax.lax.pmean(loss, axis_name)
+        updates, opt_state = OPT.update(grads, state["opt"], state["params"])
+        return {"params": optim.apply_updates(state["params"], updates), "opt": opt_state}, {
+            "loss": loss
+        }
+
+    return step
+
+
+def _setup():
+    k1, k2, k3 = jax.random.split(jax.random.key(0), 3)
+    params = {"l1": nn.init_dense(k1, 6, 16), "l2": nn.init_dense(k2, 16, 1)}
+    x = jax.random.normal(k3, (8, 6))
+    batch = {"x": x, "y": jnp.sin(x.sum(-1))}
+    return {"params": params, "opt": OPT.init(params)}, batch
+
+
+@pytest.mark.parametrize("backend", ["shard_map", "pmap"])
+def test_data_parallel_step_equals_single_device_step(backend):
+    state, batch = _setup()
+    want_state, want_metrics = jax.jit(_make_step(None))(state, batch)
+    dp = DataParallel(_make_step(DATA_AXIS), mesh=make_mesh(2), backend=backend)
+    got_state, got_metrics = dp.step(dp.put_state(state), dp.put_batch(batch))
+    got_state, got_metrics = dp.step(
+        got_state, dp.put_batch(batch)
+    )  # a second step from the DP state
+    want_state, want_metrics = jax.jit(_make_step(None))(want_state, batch)
+    np.testing.assert_allclose(got_metrics["loss"], want_metrics["loss"], rtol=1e-6)
+    for a, b in zip(
+        jax.tree.leaves(dp.get_state(got_state)), jax.tree.leaves(want_state), strict=True
+    ):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_indivisible_batch_is_refused_clearly():
+    with pytest.raises(ValueError, match="global batch 7 does not divide by the 2 devices"):
+        check_divisible(7, 2)
+    state, batch = _setup()
+    dp = DataParallel(_make_step(DATA_AXIS), mesh=make_mesh(2))
+    odd = jax.tree.map(lambda x: x[:7], batch)
+    with pytest.raises(ValueError, match="does not divide"):
+        dp.put_batch(odd)
+
+
+def test_mesh_and_backend_validation():
+    with pytest.raises(ValueError, match="only"):
+        make_mesh(jax.device_count() + 1)
+    with pytest.raises(ValueError, match="backend"):
+        DataParallel(_make_step(DATA_AXIS), backend="mpi")
