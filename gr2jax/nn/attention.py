@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from gr2jax.nn.core import Array, Params, dense, init_dense
+from gr2jax.nn.core import Array, Params, dense, init_dense, stats_dtype
 
 IMPLEMENTATIONS = ("xla", "cudnn")
 _MASKED = -1e30  # finite, so a fully masked row gives a uniform softmax instead of NaN
@@ -68,7 +68,8 @@ def causal_mask(t: int, s: int | None = None, offset: int | Array = 0) -> Array:
 def dot_product_attention_xla(q: Array, k: Array, v: Array, mask: Array | None) -> Array:
     """q [B, T, H, Dh], k/v [B, S, H, Dh], mask [B|1, H|1, T, S] -> [B, T, H, Dh]."""
     scale = q.shape[-1] ** -0.5
-    logits = jnp.einsum("bthd,bshd->bhts", q, k, preferred_element_type=jnp.float32) * scale
+    acc = stats_dtype(q)
+    logits = jnp.einsum("bthd,bshd->bhts", q, k, preferred_element_type=acc) * scale
     if mask is not None:
         logits = jnp.where(mask, logits, _MASKED)
     probs = jax.nn.softmax(logits, axis=-1)

@@ -10,7 +10,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from gr2jax.nn.core import Array, Params, truncated_normal
+from gr2jax.nn.core import Array, Params, stats_dtype, truncated_normal
 
 
 def init_conv2d(
@@ -58,7 +58,7 @@ def groupnorm(params: Params, x: Array, *, groups: int, eps: float = 1e-6) -> Ar
     b, h, w, c = x.shape
     if c % groups:
         raise ValueError(f"GroupNorm: channels {c} not divisible by groups={groups}")
-    xf = x.astype(jnp.float32).reshape(b, h, w, groups, c // groups)
+    xf = x.astype(stats_dtype(x)).reshape(b, h, w, groups, c // groups)
     mean = jnp.mean(xf, axis=(1, 2, 4), keepdims=True)
     var = jnp.mean(jnp.square(xf - mean), axis=(1, 2, 4), keepdims=True)
     y = ((xf - mean) * jax.lax.rsqrt(var + eps)).reshape(b, h, w, c)

@@ -53,6 +53,11 @@ def embedding(params: Params, ids: Array, *, dtype=jnp.float32) -> Array:
     return jnp.take(params["table"], ids, axis=0).astype(dtype)
 
 
+def stats_dtype(x: Array):
+    """Norm statistics and softmax run in at least fp32 (fp64 stays fp64 for gradient checks)."""
+    return jnp.promote_types(x.dtype, jnp.float32)
+
+
 # --- norms ---------------------------------------------------------------------------------------
 def init_layernorm(width: int, *, bias: bool = True) -> Params:
     params = {"scale": jnp.ones((width,), jnp.float32)}
@@ -63,7 +68,7 @@ def init_layernorm(width: int, *, bias: bool = True) -> Params:
 
 def layernorm(params: Params, x: Array, *, eps: float = 1e-5) -> Array:
     """LayerNorm over the last axis; statistics in fp32, output in x's dtype."""
-    xf = x.astype(jnp.float32)
+    xf = x.astype(stats_dtype(x))
     mean = jnp.mean(xf, axis=-1, keepdims=True)
     var = jnp.mean(jnp.square(xf - mean), axis=-1, keepdims=True)
     y = (xf - mean) * jax.lax.rsqrt(var + eps) * params["scale"]
@@ -78,7 +83,7 @@ def init_rmsnorm(width: int) -> Params:
 
 def rmsnorm(params: Params, x: Array, *, eps: float = 1e-6) -> Array:
     """RMSNorm over the last axis; statistics in fp32, output in x's dtype."""
-    xf = x.astype(jnp.float32)
+    xf = x.astype(stats_dtype(x))
     y = xf * jax.lax.rsqrt(jnp.mean(jnp.square(xf), axis=-1, keepdims=True) + eps)
     return (y * params["scale"]).astype(x.dtype)
 

@@ -15,6 +15,8 @@ Choices, and what they trade:
   coupled by a joint equality, driven by one position actuator on their mean (a fixed tendon).
   The 2F-85's four-bar linkage and mesh pads are replaced by straight travel and friction-1.5
   box pads; grasps are what matter here, not the fingertip arc.
+- gravcomp="1" on every moving robot body: the Gen3's own controller compensates gravity, and
+  without it the kp = 2000 position servos sag ~4 mm at the TCP.
 
 Frames: the tool centre point (TCP) site sits between the pads; its z axis is the approach
 direction (out of the palm) and its y axis the finger-opening axis. `fk` below reproduces the
@@ -124,14 +126,15 @@ def gripper_xml() -> str:
               '<geom name="{n}_pad" {pad} pos="0 {sp} {zp}"/>')
     zl, zp = TCP_OFFSET - 0.03, TCP_OFFSET
     fingers = "".join(
-        f'<body name="{n}" pos="0 0 0">'
+        f'<body name="{n}" pos="0 0 0" gravcomp="1">'
         + finger.format(j=j, s=s, t=FINGER_TRAVEL, zc=TCP_OFFSET - 0.02, n=n, link=link,
                         sy=s * (2 * py + 0.006), zl=zl, pad=pad, sp=s * py, zp=zp)
         + "</body>"
         for n, j, s in (("left_finger", "finger_left", 1), ("right_finger", "finger_right", -1))
     )
     return (
-        f'<body name="gripper" pos="{_fmt(GRIPPER_POS)}" quat="{_fmt(GRIPPER_QUAT)}">'
+        f'<body name="gripper" pos="{_fmt(GRIPPER_POS)}" quat="{_fmt(GRIPPER_QUAT)}" '
+        'gravcomp="1">'
         '<inertial pos="0 0 0.04" mass="0.8" diaginertia="0.0012 0.001 0.0008"/>'
         '<geom name="palm" type="box" size="0.03 0.05 0.03" pos="0 0 0.03" material="gripper" '
         'group="1" contype="0" conaffinity="0" mass="0"/>'
@@ -149,7 +152,7 @@ def arm_xml(base_pos=(0.0, 0.0, 0.0)) -> str:
         lo, hi = JOINT_RANGES[i]
         limited = f' range="{lo:.6g} {hi:.6g}"' if JOINT_LIMITED[i] else ' limited="false"'
         parts += [
-            f'<body name="{name}" pos="{_fmt(pos)}" quat="{_fmt(quat)}">',
+            f'<body name="{name}" pos="{_fmt(pos)}" quat="{_fmt(quat)}" gravcomp="1">',
             _inertial_xml(inertial),
             f'<joint name="{ARM_JOINTS[i]}" axis="0 0 1" armature="{ARMATURE[i]}"{limited}/>',
             _link_capsule(name, child_pos, _LINK_RADII[i + 1]),
