@@ -51,6 +51,7 @@ SLIDER_SPOTS: tuple[str, ...] = ("slider_right", "slider_left")
 # writes it as a list); anything else must match exactly.
 Branch = tuple[Mapping[str, object], Mapping[str, object]]
 State = dict[str, object]
+_FrozenState = tuple[tuple[str, object], ...]  # a State as a hashable, cacheable tuple
 
 
 # --------------------------------------------------------------------------------------------
@@ -246,11 +247,12 @@ def _is_initial_layout(values: tuple) -> bool:
 
 
 @functools.cache
-def _initial_states() -> tuple[tuple[tuple[str, object], ...], ...]:
+def _initial_states() -> tuple[_FrozenState, ...]:
     """Hashable form of the initial states, computed once."""
     combos = itertools.product(*INITIAL_STATE_VALUES.values())
-    return tuple(tuple(zip(INITIAL_STATE_VALUES, v, strict=True)) for v in combos
-                 if _is_initial_layout(v))
+    return tuple(
+        tuple(zip(INITIAL_STATE_VALUES, v, strict=True)) for v in combos if _is_initial_layout(v)
+    )
 
 
 def symbolic_initial_states() -> list[State]:
@@ -265,33 +267,54 @@ _NUM_TASKS = len(TASK_NAMES)
 _SWAP_BOUNDS = np.arange(_NUM_TASKS - 1, 0, -1)
 _CATEGORY_OF = np.array([task_category(t) for t in TASK_NAMES])
 _DRAWS_PER_CHUNK = 4096
+_SWAP_UPPER = np.tile(_SWAP_BOUNDS + 1, _DRAWS_PER_CHUNK)
 
 
-def _legacy_choice_heads(rng: np.random.RandomState, k: int) -> np.ndarray:
-    """Task indices of ``k`` successive ``rng.choice(TASK_NAMES, 5, replace=False)``, (k, 5).
+def _legacy_choice_heads(rng: np.random.RandomState) -> np.ndarray:
+    """Task indices of the next ``_DRAWS_PER_CHUNK`` ``rng.choice(TASK_NAMES, 5, replace=False)``.
 
     Why not call ``choice`` in a loop: a state needs ~36000 draws on average (about 1 in 7000 is
     valid), ~7 million in all, and per-call overhead made that take minutes. The legacy
     ``randint`` with an array of upper bounds draws each j with the same masked rejection
     sampling as the shuffle, consuming the same 32-bit words, so one call yields every swap of
-    ``k`` shuffles; the first 5 outputs are then traced back through the swaps. Equality with the
-    literal ``np.random.seed``/``np.random.choice`` loop is tested in tests/eval/.
+    a chunk of shuffles; the first 5 outputs are then traced back through the swaps. Equality
+    with the literal ``np.random.seed``/``np.random.choice`` loop is tested in tests/eval/.
+    Returns an int array of shape (_DRAWS_PER_CHUNK, 5).
     """
-    swaps = rng.randint(0, np.tile(_SWAP_BOUNDS + 1, k), dtype=np.int64).reshape(k, -1)
+    swaps = rng.randint(0, _SWAP_UPPER, dtype=np.int64).reshape(_DRAWS_PER_CHUNK, -1)
+    swaps = np.ascontiguousarray(swaps.T.astype(np.int8))  # (stage, draw)
     # Where did the value at output position p come from? Undo the swaps last-to-first; since
-    # the shuffle starts from arange, the origin position is the task index.
-    origin = np.broadcast_to(np.arange(SEQUENCE_LENGTH), (k, SEQUENCE_LENGTH)).copy()
-    for col in range(len(_SWAP_BOUNDS) - 1, -1, -1):
-        i, j = _SWAP_BOUNDS[col], swaps[:, col : col + 1]
-        origin = np.where(origin == i, j, np.where(origin == j, i, origin))
-    return origin
+    # the shuffle starts from arange, the origin position is the task index. A swap of i and j
+    # moves i -> j and j -> i: origin += (j - i) * ([origin == i] - [origin == j]).
+    origin = np.repeat(np.arange(SEQUENCE_LENGTH, dtype=np.int8)[:, None], _DRAWS_PER_CHUNK, 1)
+    for stage in range(len(_SWAP_BOUNDS) - 1, -1, -1):
+        i, j = np.int8(_SWAP_BOUNDS[stage]), swaps[stage]
+        origin += (j - i) * ((origin == i).view(np.int8) - (origin == j).view(np.int8))
+    return origin.T.astype(np.int64)
 
 
-def _plausible(state: Mapping[str, object], heads: np.ndarray) -> np.ndarray:
-    """Cheap vectorised necessary conditions: a valid first task and 5 distinct categories."""
-    first_ok = np.array([len(matching_branches(state, t)) == 1 for t in TASK_NAMES])
+def _pair_table(state: Mapping[str, object]) -> np.ndarray:
+    """(34, 34) bools: can task a then task b open a valid sequence from ``state``?
+
+    A vectorised necessary condition that rejects nearly all draws before the exact check.
+    """
+    table = np.zeros((_NUM_TASKS, _NUM_TASKS), dtype=bool)
+    for a, first in enumerate(TASK_NAMES):
+        branches = matching_branches(state, first)
+        if len(branches) != 1:
+            continue
+        after = {**state, **branches[0][1]}
+        for b, second in enumerate(TASK_NAMES):
+            table[a, b] = (
+                _CATEGORY_OF[a] != _CATEGORY_OF[b] and len(matching_branches(after, second)) == 1
+            )
+    return table
+
+
+def _plausible(pairs_ok: np.ndarray, heads: np.ndarray) -> np.ndarray:
+    """Draws whose first two tasks fit and whose 5 categories are distinct."""
     cats = np.sort(_CATEGORY_OF[heads], axis=1)
-    return first_ok[heads[:, 0]] & np.all(np.diff(cats, axis=1) != 0, axis=1)
+    return pairs_ok[heads[:, 0], heads[:, 1]] & np.all(np.diff(cats, axis=1) != 0, axis=1)
 
 
 def _draw_sequences(state: Mapping[str, object], count: int, seed: int) -> list[tuple[str, ...]]:
@@ -301,10 +324,11 @@ def _draw_sequences(state: Mapping[str, object], count: int, seed: int) -> list[
     unused after the last needed draw does not matter, as every state has its own seed.
     """
     rng = np.random.RandomState(seed)
+    pairs_ok = _pair_table(state)
     found: list[tuple[str, ...]] = []
     while len(found) < count:
-        heads = _legacy_choice_heads(rng, _DRAWS_PER_CHUNK)
-        for row in heads[_plausible(state, heads)].tolist():
+        heads = _legacy_choice_heads(rng)
+        for row in heads[_plausible(pairs_ok, heads)].tolist():
             draw = tuple(TASK_NAMES[k] for k in row)
             if is_valid_sequence(state, draw):
                 found.append(draw)
@@ -319,12 +343,13 @@ def sequences_per_state(n: int, num_states: int) -> list[int]:
 
 
 @functools.cache
-def _cached_sequences(n: int) -> tuple[tuple[tuple[tuple[str, object], ...], tuple[str, ...]]]:
-    """The full (hashable) list for ``n`` sequences; generation takes a second, so cache it."""
+def _cached_sequences(n: int) -> tuple[tuple[_FrozenState, tuple[str, ...]], ...]:
+    """The full list for ``n`` sequences in hashable form; it takes seconds, so build it once."""
     states = _initial_states()
     pairs = []
-    for seed, (state, count) in enumerate(zip(states, sequences_per_state(n, len(states)),
-                                              strict=True)):
+    for seed, (state, count) in enumerate(
+        zip(states, sequences_per_state(n, len(states)), strict=True)
+    ):
         pairs.extend((state, tasks) for tasks in _draw_sequences(dict(state), count, seed))
     # CALVIN shuffles a Python list in place; the legacy shuffle's permutation depends only on
     # the list length, so shuffling our list gives the same order.

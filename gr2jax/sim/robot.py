@@ -160,8 +160,8 @@ def arm_xml(base_pos=(0.0, 0.0, 0.0)) -> str:
     parts += [
         f'<camera name="{WRIST_CAMERA}" pos="0 -0.05639 -0.058475" quat="0 0 0 1" '
         'fovy="41.83792730009236"/>',
-        '<geom name="wrist_camera_housing" type="box" size="0.02 0.012 0.015" '
-        'pos="0 -0.05 -0.045" material="gripper" group="1" contype="0" conaffinity="0" '
+        '<geom name="wrist_camera_housing" type="box" size="0.02 0.012 0.011" '
+        'pos="0 -0.05 -0.034" material="gripper" group="1" contype="0" conaffinity="0" '
         'mass="0"/>',
         gripper_xml(),
     ]

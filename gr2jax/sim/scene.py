@@ -101,7 +101,7 @@ VARIANT_SPECS: dict[str, Variant] = {
                  {"red": "middle", "blue": "small", "pink": "big"}),
 }
 
-STATIC_CAMERA = {"pos": (-0.12, -0.42, 0.95), "lookat": (0.45, 0.0, 0.0), "fovy": 58.0}
+STATIC_CAMERA = {"pos": (1.20, -0.62, 0.95), "lookat": (0.38, 0.02, -0.02), "fovy": 50.0}
 
 # Geom categories for contact rules (tasks.py): what a block is touching.
 CAT_TABLE, CAT_SHELF, CAT_DRAWER, CAT_ROBOT, CAT_RED, CAT_BLUE, CAT_PINK, CAT_OTHER = range(8)
@@ -178,8 +178,11 @@ def _cabinet_xml(v: Variant) -> str:
     return (
         f'<body name="cabinet" pos="{CABINET_X} {v.cabinet_y} 0">'
         + _box("shelf", (0, 0, SHELF_Z - 0.01), (0.08, 0.32, 0.01), "wood")
-        + _box("cabinet_side_l", (0, 0.33, 0.16), (0.08, 0.01, 0.16), "wood")
-        + _box("cabinet_side_r", (0, -0.33, 0.16), (0.08, 0.01, 0.16), "wood")
+        # Low side supports (no tall panels: the static camera looks into the shelf from the side).
+        + _box("cabinet_side_l", (0, 0.33, SHELF_Z / 2), (0.08, 0.01, SHELF_Z / 2), "wood")
+        + _box("cabinet_side_r", (0, -0.33, SHELF_Z / 2), (0.08, 0.01, SHELF_Z / 2), "wood")
+        + '<geom name="bulb_post" type="capsule" fromto="0 -0.33 0.11 0 -0.33 0.33" size="0.008" '
+          'material="metal" group="1" contype="0" conaffinity="0"/>'
         + _box("cabinet_base", (0, 0, (SHELF_Z - 0.02) / 2), (0.07, 0.31, (SHELF_Z - 0.02) / 2),
                "wood")
         + '<geom name="bulb" type="sphere" pos="0 -0.33 0.36" size="0.03" material="bulb" '

@@ -1,0 +1,846 @@
+"""The episode store: a documented on-disk format for demonstrations and captioned video.
+
+Layout of a dataset folder (full reference: docs/data_format.md):
+
+    dataset/
+      meta.json                  format version, kind, cameras, layouts, tasks, instructions,
+                                 normalisation statistics, one record per episode
+      episodes/
+        000000/
+          episode.json           {"length": T, "instruction": ..., "task": ..., "success": ...,
+                                  "variant": ..., "seed": ...}   (video: "caption", "source")
+          frames_<camera>.npy    uint8   [T, H, W, 3]  one file per camera in meta.json
+          robot_obs.npy          float32 [T, 15]       (demonstrations only)
+          scene_obs.npy          float32 [T, 24]       (demonstrations only)
+          actions.npy            float32 [T, 7]        (demonstrations only)
+
+An episode is a folder of plain .npy files (not an .npz) so readers can memory-map them: window
+sampling then touches only the rows it gathers, never whole episodes.
+
+Writes never lose data. A `DatasetWriter` builds the dataset in a staging folder next to the
+target (`<name>.partial/`); each episode is written to a hidden temporary folder and renamed into
+place, so a crash leaves only whole episodes; an interrupted write can be resumed. `finalize()`
+computes the statistics, writes meta.json (temp file + rename) and only then swaps the staging
+folder into place, so an existing dataset stays readable until the new one is complete.
+
+Every read validates: a missing or malformed field raises `DatasetError` naming the file, the
+field and what was expected.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT_VERSION = 1
+KINDS = ("demonstrations", "video")
+META = "meta.json"
+EPISODES = "episodes"
+EPISODE_INFO = "episode.json"
+TEMPLATE = "template.json"  # kept in the staging folder, so a resumed write can check its meta
+STD_FLOOR = 1e-2  # normalised values stay bounded on near-constant dims (gripper width at rest)
+QUANTILE_BINS = 1 << 14  # histogram resolution of q01/q99: error <= (max - min) / 2**14
+
+ROBOT_OBS_LAYOUT: tuple[str, ...] = (
+    ("tcp_x", "tcp_y", "tcp_z", "tcp_euler_x", "tcp_euler_y", "tcp_euler_z", "gripper_width")
+    + tuple(f"joint_{i}" for i in range(1, 8))
+    + ("gripper_action",)
+)
+SCENE_OBS_LAYOUT: tuple[str, ...] = (
+    "slider",
+    "drawer",
+    "button",
+    "switch",
+    "lightbulb",
+    "led",
+) + tuple(
+    f"{c}_block_{q}"
+    for c in ("red", "blue", "pink")
+    for q in ("x", "y", "z", "euler_x", "euler_y", "euler_z")
+)
+ACTION_LAYOUT: tuple[str, ...] = (
+    "dx",
+    "dy",
+    "dz",
+    "d_euler_x",
+    "d_euler_y",
+    "d_euler_z",
+    "gripper",
+)
+# The low-dimensional arrays of a demonstration: name -> (layout key in meta.json, default layout).
+VECTORS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "robot_obs": ("robot_obs_layout", ROBOT_OBS_LAYOUT),
+    "scene_obs": ("scene_obs_layout", SCENE_OBS_LAYOUT),
+    "actions": ("action_layout", ACTION_LAYOUT),
+}
+STATS_OF = ("robot_obs", "actions")  # what the policy normalises; scene_obs is privileged state
+STAT_KEYS = ("mean", "std", "min", "max", "q01", "q99")
+_CAMERA_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+_EPISODE_DIR = re.compile(r"^\d{6,}$")
+_TEMPLATE_KEYS = ("kind", "cameras", "control_rate_hz", "tasks", "instructions", "info") + tuple(
+    key for key, _ in VECTORS.values()
+)
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing or malformed. Carries the file, the field and the expectation."""
+
+    def __init__(self, file: str | Path, field: str | None, problem: str, expected: str = ""):
+        self.file, self.field, self.problem, self.expected = str(file), field, problem, expected
+        where = f"{file}: field {field!r}" if field else f"{file}"
+        super().__init__(f"{where}: {problem}" + (f"; expected {expected}" if expected else ""))
+
+
+# --- small helpers
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    """Temp file in the same folder, fsync, rename: readers see the old or new file, never half."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise DatasetError(path, None, f"missing {what}", f"a JSON file at {path}")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(path, None, f"unreadable {what}: {e}", "valid JSON") from e
+    if not isinstance(data, dict):
+        raise DatasetError(path, None, f"{what} is a {type(data).__name__}", "a JSON object")
+    return data
+
+
+def _write_array(path: Path, array: np.ndarray) -> None:
+    # One function for every array write, so tests can inject a failure mid-episode.
+    np.save(path, array, allow_pickle=False)
+
+
+def _staging_path(path: Path) -> Path:
+    return path.with_name(path.name + ".partial")
+
+
+def _episode_name(index: int) -> str:
+    return f"{index:06d}"
+
+
+def _list_episode_dirs(folder: Path) -> list[Path]:
+    """Finished episode folders, in index order; hidden temp folders of a crashed write skipped."""
+    if not folder.is_dir():
+        return []
+    dirs = [p for p in folder.iterdir() if p.is_dir() and _EPISODE_DIR.match(p.name)]
+    return sorted(dirs, key=lambda p: int(p.name))
+
+
+# --- meta validation
+
+
+def _expect(cond: bool, file: Path, field: str, problem: str, expected: str) -> None:
+    if not cond:
+        raise DatasetError(file, field, problem, expected)
+
+
+def _is_str_list(x: Any) -> bool:
+    return isinstance(x, list | tuple) and all(isinstance(s, str) for s in x)
+
+
+def _check_cameras(cameras: Any, file: Path) -> dict[str, tuple[int, int]]:
+    _expect(
+        isinstance(cameras, Mapping) and len(cameras) > 0,
+        file,
+        "cameras",
+        f"got {cameras!r}",
+        'a non-empty object {name: [H, W]}, e.g. {"static": [200, 200]}',
+    )
+    out = {}
+    for name, hw in cameras.items():
+        _expect(
+            isinstance(name, str) and bool(_CAMERA_NAME.match(name)),
+            file,
+            "cameras",
+            f"bad camera name {name!r}",
+            "letters, digits, '_' or '-'",
+        )
+        ok = (
+            isinstance(hw, list | tuple)
+            and len(hw) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in hw)
+        )
+        _expect(ok, file, f"cameras.{name}", f"got {hw!r}", "[H, W] with positive integers")
+        out[name] = (int(hw[0]), int(hw[1]))
+    return out
+
+
+def _check_common(meta: Mapping, file: Path) -> None:
+    """Fields shared by a writer's template and a finished meta.json."""
+    _expect(meta.get("kind") in KINDS, file, "kind", f"got {meta.get('kind')!r}", f"one of {KINDS}")
+    _check_cameras(meta.get("cameras"), file)
+    rate = meta.get("control_rate_hz")
+    _expect(
+        isinstance(rate, int | float) and not isinstance(rate, bool) and rate > 0,
+        file,
+        "control_rate_hz",
+        f"got {rate!r}",
+        "a positive number (Hz)",
+    )
+    for key in ("tasks", "instructions"):
+        _expect(_is_str_list(meta.get(key, [])), file, key, "not a list of strings", "[str, ...]")
+    if meta["kind"] == "demonstrations":
+        for name, (key, default) in VECTORS.items():
+            layout = meta.get(key, default)
+            _expect(
+                _is_str_list(layout) and len(layout) == len(default),
+                file,
+                key,
+                f"got {layout!r}",
+                f"{len(default)} dimension names for {name}",
+            )
+
+
+def _check_stats(stats: Any, file: Path, meta: Mapping) -> None:
+    _expect(isinstance(stats, Mapping), file, "stats", f"got {stats!r}", "an object")
+    if meta["kind"] != "demonstrations":
+        return
+    for name in STATS_OF:
+        dim = len(meta[VECTORS[name][0]])
+        s = stats.get(name)
+        _expect(isinstance(s, Mapping), file, f"stats.{name}", "missing", "an object of lists")
+        for key in STAT_KEYS:
+            v = s.get(key)
+            ok = isinstance(v, list) and len(v) == dim
+            ok = ok and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
+            _expect(ok, file, f"stats.{name}.{key}", f"got {v!r}", f"{dim} finite numbers")
+        _expect(
+            min(s["std"]) >= STD_FLOOR,
+            file,
+            f"stats.{name}.std",
+            f"minimum {min(s['std'])}",
+            f"every std >= {STD_FLOOR}",
+        )
+
+
+_RECORD_FIELDS = {
+    "demonstrations": {
+        "file": str,
+        "length": int,
+        "task": str,
+        "instruction_index": int,
+        "success": bool,
+    },
+    "video": {"file": str, "length": int, "instruction_index": int},
+}
+
+
+def _check_records(meta: Mapping, file: Path) -> None:
+    recs = meta.get("episodes")
+    _expect(isinstance(recs, list), file, "episodes", f"got {type(recs).__name__}", "a list")
+    n_instr = len(meta.get("instructions", []))
+    for i, rec in enumerate(recs):
+        field = f"episodes[{i}]"
+        _expect(isinstance(rec, Mapping), file, field, f"got {rec!r}", "an object")
+        for key, typ in _RECORD_FIELDS[meta["kind"]].items():
+            v = rec.get(key)
+            ok = isinstance(v, typ) and (typ is bool or not isinstance(v, bool))
+            _expect(ok, file, f"{field}.{key}", f"got {v!r}", typ.__name__)
+        _expect(rec["length"] > 0, file, f"{field}.length", f"got {rec['length']}", "T > 0")
+        _expect(
+            0 <= rec["instruction_index"] < n_instr,
+            file,
+            f"{field}.instruction_index",
+            f"got {rec['instruction_index']}",
+            f"an index into the {n_instr} instructions",
+        )
+
+
+def validate_meta(meta: Any, file: Path) -> dict:
+    """Check a parsed meta.json; raise DatasetError naming the first bad field."""
+    version = meta.get("format_version")
+    _expect(
+        version == FORMAT_VERSION,
+        file,
+        "format_version",
+        f"got {version!r}",
+        f"{FORMAT_VERSION} (this gr2jax reads format {FORMAT_VERSION} only)",
+    )
+    _check_common(meta, file)
+    for key in ("tasks", "instructions"):
+        _expect(key in meta, file, key, "missing", "a list of strings")
+    if meta["kind"] == "demonstrations":
+        for key, _ in VECTORS.values():
+            _expect(key in meta, file, key, "missing", "a list of dimension names")
+    _check_stats(meta.get("stats"), file, meta)
+    _check_records(meta, file)
+    return dict(meta)
+
+
+# --- episode validation (shared by reader and writer)
+
+
+def _array_specs(meta: Mapping) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    """Expected dtype and trailing shape (after T) of every array of an episode."""
+    specs = {
+        f"frames_{cam}": (np.dtype(np.uint8), (h, w, 3)) for cam, (h, w) in meta["cameras"].items()
+    }
+    if meta["kind"] == "demonstrations":
+        for name, (key, default) in VECTORS.items():
+            specs[name] = (np.dtype(np.float32), (len(meta.get(key, default)),))
+    return specs
+
+
+def _check_array(arr: np.ndarray, spec: tuple, file: Path, field: str, length: int | None) -> int:
+    dtype, tail = spec
+    _expect(arr.dtype == dtype, file, field, f"dtype {arr.dtype}", f"dtype {dtype}")
+    want = ("T", *tail)
+    ok = arr.ndim == 1 + len(tail) and tuple(arr.shape[1:]) == tail and arr.shape[0] > 0
+    _expect(ok, file, field, f"shape {tuple(arr.shape)}", f"shape [{', '.join(map(str, want))}]")
+    if length is not None:
+        _expect(
+            arr.shape[0] == length,
+            file,
+            field,
+            f"{arr.shape[0]} steps",
+            f"T = {length} like the episode's other arrays",
+        )
+    return arr.shape[0]
+
+
+def _load_array(path: Path, field: str, mmap: bool) -> np.ndarray:
+    if not path.is_file():
+        raise DatasetError(path, field, "missing file", f"{path.name} (a .npy array)")
+    try:
+        return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise DatasetError(path, field, f"unreadable array: {e}", "a .npy file") from e
+
+
+def _check_info(info: Mapping, kind: str, file: Path) -> None:
+    fields = {"length": int}
+    fields.update(
+        {"instruction": str, "task": str, "success": bool}
+        if kind == "demonstrations"
+        else {"caption": str}
+    )
+    for key, typ in fields.items():
+        v = info.get(key)
+        ok = isinstance(v, typ) and (typ is bool or not isinstance(v, bool))
+        _expect(ok, file, key, f"got {v!r}", typ.__name__)
+
+
+def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict:
+    """Read and validate one episode folder against `meta` (cameras, kind, layouts)."""
+    info_file = folder / EPISODE_INFO
+    info = _read_json(info_file, "episode info")
+    _check_info(info, meta["kind"], info_file)
+    specs = _array_specs(meta)
+    known = set(meta["cameras"])
+    for p in folder.glob("frames_*.npy"):
+        cam = p.stem[len("frames_") :]
+        _expect(
+            cam in known, p, "frames", f"unknown camera {cam!r}", f"one of {sorted(known)} (meta)"
+        )
+    length = info["length"]
+    arrays = {}
+    for field, spec in specs.items():
+        path = folder / f"{field}.npy"
+        arrays[field] = _load_array(path, field, mmap)
+        _check_array(arrays[field], spec, path, field, length)
+    ep = {k: v for k, v in info.items()}
+    ep["frames"] = {cam: arrays[f"frames_{cam}"] for cam in meta["cameras"]}
+    if meta["kind"] == "demonstrations":
+        ep.update({name: arrays[name] for name in VECTORS})
+    return ep
+
+
+# --- normalisation statistics
+
+
+class _Moments:
+    """Streaming per-dimension count, mean, M2, min, max (Chan et al.'s pairwise merge, fp64)."""
+
+    def __init__(self, dim: int):
+        self.n = 0
+        self.mean = np.zeros(dim)
+        self.m2 = np.zeros(dim)
+        self.lo = np.full(dim, np.inf)
+        self.hi = np.full(dim, -np.inf)
+
+    def add(self, x: np.ndarray) -> None:
+        """x: [T, D]."""
+        x = np.asarray(x, np.float64)
+        nb, mb = x.shape[0], x.mean(0)
+        m2b = ((x - mb) ** 2).sum(0)
+        n = self.n + nb
+        delta = mb - self.mean
+        self.mean = self.mean + delta * (nb / n)
+        self.m2 = self.m2 + m2b + delta**2 * (self.n * nb / n)
+        self.n = n
+        self.lo = np.minimum(self.lo, x.min(0))
+        self.hi = np.maximum(self.hi, x.max(0))
+
+
+class _Histogram:
+    """Per-dimension fixed-range histogram, for q01/q99 without holding all data in memory."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, bins: int = QUANTILE_BINS):
+        self.lo, self.bins = lo, bins
+        self.width = (hi - lo) / bins  # 0 on constant dims: every value falls into bin 0
+        self.counts = np.zeros((lo.shape[0], bins), np.int64)
+
+    def add(self, x: np.ndarray) -> None:
+        """x: [T, D]."""
+        scale = np.divide(1.0, self.width, out=np.zeros_like(self.width), where=self.width > 0)
+        idx = np.clip(((x - self.lo) * scale).astype(np.int64), 0, self.bins - 1)
+        dim = self.lo.shape[0]
+        flat = (idx + np.arange(dim) * self.bins).ravel()
+        self.counts += np.bincount(flat, minlength=dim * self.bins).reshape(dim, self.bins)
+
+    def quantile(self, q: float, hi: np.ndarray) -> np.ndarray:
+        """numpy's 'linear' quantile, up to one bin width: rank q*(n-1), uniform within a bin."""
+        cum = np.cumsum(self.counts, axis=1)
+        n = cum[:, -1]
+        rank = q * (n - 1)
+        j = np.array([np.searchsorted(c, r, side="right") for c, r in zip(cum, rank, strict=True)])
+        j = np.minimum(j, self.bins - 1)
+        rows = np.arange(len(j))
+        before = np.where(j > 0, cum[rows, np.maximum(j - 1, 0)], 0)
+        inside = (rank - before + 0.5) / np.maximum(self.counts[rows, j], 1)
+        return np.clip(self.lo + (j + np.clip(inside, 0, 1)) * self.width, self.lo, hi)
+
+
+def compute_stats(read: Callable[[], Iterable[np.ndarray]]) -> dict:
+    """Normalisation stats of [T, D] arrays streamed twice: moments first, then the histogram.
+
+    `read()` yields the arrays (e.g. memory-mapped, one episode at a time) and is called twice, so
+    memory stays at one episode plus a [D, QUANTILE_BINS] histogram, whatever the dataset size.
+    """
+    moments = None
+    for x in read():
+        moments = moments or _Moments(x.shape[1])
+        moments.add(x)
+    hist = _Histogram(moments.lo, moments.hi)
+    for x in read():
+        hist.add(x)
+    std = np.sqrt(moments.m2 / moments.n)
+    return {
+        "mean": moments.mean.tolist(),
+        "std": np.maximum(std, STD_FLOOR).tolist(),
+        "min": moments.lo.tolist(),
+        "max": moments.hi.tolist(),
+        "q01": hist.quantile(0.01, moments.hi).tolist(),
+        "q99": hist.quantile(0.99, moments.hi).tolist(),
+        "count": int(moments.n),
+    }
+
+
+def stats_arrays(meta: Mapping, name: str) -> dict[str, np.ndarray]:
+    """The stats of `name` ("robot_obs" or "actions") as float32 arrays [D]."""
+    return {k: np.asarray(meta["stats"][name][k], np.float32) for k in STAT_KEYS}
+
+
+def normalize(x: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
+    """(x - mean) / std, per dimension; x: [..., D]."""
+    return (x - stats["mean"]) / stats["std"]
+
+
+def denormalize(x: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Inverse of `normalize`; x: [..., D]."""
+    return x * stats["std"] + stats["mean"]
+
+
+# --- reader
+
+
+class Dataset:
+    """A finalized dataset: `meta`, `len()`, `episode(i)` (loaded on demand), `episode_lengths`."""
+
+    def __init__(self, path: Path, meta: dict):
+        self.path = path
+        self.meta = meta
+        self._records = meta["episodes"]
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    @property
+    def kind(self) -> str:
+        return self.meta["kind"]
+
+    @property
+    def cameras(self) -> dict[str, tuple[int, int]]:
+        return {k: tuple(v) for k, v in self.meta["cameras"].items()}
+
+    @property
+    def instructions(self) -> list[str]:
+        return self.meta["instructions"]
+
+    @property
+    def episode_lengths(self) -> np.ndarray:
+        """[E] int64, from meta.json (no episode file is opened)."""
+        return np.array([r["length"] for r in self._records], np.int64)
+
+    def record(self, i: int) -> dict:
+        """meta.json's record of episode i (length, task, instruction_index, variant, seed...)."""
+        return self._records[i]
+
+    def episode(self, i: int, *, mmap: bool = False) -> dict:
+        """Episode i as a dict.
+
+        Demonstrations: frames {camera: uint8 [T, H, W, 3]}, robot_obs float32 [T, 15], scene_obs
+        float32 [T, 24], actions float32 [T, 7], instruction, task, success, variant, seed, length,
+        instruction_index. Video: frames, caption, length, instruction_index (+ source, variant,
+        seed when known). With mmap=True arrays are read-only memory maps (nothing is read until
+        indexed); otherwise they are loaded.
+        """
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"episode {i} out of range for {len(self)} episodes in {self.path}")
+        rec = self._records[i]
+        ep = load_episode_dir(self.path / rec["file"], self.meta, mmap=mmap)
+        info = self.path / rec["file"] / EPISODE_INFO
+        _expect(
+            ep["length"] == rec["length"],
+            info,
+            "length",
+            f"{ep['length']} steps",
+            f"{rec['length']} as recorded in meta.json",
+        )
+        ep["instruction_index"] = rec["instruction_index"]
+        return ep
+
+    def __iter__(self) -> Iterator[dict]:
+        return (self.episode(i) for i in range(len(self)))
+
+    def validate(self) -> None:
+        """Check every episode's files (headers only: arrays are memory-mapped, not read)."""
+        for i in range(len(self)):
+            self.episode(i, mmap=True)
+
+
+def open_dataset(path: str | Path) -> Dataset:
+    """Open a finalized dataset folder; validates meta.json and that every episode folder exists."""
+    path = Path(path)
+    meta_file = path / META
+    if not meta_file.is_file() and _staging_path(path).is_dir():
+        raise DatasetError(
+            meta_file,
+            None,
+            f"missing meta.json; an unfinished write is in {_staging_path(path)}",
+            "a finalized dataset (resume the writer with resume=True and call finalize())",
+        )
+    meta = validate_meta(_read_json(meta_file, "dataset meta"), meta_file)
+    present = {p.name for p in _list_episode_dirs(path / EPISODES)}
+    for i, rec in enumerate(meta["episodes"]):
+        _expect(
+            Path(rec["file"]).name in present and (path / rec["file"]).is_dir(),
+            path / rec["file"],
+            f"episodes[{i}].file",
+            "missing episode folder",
+            f"a folder {rec['file']} inside {path}",
+        )
+    return Dataset(path, meta)
+
+
+# --- writer
+
+
+def _check_template(template: Mapping, file: Path) -> dict:
+    unknown = set(template) - set(_TEMPLATE_KEYS)
+    _expect(
+        not unknown, file, sorted(unknown)[0] if unknown else "", "unknown key", str(_TEMPLATE_KEYS)
+    )
+    for key in ("kind", "cameras", "control_rate_hz"):
+        _expect(key in template, file, key, "missing", "a value in the meta template")
+    _check_common(template, file)
+    out = {k: template[k] for k in ("kind", "control_rate_hz")}
+    out["cameras"] = {k: list(v) for k, v in _check_cameras(template["cameras"], file).items()}
+    out["tasks"] = list(template.get("tasks", []))
+    out["instructions"] = list(template.get("instructions", []))
+    if template["kind"] == "demonstrations":
+        for key, default in VECTORS.values():
+            out[key] = list(template.get(key, default))
+    out["info"] = dict(template.get("info", {}))
+    json.dumps(out["info"])  # fail now, not at finalize, if info is not JSON-serialisable
+    return out
+
+
+def _as_float32(x: Any, field: str, file: Path) -> np.ndarray:
+    arr = np.asarray(x)
+    _expect(
+        np.issubdtype(arr.dtype, np.floating),
+        file,
+        field,
+        f"dtype {arr.dtype}",
+        "a floating-point array",
+    )
+    arr = arr.astype(np.float32, copy=False)
+    _expect(bool(np.isfinite(arr).all()), file, field, "non-finite values", "finite numbers")
+    return arr
+
+
+class DatasetWriter:
+    """Writes a dataset episode by episode; `finalize()` adds statistics and meta.json.
+
+        with DatasetWriter("data/demos", {"kind": "demonstrations",
+                                          "cameras": {"static": [200, 200]},
+                                          "control_rate_hz": 30}) as w:
+            w.add_episode(frames={"static": f}, robot_obs=r, scene_obs=s, actions=a,
+                          instruction="open the drawer", task="open_drawer", success=True,
+                          variant="D", seed=3)
+        # leaving the block without an exception finalizes
+
+    An existing finalized dataset at `path` is refused unless overwrite=True, and even then it
+    is replaced only once the new one is finalized. An unfinished write (`<path>.partial`) is
+    continued with resume=True or discarded with overwrite=True.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        meta_template: Mapping,
+        *,
+        overwrite: bool = False,
+        resume: bool = False,
+    ):
+        self.path = Path(path)
+        self.staging = _staging_path(self.path)
+        self.overwrite = overwrite
+        self._check_target(overwrite)
+        self.template = _check_template(meta_template, Path("<meta template>"))
+        self._episodes = self.staging / EPISODES
+        self._open_staging(overwrite, resume)
+        self._count = len(_list_episode_dirs(self._episodes))
+        self._finalized = False
+
+    # set-up
+
+    def _check_target(self, overwrite: bool) -> None:
+        p = self.path
+        if not p.exists():
+            return
+        if not p.is_dir():
+            raise DatasetError(p, None, "exists and is not a folder", "a dataset folder path")
+        if (p / META).is_file():
+            if not overwrite:
+                raise DatasetError(
+                    p, None, "a finalized dataset exists here", "a new path, or overwrite=True"
+                )
+        elif any(p.iterdir()):
+            # Not ours: never replace a folder we did not write, whatever `overwrite` says.
+            raise DatasetError(
+                p, None, "exists, is not empty and has no meta.json", "an empty or new folder"
+            )
+
+    def _open_staging(self, overwrite: bool, resume: bool) -> None:
+        tfile = self.staging / TEMPLATE
+        if self.staging.exists() and resume:
+            stored = _read_json(tfile, "writer template")
+            if stored != json.loads(json.dumps(self.template)):
+                raise DatasetError(
+                    tfile,
+                    None,
+                    "the meta template differs from the unfinished write's",
+                    "the same template, or overwrite=True to start again",
+                )
+            for tmp in self._episodes.glob(".tmp-*"):  # half-written episodes of a crash
+                shutil.rmtree(tmp)
+            return
+        if self.staging.exists():
+            if not overwrite:
+                raise DatasetError(
+                    self.staging,
+                    None,
+                    "an unfinished write exists",
+                    "resume=True to continue it, or overwrite=True to discard it",
+                )
+            shutil.rmtree(self.staging)
+        self._episodes.mkdir(parents=True)
+        _atomic_write_text(tfile, json.dumps(self.template, indent=1))
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        # On an exception the staging folder stays, so the finished episodes can be resumed.
+        if exc_type is None and not self._finalized:
+            self.finalize()
+
+    @property
+    def num_episodes(self) -> int:
+        return self._count
+
+    # episodes
+
+    def _prepare(self, ep: dict) -> tuple[dict[str, np.ndarray], dict]:
+        """Validate one episode's inputs; returns (arrays by file stem, episode.json info)."""
+        t = self.template
+        where = Path(f"<episode {self._count}>")
+        frames = ep.pop("frames")
+        _expect(isinstance(frames, Mapping), where, "frames", "not a mapping", "{camera: frames}")
+        extra = set(frames) - set(t["cameras"])
+        _expect(
+            not extra,
+            where,
+            "frames",
+            f"unknown camera {sorted(extra)}",
+            f"cameras {list(t['cameras'])}",
+        )
+        arrays = {f"frames_{c}": np.asarray(frames.get(c)) for c in t["cameras"]}
+        for c in t["cameras"]:
+            _expect(c in frames, where, f"frames.{c}", "missing", "uint8 [T, H, W, 3]")
+        demo = t["kind"] == "demonstrations"
+        for name in VECTORS:
+            given = ep.get(name) is not None
+            _expect(
+                given == demo, where, name, "given" if given else "missing", f"only in {KINDS[0]}"
+            )
+            if demo:
+                arrays[name] = _as_float32(ep[name], name, where)
+        specs, length = _array_specs(t), None
+        for field, arr in arrays.items():
+            length = _check_array(arr, specs[field], where, field, length)
+        info = {"length": int(length)}
+        keys = ("instruction", "task", "success") if demo else ("caption",)
+        for key in keys:
+            info[key] = ep.get(key)
+        for key in ("variant", "seed", "source"):
+            if ep.get(key) is not None:
+                v = ep[key]
+                info[key] = v.item() if isinstance(v, np.generic) else v
+        _check_info(info, t["kind"], where)
+        for key in set(ep) - set(VECTORS) - set(keys) - {"variant", "seed", "source"}:
+            _expect(ep[key] is None, where, key, "unexpected field", f"not given for {t['kind']}")
+        json.dumps(info)  # variant/seed/source must be JSON values
+        return arrays, info
+
+    def add_episode(
+        self,
+        *,
+        frames: Mapping[str, np.ndarray],
+        robot_obs: np.ndarray | None = None,
+        scene_obs: np.ndarray | None = None,
+        actions: np.ndarray | None = None,
+        instruction: str | None = None,
+        task: str | None = None,
+        success: bool | None = None,
+        caption: str | None = None,
+        variant: str | None = None,
+        seed: int | None = None,
+        source: str | None = None,
+    ) -> int:
+        """Validate and write one episode atomically; returns its index.
+
+        frames: {camera: uint8 [T, H, W, 3]}. Demonstrations also need robot_obs [T, 15],
+        scene_obs [T, 24], actions [T, 7] (floats, stored as float32), instruction, task and
+        success; video episodes need caption only. variant/seed/source are optional provenance.
+        """
+        if self._finalized:
+            raise DatasetError(self.path, None, "writer already finalized", "a new DatasetWriter")
+        ep = dict(locals())
+        del ep["self"]
+        arrays, info = self._prepare(ep)
+        index = self._count
+        final = self._episodes / _episode_name(index)
+        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=self._episodes))
+        try:
+            for field, arr in arrays.items():
+                _write_array(tmp / f"{field}.npy", arr)
+            (tmp / EPISODE_INFO).write_text(json.dumps(info))
+            os.replace(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        self._count += 1
+        return index
+
+    # finalize
+
+    def _episode_infos(self) -> list[tuple[Path, dict]]:
+        out = []
+        for folder in _list_episode_dirs(self._episodes):
+            info_file = folder / EPISODE_INFO
+            info = _read_json(info_file, "episode info")
+            _check_info(info, self.template["kind"], info_file)
+            out.append((folder, info))
+        return out
+
+    def _stats(self, folders: list[Path]) -> dict:
+        if self.template["kind"] != "demonstrations":
+            return {}
+
+        def arrays(name):
+            return (np.load(f / f"{name}.npy", mmap_mode="r") for f in folders)
+
+        return {name: compute_stats(lambda n=name: arrays(n)) for name in STATS_OF}
+
+    def _build_meta(self) -> dict:
+        t = self.template
+        infos = self._episode_infos()
+        if not infos:
+            raise DatasetError(self.staging, "episodes", "no episodes written", ">= 1 episode")
+        instructions, tasks = list(t["instructions"]), list(t["tasks"])
+        text_key = "instruction" if t["kind"] == "demonstrations" else "caption"
+        index = {s: i for i, s in enumerate(instructions)}
+        records = []
+        for folder, info in infos:
+            text = info[text_key]
+            if text not in index:
+                index[text] = len(instructions)
+                instructions.append(text)
+            rec = {"file": f"{EPISODES}/{folder.name}", "length": info["length"]}
+            if t["kind"] == "demonstrations":
+                if info["task"] not in tasks:
+                    tasks.append(info["task"])
+                rec.update(task=info["task"], success=info["success"])
+            rec["instruction_index"] = index[text]
+            rec.update(variant=info.get("variant"), seed=info.get("seed"))
+            if "source" in info:
+                rec["source"] = info["source"]
+            records.append(rec)
+        meta = {"format_version": FORMAT_VERSION, **t, "tasks": tasks}
+        meta["instructions"] = instructions
+        meta["num_episodes"] = len(records)
+        meta["num_steps"] = int(sum(r["length"] for r in records))
+        meta["stats"] = self._stats([f for f, _ in infos])
+        meta["episodes"] = records
+        return meta
+
+    def finalize(self) -> Dataset:
+        """Compute statistics over all episodes, write meta.json, move the dataset into place."""
+        if self._finalized:
+            raise DatasetError(self.path, None, "writer already finalized", "a new DatasetWriter")
+        meta = self._build_meta()
+        validate_meta(meta, self.staging / META)
+        _atomic_write_text(self.staging / META, json.dumps(meta, indent=1))
+        (self.staging / TEMPLATE).unlink()
+        self._swap_into_place()
+        self._finalized = True
+        return open_dataset(self.path)
+
+    def _swap_into_place(self) -> None:
+        old = None
+        self._check_target(self.overwrite)  # again: another writer may have finished here meanwhile
+        if self.path.exists() and (self.path / META).is_file():
+            old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
+            os.replace(self.path, old)
+        elif self.path.exists():
+            self.path.rmdir()  # empty (checked in __init__); a non-empty folder raises here
+        os.replace(self.staging, self.path)
+        if old is not None:
+            shutil.rmtree(old)

@@ -1,0 +1,329 @@
+"""GR-2: a GPT-style causal transformer over text, state and image-code tokens, with a video
+head (future-frame codes of every view) and a cVAE action-trajectory head.
+
+Shapes: B batch, T history steps, V views, N = grid^2 codes per view, D width, C codebook,
+k action chunk. A batch (numpy or jax arrays):
+
+    text         [B, 384]        frozen MiniLM sentence embedding of the instruction
+    codes        [B, T, V, N]    image codes of each history frame (int)
+    step_mask    [B, T]          True for real steps (histories are right-aligned: the newest
+                                 step is always T-1, missing older steps are padding)
+    target_codes [B, T, V, N]    codes of the frame delta_t steps after each step    (video loss)
+    target_mask  [B, T]          True where that future frame exists                 (video loss)
+    state        [B, T, 7]       TCP xyz + euler (normalised) + gripper (+1 open / -1 closed)
+    actions      [B, T, k, 7]    normalised relative arm actions + gripper (+1 / -1)  (action loss)
+    action_mask  [B, T, k]       True where the action exists                         (action loss)
+
+Pre-training uses text, codes, step_mask and targets only (no state/action tokens); fine-tuning
+uses everything. Both share every backbone and image-token weight, so pre-trained weights move
+to fine-tuning unchanged (`transfer_pretrained`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax import nn
+from gr2jax.model import cvae
+from gr2jax.model.config import GR2Config
+from gr2jax.model.layout import (
+    ACTION_QUERY,
+    FRAME_QUERY,
+    IMAGE,
+    LANG,
+    STATE,
+    Layout,
+)
+
+DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
+PRETRAIN_ONLY_ABSENT = ("state", "action_head", "action_query")  # fine-tuning adds these
+
+
+def compute_dtype(cfg: GR2Config):
+    return DTYPES[cfg.backbone.dtype]
+
+
+def make_layout(cfg: GR2Config, *, finetune: bool, frames: bool = True) -> Layout:
+    return Layout(
+        history=cfg.history,
+        views=len(cfg.views),
+        tokens_per_view=cfg.tokens_per_view,
+        with_state=finetune,
+        with_action=finetune,
+        with_frames=frames,
+    )
+
+
+# --- parameters ------------------------------------------------------------------------------------
+def init_params(key, cfg: GR2Config, *, finetune: bool = True) -> dict:
+    """All trainable parameters (fp32). `finetune=False` gives the pre-training subset."""
+    d = cfg.width
+    keys = iter(jax.random.split(key, 16))
+    emb = lambda shape: nn.truncated_normal(next(keys), shape, 0.02)  # noqa: E731
+    params = {
+        "text_proj": nn.init_dense(next(keys), cfg.text_dim, d),
+        "code_embed": nn.init_embedding(next(keys), cfg.codebook_size, d),
+        "view_embed": {"table": emb((len(cfg.views), d))},
+        "row_embed": {"table": emb((cfg.grid, d))},
+        "col_embed": {"table": emb((cfg.grid, d))},
+        "time_embed": {"table": emb((cfg.history, d))},
+        "type_embed": {"table": emb((5, d))},
+        "frame_query": {"table": emb((1, d))},
+        "backbone": nn.init_stack(
+            next(keys), cfg.backbone.depth, d, mlp_ratio=cfg.backbone.mlp_ratio
+        ),
+        "ln_f": nn.init_layernorm(d),
+        "video_head": nn.init_dense(next(keys), d, cfg.codebook_size, std=0.02),
+    }
+    if finetune:
+        params["state"] = {
+            "pose": nn.init_dense(next(keys), cfg.arm_dim, d),
+            "gripper": nn.init_embedding(next(keys), 2, d),
+            "fuse": nn.init_dense(next(keys), 2 * d, d),
+        }
+        params["action_head"] = cvae.init_cvae(next(keys), cfg)
+    return params
+
+
+def count_params(params) -> int:
+    return int(sum(np.prod(x.shape) for x in jax.tree_util.tree_leaves(params)))
+
+
+def transfer_pretrained(finetune_params: dict, pretrained: dict) -> dict:
+    """Fine-tuning parameters with every pre-trained weight copied in (shapes must match)."""
+    out = dict(finetune_params)
+    for name, sub in pretrained.items():
+        if name not in out:
+            raise ValueError(f"pre-trained parameter group {name!r} does not exist in the model")
+        want = jax.tree_util.tree_map(jnp.shape, out[name])
+        have = jax.tree_util.tree_map(jnp.shape, sub)
+        if want != have:
+            raise ValueError(
+                f"pre-trained group {name!r} has shapes {have}, the model expects {want}"
+            )
+        out[name] = sub
+    return out
+
+
+# --- token embedding -------------------------------------------------------------------------------
+def _image_position(params, cfg: GR2Config, dtype):
+    """[V, N, D]: view embedding + 2-D (row + column) position embedding of each code."""
+    rows = jnp.repeat(params["row_embed"]["table"], cfg.grid, axis=0)
+    cols = jnp.tile(params["col_embed"]["table"], (cfg.grid, 1))
+    pos = (rows + cols)[None] + params["view_embed"]["table"][:, None]
+    return pos.astype(dtype)
+
+
+def _state_tokens(params, state, dtype):
+    """state [B, T, 7] -> [B, T, D] (pose linear + gripper one-hot embedding, fused)."""
+    pose = nn.dense(params["state"]["pose"], state[..., :-1], dtype=dtype)
+    grip = nn.embedding(
+        params["state"]["gripper"], (state[..., -1] > 0).astype(jnp.int32), dtype=dtype
+    )
+    return nn.dense(params["state"]["fuse"], jnp.concatenate([pose, grip], -1), dtype=dtype)
+
+
+def embed_window(params, cfg: GR2Config, batch, layout: Layout):
+    """Token embeddings of a window: [B, T * S, D] in the compute dtype."""
+    dtype = compute_dtype(cfg)
+    codes = batch["codes"]
+    b, t = codes.shape[:2]
+    d, v, n = cfg.width, len(cfg.views), cfg.tokens_per_view
+    type_table = params["type_embed"]["table"].astype(dtype)
+    image_pos = _image_position(params, cfg, dtype)
+
+    parts = {}
+    lang = nn.dense(params["text_proj"], batch["text"], dtype=dtype)
+    parts[LANG] = jnp.broadcast_to(lang[:, None, None], (b, t, 1, d))
+    if layout.with_state:
+        parts[STATE] = _state_tokens(params, batch["state"], dtype)[:, :, None]
+    image = nn.embedding(params["code_embed"], codes.astype(jnp.int32), dtype=dtype) + image_pos
+    parts[IMAGE] = image.reshape(b, t, v * n, d)
+    if layout.with_action:
+        parts[ACTION_QUERY] = jnp.zeros((b, t, 1, d), dtype)
+    if layout.with_frames:
+        query = params["frame_query"]["table"][0].astype(dtype) + image_pos
+        parts[FRAME_QUERY] = jnp.broadcast_to(query.reshape(1, 1, v * n, d), (b, t, v * n, d))
+
+    order = [k for k in (LANG, STATE, IMAGE, ACTION_QUERY, FRAME_QUERY) if k in parts]
+    tokens = jnp.concatenate([parts[k] + type_table[k] for k in order], axis=2)
+    tokens = tokens + params["time_embed"]["table"][:t].astype(dtype)[None, :, None]
+    return tokens.reshape(b, t * layout.step_len, d)
+
+
+def attention_mask(layout: Layout, step_mask):
+    """[B, 1, L, L]: the layout's block mask, minus keys of padded steps.
+
+    Rows of padded steps keep the plain layout mask so no row is ever empty; their outputs are
+    ignored and no real token attends to them.
+    """
+    base = jnp.asarray(layout.mask())
+    token_valid = jnp.repeat(step_mask.astype(bool), layout.step_len, axis=1)  # [B, L]
+    keep = token_valid[:, None, :] | ~token_valid[:, :, None]
+    return (base[None] & keep)[:, None]
+
+
+def forward(params, cfg: GR2Config, batch, layout: Layout):
+    """Backbone outputs [B, T, S, D] (after the final LayerNorm)."""
+    x = embed_window(params, cfg, batch, layout)
+    mask = attention_mask(layout, batch["step_mask"])
+    bb = cfg.backbone
+    h = nn.stack(
+        params["backbone"],
+        x,
+        heads=bb.heads,
+        mask=mask,
+        implementation=bb.attention,
+        dtype=compute_dtype(cfg),
+        remat=bb.remat,
+    )
+    h = nn.layernorm(params["ln_f"], h)
+    b, t = batch["codes"].shape[:2]
+    return h.reshape(b, t, layout.step_len, cfg.width)
+
+
+def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
+    """hidden [B, T, S, D] -> fp32 logits [B, T, V, N, C] at the frame queries."""
+    b, t = hidden.shape[:2]
+    q = hidden[:, :, layout.slot(FRAME_QUERY)]
+    logits = nn.dense(params["video_head"], q).astype(jnp.float32)
+    return logits.reshape(b, t, len(cfg.views), cfg.tokens_per_view, cfg.codebook_size)
+
+
+# --- losses ----------------------------------------------------------------------------------------
+def _masked_mean(x, mask):
+    mask = mask.astype(jnp.float32)
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def video_loss(logits, target_codes, target_mask):
+    """Cross-entropy per view, averaged over real targets: -> [V] and token accuracy [V]."""
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    target = target_codes.astype(jnp.int32)
+    nll = -jnp.take_along_axis(logp, target[..., None], axis=-1)[..., 0]  # [B, T, V, N]
+    mask = target_mask[:, :, None, None] & jnp.ones(nll.shape, bool)
+    per_view = jnp.sum(nll * mask, axis=(0, 1, 3)) / jnp.maximum(jnp.sum(mask, axis=(0, 1, 3)), 1)
+    correct = (jnp.argmax(logits, -1) == target) & mask
+    acc = jnp.sum(correct, axis=(0, 1, 3)) / jnp.maximum(jnp.sum(mask, axis=(0, 1, 3)), 1)
+    return per_view, acc
+
+
+def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key):
+    """cVAE losses for every step's action query. action_out [B, T, D], actions [B, T, k, 7]."""
+    b, t = action_out.shape[:2]
+    ctx = action_out.reshape(b * t, -1)
+    acts = actions.reshape(b * t, cfg.chunk, -1).astype(jnp.float32)
+    mask = action_mask.reshape(b * t, cfg.chunk)
+    dtype = compute_dtype(cfg)
+    mu, logvar = cvae.encode_posterior(params["action_head"], cfg, ctx, acts, dtype=dtype)
+    z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape)
+    arm, grip_logit = cvae.decode_actions(params["action_head"], cfg, ctx, z, dtype=dtype)
+    arm_l = _masked_mean(jnp.mean(cvae.smooth_l1(arm - acts[..., : cfg.arm_dim]), -1), mask)
+    grip_target = (acts[..., -1] > 0).astype(jnp.float32)
+    bce = (
+        jnp.maximum(grip_logit, 0)
+        - grip_logit * grip_target
+        + jnp.log1p(jnp.exp(-jnp.abs(grip_logit)))
+    )
+    grip_l = _masked_mean(bce, mask)
+    kl = _masked_mean(cvae.kl_to_standard_normal(mu, logvar), jnp.any(mask, -1))
+    return arm_l, grip_l, kl
+
+
+def pretrain_loss(params, cfg: GR2Config, batch, key=None):
+    """Language-conditioned video prediction: mean cross-entropy over views."""
+    del key
+    layout = make_layout(cfg, finetune=False)
+    hidden = forward(params, cfg, batch, layout)
+    per_view, acc = video_loss(
+        video_logits(params, cfg, hidden, layout),
+        batch["target_codes"],
+        batch["target_mask"] & batch["step_mask"],
+    )
+    loss = jnp.mean(per_view)
+    return loss, {"loss": loss, "video_ce": loss, "video_acc": jnp.mean(acc)}
+
+
+def finetune_loss(params, cfg: GR2Config, batch, key):
+    """Video + action: smooth-L1 arm + w_g BCE gripper + beta KL + w_v CE per view."""
+    layout = make_layout(cfg, finetune=True)
+    hidden = forward(params, cfg, batch, layout)
+    per_view, acc = video_loss(
+        video_logits(params, cfg, hidden, layout),
+        batch["target_codes"],
+        batch["target_mask"] & batch["step_mask"],
+    )
+    action_out = hidden[:, :, layout.slot(ACTION_QUERY)[0]]
+    action_mask = batch["action_mask"] & batch["step_mask"][..., None]
+    arm_l, grip_l, kl = action_loss(params, cfg, action_out, batch["actions"], action_mask, key)
+    loss = (
+        arm_l
+        + cfg.gripper_weight * grip_l
+        + cfg.kl_weight * kl
+        + cfg.video_weight * jnp.sum(per_view)
+    )
+    metrics = {
+        "loss": loss,
+        "arm_l1": arm_l,
+        "gripper_bce": grip_l,
+        "kl": kl,
+        "video_ce": jnp.mean(per_view),
+        "video_acc": jnp.mean(acc),
+    }
+    return loss, metrics
+
+
+# --- inference -------------------------------------------------------------------------------------
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def predict_actions(params, cfg: GR2Config, obs, text):
+    """The action chunk for the newest step (T-1), z = 0: one short pass without frame queries.
+
+    obs: {"codes" [B, T, V, N], "state" [B, T, 7], "step_mask" [B, T]}; text [B, 384].
+    Returns [B, k, 7]: normalised arm actions and the gripper as +1 (open) / -1 (close).
+    """
+    layout = make_layout(cfg, finetune=True, frames=False)
+    batch = dict(obs, text=text)
+    hidden = forward(params, cfg, batch, layout)
+    ctx = hidden[:, -1, layout.slot(ACTION_QUERY)[0]]
+    z = jnp.zeros((ctx.shape[0], cfg.latent_dim), jnp.float32)
+    arm, grip_logit = cvae.decode_actions(
+        params["action_head"], cfg, ctx, z, dtype=compute_dtype(cfg)
+    )
+    return jnp.concatenate([arm, jnp.where(grip_logit > 0, 1.0, -1.0)[..., None]], -1)
+
+
+def next_frame_codes(params, cfg: GR2Config, obs, text, *, finetune: bool):
+    """Greedy codes of the frame delta_t after the newest step: [B, V, N] int32."""
+    layout = make_layout(cfg, finetune=finetune)
+    hidden = forward(params, cfg, dict(obs, text=text), layout)
+    return jnp.argmax(video_logits(params, cfg, hidden, layout)[:, -1], -1).astype(jnp.int32)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "steps", "finetune"))
+def predict_frames(params, cfg: GR2Config, obs, text, *, steps: int = 1, finetune: bool = False):
+    """Roll a video forward: predict the next frame's codes, append them as the newest
+    observation (dropping the oldest), repeat `steps` times. Returns [B, steps, V, N] int32.
+
+    With `finetune=True` the state of the newest step is repeated for the imagined steps.
+    """
+
+    def roll(obs, _):
+        codes = next_frame_codes(params, cfg, obs, text, finetune=finetune)
+        shifted = {
+            "codes": jnp.concatenate(
+                [obs["codes"][:, 1:], codes[:, None].astype(obs["codes"].dtype)], 1
+            ),
+            "step_mask": jnp.concatenate(
+                [obs["step_mask"][:, 1:], jnp.ones_like(obs["step_mask"][:, :1])], 1
+            ),
+        }
+        if "state" in obs:
+            shifted["state"] = jnp.concatenate([obs["state"][:, 1:], obs["state"][:, -1:]], 1)
+        return shifted, codes
+
+    _, frames = jax.lax.scan(roll, obs, None, length=steps)
+    return jnp.swapaxes(frames, 0, 1)

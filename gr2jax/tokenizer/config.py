@@ -1,0 +1,189 @@
+"""Frozen configs of the image tokenizer (model) and of its training run, with presets.
+
+    cfg = get_preset("tokenizer_train", "default")
+    cfg = apply_overrides(cfg, ["data=corpus/", "model.quantizer=vq", "steps=5000"])
+
+`TokenizerConfig` fixes everything that shapes the parameters (a checkpoint is only compatible
+with an equal one); `TokenizerTrainConfig` adds what can change between runs on the same weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+from gr2jax.config import ConfigError, register_preset
+
+SHARED = "shared"  # parameter group name when all views share one tokenizer
+
+
+@dataclasses.dataclass(frozen=True)
+class TokenizerConfig:
+    """Conv autoencoder + quantiser. Frames [H, W, 3] -> codes [H/downsample, W/downsample]."""
+
+    channels: int = 64  # base width; level i has channels * channel_mult[i]
+    channel_mult: tuple[int, ...] = (1, 2, 2, 4)  # one entry per resolution, fine to coarse
+    downsample: int = 8  # must equal 2 ** (len(channel_mult) - 1)
+    num_res_blocks: int = 2  # residual blocks per resolution
+    groups: int = 32  # GroupNorm groups
+    quantizer: Literal["fsq", "vq"] = "fsq"
+    fsq_levels: tuple[int, ...] = (8, 5, 5, 5)  # prod = codebook size (1000)
+    vq_codebook_size: int = 1024
+    vq_dim: int = 32  # low-dim, l2-normalised codes (ViT-VQGAN) keep usage high
+    vq_decay: float = 0.99  # EMA decay of codebook statistics
+    vq_commitment: float = 0.25  # beta in beta * ||z - sg(q)||^2
+    vq_dead_threshold: float = 0.01  # EMA assignments per step below which a code restarts
+    views: tuple[str, ...] = ()  # camera names; () = fill from the dataset at training time
+    shared_views: bool = True  # one tokenizer for all views, else one per view
+    dtype: Literal["float32", "bfloat16", "float16"] = "float32"  # compute; params stay fp32
+
+    def __post_init__(self):
+        for name in ("channels", "downsample", "num_res_blocks", "groups", "vq_dim"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(
+                    f"TokenizerConfig.{name} must be positive, got {getattr(self, name)}"
+                )
+        if not self.channel_mult or min(self.channel_mult) <= 0:
+            raise ConfigError(
+                f"TokenizerConfig.channel_mult must be positive ints, got {self.channel_mult}"
+            )
+        levels = round(math.log2(self.downsample))
+        if 2**levels != self.downsample:
+            raise ConfigError(
+                f"TokenizerConfig.downsample must be a power of 2, got {self.downsample}"
+            )
+        if len(self.channel_mult) != levels + 1:
+            raise ConfigError(
+                f"TokenizerConfig.channel_mult has {len(self.channel_mult)} entries but "
+                f"downsample={self.downsample} needs {levels + 1} (one per resolution)"
+            )
+        for m in self.channel_mult:
+            if (self.channels * m) % self.groups:
+                raise ConfigError(
+                    f"TokenizerConfig: width channels*mult = {self.channels * m} is not divisible "
+                    f"by groups={self.groups}"
+                )
+        if self.quantizer == "fsq":
+            if not self.fsq_levels or min(self.fsq_levels) < 2:
+                raise ConfigError(
+                    f"TokenizerConfig.fsq_levels must be ints >= 2, got {self.fsq_levels}"
+                )
+        if not 2 <= self.codebook_size <= 65536:
+            raise ConfigError(
+                f"TokenizerConfig: codebook size {self.codebook_size} must be in [2, 65536] "
+                "(codes are stored as uint16)"
+            )
+        if not 0.0 < self.vq_decay < 1.0:
+            raise ConfigError(f"TokenizerConfig.vq_decay must be in (0, 1), got {self.vq_decay}")
+        if len(set(self.views)) != len(self.views):
+            raise ConfigError(f"TokenizerConfig.views has duplicates: {self.views}")
+
+    @property
+    def codebook_size(self) -> int:
+        return math.prod(self.fsq_levels) if self.quantizer == "fsq" else self.vq_codebook_size
+
+    @property
+    def code_dim(self) -> int:
+        """Channels of the latent the quantiser sees."""
+        return len(self.fsq_levels) if self.quantizer == "fsq" else self.vq_dim
+
+    def groups_of_views(self) -> dict[str, str]:
+        """view -> parameter group ("shared" or the view's own name)."""
+        return {v: (SHARED if self.shared_views else v) for v in self.views}
+
+    def param_groups(self) -> tuple[str, ...]:
+        return (SHARED,) if self.shared_views else self.views
+
+
+@dataclasses.dataclass(frozen=True)
+class TokenizerTrainConfig:
+    """One training run: data, optimisation, losses, checkpoints and the report."""
+
+    model: TokenizerConfig = TokenizerConfig()
+    data: str = ""  # episode-store dir, a .npz of uint8 frames, or "synthetic:N"
+    run_dir: str = "runs/tokenizer"
+    max_frames: int = 20000  # per view, loaded into host memory
+    frame_stride: int = 1  # take every k-th frame of an episode (neighbours are near-duplicates)
+    holdout_frames: int = 256  # per view, from the end of the dataset (last episodes)
+    batch_size: int = 32  # frames per view per step
+    steps: int = 20000
+    lr: float = 2e-4
+    warmup_steps: int = 500
+    weight_decay: float = 1e-4
+    b1: float = 0.9
+    b2: float = 0.99
+    max_grad_norm: float = 1.0
+    l1_weight: float = 1.0
+    l2_weight: float = 1.0
+    adv_weight: float = 0.0  # 0 disables the adversarial term
+    adv_start: int = 5000  # step from which the discriminator trains and the term is on
+    disc_channels: int = 64
+    disc_layers: int = 3  # stride-2 convs of the patch discriminator
+    disc_lr: float = 2e-4
+    lecam_weight: float = 1e-3
+    lecam_decay: float = 0.999
+    seed: int = 0
+    log_every: int = 50
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+    eval_batch: int = 128  # frames per encode call in the report and the token store
+    grid_frames: int = 8  # originals / reconstructions per view in the PNG grid
+
+    def __post_init__(self):
+        for name in ("batch_size", "steps", "log_every", "checkpoint_every", "eval_batch"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(
+                    f"TokenizerTrainConfig.{name} must be positive, got {getattr(self, name)}"
+                )
+        if not 0 <= self.warmup_steps <= self.steps:
+            raise ConfigError(
+                f"TokenizerTrainConfig.warmup_steps={self.warmup_steps} must be in [0, steps={self.steps}]"
+            )
+        if self.holdout_frames < 1 or self.frame_stride < 1 or self.max_frames < 2:
+            raise ConfigError(
+                "TokenizerTrainConfig: holdout_frames and frame_stride must be >= 1, max_frames >= 2"
+            )
+
+    def adversarial_at(self, step: int) -> bool:
+        return self.adv_weight > 0 and step >= self.adv_start
+
+
+TINY = TokenizerConfig(
+    channels=16,
+    channel_mult=(1, 1, 2, 2),
+    num_res_blocks=1,
+    groups=8,
+    vq_codebook_size=64,
+    vq_dim=8,
+)
+DEFAULT = TokenizerConfig(dtype="bfloat16")
+
+register_preset("tokenizer", "tiny", TINY)
+register_preset("tokenizer", "default", DEFAULT)
+register_preset(
+    "tokenizer_train",
+    "tiny",
+    TokenizerTrainConfig(
+        model=TINY,
+        data="synthetic:64",
+        max_frames=64,
+        holdout_frames=8,
+        batch_size=8,
+        steps=200,
+        lr=2e-3,
+        warmup_steps=10,
+        log_every=10,
+        checkpoint_every=100,
+        eval_batch=16,
+        adv_start=100,
+        disc_channels=16,
+        disc_layers=2,
+    ),
+)
+register_preset("tokenizer_train", "default", TokenizerTrainConfig(model=DEFAULT))
+register_preset(
+    "tokenizer_train",
+    "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
+    TokenizerTrainConfig(model=DEFAULT, steps=30000, adv_weight=0.1, adv_start=10000),
+)

@@ -1,0 +1,187 @@
+"""The post-training report: held-out PSNR / SSIM, codebook usage, encode throughput, PNG grid.
+
+Files written to the run dir (each atomically): report.json, report.md, recon_grid.png.
+Reconstructions are what a consumer of the tokens gets: encode -> uint16 codes -> decode -> uint8.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax.config import to_dict
+from gr2jax.tokenizer import metrics
+from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
+from gr2jax.tokenizer.image_io import comparison_grid, stack_vertically, write_png
+from gr2jax.tokenizer.model import decode, encode
+
+# Issue 5's targets on held-out simulated frames at the default resolution.
+TARGET_PSNR_DB = 30.0
+TARGET_USAGE = 0.9
+
+
+def _batches(n: int, batch: int):
+    for lo in range(0, n, batch):
+        yield lo, min(lo + batch, n)
+
+
+def _padded(x: np.ndarray, batch: int) -> np.ndarray:
+    """Pad the leading axis up to `batch` (repeat the last item) so every call has one shape."""
+    if len(x) == batch:
+        return x
+    return np.concatenate([x, np.repeat(x[-1:], batch - len(x), axis=0)])
+
+
+def encode_frames(params, frames: np.ndarray, cfg: TokenizerConfig, view, batch: int) -> np.ndarray:
+    """uint8 [N, H, W, 3] -> uint16 [N, h, w], in fixed-size batches (one compilation)."""
+    out = []
+    for lo, hi in _batches(len(frames), batch):
+        codes = encode(params, jnp.asarray(_padded(frames[lo:hi], batch)), cfg, view)
+        out.append(np.asarray(codes)[: hi - lo])
+    return np.concatenate(out)
+
+
+def decode_codes(params, codes: np.ndarray, cfg: TokenizerConfig, view, batch: int) -> np.ndarray:
+    """uint16 [N, h, w] -> uint8 [N, H, W, 3]."""
+    out = []
+    for lo, hi in _batches(len(codes), batch):
+        frames = decode(params, jnp.asarray(_padded(codes[lo:hi], batch)), cfg, view)
+        out.append(np.asarray(frames)[: hi - lo])
+    return np.concatenate(out)
+
+
+def encode_throughput(
+    params, frames: np.ndarray, cfg: TokenizerConfig, view, batch: int, *, min_seconds: float = 1.0
+) -> dict:
+    """Frames/s of the jitted encode on device-resident batches of `batch` frames (compile excluded)."""
+    x = jax.device_put(jnp.asarray(_padded(frames[:batch], batch)))
+    encode(params, x, cfg, view).block_until_ready()  # compile + warm up
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        encode(params, x, cfg, view).block_until_ready()
+        calls += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= min_seconds and calls >= 3:
+            break
+    device = jax.devices()[0]
+    return {
+        "frames_per_s": calls * batch / elapsed,
+        "batch": batch,
+        "image": list(frames.shape[1:3]),
+        "dtype": cfg.dtype,
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '?')}",
+    }
+
+
+def evaluate(
+    params, cfg: TokenizerConfig, holdout: dict[str, np.ndarray], *, batch: int
+) -> tuple[dict, dict]:
+    """Per-view metrics and reconstructions {view: uint8 [N, H, W, 3]} of the held-out frames."""
+    results, recons = {}, {}
+    for v, frames in holdout.items():
+        codes = encode_frames(params, frames, cfg, v, batch)
+        recon = decode_codes(params, codes, cfg, v, batch)
+        recons[v] = recon
+        results[v] = {
+            "frames": len(frames),
+            "image": list(frames.shape[1:3]),
+            "codes": list(codes.shape[1:]),
+            "psnr_db": float(np.mean(metrics.psnr(frames, recon))),
+            "ssim": float(np.mean(metrics.ssim(frames, recon))),
+            **metrics.codebook_stats(codes, cfg.codebook_size),
+        }
+    return results, recons
+
+
+def _write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _markdown(report: dict) -> str:
+    lines = [
+        f"# Tokenizer report: {report['run_dir']}",
+        "",
+        f"step {report['step']}, quantizer {report['quantizer']}, "
+        f"codebook {report['codebook_size']}, data `{report['data']}`",
+        "",
+        "| view | frames | image | codes | PSNR (dB) | SSIM | usage | perplexity |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for v, r in report["views"].items():
+        lines.append(
+            f"| {v} | {r['frames']} | {r['image'][0]}x{r['image'][1]} | "
+            f"{r['codes'][0]}x{r['codes'][1]} | {r['psnr_db']:.2f} | {r['ssim']:.4f} | "
+            f"{100 * r['usage']:.1f}% ({r['used_codes']}/{r['codebook_size']}) | "
+            f"{r['perplexity']:.1f} |"
+        )
+    t = report["throughput"]
+    lines += [
+        "",
+        f"Encode throughput: {t['frames_per_s']:.0f} frames/s on {t['device']} "
+        f"(batch {t['batch']}, {t['image'][0]}x{t['image'][1]}, {t['dtype']}).",
+        "",
+        f"Targets (issue 5): PSNR >= {TARGET_PSNR_DB} dB: "
+        f"{'met' if report['targets']['psnr'] else 'NOT met'}; usage >= "
+        f"{100 * TARGET_USAGE:.0f}%: {'met' if report['targets']['usage'] else 'NOT met'}. "
+        "(Meaningful only on held-out simulated frames at the default resolution.)",
+        "",
+        "![originals (top) and reconstructions (bottom)](recon_grid.png)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_report(
+    run_dir: str | Path,
+    cfg: TokenizerTrainConfig,
+    params,
+    holdout: dict[str, np.ndarray],
+    *,
+    step: int,
+) -> dict:
+    """Evaluate on `holdout` {view: uint8 [N, H, W, 3]} and write report.{json,md} + recon_grid.png."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mcfg = cfg.model
+    views, recons = evaluate(params, mcfg, holdout, batch=cfg.eval_batch)
+    first = next(iter(holdout))
+    throughput = encode_throughput(params, holdout[first], mcfg, first, cfg.eval_batch)
+    n = cfg.grid_frames
+    grids = []
+    for v, frames in holdout.items():
+        scale = max(1, 96 // frames.shape[1])  # small frames are hard to judge at 1:1
+        grids.append(comparison_grid(frames[:n], recons[v][:n], scale=scale))
+    write_png(run_dir / "recon_grid.png", stack_vertically(grids))
+    mean_psnr = float(np.mean([r["psnr_db"] for r in views.values()]))
+    min_usage = float(np.min([r["usage"] for r in views.values()]))
+    report = {
+        "run_dir": str(run_dir),
+        "step": step,
+        "data": cfg.data,
+        "quantizer": mcfg.quantizer,
+        "codebook_size": mcfg.codebook_size,
+        "views": views,
+        "psnr_db": mean_psnr,
+        "ssim": float(np.mean([r["ssim"] for r in views.values()])),
+        "throughput": throughput,
+        "targets": {"psnr": mean_psnr >= TARGET_PSNR_DB, "usage": min_usage >= TARGET_USAGE},
+        "config": to_dict(cfg),
+        "grid": "recon_grid.png",
+    }
+    _write_text(run_dir / "report.json", json.dumps(report, indent=1))
+    _write_text(run_dir / "report.md", _markdown(report))
+    return report

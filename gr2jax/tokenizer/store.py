@@ -1,0 +1,118 @@
+"""The token store: a whole dataset encoded once, so training never runs the tokenizer.
+
+Layout (written to a temporary sibling directory, renamed into place when complete):
+
+    out_dir/
+      meta.json                     tokenizer checkpoint path, step and config; views, shapes
+      <view>/episode_000000.npy     uint16 [T, h, w] codes of every frame of the episode
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from gr2jax.config import to_dict
+from gr2jax.tokenizer.data import dataset_views, iter_episodes
+from gr2jax.tokenizer.report import encode_frames
+from gr2jax.tokenizer.train import Tokenizer, load_tokenizer
+
+STORE_FORMAT = 1
+
+
+def episode_file(view: str, index: int) -> str:
+    return f"{view}/episode_{index:06d}.npy"
+
+
+def tokenize_dataset(
+    source: str,
+    tokenizer: str | Path | Tokenizer,
+    out_dir: str | Path,
+    *,
+    views: tuple[str, ...] | list[str] = (),
+    batch: int = 256,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Encode every frame of every episode of `source` with `tokenizer`; returns out_dir.
+
+    views: default all views the tokenizer knows (a per-view tokenizer needs the views it has).
+    """
+    tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise FileExistsError(f"token store {out_dir} exists; pass overwrite=true to replace it")
+    available = dataset_views(source)
+    views = list(views) or [v for v in tok.cfg.views if v in available] or available
+    if not tok.cfg.shared_views:
+        unknown = [v for v in views if v not in tok.cfg.views]
+        if unknown:
+            raise ValueError(f"per-view tokenizer has no model for view(s) {unknown}")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp_{out_dir.name}_", dir=out_dir.parent))
+    try:
+        for v in views:
+            (tmp / v).mkdir()
+        lengths, shapes = [], {}
+        bar = tqdm(desc="tokenize", unit="episode", disable=not progress)
+        for index, episode in iter_episodes(source, views):
+            for v, frames in episode.items():
+                check = tok.cfg.downsample
+                if frames.shape[1] % check or frames.shape[2] % check:
+                    raise ValueError(
+                        f"{source} episode {index} view {v!r}: frames {frames.shape[1:3]} not "
+                        f"divisible by the tokenizer's downsample={check}"
+                    )
+                codes = encode_frames(tok.params, frames, tok.cfg, v, batch)
+                np.save(tmp / episode_file(v, index), codes)
+                shapes[v] = {"image": list(frames.shape[1:3]), "codes": list(codes.shape[1:])}
+            lengths.append(int(len(next(iter(episode.values())))))
+            bar.update(1)
+        bar.close()
+        meta = {
+            "format": STORE_FORMAT,
+            "source": str(source),
+            "tokenizer": {
+                "checkpoint": tok.path,
+                "step": tok.step,
+                "config": to_dict(tok.cfg),
+                "codebook_size": tok.cfg.codebook_size,
+            },
+            "views": shapes,
+            "episodes": len(lengths),
+            "lengths": lengths,
+            "dtype": "uint16",
+            "files": "<view>/episode_XXXXXX.npy",
+        }
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+        if out_dir.exists():  # overwrite: move the old store aside, then drop it
+            old = out_dir.parent / f".old_{out_dir.name}"
+            shutil.rmtree(old, ignore_errors=True)
+            out_dir.rename(old)
+            tmp.rename(out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def load_token_store(path: str | Path) -> tuple[dict, dict[str, list[np.ndarray]]]:
+    """(meta, {view: [uint16 [T, h, w] per episode]}) - memory-mapped."""
+    path = Path(path)
+    meta_file = path / "meta.json"
+    if not meta_file.is_file():
+        raise FileNotFoundError(f"{path} is not a token store ({meta_file} is missing)")
+    meta = json.loads(meta_file.read_text())
+    codes = {
+        v: [np.load(path / episode_file(v, i), mmap_mode="r") for i in range(meta["episodes"])]
+        for v in meta["views"]
+    }
+    return meta, codes

@@ -1,0 +1,350 @@
+"""Training the tokenizer: state, the jitted step, the resumable loop, and loading for inference.
+
+    report = train(get_preset("tokenizer_train", "tiny"))        # frames from cfg.data
+    tok = load_tokenizer("runs/tokenizer")                        # latest checkpoint
+    codes = tok.encode(frames_uint8, view="static")                # [..., h, w] uint16
+
+State (one pytree, checkpointed whole): {"params", "opt", "step"} plus, with the adversarial term,
+{"disc", "disc_opt", "lecam"}. Batches are drawn on the host from a generator seeded by
+(seed, step), so a resumed run sees the same batches as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from gr2jax import checkpoint, optim
+from gr2jax.config import from_dict, to_dict
+from gr2jax.tokenizer import losses, quantizers
+from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
+from gr2jax.tokenizer.data import frames_from_dataset, split_holdout
+from gr2jax.tokenizer.model import (
+    autoencode,
+    decode,
+    encode,
+    frames_to_float,
+    init_tokenizer,
+)
+
+CHECKPOINT_KIND = "gr2jax.tokenizer"
+# Fields that may differ between a checkpoint and the config that resumes or loads it.
+_COMPATIBLE_FIELDS = ("dtype",)
+
+
+# --- optimisers and state ------------------------------------------------------------------------
+def generator_optimizer(cfg: TokenizerTrainConfig, params: dict) -> optim.Optimizer:
+    """AdamW on the autoencoder; the quantiser subtree (VQ codebook + EMA stats) is frozen."""
+    frozen = tuple(f"{g}/quantizer" for g in cfg.model.param_groups())
+    return optim.adamw(
+        optim.warmup_cosine(cfg.lr, cfg.warmup_steps, cfg.steps),
+        b1=cfg.b1,
+        b2=cfg.b2,
+        weight_decay=cfg.weight_decay,
+        trainable=optim.mask_by_prefix(params, frozen),
+        max_grad_norm=cfg.max_grad_norm,
+    )
+
+
+def discriminator_optimizer(cfg: TokenizerTrainConfig) -> optim.Optimizer:
+    # b1 = 0.5 as in most GAN recipes: momentum makes the two-player game oscillate.
+    return optim.adamw(cfg.disc_lr, b1=0.5, b2=0.9, max_grad_norm=cfg.max_grad_norm)
+
+
+def init_state(key: jax.Array, cfg: TokenizerTrainConfig) -> dict:
+    kg, kd = jax.random.split(key)
+    params = init_tokenizer(kg, cfg.model)
+    state = {
+        "params": params,
+        "opt": generator_optimizer(cfg, params).init(params),
+        "step": jnp.zeros((), jnp.int32),
+    }
+    if cfg.adv_weight > 0:
+        groups = cfg.model.param_groups()
+        keys = jax.random.split(kd, len(groups))
+        disc = {
+            g: losses.init_discriminator(k, cfg.disc_channels, cfg.disc_layers)
+            for g, k in zip(groups, keys, strict=True)
+        }
+        state["disc"] = disc
+        state["disc_opt"] = discriminator_optimizer(cfg).init(disc)
+        state["lecam"] = {"real": jnp.zeros((), jnp.float32), "fake": jnp.zeros((), jnp.float32)}
+    return state
+
+
+# --- the step ------------------------------------------------------------------------------------
+def _code_histogram(idx: jax.Array, k: int) -> jax.Array:
+    return jax.ops.segment_sum(jnp.ones(idx.size, jnp.float32), idx.reshape(-1), num_segments=k)
+
+
+def _generator_loss(params, disc, batch, cfg: TokenizerTrainConfig, adversarial: bool):
+    mcfg, gv = cfg.model, cfg.model.groups_of_views()
+    total, aux = 0.0, {}
+    for v in mcfg.views:
+        x = frames_to_float(batch[v])
+        x_hat, idx, qaux = autoencode(params[gv[v]], x, mcfg)
+        rec, parts = losses.reconstruction_loss(x_hat, x, l1=cfg.l1_weight, l2=cfg.l2_weight)
+        loss = rec + qaux["commit"]
+        g_adv = jnp.zeros((), jnp.float32)
+        if adversarial:
+            g_adv = losses.hinge_g_loss(losses.discriminator(disc[gv[v]], x_hat))
+            loss = loss + cfg.adv_weight * g_adv
+        total = total + loss / len(mcfg.views)
+        aux[v] = {"x": x, "x_hat": x_hat, "idx": idx, "z": qaux.get("z"), "commit": qaux["commit"]}
+        aux[v].update(parts, g_adv=g_adv)
+    return total, aux
+
+
+def _discriminator_loss(disc, lecam, aux, cfg: TokenizerTrainConfig):
+    gv, total, real_m, fake_m = cfg.model.groups_of_views(), 0.0, 0.0, 0.0
+    n = len(cfg.model.views)
+    for v in cfg.model.views:
+        real = losses.discriminator(disc[gv[v]], aux[v]["x"])
+        fake = losses.discriminator(disc[gv[v]], jax.lax.stop_gradient(aux[v]["x_hat"]))
+        loss = losses.hinge_d_loss(real, fake) + cfg.lecam_weight * losses.lecam_loss(
+            real, fake, lecam["real"], lecam["fake"]
+        )
+        total, real_m, fake_m = total + loss / n, real_m + real.mean() / n, fake_m + fake.mean() / n
+    return total, (real_m, fake_m)
+
+
+def _ema_codebooks(params, aux, key, cfg: TokenizerConfig):
+    """EMA update of every VQ codebook from the latents of the views it served this step."""
+    new = dict(params)
+    for i, g in enumerate(cfg.param_groups()):
+        views = [v for v, gg in cfg.groups_of_views().items() if gg == g]
+        z = jnp.concatenate([aux[v]["z"].reshape(-1, cfg.code_dim) for v in views])
+        idx = jnp.concatenate([aux[v]["idx"].reshape(-1) for v in views])
+        q = quantizers.vq_ema_update(
+            params[g]["quantizer"],
+            z,
+            idx,
+            jax.random.fold_in(key, i),
+            decay=cfg.vq_decay,
+            dead_threshold=cfg.vq_dead_threshold,
+        )
+        new[g] = {**params[g], "quantizer": q}
+    return new
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "adversarial"))
+def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial: bool = False):
+    """One step on batch {view: uint8 [B, H, W, 3]} -> (state, metrics of scalars)."""
+    mcfg = cfg.model
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), state["step"])
+    disc = state.get("disc")
+    (loss, aux), grads = jax.value_and_grad(_generator_loss, has_aux=True)(
+        state["params"], disc, batch, cfg, adversarial
+    )
+    opt = generator_optimizer(cfg, state["params"])
+    updates, opt_state = opt.update(grads, state["opt"], state["params"])
+    params = optim.apply_updates(state["params"], updates)
+    if mcfg.quantizer == "vq":
+        params = _ema_codebooks(params, aux, key, mcfg)
+    new = {**state, "params": params, "opt": opt_state, "step": state["step"] + 1}
+
+    views, k = mcfg.views, mcfg.codebook_size
+    mean = lambda name: sum(aux[v][name] for v in views) / len(views)  # noqa: E731
+    hist = sum(_code_histogram(aux[v]["idx"], k) for v in views)
+    p = hist / hist.sum()
+    metrics = {
+        "loss": loss,
+        "l1": mean("l1"),
+        "mse": mean("mse"),
+        "psnr": 10.0 * jnp.log10(4.0 / jnp.maximum(mean("mse"), 1e-10)),  # [-1, 1] range -> [0, 1]
+        "commit": mean("commit"),
+        "batch_usage": jnp.mean(hist > 0),
+        "batch_perplexity": jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(p), 0.0))),
+        "grad_norm": optim.global_norm(
+            jax.tree_util.tree_map(lambda g, u: g if u is not None else None, grads, updates)
+        ),
+        "lr": optim.warmup_cosine(cfg.lr, cfg.warmup_steps, cfg.steps)(state["step"]),
+    }
+    if adversarial:
+        (d_loss, (real_m, fake_m)), d_grads = jax.value_and_grad(_discriminator_loss, has_aux=True)(
+            disc, state["lecam"], aux, cfg
+        )
+        d_updates, d_opt = discriminator_optimizer(cfg).update(d_grads, state["disc_opt"], disc)
+        dec = cfg.lecam_decay
+        new["disc"] = optim.apply_updates(disc, d_updates)
+        new["disc_opt"] = d_opt
+        new["lecam"] = {
+            "real": dec * state["lecam"]["real"] + (1 - dec) * real_m,
+            "fake": dec * state["lecam"]["fake"] + (1 - dec) * fake_m,
+        }
+        metrics.update(d_loss=d_loss, g_adv=mean("g_adv"), d_real=real_m, d_fake=fake_m)
+    return new, metrics
+
+
+def sample_batch(frames: dict[str, np.ndarray], step: int, cfg: TokenizerTrainConfig) -> dict:
+    """{view: uint8 [B, H, W, 3]} drawn uniformly with replacement; a pure function of (seed, step)."""
+    rng = np.random.default_rng([cfg.seed, step])
+    return {v: f[rng.integers(0, len(f), cfg.batch_size)] for v, f in frames.items()}
+
+
+# --- checkpoints ---------------------------------------------------------------------------------
+def config_differences(saved: dict, cfg: TokenizerConfig) -> list[str]:
+    """'field: saved -> now' for every model field that changes the tokenizer (dtype excluded)."""
+    now = to_dict(cfg)
+    out = []
+    for name, value in now.items():
+        if name in _COMPATIBLE_FIELDS:
+            continue
+        old = saved.get(name)
+        if (list(old) if isinstance(old, list | tuple) else old) != (
+            list(value) if isinstance(value, tuple) else value
+        ):
+            out.append(f"{name}: {old!r} -> {value!r}")
+    return out
+
+
+def _resolve_step_dir(path: str | Path) -> Path:
+    path = Path(path)
+    if (path / checkpoint.META).is_file():
+        return path
+    step = checkpoint.latest_step(path)
+    if step is None:
+        raise checkpoint.CheckpointError(f"{path} holds no tokenizer checkpoint (no step_* dir)")
+    return checkpoint.step_dir(path, step)
+
+
+def restore_state(path: str | Path, cfg: TokenizerTrainConfig) -> tuple[dict, dict]:
+    """Restore a training state for `cfg`; refuse, naming fields and parameters, if it differs."""
+    step_path = _resolve_step_dir(path)
+    meta = checkpoint.read_meta(step_path)
+    saved_model = meta.get("config", {}).get("model", {})
+    diffs = config_differences(saved_model, cfg.model)
+    target = jax.eval_shape(lambda: init_state(jax.random.PRNGKey(0), cfg))
+    try:
+        state, meta = checkpoint.restore(step_path, target=target)
+    except checkpoint.CheckpointError as e:
+        hint = f" (tokenizer config differs: {'; '.join(diffs)})" if diffs else ""
+        raise checkpoint.CheckpointError(f"incompatible tokenizer checkpoint: {e}{hint}") from e
+    if diffs:
+        raise checkpoint.CheckpointError(
+            f"incompatible tokenizer checkpoint {step_path}: config differs: {'; '.join(diffs)}"
+        )
+    return jax.tree_util.tree_map(jnp.asarray, state), meta
+
+
+@dataclasses.dataclass(frozen=True)
+class Tokenizer:
+    """A loaded tokenizer: config, params, and where they came from."""
+
+    cfg: TokenizerConfig
+    params: dict
+    step: int
+    path: str
+
+    def encode(self, frames, view: str | None = None) -> jax.Array:
+        """uint8 [..., H, W, 3] -> uint16 [..., h, w]."""
+        return encode(self.params, jnp.asarray(frames), self.cfg, view)
+
+    def decode(self, codes, view: str | None = None, output: str = "uint8") -> jax.Array:
+        """[..., h, w] -> uint8 [..., H, W, 3] (output="float": float32 in [0, 1])."""
+        return decode(self.params, jnp.asarray(codes), self.cfg, view, output)
+
+
+def load_tokenizer(path: str | Path, *, dtype: str | None = None) -> Tokenizer:
+    """Load the params of a tokenizer checkpoint (a run dir: its latest step, or a step dir)."""
+    step_path = _resolve_step_dir(path)
+    meta = checkpoint.read_meta(step_path)
+    if meta.get("metadata", {}).get("kind") != CHECKPOINT_KIND:
+        raise checkpoint.CheckpointError(f"{step_path} is not a tokenizer checkpoint (kind)")
+    cfg = from_dict(TokenizerTrainConfig, meta["config"], where=f"{step_path}/meta.json config")
+    if dtype is not None:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, dtype=dtype))
+    state, meta = restore_state(step_path, cfg)
+    return Tokenizer(cfg.model, state["params"], int(meta["step"]), str(step_path.resolve()))
+
+
+# --- the loop ------------------------------------------------------------------------------------
+def resolve_views(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> TokenizerTrainConfig:
+    """Fill cfg.model.views from the data when empty; check the data has every named view."""
+    views = cfg.model.views or tuple(frames)
+    missing = [v for v in views if v not in frames]
+    if missing:
+        raise ValueError(f"frames lack view(s) {missing}; have {sorted(frames)}")
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=tuple(views)))
+
+
+def _metadata(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> dict:
+    ds = cfg.model.downsample
+    return {
+        "kind": CHECKPOINT_KIND,
+        "data": cfg.data,
+        "views": {
+            v: {"image": list(f.shape[1:3]), "codes": [f.shape[1] // ds, f.shape[2] // ds]}
+            for v, f in frames.items()
+        },
+        "codebook_size": cfg.model.codebook_size,
+    }
+
+
+def train(
+    cfg: TokenizerTrainConfig,
+    frames: dict[str, np.ndarray] | None = None,
+    *,
+    stop_at: int | None = None,
+    progress: bool = True,
+    report: bool = True,
+) -> dict:
+    """Train (or resume) in cfg.run_dir; at cfg.steps write the report. Returns a summary dict.
+
+    frames: {view: uint8 [N, H, W, 3]}; default: read cfg.data with `frames_from_dataset`.
+    stop_at: stop after this step (as if interrupted) - for tests and time-sliced jobs.
+    """
+    if frames is None:
+        frames = frames_from_dataset(
+            cfg.data, cfg.model.views, cfg.max_frames, stride=cfg.frame_stride
+        )
+    cfg = resolve_views(cfg, frames)
+    frames = {v: frames[v] for v in cfg.model.views}
+    train_frames, holdout = split_holdout(frames, cfg.holdout_frames)
+    run_dir = Path(cfg.run_dir)
+    metadata = _metadata(cfg, frames)
+
+    start = checkpoint.latest_step(run_dir) or 0
+    if start:
+        state, _ = restore_state(run_dir, cfg)
+    else:
+        state = init_state(jax.random.PRNGKey(cfg.seed), cfg)
+    end = cfg.steps if stop_at is None else min(stop_at, cfg.steps)
+
+    def save(step):
+        checkpoint.save(
+            run_dir, step, state, config=to_dict(cfg), metadata=metadata, keep=cfg.keep_checkpoints
+        )
+
+    log_path = run_dir / "metrics.jsonl"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(
+        total=cfg.steps, initial=start, desc="tokenizer", disable=not progress, dynamic_ncols=True
+    )
+    last = {}
+    for step in range(start, end):
+        batch = {v: jnp.asarray(b) for v, b in sample_batch(train_frames, step, cfg).items()}
+        state, metrics = train_step(state, batch, cfg, cfg.adversarial_at(step))
+        done = step + 1
+        if done % cfg.log_every == 0 or done == end:
+            last = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            bar.set_postfix(loss=f"{last['loss']:.4f}", psnr=f"{last['psnr']:.1f}")
+            with open(log_path, "a") as f:
+                f.write(json.dumps({"step": done, **last}) + "\n")
+        if done % cfg.checkpoint_every == 0 or done == end:
+            save(done)
+        bar.update(1)
+    bar.close()
+    summary = {"run_dir": str(run_dir), "start_step": start, "step": end, "last_metrics": last}
+    if report and end == cfg.steps:
+        from gr2jax.tokenizer.report import write_report
+
+        summary["report"] = write_report(run_dir, cfg, state["params"], holdout, step=end)
+    return summary

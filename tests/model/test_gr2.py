@@ -1,0 +1,207 @@
+"""GR-2 model: mask, causality, shapes per preset, losses falling on tiny overfits, transfer."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gr2jax import optim
+from gr2jax.config import TransformerConfig, get_preset
+from gr2jax.model import (
+    PRESET_TARGETS,
+    GR2Config,
+    count_params,
+    finetune_loss,
+    init_params,
+    make_layout,
+    predict_actions,
+    predict_frames,
+    pretrain_loss,
+    render_mask,
+    transfer_pretrained,
+)
+from gr2jax.model.gr2 import forward, video_logits
+from gr2jax.model.layout import ACTION_QUERY, Layout
+
+CFG = GR2Config(
+    backbone=TransformerConfig(depth=2, width=32, heads=4),
+    grid=2,
+    codebook_size=16,
+    history=3,
+    chunk=3,
+    latent_dim=4,
+    cvae_width=16,
+    cvae_depth=1,
+    cvae_heads=2,
+    text_dim=8,
+)
+
+
+def _batch(cfg=CFG, b=4, seed=0):
+    rng = np.random.default_rng(seed)
+    t, v, n, k = cfg.history, len(cfg.views), cfg.tokens_per_view, cfg.chunk
+    codes = rng.integers(0, cfg.codebook_size, (b, t, v, n))
+    return {
+        "text": rng.normal(size=(b, cfg.text_dim)).astype(np.float32),
+        "codes": codes,
+        "step_mask": np.ones((b, t), bool),
+        "target_codes": (codes + 1) % cfg.codebook_size,  # a learnable rule
+        "target_mask": np.ones((b, t), bool),
+        "state": np.concatenate(
+            [rng.normal(size=(b, t, 6)), np.sign(rng.normal(size=(b, t, 1)))], -1
+        ).astype(np.float32),
+        "actions": np.concatenate(
+            [rng.normal(size=(b, t, k, 6)) * 0.5, np.sign(rng.normal(size=(b, t, k, 1)))], -1
+        ).astype(np.float32),
+        "action_mask": np.ones((b, t, k), bool),
+    }
+
+
+def test_mask_small_case_is_the_timestep_block_pattern():
+    layout = Layout(
+        history=2, views=1, tokens_per_view=2, with_state=True, with_action=True, with_frames=True
+    )
+    text = render_mask(layout)
+    print(text)
+    # Per step: L S I I A F F (7 tokens); 2 steps.
+    expected = "\n".join(
+        [
+            "  L0 ####..........",
+            "  S0 ####..........",
+            "  I0 ####..........",
+            "  I0 ####..........",
+            "  A0 ####..........",
+            "  F0 ####..........",
+            "  F0 ####..........",
+            "  L1 ####...####...",
+            "  S1 ####...####...",
+            "  I1 ####...####...",
+            "  I1 ####...####...",
+            "  A1 ####...####...",
+            "  F1 ####...####...",
+            "  F1 ####...####...",
+        ]
+    )
+    assert text == expected
+    mask = layout.mask()
+    assert not mask[:, layout.token_is_query()].any(), "no token may attend to a query"
+
+
+def test_changing_a_future_frame_does_not_change_past_outputs():
+    params = init_params(jax.random.key(0), CFG)
+    batch = _batch()
+    layout = make_layout(CFG, finetune=True)
+    h0 = forward(params, CFG, batch, layout)
+    changed = dict(batch, codes=batch["codes"].copy())
+    changed["codes"][:, 2] = (changed["codes"][:, 2] + 3) % CFG.codebook_size
+    h1 = forward(params, CFG, changed, layout)
+    np.testing.assert_allclose(h0[:, :2], h1[:, :2], atol=1e-6)
+    assert not np.allclose(h0[:, 2], h1[:, 2])
+
+
+def test_frame_queries_do_not_change_action_outputs():
+    params = init_params(jax.random.key(1), CFG)
+    batch = _batch()
+    full = make_layout(CFG, finetune=True)
+    lean = make_layout(CFG, finetune=True, frames=False)
+    a_full = forward(params, CFG, batch, full)[:, :, full.slot(ACTION_QUERY)[0]]
+    a_lean = forward(params, CFG, batch, lean)[:, :, lean.slot(ACTION_QUERY)[0]]
+    np.testing.assert_allclose(a_full, a_lean, atol=1e-5)
+
+
+def test_padded_history_steps_do_not_leak():
+    params = init_params(jax.random.key(2), CFG)
+    batch = _batch()
+    batch["step_mask"][:, 0] = False
+    other = dict(batch, codes=batch["codes"].copy())
+    other["codes"][:, 0] = (other["codes"][:, 0] + 5) % CFG.codebook_size
+    layout = make_layout(CFG, finetune=True)
+    np.testing.assert_allclose(
+        forward(params, CFG, batch, layout)[:, 1:],
+        forward(params, CFG, other, layout)[:, 1:],
+        atol=1e-6,
+    )
+
+
+@pytest.mark.parametrize("name", ["tiny", "S", "B", "L", "XL"])
+def test_preset_parameter_counts_and_shapes_without_allocation(name):
+    cfg = get_preset("gr2", name)
+    shapes = jax.eval_shape(lambda k: init_params(k, cfg), jax.random.key(0))
+    assert abs(count_params(shapes) / PRESET_TARGETS[name] - 1) < 0.05
+    batch = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), _batch(cfg, b=2))
+    out = jax.eval_shape(
+        lambda p, b: video_logits(
+            p,
+            cfg,
+            forward(p, cfg, b, make_layout(cfg, finetune=True)),
+            make_layout(cfg, finetune=True),
+        ),
+        shapes,
+        batch,
+    )
+    assert out.shape == (2, cfg.history, 2, cfg.tokens_per_view, cfg.codebook_size)
+    acts = jax.eval_shape(lambda p, b: predict_actions(p, cfg, b, b["text"]), shapes, batch)
+    assert acts.shape == (2, cfg.chunk, 7)
+
+
+def _overfit(loss_fn, params, steps=60, lr=3e-3):
+    opt = optim.adamw(lr)
+    state = opt.init(params)
+    batch = jax.tree.map(jnp.asarray, _batch())
+
+    @jax.jit
+    def step(params, state, key):
+        (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, CFG, batch, key)
+        updates, state = opt.update(grads, state, params)
+        return optim.apply_updates(params, updates), state, loss
+
+    losses = []
+    for i in range(steps):
+        params, state, loss = step(params, state, jax.random.key(i))
+        losses.append(float(loss))
+    return params, losses
+
+
+def test_pretrain_loss_falls_on_tiny_overfit():
+    params = init_params(jax.random.key(3), CFG, finetune=False)
+    assert "action_head" not in params and "state" not in params
+    _, losses = _overfit(pretrain_loss, params)
+    assert losses[-1] < 0.3 * losses[0], losses[::10]
+
+
+def test_finetune_loss_falls_and_actions_are_predicted():
+    params = init_params(jax.random.key(4), CFG)
+    params, losses = _overfit(finetune_loss, params, steps=80)
+    assert losses[-1] < 0.5 * losses[0], losses[::10]
+    batch = _batch()
+    obs = {k: batch[k] for k in ("codes", "state", "step_mask")}
+    acts = predict_actions(params, CFG, obs, batch["text"])
+    assert acts.shape == (4, CFG.chunk, 7)
+    assert set(np.unique(acts[..., -1])) <= {-1.0, 1.0}
+
+
+def test_predict_frames_rolls_forward():
+    params = init_params(jax.random.key(5), CFG, finetune=False)
+    batch = _batch()
+    obs = {"codes": batch["codes"], "step_mask": batch["step_mask"]}
+    frames = predict_frames(params, CFG, obs, batch["text"], steps=3)
+    assert frames.shape == (4, 3, 2, CFG.tokens_per_view) and frames.dtype == jnp.int32
+    assert int(frames.max()) < CFG.codebook_size
+
+
+def test_transfer_keeps_every_pretrained_weight():
+    pre = init_params(jax.random.key(6), CFG, finetune=False)
+    fine = transfer_pretrained(init_params(jax.random.key(7), CFG), pre)
+    for name in pre:
+        for a, b in zip(jax.tree.leaves(pre[name]), jax.tree.leaves(fine[name]), strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert "action_head" in fine
+    other = GR2Config(
+        backbone=TransformerConfig(depth=3, width=32, heads=4),
+        grid=2,
+        codebook_size=16,
+        history=3,
+        text_dim=8,
+    )
+    with pytest.raises(ValueError, match="backbone"):
+        transfer_pretrained(init_params(jax.random.key(8), other), pre)
