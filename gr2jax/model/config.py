@@ -39,7 +39,8 @@ class GR2Config:
                 raise ConfigError(f"GR2Config.{name} must be positive, got {getattr(self, name)}")
         if self.cvae_width % self.cvae_heads:
             raise ConfigError(
-                f"GR2Config.cvae_width={self.cvae_width} not divisible by cvae_heads={self.cvae_heads}"
+                f"GR2Config.cvae_width={self.cvae_width} is not divisible by "
+                f"cvae_heads={self.cvae_heads}"
             )
 
     @property

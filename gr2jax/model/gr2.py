@@ -58,7 +58,7 @@ def make_layout(cfg: GR2Config, *, finetune: bool, frames: bool = True) -> Layou
     )
 
 
-# --- parameters ------------------------------------------------------------------------------------
+# --- parameters ----------------------------------------------------------------------------------
 def init_params(key, cfg: GR2Config, *, finetune: bool = True) -> dict:
     """All trainable parameters (fp32). `finetune=False` gives the pre-training subset."""
     d = cfg.width
@@ -109,7 +109,7 @@ def transfer_pretrained(finetune_params: dict, pretrained: dict) -> dict:
     return out
 
 
-# --- token embedding -------------------------------------------------------------------------------
+# --- token embedding -----------------------------------------------------------------------------
 def _image_position(params, cfg: GR2Config, dtype):
     """[V, N, D]: view embedding + 2-D (row + column) position embedding of each code."""
     rows = jnp.repeat(params["row_embed"]["table"], cfg.grid, axis=0)
@@ -194,7 +194,7 @@ def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
     return logits.reshape(b, t, len(cfg.views), cfg.tokens_per_view, cfg.codebook_size)
 
 
-# --- losses ----------------------------------------------------------------------------------------
+# --- losses --------------------------------------------------------------------------------------
 def _masked_mean(x, mask):
     mask = mask.astype(jnp.float32)
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
@@ -277,7 +277,7 @@ def finetune_loss(params, cfg: GR2Config, batch, key):
     return loss, metrics
 
 
-# --- inference -------------------------------------------------------------------------------------
+# --- inference -----------------------------------------------------------------------------------
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def predict_actions(params, cfg: GR2Config, obs, text):
     """The action chunk for the newest step (T-1), z = 0: one short pass without frame queries.

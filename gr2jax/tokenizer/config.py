@@ -138,11 +138,12 @@ class TokenizerTrainConfig:
                 )
         if not 0 <= self.warmup_steps <= self.steps:
             raise ConfigError(
-                f"TokenizerTrainConfig.warmup_steps={self.warmup_steps} must be in [0, steps={self.steps}]"
+                f"TokenizerTrainConfig.warmup_steps={self.warmup_steps} must be in "
+                f"[0, steps={self.steps}]"
             )
         if self.holdout_frames < 1 or self.frame_stride < 1 or self.max_frames < 2:
             raise ConfigError(
-                "TokenizerTrainConfig: holdout_frames and frame_stride must be >= 1, max_frames >= 2"
+                "TokenizerTrainConfig: holdout_frames, frame_stride must be >= 1, max_frames >= 2"
             )
 
     def adversarial_at(self, step: int) -> bool:

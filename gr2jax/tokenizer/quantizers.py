@@ -90,7 +90,7 @@ def init_vq(key: Array, codebook_size: int, dim: int) -> dict:
 
 
 def vq_assign(codebook: Array, z: Array) -> Array:
-    """z [..., D] unit rows -> nearest code index [...] int32 (max cosine = min l2 on the sphere)."""
+    """z [..., D] unit rows -> nearest code index [...] int32 (max cosine = min l2)."""
     return jnp.argmax(jnp.einsum("...d,kd->...k", z, codebook), axis=-1).astype(jnp.int32)
 
 

@@ -60,7 +60,7 @@ def decode_codes(params, codes: np.ndarray, cfg: TokenizerConfig, view, batch: i
 def encode_throughput(
     params, frames: np.ndarray, cfg: TokenizerConfig, view, batch: int, *, min_seconds: float = 1.0
 ) -> dict:
-    """Frames/s of the jitted encode on device-resident batches of `batch` frames (compile excluded)."""
+    """Frames/s of the jitted encode on a device-resident batch (compilation excluded)."""
     x = jax.device_put(jnp.asarray(_padded(frames[:batch], batch)))
     encode(params, x, cfg, view).block_until_ready()  # compile + warm up
     calls, t0 = 0, time.perf_counter()
@@ -153,7 +153,7 @@ def write_report(
     *,
     step: int,
 ) -> dict:
-    """Evaluate on `holdout` {view: uint8 [N, H, W, 3]} and write report.{json,md} + recon_grid.png."""
+    """Evaluate on `holdout` {view: uint8 [N, H, W, 3]}; write report.{json,md}, recon_grid.png."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     mcfg = cfg.model

@@ -184,7 +184,7 @@ def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial:
 
 
 def sample_batch(frames: dict[str, np.ndarray], step: int, cfg: TokenizerTrainConfig) -> dict:
-    """{view: uint8 [B, H, W, 3]} drawn uniformly with replacement; a pure function of (seed, step)."""
+    """{view: uint8 [B, H, W, 3]} drawn with replacement; a pure function of (seed, step)."""
     rng = np.random.default_rng([cfg.seed, step])
     return {v: f[rng.integers(0, len(f), cfg.batch_size)] for v, f in frames.items()}
 
