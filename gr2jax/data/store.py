@@ -821,11 +821,15 @@ class DatasetWriter:
         meta["episodes"] = records
         return meta
 
-    def finalize(self) -> Dataset:
-        """Compute statistics over all episodes, write meta.json, move the dataset into place."""
+    def finalize(self, *, info: Mapping | None = None) -> Dataset:
+        """Compute statistics over all episodes, write meta.json, move the dataset into place.
+
+        info: extra provenance merged into meta.json's "info" (e.g. an importer's skipped files).
+        """
         if self._finalized:
             raise DatasetError(self.path, None, "writer already finalized", "a new DatasetWriter")
         meta = self._build_meta()
+        meta["info"] = {**meta["info"], **(info or {})}
         validate_meta(meta, self.staging / META)
         _atomic_write_text(self.staging / META, json.dumps(meta, indent=1))
         (self.staging / TEMPLATE).unlink()

@@ -184,6 +184,21 @@ def sanitize_action(action, previous_gripper):
     return clean, gripper, jnp.sum(~finite).astype(jnp.int32)
 
 
+def led_update(led, was_pressed, button_q):
+    """The button -> LED wiring: toggle on each press edge (travel past the middle).
+
+    Returns (led, pressed). Level-holding the button does nothing; release and press again
+    toggles again.
+    """
+    pressed = button_q > 0.5 * scene.BUTTON_TRAVEL
+    return jnp.where(pressed & ~was_pressed, 1.0 - led, led), pressed
+
+
+def lightbulb_from_switch(switch_q):
+    """The switch -> lightbulb wiring: on while the switch is past the middle of its range."""
+    return (switch_q > 0.5 * scene.SWITCH_RANGE).astype(jnp.float32)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Env:
     """A compiled desk world: static model pieces + the pure functions over them."""
@@ -286,19 +301,17 @@ class Env:
         ctrl = ctrl.at[idx.gripper_actuator].set(jnp.where(gripper > 0, robot.FINGER_TRAVEL, 0.0))
         m = self.model_for(state.variant)
         button_adr = int(idx.fixture_qpos[2])
-        mid = 0.5 * scene.BUTTON_TRAVEL
 
         def substep(carry, _):
             d, led, was_pressed = carry
             d = mjx.step(m, d.replace(ctrl=ctrl))
-            pressed = d.qpos[button_adr] > mid
-            led = jnp.where(pressed & ~was_pressed, 1.0 - led, led)
+            led, pressed = led_update(led, was_pressed, d.qpos[button_adr])
             return (d, led, pressed), None
 
         (d, led, pressed), _ = jax.lax.scan(
             substep, (state.data, state.led, state.button_pressed), None, length=cfg.substeps)
         switch = d.qpos[int(idx.fixture_qpos[3])]
-        lightbulb = (switch > 0.5 * scene.SWITCH_RANGE).astype(jnp.float32)
+        lightbulb = lightbulb_from_switch(switch)
         return state._replace(
             data=d, target_pos=target_pos, target_euler=target_euler, q_target=q,
             gripper_action=gripper, led=led, lightbulb=lightbulb, button_pressed=pressed,

@@ -1,0 +1,163 @@
+"""The training loop: data-parallel steps, validation, progress, checkpoints, exact resume.
+
+Data comes from `batch_fn(step) -> batch`, a deterministic function of the step number (the
+samplers seed from it), so resuming at step s replays exactly the batches an uninterrupted run
+would have seen; with the PRNG key also derived from the step (see steps.py), a resumed run ends
+with the same parameters. Checkpoints are atomic (gr2jax.checkpoint) and written only from a
+state whose loss was finite.
+
+Outputs in `run_dir`: step_XXXXXXXX/ checkpoints, metrics.jsonl (one JSON object per log point,
+train and validation), and whatever the caller writes from the returned history.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from gr2jax import checkpoint
+from gr2jax.parallel import DataParallel, make_mesh
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss went NaN/inf; the last good checkpoint is kept."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    total_steps: int = 100
+    log_every: int = 10
+    ckpt_every: int = 50
+    val_every: int = 50
+    val_batches: int = 2
+    keep_checkpoints: int = 3
+    backend: str = "shard_map"  # or "pmap"
+    num_devices: int | None = None  # None: all visible devices
+
+
+def _jsonable(metrics: dict) -> dict:
+    return {k: float(np.asarray(v)) for k, v in metrics.items()}
+
+
+def _append_jsonl(path: Path, record: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def _truncate_log(path: Path, from_step: int) -> None:
+    """On resume, drop log lines past the checkpoint so the curve has no duplicate steps."""
+    if not path.exists():
+        return
+    kept = [
+        line
+        for line in path.read_text().splitlines()
+        if line and json.loads(line)["step"] <= from_step
+    ]
+    path.write_text("".join(line + "\n" for line in kept))
+
+
+def restore_or_init(run_dir: Path, init_state: dict, config: dict) -> tuple[dict, int]:
+    """The latest checkpoint of `run_dir` (validated against `init_state` and `config`), or init."""
+    step = checkpoint.latest_step(run_dir)
+    if step is None:
+        return init_state, 0
+    meta = checkpoint.read_meta(checkpoint.step_dir(run_dir, step))
+    if meta.get("config", {}).get("model") != config.get("model"):
+        raise checkpoint.CheckpointError(
+            f"{run_dir} holds a checkpoint of another model config: {meta.get('config', {}).get('model')}; "
+            f"this run is configured with {config.get('model')}. Use another run_dir or the same config."
+        )
+    state, _ = checkpoint.restore(checkpoint.step_dir(run_dir, step), target=init_state)
+    return state, step
+
+
+def train(
+    *,
+    run_dir: str | Path,
+    init_state: dict,
+    train_step: Callable,
+    batch_fn: Callable[[int], Any],
+    loop: LoopConfig,
+    config: dict,
+    metadata: dict | None = None,
+    eval_step: Callable | None = None,
+    val_batch_fn: Callable[[int], Any] | None = None,
+    tokens_per_batch: int | None = None,
+    desc: str = "train",
+) -> dict:
+    """Run (or resume) training to `loop.total_steps`. Returns {"state", "history", "resumed_from"}.
+
+    `train_step`/`eval_step` are per-device functions (see steps.py) built with the data axis.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    log_path = run_dir / "metrics.jsonl"
+    state, start = restore_or_init(run_dir, init_state, config)
+    _truncate_log(log_path, start)
+    mesh = make_mesh(loop.num_devices)
+    dp = DataParallel(train_step, mesh=mesh, backend=loop.backend, donate_state=True)
+    dp_eval = DataParallel(eval_step, mesh=mesh, backend=loop.backend) if eval_step else None
+    state = dp.put_state(state)
+    history = []
+
+    def save(step):
+        host = jax.device_get(dp.get_state(state))
+        checkpoint.save(
+            run_dir, step, host, config=config, metadata=metadata, keep=loop.keep_checkpoints
+        )
+
+    def check_finite(done, m):
+        if float(all_finite) < 1.0 or not math.isfinite(m["loss"]):
+            bar.close()
+            raise TrainingDiverged(
+                f"loss became non-finite by step {done} (last metrics {m}); last good checkpoint: "
+                f"step {checkpoint.latest_step(run_dir)} in {run_dir}"
+            )
+
+    bar = tqdm(total=loop.total_steps, initial=start, desc=desc, dynamic_ncols=True)
+    t_last, steps_since = time.perf_counter(), 0
+    all_finite = 1.0  # a device scalar, multiplied every step, read only at log/save points
+    for step in range(start, loop.total_steps):
+        state, metrics = dp.step(state, dp.put_batch(batch_fn(step)))
+        all_finite = all_finite * metrics["finite"]
+        steps_since += 1
+        done = step + 1
+        if done % loop.log_every == 0 or done == loop.total_steps:
+            m = _jsonable(metrics)
+            check_finite(done, m)
+            elapsed = time.perf_counter() - t_last
+            m["steps_per_s"] = steps_since / elapsed
+            if tokens_per_batch:
+                m["tokens_per_s"] = m["steps_per_s"] * tokens_per_batch
+            t_last, steps_since = time.perf_counter(), 0
+            record = {"step": done, "split": "train", **m}
+            history.append(record)
+            _append_jsonl(log_path, record)
+            bar.set_postfix(loss=f"{m['loss']:.4f}", sps=f"{m['steps_per_s']:.2f}")
+        if dp_eval and val_batch_fn and (done % loop.val_every == 0 or done == loop.total_steps):
+            vals = [
+                _jsonable(dp_eval.step(state, dp_eval.put_batch(val_batch_fn(i)))[1])
+                for i in range(loop.val_batches)
+            ]
+            record = {
+                "step": done,
+                "split": "val",
+                **{k: float(np.mean([v[k] for v in vals])) for k in vals[0]},
+            }
+            history.append(record)
+            _append_jsonl(log_path, record)
+        if done % loop.ckpt_every == 0 or done == loop.total_steps:
+            check_finite(done, _jsonable(metrics))
+            save(done)
+        bar.update(1)
+    bar.close()
+    return {"state": jax.device_get(dp.get_state(state)), "history": history, "resumed_from": start}

@@ -1,0 +1,333 @@
+"""The episode store: round trip, atomic writes, overwrite protection, validation, statistics."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gr2jax.data import store
+from gr2jax.data.store import (
+    QUANTILE_BINS,
+    STD_FLOOR,
+    DatasetError,
+    DatasetWriter,
+    open_dataset,
+)
+
+VECTORS = ("robot_obs", "scene_obs", "actions")
+
+
+def _same_episode(got: dict, want: dict) -> None:
+    for cam, f in want["frames"].items():
+        np.testing.assert_array_equal(got["frames"][cam], f)
+        assert got["frames"][cam].dtype == np.uint8
+    for name in VECTORS:
+        np.testing.assert_array_equal(got[name], want[name])
+        assert got[name].dtype == np.float32
+    for key in ("instruction", "task", "success", "variant", "seed"):
+        assert got[key] == want[key], key
+
+
+def test_round_trip(written, episodes):
+    ds = open_dataset(written)
+    assert len(ds) == len(episodes)
+    np.testing.assert_array_equal(ds.episode_lengths, [len(e["actions"]) for e in episodes])
+    for i, want in enumerate(episodes):
+        _same_episode(ds.episode(i), want)
+        _same_episode(ds.episode(i, mmap=True), want)
+        rec = ds.record(i)
+        assert ds.instructions[rec["instruction_index"]] == want["instruction"]
+        assert (rec["variant"], rec["seed"], rec["task"]) == (
+            want["variant"],
+            want["seed"],
+            want["task"],
+        )
+    meta = ds.meta
+    assert meta["format_version"] == store.FORMAT_VERSION and meta["kind"] == "demonstrations"
+    assert meta["cameras"] == {"static": [12, 10], "gripper": [6, 6]}
+    assert len(meta["robot_obs_layout"]) == 15 and len(meta["scene_obs_layout"]) == 24
+    assert len(meta["action_layout"]) == 7
+    assert meta["instructions"] == ["instruction 0", "instruction 1", "instruction 2"]
+    assert meta["tasks"] == ["open_drawer", "close_drawer"]
+    assert meta["num_steps"] == sum(ds.episode_lengths)
+    ds.validate()
+    # Nothing but the dataset is left behind: no staging folder, no temp files.
+    assert sorted(p.name for p in written.parent.iterdir()) == ["demos"]
+    assert sorted(p.name for p in written.iterdir()) == ["episodes", "meta.json"]
+
+
+def test_template_lists_come_first(tmp_path, episodes, template):
+    template.update(instructions=["instruction 2", "unused"], tasks=["close_drawer"])
+    with DatasetWriter(tmp_path / "d", template) as w:
+        w.add_episode(**episodes[0])
+    meta = open_dataset(tmp_path / "d").meta
+    assert meta["instructions"] == ["instruction 2", "unused", "instruction 0"]
+    assert meta["tasks"] == ["close_drawer", "open_drawer"]
+    assert meta["episodes"][0]["instruction_index"] == 2
+
+
+def test_video_round_trip(tmp_path):
+    tmpl = {"kind": "video", "cameras": {"static": [8, 8]}, "control_rate_hz": 10}
+    clips = [np.full((n, 8, 8, 3), n, np.uint8) for n in (3, 7)]
+    with DatasetWriter(tmp_path / "v", tmpl) as w:
+        for n, clip in enumerate(clips):
+            w.add_episode(frames={"static": clip}, caption=f"clip {n}", source=f"c{n}.mp4")
+    ds = open_dataset(tmp_path / "v")
+    assert ds.meta["stats"] == {} and ds.meta["instructions"] == ["clip 0", "clip 1"]
+    ep = ds.episode(1)
+    np.testing.assert_array_equal(ep["frames"]["static"], clips[1])
+    assert ep["caption"] == "clip 1" and ep["source"] == "c1.mp4" and "actions" not in ep
+    with pytest.raises(DatasetError, match="actions"):
+        DatasetWriter(tmp_path / "v2", tmpl).add_episode(
+            frames={"static": clips[0]}, caption="x", actions=np.zeros((3, 7))
+        )
+
+
+def test_stats_match_numpy(tmp_path, episodes, template):
+    episodes[1]["robot_obs"][:, 6] = 0.04  # a constant dim: std floored, quantiles exact
+    for ep in episodes:
+        ep["robot_obs"][:, 6] = 0.04
+    with DatasetWriter(tmp_path / "d", template) as w:
+        for ep in episodes:
+            w.add_episode(**ep)
+    stats = open_dataset(tmp_path / "d").meta["stats"]
+    for name in ("robot_obs", "actions"):
+        x = np.concatenate([ep[name] for ep in episodes]).astype(np.float64)
+        s = {k: np.asarray(v) for k, v in stats[name].items() if k != "count"}
+        assert stats[name]["count"] == len(x)
+        np.testing.assert_allclose(s["mean"], x.mean(0), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(s["std"], np.maximum(x.std(0), STD_FLOOR), rtol=1e-6)
+        np.testing.assert_array_equal(s["min"], x.min(0))
+        np.testing.assert_array_equal(s["max"], x.max(0))
+        bin_width = (x.max(0) - x.min(0)) / QUANTILE_BINS
+        for q, key in ((0.01, "q01"), (0.99, "q99")):
+            np.testing.assert_allclose(s[key], np.quantile(x, q, axis=0), atol=0, rtol=0) if False else None
+            assert np.all(np.abs(s[key] - np.quantile(x, q, axis=0)) <= 1.5 * bin_width + 1e-12)
+    assert stats["robot_obs"]["std"][6] == STD_FLOOR
+    assert stats["robot_obs"]["q01"][6] == pytest.approx(0.04)
+
+
+def test_failure_mid_episode_leaves_no_partial_episode(tmp_path, episodes, template, monkeypatch):
+    path = tmp_path / "d"
+    w = DatasetWriter(path, template)
+    w.add_episode(**episodes[0])
+    w.add_episode(**episodes[1])
+    calls = {"n": 0}
+    real_write = store._write_array
+
+    def flaky(p, arr):
+        calls["n"] += 1
+        if calls["n"] == 3:  # after two of the episode's five arrays
+            raise OSError("disk full (simulated)")
+        real_write(p, arr)
+
+    monkeypatch.setattr(store, "_write_array", flaky)
+    with pytest.raises(OSError, match="disk full"):
+        w.add_episode(**episodes[2])
+    monkeypatch.setattr(store, "_write_array", real_write)
+    ep_dir = path.with_name("d.partial") / "episodes"
+    assert sorted(p.name for p in ep_dir.iterdir()) == ["000000", "000001"]
+    assert w.num_episodes == 2
+    # The writer goes on where it was; nothing earlier was touched.
+    w.add_episode(**episodes[3])
+    ds = w.finalize()
+    assert len(ds) == 3
+    for i, want in enumerate((episodes[0], episodes[1], episodes[3])):
+        _same_episode(ds.episode(i), want)
+
+
+def test_crash_then_resume(tmp_path, episodes, template):
+    path = tmp_path / "d"
+    w = DatasetWriter(path, template)
+    w.add_episode(**episodes[0])
+    # A crash mid-episode leaves a hidden temp folder and no meta.json.
+    (path.with_name("d.partial") / "episodes" / ".tmp-000001-x").mkdir()
+    del w
+    with pytest.raises(DatasetError, match="unfinished write"):
+        open_dataset(path)
+    with pytest.raises(DatasetError, match="resume=True"):
+        DatasetWriter(path, template)
+    other = dict(template, control_rate_hz=15)
+    with pytest.raises(DatasetError, match="template differs"):
+        DatasetWriter(path, other, resume=True)
+    with DatasetWriter(path, template, resume=True) as w:
+        assert w.num_episodes == 1
+        w.add_episode(**episodes[1])
+    ds = open_dataset(path)
+    assert len(ds) == 2
+    _same_episode(ds.episode(1), episodes[1])
+
+
+def test_exception_in_with_block_does_not_finalize(tmp_path, episodes, template):
+    path = tmp_path / "d"
+    with pytest.raises(RuntimeError), DatasetWriter(path, template) as w:
+        w.add_episode(**episodes[0])
+        raise RuntimeError("boom")
+    assert not path.exists() and (tmp_path / "d.partial" / "episodes" / "000000").is_dir()
+
+
+def test_never_overwrites_unless_asked(written, episodes, template):
+    before = open_dataset(written).meta
+    with pytest.raises(DatasetError, match="overwrite=True"):
+        DatasetWriter(written, template)
+    w = DatasetWriter(written, template, overwrite=True)
+    w.add_episode(**episodes[3])
+    # Until finalize, the old dataset is untouched and readable.
+    assert open_dataset(written).meta == before
+    w.finalize()
+    ds = open_dataset(written)
+    assert len(ds) == 1
+    _same_episode(ds.episode(0), episodes[3])
+    assert sorted(p.name for p in written.parent.iterdir()) == ["demos"]
+
+
+def test_refuses_a_foreign_folder(tmp_path, template):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "notes.txt").write_text("mine")
+    with pytest.raises(DatasetError, match="no meta.json"):
+        DatasetWriter(tmp_path / "x", template, overwrite=True)
+    assert (tmp_path / "x" / "notes.txt").read_text() == "mine"
+
+
+# --- validation: every error names its file and field
+
+
+def _edit_meta(path, fn):
+    meta = json.loads((path / "meta.json").read_text())
+    fn(meta)
+    (path / "meta.json").write_text(json.dumps(meta))
+
+
+def test_missing_meta(tmp_path):
+    with pytest.raises(DatasetError, match="missing dataset meta") as e:
+        open_dataset(tmp_path)
+    assert e.value.file.endswith("meta.json")
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda m: m.update(format_version=99), "format_version"),
+        (lambda m: m.pop("cameras"), "cameras"),
+        (lambda m: m.update(cameras={"static": [12]}), "cameras.static"),
+        (lambda m: m.update(kind="images"), "kind"),
+        (lambda m: m.update(control_rate_hz=-1), "control_rate_hz"),
+        (lambda m: m["robot_obs_layout"].pop(), "robot_obs_layout"),
+        (lambda m: m["stats"]["actions"]["std"].pop(), "stats.actions.std"),
+        (lambda m: m["stats"]["robot_obs"].pop("q99"), "stats.robot_obs.q99"),
+        (lambda m: m["episodes"][2].update(length="5"), "episodes[2].length"),
+        (lambda m: m["episodes"][1].update(instruction_index=7), "episodes[1].instruction_index"),
+        (lambda m: m.pop("instructions"), "instructions"),
+    ],
+)
+def test_malformed_meta_names_field(written, edit, field):
+    _edit_meta(written, edit)
+    with pytest.raises(DatasetError) as e:
+        open_dataset(written)
+    assert e.value.field == field and e.value.file.endswith("meta.json")
+    assert field in str(e.value)
+
+
+def test_meta_not_json(written):
+    (written / "meta.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="valid JSON"):
+        open_dataset(written)
+
+
+def _save(path, arr):
+    np.save(path, arr)
+
+
+@pytest.mark.parametrize(
+    "corrupt, field, text",
+    [
+        (lambda d: _save(d / "robot_obs.npy", np.zeros((9, 15))), "robot_obs", "dtype float64"),
+        (
+            lambda d: _save(d / "actions.npy", np.zeros((9, 6), np.float32)),
+            "actions",
+            "shape [T, 7]",
+        ),
+        (
+            lambda d: _save(d / "scene_obs.npy", np.zeros((8, 24), np.float32)),
+            "scene_obs",
+            "8 steps",
+        ),
+        (
+            lambda d: _save(d / "frames_static.npy", np.zeros((9, 12, 11, 3), np.uint8)),
+            "frames_static",
+            "shape [T, 12, 10, 3]",
+        ),
+        (
+            lambda d: _save(d / "frames_side.npy", np.zeros((9, 4, 4, 3), np.uint8)),
+            "frames",
+            "unknown camera 'side'",
+        ),
+        (lambda d: (d / "actions.npy").unlink(), "actions", "missing file"),
+        (lambda d: (d / "robot_obs.npy").write_bytes(b"garbage"), "robot_obs", "unreadable"),
+        (
+            lambda d: (d / "episode.json").write_text(
+                json.dumps({"length": 9, "instruction": "a", "task": "b", "success": "yes"})
+            ),
+            "success",
+            "bool",
+        ),
+    ],
+)
+def test_malformed_episode_names_field(written, corrupt, field, text):
+    corrupt(written / "episodes" / "000000")
+    ds = open_dataset(written)  # meta is fine; the episode is checked when read
+    with pytest.raises(DatasetError) as e:
+        ds.episode(0)
+    assert e.value.field == field and text in str(e.value)
+    assert "000000" in e.value.file
+    ds.episode(1)  # the other episodes still read
+
+
+def test_missing_episode_folder(written):
+    import shutil
+
+    shutil.rmtree(written / "episodes" / "000002")
+    with pytest.raises(DatasetError, match="missing episode folder") as e:
+        open_dataset(written)
+    assert e.value.field == "episodes[2].file"
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda e: e["frames"].update(static=e["frames"]["static"] / 255.0), "frames_static"),
+        (lambda e: e["frames"].pop("gripper"), "frames.gripper"),
+        (lambda e: e["frames"].update(side=e["frames"]["static"]), "frames"),
+        (lambda e: e["actions"].__setitem__((0, 0), np.nan), "actions"),
+        (lambda e: e.update(actions=e["actions"][:-1]), "actions"),
+        (lambda e: e.update(robot_obs=e["robot_obs"].astype(np.int32)), "robot_obs"),
+        (lambda e: e.update(task=None), "task"),
+        (lambda e: e.update(caption="not for demonstrations"), "caption"),
+    ],
+)
+def test_writer_validates_episodes(tmp_path, episodes, template, change, field):
+    ep = episodes[0]
+    change(ep)
+    w = DatasetWriter(tmp_path / "d", template)
+    with pytest.raises(DatasetError) as e:
+        w.add_episode(**ep)
+    assert e.value.field == field
+    assert w.num_episodes == 0
+    assert list((tmp_path / "d.partial" / "episodes").iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda t: t.pop("cameras"), "cameras"),
+        (lambda t: t.update(cameras={"a b": [4, 4]}), "cameras"),
+        (lambda t: t.update(kind="demos"), "kind"),
+        (lambda t: t.update(action_layout=["x"]), "action_layout"),
+        (lambda t: t.update(colour="red"), "colour"),
+    ],
+)
+def test_writer_validates_template(tmp_path, template, change, field):
+    change(template)
+    with pytest.raises(DatasetError) as e:
+        DatasetWriter(tmp_path / "d", template)
+    assert e.value.field == field

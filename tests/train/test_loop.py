@@ -1,0 +1,107 @@
+"""The loop: exact resume, NaN stop keeping the last good checkpoint, config mismatch refused."""
+
+import jax
+import numpy as np
+import pytest
+
+from gr2jax import checkpoint, optim
+from gr2jax.config import TransformerConfig
+from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss
+from gr2jax.parallel import DATA_AXIS
+from gr2jax.train import (
+    LoopConfig,
+    TrainingDiverged,
+    init_train_state,
+    make_eval_step,
+    make_train_step,
+    train,
+)
+
+CFG = GR2Config(
+    backbone=TransformerConfig(depth=1, width=16, heads=2),
+    grid=2,
+    codebook_size=8,
+    history=2,
+    chunk=2,
+    latent_dim=2,
+    cvae_width=8,
+    cvae_depth=1,
+    cvae_heads=2,
+    text_dim=4,
+)
+OPT = optim.adamw(optim.warmup_cosine(3e-3, 2, 12))
+
+
+def _batch_fn(step, b=4):
+    rng = np.random.default_rng(step)
+    t, v, n, k = CFG.history, len(CFG.views), CFG.tokens_per_view, CFG.chunk
+    codes = rng.integers(0, CFG.codebook_size, (b, t, v, n))
+    return {
+        "text": rng.normal(size=(b, CFG.text_dim)).astype(np.float32),
+        "codes": codes,
+        "step_mask": np.ones((b, t), bool),
+        "target_codes": (codes + 1) % CFG.codebook_size,
+        "target_mask": np.ones((b, t), bool),
+        "state": np.concatenate([rng.normal(size=(b, t, 6)), np.ones((b, t, 1))], -1).astype(
+            np.float32
+        ),
+        "actions": np.concatenate(
+            [rng.normal(size=(b, t, k, 6)), np.ones((b, t, k, 1))], -1
+        ).astype(np.float32),
+        "action_mask": np.ones((b, t, k), bool),
+    }
+
+
+def _run(run_dir, total, loss_fn=finetune_loss, batch_fn=_batch_fn, model=None):
+    params = init_params(jax.random.key(0), CFG, finetune=loss_fn is finetune_loss)
+    step = make_train_step(loss_fn, CFG, OPT, seed=1, axis_name=DATA_AXIS)
+    return train(
+        run_dir=run_dir,
+        init_state=init_train_state(params, OPT),
+        train_step=step,
+        batch_fn=batch_fn,
+        loop=LoopConfig(
+            total_steps=total, log_every=2, ckpt_every=4, val_every=4, val_batches=1, num_devices=1
+        ),
+        config={"model": model or "tiny-test"},
+        eval_step=make_eval_step(loss_fn, CFG, axis_name=DATA_AXIS),
+        val_batch_fn=lambda i: _batch_fn(10_000 + i),
+    )
+
+
+def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tmp_path):
+    full = _run(tmp_path / "full", 12)
+    _run(tmp_path / "split", 8)  # "interrupted" after the step-8 checkpoint
+    resumed = _run(tmp_path / "split", 12)
+    assert resumed["resumed_from"] == 8
+    for a, b in zip(jax.tree.leaves(full["state"]), jax.tree.leaves(resumed["state"]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    log = (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()
+    steps = [(r["step"], r["split"]) for r in map(__import__("json").loads, log)]
+    assert len(steps) == len(set(steps)), "resume must not duplicate log lines"
+
+
+def test_pretrain_loss_falls_in_the_loop(tmp_path):
+    out = _run(tmp_path, 12, loss_fn=pretrain_loss, batch_fn=lambda s: _batch_fn(0))
+    train_losses = [r["loss"] for r in out["history"] if r["split"] == "train"]
+    assert train_losses[-1] < train_losses[0]
+
+
+def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    def poisoned(step):
+        batch = _batch_fn(step)
+        if step >= 5:
+            batch["text"] = batch["text"] * np.nan
+        return batch
+
+    with pytest.raises(TrainingDiverged, match="last good checkpoint: step 4"):
+        _run(tmp_path, 12, batch_fn=poisoned)
+    assert checkpoint.list_steps(tmp_path) == [4]
+    restored, _ = checkpoint.restore(tmp_path)
+    assert all(np.isfinite(x).all() for x in jax.tree.leaves(restored["params"]))
+
+
+def test_checkpoint_of_another_model_is_refused(tmp_path):
+    _run(tmp_path, 4, model="tiny-test")
+    with pytest.raises(checkpoint.CheckpointError, match="another model config"):
+        _run(tmp_path, 8, model="S")
