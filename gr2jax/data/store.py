@@ -412,17 +412,24 @@ class _Histogram:
         flat = (idx + np.arange(dim) * self.bins).ravel()
         self.counts += np.bincount(flat, minlength=dim * self.bins).reshape(dim, self.bins)
 
-    def quantile(self, q: float, hi: np.ndarray) -> np.ndarray:
-        """numpy's 'linear' quantile, up to one bin width: rank q*(n-1), uniform within a bin."""
+    def _order_stat(self, m: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The m-th smallest value [D] (0-based), up to one bin width: uniform within its bin."""
         cum = np.cumsum(self.counts, axis=1)
-        n = cum[:, -1]
-        rank = q * (n - 1)
-        j = np.array([np.searchsorted(c, r, side="right") for c, r in zip(cum, rank, strict=True)])
+        j = np.array([np.searchsorted(c, r, side="right") for c, r in zip(cum, m, strict=True)])
         j = np.minimum(j, self.bins - 1)
         rows = np.arange(len(j))
         before = np.where(j > 0, cum[rows, np.maximum(j - 1, 0)], 0)
-        inside = (rank - before + 0.5) / np.maximum(self.counts[rows, j], 1)
+        inside = (m - before + 0.5) / np.maximum(self.counts[rows, j], 1)
         return np.clip(self.lo + (j + np.clip(inside, 0, 1)) * self.width, self.lo, hi)
+
+    def quantile(self, q: float, hi: np.ndarray) -> np.ndarray:
+        """numpy's default ('linear') quantile: interpolate order statistics at rank q (n - 1)."""
+        n = self.counts.sum(1)
+        rank = q * (n - 1)
+        m = np.floor(rank)
+        below = self._order_stat(m, hi)
+        above = self._order_stat(np.minimum(m + 1, n - 1), hi)
+        return below + (rank - m) * (above - below)
 
 
 def compute_stats(read: Callable[[], Iterable[np.ndarray]]) -> dict:

@@ -247,7 +247,9 @@ class Env:
         floor = jnp.where(spec.block_place == PLACE_TABLE, 0.0,
                           jnp.where(spec.block_place == PLACE_DRAWER, scene.DRAWER_BOTTOM_Z,
                                     scene.SHELF_Z))
-        z = floor + half[:, 2] + 5e-4
+        # 0.2 mm into the support: MJX box contacts report nothing for a gap, so a block set
+        # down just above its support would have no contact (and fail the task checks) at reset.
+        z = floor + half[:, 2] - 2e-4
         key = jax.random.PRNGKey(spec.seed)
         yaw = jnp.pi / 2 + jax.random.uniform(key, (3,), minval=-jnp.pi / 8, maxval=jnp.pi / 8)
         quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(3), jnp.zeros(3), jnp.sin(yaw / 2)], -1)

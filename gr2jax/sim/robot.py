@@ -241,7 +241,10 @@ _GRIPPER_ROT = np.asarray(quat_to_mat(jnp.array(GRIPPER_QUAT, jnp.float32)))
 
 
 def fk_frames(q, base_pos=(0.0, 0.0, 0.0)):
-    """Joint frames of the arm. q [7] -> origins [7, 3], axes [7, 3] (world), TCP pos [3], rot [3, 3]."""
+    """Joint frames of the arm.
+
+    q [7] -> joint origins [7, 3], joint axes [7, 3] (world), TCP pos [3], TCP rot [3, 3].
+    """
     pos = jnp.asarray(base_pos, jnp.float32)
     rot = jnp.eye(3, dtype=jnp.float32)
     origins, axes = [], []

@@ -101,7 +101,7 @@ VARIANT_SPECS: dict[str, Variant] = {
                  {"red": "middle", "blue": "small", "pink": "big"}),
 }
 
-STATIC_CAMERA = {"pos": (1.20, -0.62, 0.95), "lookat": (0.38, 0.02, -0.02), "fovy": 50.0}
+STATIC_CAMERA = {"pos": (0.50, -0.92, 0.78), "lookat": (0.42, 0.0, 0.0), "fovy": 45.0}
 
 # Geom categories for contact rules (tasks.py): what a block is touching.
 CAT_TABLE, CAT_SHELF, CAT_DRAWER, CAT_ROBOT, CAT_RED, CAT_BLUE, CAT_PINK, CAT_OTHER = range(8)

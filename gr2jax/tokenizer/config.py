@@ -13,6 +13,7 @@ import dataclasses
 import math
 from typing import Literal
 
+from gr2jax import optim
 from gr2jax.config import ConfigError, register_preset
 
 SHARED = "shared"  # parameter group name when all views share one tokenizer
@@ -136,15 +137,17 @@ class TokenizerTrainConfig:
                 raise ConfigError(
                     f"TokenizerTrainConfig.{name} must be positive, got {getattr(self, name)}"
                 )
-        if not 0 <= self.warmup_steps <= self.steps:
+        if self.warmup_steps < 0:  # > steps is fine: the schedule clamps it (order-free overrides)
             raise ConfigError(
-                f"TokenizerTrainConfig.warmup_steps={self.warmup_steps} must be in "
-                f"[0, steps={self.steps}]"
+                f"TokenizerTrainConfig.warmup_steps must be >= 0, got {self.warmup_steps}"
             )
         if self.holdout_frames < 1 or self.frame_stride < 1 or self.max_frames < 2:
             raise ConfigError(
                 "TokenizerTrainConfig: holdout_frames, frame_stride must be >= 1, max_frames >= 2"
             )
+
+    def lr_schedule(self):
+        return optim.warmup_cosine(self.lr, min(self.warmup_steps, self.steps), self.steps)
 
     def adversarial_at(self, step: int) -> bool:
         return self.adv_weight > 0 and step >= self.adv_start

@@ -110,7 +110,8 @@ def vq_ema_update(
     """One EMA step of the codebook statistics from latents z [N, D] assigned to idx [N].
 
     Used codes move toward the mean of their latents; codes whose EMA count is below
-    `dead_threshold` restart at random latents of z (with count 1, so they get time to be used).
+    `dead_threshold` restart at random latents of z. A restarted code gets count e * threshold:
+    left unused, it is restarted again after about 1 / (1 - decay) steps, not thousands.
     """
     z = jax.lax.stop_gradient(z.astype(jnp.float32))
     k = state["codebook"].shape[0]
@@ -121,10 +122,12 @@ def vq_ema_update(
     codebook = l2_normalize(ema_sum)
     dead = ema_count < dead_threshold
     fresh = z[jax.random.randint(key, (k,), 0, z.shape[0])]
+    restart_count = math.e * dead_threshold
     return {
         "codebook": jnp.where(dead[:, None], fresh, codebook),
-        "ema_count": jnp.where(dead, 1.0, ema_count),
-        "ema_sum": jnp.where(dead[:, None], fresh, ema_sum),
+        "ema_count": jnp.where(dead, restart_count, ema_count),
+        # sum = count * mean, so the next assigned latents move a fresh code quickly
+        "ema_sum": jnp.where(dead[:, None], fresh * restart_count, ema_sum),
     }
 
 

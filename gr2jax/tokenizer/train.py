@@ -44,7 +44,7 @@ def generator_optimizer(cfg: TokenizerTrainConfig, params: dict) -> optim.Optimi
     """AdamW on the autoencoder; the quantiser subtree (VQ codebook + EMA stats) is frozen."""
     frozen = tuple(f"{g}/quantizer" for g in cfg.model.param_groups())
     return optim.adamw(
-        optim.warmup_cosine(cfg.lr, cfg.warmup_steps, cfg.steps),
+        cfg.lr_schedule(),
         b1=cfg.b1,
         b2=cfg.b2,
         weight_decay=cfg.weight_decay,
@@ -165,7 +165,7 @@ def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial:
         "grad_norm": optim.global_norm(
             jax.tree_util.tree_map(lambda g, u: g if u is not None else None, grads, updates)
         ),
-        "lr": optim.warmup_cosine(cfg.lr, cfg.warmup_steps, cfg.steps)(state["step"]),
+        "lr": cfg.lr_schedule()(state["step"]),
     }
     if adversarial:
         (d_loss, (real_m, fake_m)), d_grads = jax.value_and_grad(_discriminator_loss, has_aux=True)(
@@ -205,6 +205,26 @@ def config_differences(saved: dict, cfg: TokenizerConfig) -> list[str]:
     return out
 
 
+def first_mismatch(have, want, prefix: str) -> str | None:
+    """A sentence naming the first leaf of `want` that `have` lacks or holds with another shape."""
+    flat = lambda tree: {  # noqa: E731
+        "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path): leaf
+        for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]
+    }
+    got = flat(have)
+    for name, leaf in flat(want).items():
+        full = f"{prefix}/{name}"
+        if name not in got:
+            return f"parameter {full!r} is missing from the checkpoint"
+        if tuple(np.shape(got[name])) != tuple(leaf.shape):
+            return (
+                f"parameter {full!r} has shape {tuple(np.shape(got[name]))} in the checkpoint "
+                f"but {tuple(leaf.shape)} in the configured tokenizer"
+            )
+    extra = sorted(set(got) - set(flat(want)))
+    return f"checkpoint has parameter {prefix}/{extra[0]!r} the tokenizer lacks" if extra else None
+
+
 def _resolve_step_dir(path: str | Path) -> Path:
     path = Path(path)
     if (path / checkpoint.META).is_file():
@@ -221,11 +241,19 @@ def restore_state(path: str | Path, cfg: TokenizerTrainConfig) -> tuple[dict, di
     meta = checkpoint.read_meta(step_path)
     saved_model = meta.get("config", {}).get("model", {})
     diffs = config_differences(saved_model, cfg.model)
+    hint = f" (tokenizer config differs: {'; '.join(diffs)})" if diffs else ""
     target = jax.eval_shape(lambda: init_state(jax.random.PRNGKey(0), cfg))
+    raw, _ = checkpoint.restore(step_path)
+    # The model parameters first, so the message names e.g. 'params/shared/encoder/conv_in/w'
+    # rather than the first optimizer moment that happens to sort earlier.
+    problem = first_mismatch(raw.get("params", {}), target["params"], "params")
+    if problem:
+        raise checkpoint.CheckpointError(
+            f"incompatible tokenizer checkpoint {step_path}: {problem}{hint}"
+        )
     try:
         state, meta = checkpoint.restore(step_path, target=target)
     except checkpoint.CheckpointError as e:
-        hint = f" (tokenizer config differs: {'; '.join(diffs)})" if diffs else ""
         raise checkpoint.CheckpointError(f"incompatible tokenizer checkpoint: {e}{hint}") from e
     if diffs:
         raise checkpoint.CheckpointError(
@@ -329,9 +357,12 @@ def train(
         total=cfg.steps, initial=start, desc="tokenizer", disable=not progress, dynamic_ncols=True
     )
     last = {}
+    # Run-specific strings out of the static config, so runs that differ only there share the
+    # compiled step (resumes, tests).
+    step_cfg = dataclasses.replace(cfg, data="", run_dir="")
     for step in range(start, end):
         batch = {v: jnp.asarray(b) for v, b in sample_batch(train_frames, step, cfg).items()}
-        state, metrics = train_step(state, batch, cfg, cfg.adversarial_at(step))
+        state, metrics = train_step(state, batch, step_cfg, cfg.adversarial_at(step))
         done = step + 1
         if done % cfg.log_every == 0 or done == end:
             last = {k: float(v) for k, v in jax.device_get(metrics).items()}

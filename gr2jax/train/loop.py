@@ -71,10 +71,11 @@ def restore_or_init(run_dir: Path, init_state: dict, config: dict) -> tuple[dict
     if step is None:
         return init_state, 0
     meta = checkpoint.read_meta(checkpoint.step_dir(run_dir, step))
-    if meta.get("config", {}).get("model") != config.get("model"):
+    saved_model = meta.get("config", {}).get("model")
+    if saved_model != config.get("model"):
         raise checkpoint.CheckpointError(
-            f"{run_dir} holds a checkpoint of another model config: {meta.get('config', {}).get('model')}; "
-            f"this run is configured with {config.get('model')}. Use another run_dir or the same config."
+            f"{run_dir} holds a checkpoint of another model config: {saved_model}; this run is "
+            f"configured with {config.get('model')}. Use another run_dir or the same config."
         )
     state, _ = checkpoint.restore(checkpoint.step_dir(run_dir, step), target=init_state)
     return state, step

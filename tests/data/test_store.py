@@ -84,8 +84,7 @@ def test_video_round_trip(tmp_path):
 
 
 def test_stats_match_numpy(tmp_path, episodes, template):
-    episodes[1]["robot_obs"][:, 6] = 0.04  # a constant dim: std floored, quantiles exact
-    for ep in episodes:
+    for ep in episodes:  # a constant dim: std floored, quantiles exact
         ep["robot_obs"][:, 6] = 0.04
     with DatasetWriter(tmp_path / "d", template) as w:
         for ep in episodes:
@@ -101,8 +100,8 @@ def test_stats_match_numpy(tmp_path, episodes, template):
         np.testing.assert_array_equal(s["max"], x.max(0))
         bin_width = (x.max(0) - x.min(0)) / QUANTILE_BINS
         for q, key in ((0.01, "q01"), (0.99, "q99")):
-            np.testing.assert_allclose(s[key], np.quantile(x, q, axis=0), atol=0, rtol=0) if False else None
-            assert np.all(np.abs(s[key] - np.quantile(x, q, axis=0)) <= 1.5 * bin_width + 1e-12)
+            err = np.abs(s[key] - np.quantile(x, q, axis=0))
+            assert np.all(err <= bin_width + 1e-9), (name, key, err / np.maximum(bin_width, 1e-30))
     assert stats["robot_obs"]["std"][6] == STD_FLOOR
     assert stats["robot_obs"]["q01"][6] == pytest.approx(0.04)
 
@@ -331,3 +330,15 @@ def test_writer_validates_template(tmp_path, template, change, field):
     with pytest.raises(DatasetError) as e:
         DatasetWriter(tmp_path / "d", template)
     assert e.value.field == field
+
+
+def test_streaming_stats_on_many_rows():
+    rng = np.random.default_rng(1)
+    chunks = [rng.standard_t(3, size=(n, 4)) * [1, 5, 0.001, 1] for n in (5000, 1, 12000, 300)]
+    stats = store.compute_stats(lambda: iter(chunks))
+    x = np.concatenate(chunks)
+    width = (x.max(0) - x.min(0)) / QUANTILE_BINS
+    np.testing.assert_allclose(stats["mean"], x.mean(0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(stats["std"], np.maximum(x.std(0), STD_FLOOR), rtol=1e-9)
+    for q, key in ((0.01, "q01"), (0.99, "q99")):
+        assert np.all(np.abs(np.asarray(stats[key]) - np.quantile(x, q, axis=0)) <= width)

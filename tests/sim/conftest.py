@@ -3,11 +3,11 @@
 Importing gr2jax first sets the XLA CPU flags MJX needs before jax initialises.
 """
 
-import gr2jax  # noqa: F401  (XLA flags before jax)
 import jax
 import jax.numpy as jnp
 import pytest
 
+import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.sim import env as sim_env
 from gr2jax.sim import render
 

@@ -1,10 +1,10 @@
 """The batched env: shapes, action semantics, LED / lightbulb wiring, layouts, variants."""
 
-import gr2jax  # noqa: F401
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import gr2jax  # noqa: F401
 from gr2jax.sim import env as sim_env
 from gr2jax.sim import scene
 

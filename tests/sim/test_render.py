@@ -1,11 +1,11 @@
 """The ray-cast renderer: shapes, segmentation where a block is, depth equal to mj_ray."""
 
-import gr2jax  # noqa: F401
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+import gr2jax  # noqa: F401
 from gr2jax.sim import render, scene
 
 

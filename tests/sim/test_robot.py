@@ -1,12 +1,12 @@
 """The Gen3 + gripper model: compiles, kinematics match the published figures, gripper stroke."""
 
-import gr2jax  # noqa: F401
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
 
+import gr2jax  # noqa: F401
 from gr2jax.sim import robot, scene
 
 # Joint anchor heights at q = 0 (sim.md, from the Gen3's figures), metres.

@@ -1,11 +1,11 @@
 """The 34 success oracles: each fires on a hand-made change and stays quiet on its near-miss."""
 
-import gr2jax  # noqa: F401
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import gr2jax  # noqa: F401
 from gr2jax.sim import scene, tasks
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
 

@@ -1,0 +1,160 @@
+"""Training throughput / MFU, peak memory and policy latency of GR-2 presets.
+
+    python benchmarks/bench_model.py presets=S,B batch=16 out=benchmarks/results/model_h100.json
+
+Counts model FLOPs as 6 * (backbone + head params) * tokens plus attention
+(12 * layers * width * L^2 per sequence, the full L x L block mask, fwd + bwd) and reports MFU
+against the H100's dense bf16 peak (989 TFLOP/s). Timings are medians over timed steps after
+warm-up, synchronised with block_until_ready.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import gr2jax  # noqa: F401  (XLA flags before jax)
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax import optim
+from gr2jax.config import get_preset
+from gr2jax.model import count_params, finetune_loss, init_params, predict_actions, pretrain_loss
+from gr2jax.model.gr2 import make_layout
+from gr2jax.train.steps import init_train_state, make_train_step
+
+PEAK_BF16 = {"H100": 989e12, "H200": 989e12}
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', 'cpu')}"
+
+
+def peak_flops() -> float | None:
+    kind = getattr(jax.devices()[0], "device_kind", "")
+    for k, v in PEAK_BF16.items():
+        if k in kind:
+            return v
+    return None
+
+
+def synthetic_batch(cfg, b, rng):
+    t, v, n, k = cfg.history, len(cfg.views), cfg.tokens_per_view, cfg.chunk
+    codes = rng.integers(0, cfg.codebook_size, (b, t, v, n)).astype(np.int32)
+    return {
+        "text": rng.normal(size=(b, cfg.text_dim)).astype(np.float32),
+        "codes": codes,
+        "step_mask": np.ones((b, t), bool),
+        "target_codes": np.roll(codes, 1, axis=-1),
+        "target_mask": np.ones((b, t), bool),
+        "state": rng.normal(size=(b, t, 7)).astype(np.float32),
+        "actions": rng.normal(size=(b, t, k, 7)).astype(np.float32),
+        "action_mask": np.ones((b, t, k), bool),
+    }
+
+
+def matmul_params(params) -> int:
+    leaves = jax.tree_util.tree_flatten_with_path(params)[0]
+    return int(sum(np.prod(x.shape) for path, x in leaves if getattr(path[-1], "key", "") == "w"))
+
+
+def time_fn(fn, *args, warmup=2, iters=10):
+    for _ in range(warmup):
+        out = fn(*args)
+        jax.block_until_ready(out)
+    times = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), out
+
+
+def bench_train(cfg, mode, batch, iters):
+    loss_fn = finetune_loss if mode == "finetune" else pretrain_loss
+    params = init_params(jax.random.key(0), cfg, finetune=mode == "finetune")
+    opt = optim.adamw(1e-4, weight_decay=0.01)
+    state = init_train_state(params, opt)
+    step = jax.jit(make_train_step(loss_fn, cfg, opt), donate_argnums=(0,))
+    data = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
+    t_compile = time.perf_counter()
+    state, m = step(state, data)
+    jax.block_until_ready(m)
+    t_compile = time.perf_counter() - t_compile
+    times = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        state, m = step(state, data)
+        jax.block_until_ready(m)
+        times.append(time.perf_counter() - t0)
+    dt = float(np.median(times))
+    layout = make_layout(cfg, finetune=mode == "finetune")
+    seq = layout.length
+    tokens = batch * seq
+    n_params = count_params(params)
+    n_backbone = count_params(params["backbone"])
+    n_matmul = matmul_params(params)  # embedding lookups cost no FLOPs
+    flops = 6 * n_matmul * tokens + 12 * cfg.backbone.depth * cfg.width * seq**2 * batch
+    peak = peak_flops()
+    mem = jax.devices()[0].memory_stats() or {}
+    return {
+        "mode": mode, "batch": batch, "seq_len": seq, "params": n_params, "backbone_params": n_backbone,
+        "step_s": dt, "tokens_per_s": tokens / dt, "tflops": flops / dt / 1e12,
+        "mfu": (flops / dt / peak) if peak else None, "compile_s": t_compile,
+        "loss": float(m["loss"]), "peak_mem_gb": mem.get("peak_bytes_in_use", 0) / 1e9,
+    }
+
+
+def bench_latency(cfg, iters=50):
+    params = init_params(jax.random.key(0), cfg)
+    b = synthetic_batch(cfg, 1, np.random.default_rng(1))
+    obs = jax.device_put({k: b[k] for k in ("codes", "state", "step_mask")})
+    text = jax.device_put(b["text"])
+    dt, _ = time_fn(lambda o, t: predict_actions(params, cfg, o, t), obs, text, warmup=3, iters=iters)
+    return {"batch": 1, "views": len(cfg.views), "latency_ms": dt * 1e3}
+
+
+def main(argv):
+    opts = dict(a.split("=", 1) for a in argv)
+    presets = opts.get("presets", "S,B").split(",")
+    batch = int(opts.get("batch", 16))
+    iters = int(opts.get("iters", 10))
+    dtype = opts.get("dtype", "bfloat16" if jax.default_backend() == "gpu" else "float32")
+    attention = opts.get("attention", "cudnn" if jax.default_backend() == "gpu" else "xla")
+    remats = opts.get("remat", "none").split(",")
+    modes = opts.get("modes", "pretrain,finetune").split(",")
+    results = {"device": device_name(), "jax": jax.__version__, "python": platform.python_version(),
+               "dtype": dtype, "attention": attention, "runs": [], "latency": []}
+    for name in presets:
+        base = get_preset("gr2", name)
+        for remat in remats:
+            cfg = dataclasses.replace(base, backbone=dataclasses.replace(
+                base.backbone, dtype=dtype, attention=attention, remat=remat))
+            for mode in modes:
+                try:
+                    r = bench_train(cfg, mode, batch, iters)
+                except Exception as e:  # OOM or kernel refusal: record it, go on
+                    r = {"mode": mode, "batch": batch, "error": f"{type(e).__name__}: {str(e)[:300]}"}
+                r.update(preset=name, remat=remat)
+                print(json.dumps(r), flush=True)
+                results["runs"].append(r)
+        lat = bench_latency(dataclasses.replace(base, backbone=dataclasses.replace(
+            base.backbone, dtype=dtype, attention=attention)))
+        lat["preset"] = name
+        print(json.dumps(lat), flush=True)
+        results["latency"].append(lat)
+    out = Path(opts.get("out", "benchmarks/results/model.json"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

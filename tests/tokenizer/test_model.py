@@ -1,0 +1,82 @@
+"""Shapes and dtypes of encode / decode, gradients through the quantiser, config validation."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gr2jax.config import ConfigError, apply_overrides, get_preset
+from gr2jax.tokenizer import decode, encode, init_tokenizer, synthetic_frames
+from gr2jax.tokenizer.config import TokenizerConfig
+from gr2jax.tokenizer.losses import reconstruction_loss
+from gr2jax.tokenizer.model import autoencode, frames_to_float
+
+TINY = get_preset("tokenizer", "tiny")
+
+
+def _norm(tree):
+    return float(sum(jnp.sum(jnp.abs(x)) for x in jax.tree.leaves(tree)))
+
+
+@pytest.mark.parametrize("quantizer", ["fsq", "vq"])
+def test_encode_decode_shapes_and_dtypes(quantizer):
+    cfg = dataclasses.replace(TINY, quantizer=quantizer)
+    params = init_tokenizer(jax.random.PRNGKey(0), cfg)
+    frames = synthetic_frames(6, size=32).reshape(2, 3, 32, 32, 3)
+    codes = encode(params, jnp.asarray(frames), cfg)
+    assert codes.shape == (2, 3, 4, 4) and codes.dtype == jnp.uint16
+    assert int(codes.max()) < cfg.codebook_size
+    out = decode(params, codes, cfg)
+    assert out.shape == (2, 3, 32, 32, 3) and out.dtype == jnp.uint8
+    out_f = decode(params, codes, cfg, output="float")
+    assert out_f.dtype == jnp.float32 and 0.0 <= float(out_f.min()) <= float(out_f.max()) <= 1.0
+    # the default 8x geometry: 64x64 frames -> 8x8 codes
+    assert encode(params, jnp.zeros((1, 64, 64, 3), jnp.uint8), cfg).shape == (1, 8, 8)
+
+
+@pytest.mark.parametrize("quantizer", ["fsq", "vq"])
+def test_straight_through_gradient_reaches_the_encoder(quantizer):
+    cfg = dataclasses.replace(TINY, quantizer=quantizer)
+    ae = init_tokenizer(jax.random.PRNGKey(0), cfg)["shared"]
+    x = frames_to_float(jnp.asarray(synthetic_frames(2, size=32)))
+
+    def loss(ae):
+        x_hat, _, aux = autoencode(ae, x, cfg)
+        return reconstruction_loss(x_hat, x, l1=1.0, l2=1.0)[0]
+
+    grads = jax.grad(loss)(ae)
+    assert _norm(grads["encoder"]["conv_in"]) > 0
+    assert _norm(grads["encoder"]["conv_out"]) > 0
+    assert _norm(grads["decoder"]) > 0
+
+
+def test_per_view_tokenizers_have_their_own_params_and_need_a_view():
+    cfg = dataclasses.replace(TINY, views=("static", "gripper"), shared_views=False)
+    params = init_tokenizer(jax.random.PRNGKey(0), cfg)
+    assert set(params) == {"static", "gripper"}
+    frames = jnp.asarray(synthetic_frames(2, size=32))
+    a = encode(params, frames, cfg, view="static")
+    b = encode(params, frames, cfg, view="gripper")
+    assert a.shape == b.shape and not np.array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="one model per view"):
+        encode(params, frames, cfg)
+
+
+def test_frames_not_divisible_by_downsample_are_refused():
+    params = init_tokenizer(jax.random.PRNGKey(0), TINY)
+    with pytest.raises(ValueError, match="not divisible.*downsample=8"):
+        encode(params, jnp.zeros((1, 36, 32, 3), jnp.uint8), TINY)
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ConfigError, match="channel_mult has 4 entries but downsample=16 needs 5"):
+        TokenizerConfig(downsample=16)
+    with pytest.raises(ConfigError, match="uint16"):
+        TokenizerConfig(quantizer="vq", vq_codebook_size=70000)
+    cfg = apply_overrides(
+        get_preset("tokenizer_train", "default"), ["model.fsq_levels=8,8,8,5,5,5", "steps=10"]
+    )
+    assert cfg.model.codebook_size == 64000 and cfg.steps == 10
+    assert get_preset("tokenizer", "default").codebook_size == 1000

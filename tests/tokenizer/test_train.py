@@ -1,0 +1,144 @@
+"""The training loop: overfitting, checkpoints, resume, refusal of incompatible checkpoints,
+the report, and the token store."""
+
+import dataclasses
+import json
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from gr2jax import checkpoint
+from gr2jax.config import apply_overrides, get_preset
+from gr2jax.tokenizer import (
+    frames_from_dataset,
+    load_token_store,
+    load_tokenizer,
+    synthetic_frames,
+    tokenize_dataset,
+    train,
+)
+from gr2jax.tokenizer.train import init_state, restore_state, sample_batch, train_step
+
+TINY = get_preset("tokenizer_train", "tiny")
+
+
+def _small_cfg(run_dir, **kw):
+    """The tiny preset on 32x32 frames, few steps: a cheap compile shared by the tests below."""
+    base = dict(
+        run_dir=str(run_dir),
+        steps=6,
+        warmup_steps=2,
+        batch_size=4,
+        holdout_frames=4,
+        eval_batch=4,
+        grid_frames=4,
+        log_every=2,
+        checkpoint_every=100,
+    )
+    return dataclasses.replace(TINY, **{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return {"synthetic": synthetic_frames(16, size=32, seed=3)}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, frames):
+    run_dir = tmp_path_factory.mktemp("tok") / "run"
+    summary = train(_small_cfg(run_dir), frames, progress=False)
+    return run_dir, summary
+
+
+def test_tiny_tokenizer_overfits_a_handful_of_frames():
+    t0 = time.perf_counter()
+    cfg = apply_overrides(TINY, ["steps=150", "batch_size=4", "warmup_steps=5"])
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=("v",)))
+    frames = {"v": synthetic_frames(4, seed=1)}  # 64x64 -> 8x8 codes, the default geometry
+    state = init_state(jax.random.PRNGKey(0), cfg)
+    losses = []
+    for step in range(cfg.steps):
+        state, m = train_step(state, sample_batch(frames, step, cfg), cfg)
+        losses.append(m["loss"])
+    losses = np.asarray(jax.device_get(losses))
+    first, last = losses[:3].mean(), losses[-10:].mean()
+    assert last < first / 5, f"loss {first:.3f} -> {last:.3f}: fell less than 5x"
+    assert time.perf_counter() - t0 < 90
+
+
+def test_training_writes_checkpoint_config_and_report(trained):
+    run_dir, summary = trained
+    assert checkpoint.latest_step(run_dir) == 6
+    meta = checkpoint.read_meta(checkpoint.step_dir(run_dir, 6))
+    assert meta["config"]["model"]["views"] == ["synthetic"]
+    assert meta["metadata"]["views"]["synthetic"] == {"image": [32, 32], "codes": [4, 4]}
+    report = json.loads((run_dir / "report.json").read_text())
+    view = report["views"]["synthetic"]
+    assert view["frames"] == 4 and 0 < view["ssim"] <= 1 and view["psnr_db"] > 5
+    assert 0 < view["usage"] <= 1 and view["perplexity"] >= 1
+    assert report["throughput"]["frames_per_s"] > 0 and "cpu" in report["throughput"]["device"]
+    assert (run_dir / "recon_grid.png").read_bytes()[:4] == b"\x89PNG"
+    assert "PSNR" in (run_dir / "report.md").read_text()
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["step"] for x in lines] == [2, 4, 6]
+
+
+def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(
+    tmp_path, frames, trained
+):
+    run_dir, _ = trained
+    cfg = _small_cfg(tmp_path / "resumed")
+    first = train(cfg, frames, stop_at=3, progress=False, report=False)
+    assert first["step"] == 3 and checkpoint.latest_step(cfg.run_dir) == 3
+    second = train(cfg, frames, progress=False, report=False)
+    assert second["start_step"] == 3 and second["step"] == 6
+    a = load_tokenizer(cfg.run_dir).params
+    b = load_tokenizer(run_dir).params
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_incompatible_checkpoint_is_refused_naming_the_parameter(trained, frames):
+    run_dir, _ = trained
+    other = _small_cfg(run_dir)
+    other = dataclasses.replace(other, model=dataclasses.replace(other.model, channels=8))
+    other = dataclasses.replace(other, model=dataclasses.replace(other.model, views=("synthetic",)))
+    with pytest.raises(
+        checkpoint.CheckpointError,
+        match=r"parameter 'params/shared/decoder/conv_in/b' has shape \(32,\) in the checkpoint "
+        r"but \(16,\).*channels: 16 -> 8",
+    ):
+        restore_state(run_dir, other)
+    with pytest.raises(checkpoint.CheckpointError, match="incompatible"):
+        train(other, frames, progress=False)  # resuming into other widths is refused too
+    levels = dataclasses.replace(
+        other, model=dataclasses.replace(other.model, channels=16, fsq_levels=(5, 5, 5, 8))
+    )
+    with pytest.raises(checkpoint.CheckpointError, match="fsq_levels"):  # same shapes, other codes
+        restore_state(run_dir, levels)
+
+
+def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, tmp_path):
+    run_dir, _ = trained
+    tok = load_tokenizer(run_dir)
+    assert tok.step == 6 and tok.cfg.views == ("synthetic",)
+    npz = tmp_path / "frames.npz"
+    np.savez(npz, frames=frames["synthetic"][:10])
+    loaded = frames_from_dataset(str(npz), max_frames=8)
+    assert loaded["frames"].shape == (8, 32, 32, 3)
+    out = tokenize_dataset(str(npz), run_dir, tmp_path / "tokens", batch=4, progress=False)
+    meta, codes = load_token_store(out)
+    assert meta["tokenizer"]["step"] == 6 and meta["tokenizer"]["checkpoint"].endswith(
+        "step_00000006"
+    )
+    assert meta["tokenizer"]["config"]["channels"] == 16
+    assert meta["views"] == {"frames": {"image": [32, 32], "codes": [4, 4]}}
+    assert codes["frames"][0].dtype == np.uint16 and codes["frames"][0].shape == (10, 4, 4)
+    np.testing.assert_array_equal(
+        codes["frames"][0], np.asarray(tok.encode(frames["synthetic"][:10]))
+    )
+    with pytest.raises(FileExistsError):
+        tokenize_dataset(str(npz), run_dir, out, progress=False)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp")]
