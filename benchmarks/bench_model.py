@@ -1,6 +1,9 @@
 """Training throughput / MFU, peak memory and policy latency of GR-2 presets.
 
-    python benchmarks/bench_model.py presets=S,B batch=16 out=benchmarks/results/model_h100.json
+    python benchmarks/bench_model.py presets=S,B batch=16,32 remat=none,full \
+        out=benchmarks/results/model_h100.json
+
+Every measurement runs in its own process (peak memory is per configuration).
 
 Counts model FLOPs as 6 * (backbone + head params) * tokens plus attention
 (12 * layers * width * L^2 per sequence, the full L x L block mask, fwd + bwd) and reports MFU
@@ -13,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -121,10 +125,32 @@ def bench_latency(cfg, iters=50):
     return {"batch": 1, "views": len(cfg.views), "latency_ms": dt * 1e3}
 
 
+def run_isolated(argv: list[str]) -> dict:
+    """One measurement in a fresh process, so peak memory and compile caches are its own."""
+    proc = subprocess.run([sys.executable, __file__, "single=1", *argv], capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode or not lines:
+        return {"error": (proc.stderr or proc.stdout)[-400:]}
+    return json.loads(lines[-1])
+
+
+def single(opts):
+    base = get_preset("gr2", opts["preset"])
+    cfg = dataclasses.replace(base, backbone=dataclasses.replace(
+        base.backbone, dtype=opts["dtype"], attention=opts["attention"], remat=opts.get("remat", "none")))
+    if opts["mode"] == "latency":
+        r = bench_latency(cfg)
+    else:
+        r = bench_train(cfg, opts["mode"], int(opts["batch"]), int(opts["iters"]))
+    print(json.dumps(r), flush=True)
+
+
 def main(argv):
     opts = dict(a.split("=", 1) for a in argv)
+    if opts.get("single"):
+        return single(opts)
     presets = opts.get("presets", "S,B").split(",")
-    batch = int(opts.get("batch", 16))
+    batches = [int(b) for b in opts.get("batch", "16").split(",")]
     iters = int(opts.get("iters", 10))
     dtype = opts.get("dtype", "bfloat16" if jax.default_backend() == "gpu" else "float32")
     attention = opts.get("attention", "cudnn" if jax.default_backend() == "gpu" else "xla")
@@ -132,21 +158,16 @@ def main(argv):
     modes = opts.get("modes", "pretrain,finetune").split(",")
     results = {"device": device_name(), "jax": jax.__version__, "python": platform.python_version(),
                "dtype": dtype, "attention": attention, "runs": [], "latency": []}
+    common = [f"dtype={dtype}", f"attention={attention}", f"iters={iters}"]
     for name in presets:
-        base = get_preset("gr2", name)
         for remat in remats:
-            cfg = dataclasses.replace(base, backbone=dataclasses.replace(
-                base.backbone, dtype=dtype, attention=attention, remat=remat))
             for mode in modes:
-                try:
-                    r = bench_train(cfg, mode, batch, iters)
-                except Exception as e:  # OOM or kernel refusal: record it, go on
-                    r = {"mode": mode, "batch": batch, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-                r.update(preset=name, remat=remat)
-                print(json.dumps(r), flush=True)
-                results["runs"].append(r)
-        lat = bench_latency(dataclasses.replace(base, backbone=dataclasses.replace(
-            base.backbone, dtype=dtype, attention=attention)))
+                for b in batches:
+                    r = run_isolated([f"preset={name}", f"remat={remat}", f"mode={mode}", f"batch={b}", *common])
+                    r.update(preset=name, remat=remat, mode=mode, batch=b)
+                    print(json.dumps(r), flush=True)
+                    results["runs"].append(r)
+        lat = run_isolated([f"preset={name}", "mode=latency", "batch=1", *common])
         lat["preset"] = name
         print(json.dumps(lat), flush=True)
         results["latency"].append(lat)

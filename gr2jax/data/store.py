@@ -288,6 +288,14 @@ def validate_meta(meta: Any, file: Path) -> dict:
             _expect(key in meta, file, key, "missing", "a list of dimension names")
     _check_stats(meta.get("stats"), file, meta)
     _check_records(meta, file)
+    n = len(meta["episodes"])
+    _expect(
+        meta.get("num_episodes", n) == n,
+        file,
+        "num_episodes",
+        f"got {meta.get('num_episodes')!r}",
+        f"{n}, the number of episode records",
+    )
     return dict(meta)
 
 
@@ -582,7 +590,9 @@ def _check_template(template: Mapping, file: Path) -> dict:
     if template["kind"] == "demonstrations":
         for key, default in VECTORS.values():
             out[key] = list(template.get(key, default))
-    out["info"] = dict(template.get("info", {}))
+    info = template.get("info", {})
+    _expect(isinstance(info, Mapping), file, "info", f"got {info!r}", "an object (provenance)")
+    out["info"] = dict(info)
     json.dumps(out["info"])  # fail now, not at finalize, if info is not JSON-serialisable
     return out
 

@@ -1,9 +1,19 @@
 """Random training windows from episodes, as NumPy on the host.
 
-A window starts at step s of one episode and covers the h history steps t = s .. s+h-1. For each
-history step it gathers the observation (views, robot_obs) at t, the future-frame target at
-t + delta_t, and the action chunk actions[t : t+k]. Windows never cross episode boundaries:
-positions past the episode's end repeat its last step and are masked out of the loss.
+A window is h consecutive history steps t = s .. s+h-1 of one episode. For each history step it
+gathers the observation (views, robot_obs) at t, the future-frame target at t + delta_t, and the
+action chunk actions[t : t+k]. Windows never cross episode boundaries: a position outside the
+episode repeats its nearest step (the first before the start, the last past the end) and is
+masked out of the loss.
+
+Alignment (WindowConfig.align):
+    "right" (default, what gr2jax.model expects): the newest step is always position h-1; near an
+        episode's start the older positions are padding (mask False), as at inference, where the
+        policy's history is cleared at each subtask. With full_history=False every step of every
+        episode is the newest step of exactly one window.
+    "left": windows start at an episode step s; positions past the end are padding.
+full_history=True keeps only windows whose h steps all lie in the episode (for episodes shorter
+than h: the one window that covers it, aligned as asked).
 
 An episode is any mapping with
     "views":             {view: [T, ...]}   frames uint8 [T, H, W, 3] or codes uint16 [T, h, w]
@@ -34,10 +44,13 @@ class WindowConfig:
 
     history: int = 10
     delta_t: int = 3
-    chunk: int = 10
-    full_history: bool = True  # starts only where h steps fit (episodes shorter than h: s = 0)
+    chunk: int = 5
+    align: str = "right"  # "right": newest step at position h-1; "left": oldest at 0
+    full_history: bool = False  # True: only windows whose h steps all lie inside the episode
 
     def __post_init__(self):
+        if self.align not in ("right", "left"):
+            raise ValueError(f"WindowConfig.align must be 'right' or 'left', got {self.align!r}")
         for name in ("history", "delta_t", "chunk"):
             if getattr(self, name) < (0 if name == "delta_t" else 1):
                 raise ValueError(f"WindowConfig.{name} must be positive, got {getattr(self, name)}")
@@ -46,8 +59,9 @@ class WindowConfig:
 class _DatasetEpisodes(Sequence):
     """A lazy Sequence of episode mappings over a Dataset (memory-mapped on access)."""
 
-    def __init__(self, ds: Dataset, views: Sequence[Mapping[str, Any]] | None, cameras):
-        self.ds, self.views, self.cameras = ds, views, cameras
+    def __init__(self, ds: Dataset, views, cameras, cache_size: int):
+        self.ds, self.views, self.cameras, self.cache_size = ds, views, cameras, cache_size
+        self._cache: dict[int, dict] = {}
         if views is not None and len(views) != len(ds):
             raise DatasetError(
                 ds.path, "views", f"{len(views)} episodes of views", f"{len(ds)} (one per episode)"
@@ -57,6 +71,16 @@ class _DatasetEpisodes(Sequence):
         return len(self.ds)
 
     def __getitem__(self, i: int) -> dict:
+        # Opening an episode (its JSON, five .npy headers) costs ~1 ms: keep recent ones open.
+        if i in self._cache:
+            return self._cache[i]
+        out = self._open(i)
+        if len(self._cache) >= self.cache_size:
+            self._cache.pop(next(iter(self._cache)))  # oldest first (dicts keep insertion order)
+        self._cache[i] = out
+        return out
+
+    def _open(self, i: int) -> dict:
         ep = self.ds.episode(i, mmap=True)
         if self.views is None:
             views = {c: ep["frames"][c] for c in (self.cameras or ep["frames"])}
@@ -77,14 +101,16 @@ def dataset_episodes(
     *,
     views: Sequence[Mapping[str, Any]] | None = None,
     cameras: Sequence[str] | None = None,
+    cache_size: int = 256,
 ) -> Sequence[dict]:
     """Episodes of `ds` for a WindowSampler, loaded lazily (memory-mapped).
 
     views: optional per-episode {view: array [T, ...]} to use instead of the frames, e.g. token
     codes uint16 [T, h, w] from a token store (np.load(..., mmap_mode="r") keeps them lazy).
     cameras: the subset of frame cameras to use (default: all).
+    cache_size: how many opened (memory-mapped) episodes to keep; each holds ~5 file maps.
     """
-    return _DatasetEpisodes(ds, views, cameras)
+    return _DatasetEpisodes(ds, views, cameras, cache_size)
 
 
 def _episode_length(ep: Mapping) -> int:
@@ -122,8 +148,18 @@ class WindowSampler:
         self.lengths = np.asarray(lengths, np.int64)
         if self.lengths.shape != (len(episodes),) or (self.lengths < 1).any():
             raise ValueError(f"lengths must be {len(episodes)} positive ints, got {lengths}")
-        starts = self.lengths - config.history + 1 if config.full_history else self.lengths
-        self.num_starts = np.maximum(starts, 1)  # [E] valid window starts per episode
+        h = config.history
+        # [E] windows per episode: L - h + 1 full ones (at least 1), or one per step (L).
+        self.num_starts = (
+            np.maximum(self.lengths - h + 1, 1) if config.full_history else self.lengths
+        )
+        # [E] first step of window 0: right alignment shifts short or partial windows back.
+        if config.align == "left":
+            self._first = np.zeros_like(self.lengths)
+        elif config.full_history:
+            self._first = np.minimum(self.lengths - h, 0)
+        else:
+            self._first = np.full_like(self.lengths, 1 - h)
         self._cum = np.cumsum(self.num_starts)
 
     @property
@@ -131,11 +167,14 @@ class WindowSampler:
         return int(self._cum[-1])
 
     def draw(self, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """(episode [B], start [B]) of batch `step`: a pure function of (seed, step)."""
+        """(episode [B], start [B]) of batch `step`: a pure function of (seed, step).
+
+        start is the window's first step, negative for right-aligned windows near an episode's
+        start."""
         rng = np.random.default_rng([self.seed, step])
         flat = rng.integers(0, self.num_windows, size=self.batch_size)
         episode = np.searchsorted(self._cum, flat, side="right")
-        start = flat - (self._cum[episode] - self.num_starts[episode])
+        start = flat - (self._cum[episode] - self.num_starts[episode]) + self._first[episode]
         return episode, start
 
     def window(self, episode: int, start: int) -> dict:
@@ -145,21 +184,27 @@ class WindowSampler:
         t = start + np.arange(cfg.history)  # [T]
         future = t + cfg.delta_t  # [T]
         chunk = t[:, None] + np.arange(cfg.chunk)  # [T, k]
-        last = length - 1
+        inside = (t >= 0) & (t < length)  # [T]
+        # One gather of steps s .. s+h+delta_t-1 serves both the observations and the targets,
+        # which overlap in all but delta_t steps (reads from a memory map are the cost here).
+        span = np.clip(start + np.arange(cfg.history + cfg.delta_t), 0, length - 1)
+        rows = {v: a[span] for v, a in ep["views"].items()}
         out = {
-            "views": {v: a[np.minimum(t, last)] for v, a in ep["views"].items()},
-            "future_views": {v: a[np.minimum(future, last)] for v, a in ep["views"].items()},
-            "mask": t < length,
-            "future_mask": future < length,
+            "views": {v: r[: cfg.history] for v, r in rows.items()},
+            "future_views": {v: r[cfg.delta_t :] for v, r in rows.items()},
+            "mask": inside,
+            "future_mask": inside & (future < length),
             "instruction": np.int32(ep.get("instruction_index", -1)),
             "episode": np.int32(episode),
             "start": np.int32(start),
         }
         if "robot_obs" in ep:
-            out["robot_obs"] = np.asarray(ep["robot_obs"][np.minimum(t, last)], np.float32)
+            obs_rows = np.clip(t, 0, length - 1)
+            out["robot_obs"] = np.asarray(ep["robot_obs"][obs_rows], np.float32)
         if "actions" in ep:
-            out["actions"] = np.asarray(ep["actions"][np.minimum(chunk, last)], np.float32)
-            out["action_mask"] = chunk < length
+            act_rows = np.clip(chunk, 0, length - 1)
+            out["actions"] = np.asarray(ep["actions"][act_rows], np.float32)
+            out["action_mask"] = inside[:, None] & (chunk < length)
         return out
 
     def sample(self, step: int) -> dict:
@@ -167,13 +212,14 @@ class WindowSampler:
 
         views        {view: [B, T, ...]}      observation at t (frames uint8 or codes uint16)
         future_views {view: [B, T, ...]}      target at t + delta_t
-        mask         bool [B, T]              t inside the episode
-        future_mask  bool [B, T]              t + delta_t inside the episode
+        mask         bool [B, T]              t inside the episode (the model's step_mask)
+        future_mask  bool [B, T]              t and t + delta_t inside the episode
         robot_obs    float32 [B, T, D]        at t (if the episodes have it)
         actions      float32 [B, T, k, A]     actions[t + j], j < k (if the episodes have them)
-        action_mask  bool [B, T, k]           t + j inside the episode
+        action_mask  bool [B, T, k]           t and t + j inside the episode
         instruction  int32 [B]                index into the dataset's instruction list (-1: none)
-        episode      int32 [B], start int32 [B]   where each window came from
+        episode      int32 [B], start int32 [B]   where each window came from (start: step at
+                                              position 0, negative when right-aligned padding)
         """
         episode, start = self.draw(step)
         wins = [self.window(int(e), int(s)) for e, s in zip(episode, start, strict=True)]

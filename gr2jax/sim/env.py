@@ -60,7 +60,9 @@ class EnvConfig:
     ik_iters: int = 2
     ik_damping: float = 0.05
     cameras: tuple[render.CameraSpec, ...] = (
-        render.CameraSpec("static", 64, 64), render.CameraSpec("wrist", 64, 64))
+        render.CameraSpec("static", 64, 64),
+        render.CameraSpec("wrist", 64, 64),
+    )
     render_images: bool = True
     workspace_lo: tuple[float, float, float] = (-0.10, -0.60, -0.10)
     workspace_hi: tuple[float, float, float] = (0.80, 0.60, 0.60)
@@ -93,22 +95,43 @@ class ResetSpec(NamedTuple):
     seed: jax.Array
 
 
-def make_spec(variant="D", led=0, lightbulb=0, slider="right", drawer="closed",
-              red="table", blue="table", pink="slider_left", seed=0) -> ResetSpec:
+def make_spec(
+    variant="D",
+    led=0,
+    lightbulb=0,
+    slider="right",
+    drawer="closed",
+    red="table",
+    blue="table",
+    pink="slider_left",
+    seed=0,
+) -> ResetSpec:
     """A ResetSpec from CALVIN's symbolic names (see calvin.md's evaluation initial states)."""
-    places = {"table": PLACE_TABLE, "slider_right": PLACE_SLIDER_RIGHT,
-              "slider_left": PLACE_SLIDER_LEFT, "drawer": PLACE_DRAWER}
-    for name, value, ok in (("slider", slider, ("left", "right")),
-                            ("drawer", drawer, ("open", "closed")),
-                            ("red", red, places), ("blue", blue, places), ("pink", pink, places)):
+    places = {
+        "table": PLACE_TABLE,
+        "slider_right": PLACE_SLIDER_RIGHT,
+        "slider_left": PLACE_SLIDER_LEFT,
+        "drawer": PLACE_DRAWER,
+    }
+    for name, value, ok in (
+        ("slider", slider, ("left", "right")),
+        ("drawer", drawer, ("open", "closed")),
+        ("red", red, places),
+        ("blue", blue, places),
+        ("pink", pink, places),
+    ):
         if value not in ok:
             raise ValueError(f"ResetSpec.{name}={value!r}; expected one of {tuple(ok)}")
     v = scene.VARIANTS.index(variant) if isinstance(variant, str) else int(variant)
     return ResetSpec(
-        variant=jnp.int32(v), led=jnp.int32(led), lightbulb=jnp.int32(lightbulb),
-        slider_left=jnp.int32(slider == "left"), drawer_open=jnp.int32(drawer == "open"),
+        variant=jnp.int32(v),
+        led=jnp.int32(led),
+        lightbulb=jnp.int32(lightbulb),
+        slider_left=jnp.int32(slider == "left"),
+        drawer_open=jnp.int32(drawer == "open"),
         block_place=jnp.array([places[red], places[blue], places[pink]], jnp.int32),
-        seed=jnp.int32(seed))
+        seed=jnp.int32(seed),
+    )
 
 
 class EnvState(NamedTuple):
@@ -148,11 +171,13 @@ def euler_to_mat(e):
     cr, sr = jnp.cos(e[0]), jnp.sin(e[0])
     cp, sp = jnp.cos(e[1]), jnp.sin(e[1])
     cy, sy = jnp.cos(e[2]), jnp.sin(e[2])
-    return jnp.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    return jnp.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def mat_to_euler(r):
@@ -226,27 +251,31 @@ class Env:
         q = q.at[idx.arm_qpos].set(jnp.asarray(robot.READY_QPOS, jnp.float32))
         q = q.at[idx.finger_qpos].set(robot.FINGER_TRAVEL)
         drawer = DRAWER_OPEN * spec.drawer_open
-        fixtures = jnp.stack([SLIDER_LEFT * spec.slider_left, drawer, 0.0,
-                              SWITCH_ON * spec.lightbulb]).astype(jnp.float32)
+        fixtures = jnp.stack(
+            [SLIDER_LEFT * spec.slider_left, drawer, 0.0, SWITCH_ON * spec.lightbulb]
+        ).astype(jnp.float32)
         q = q.at[idx.fixture_qpos].set(fixtures)
         drawer_y, cabinet_y = self.layout[v, 0], self.layout[v, 1]
         half = self.block_half[v]  # [3, 3]
         on_table = spec.block_place == PLACE_TABLE
         slot = jnp.cumsum(on_table) - 1  # red first, then blue, then pink
         table_xy = jnp.asarray(TABLE_SLOTS3, jnp.float32)[jnp.clip(slot, 0, 2)]
-        shelf_y = cabinet_y + jnp.where(spec.block_place == PLACE_SLIDER_LEFT,
-                                        scene.SHELF_SPOT_Y, -scene.SHELF_SPOT_Y)
+        shelf_y = cabinet_y + jnp.where(
+            spec.block_place == PLACE_SLIDER_LEFT, scene.SHELF_SPOT_Y, -scene.SHELF_SPOT_Y
+        )
         shelf_xy = jnp.stack([jnp.full(3, scene.CABINET_X), shelf_y], -1)
         drawer_x = scene.DESK_X[0] + 0.5 * scene.DRAWER_DEPTH - drawer
         # Blocks in the drawer sit side by side along y.
-        drawer_xy = jnp.stack([jnp.full(3, drawer_x), drawer_y + jnp.array([-0.06, 0.0, 0.06])],
-                              -1)
+        drawer_xy = jnp.stack([jnp.full(3, drawer_x), drawer_y + jnp.array([-0.06, 0.0, 0.06])], -1)
         place = spec.block_place[:, None]
-        xy = jnp.where(place == PLACE_TABLE, table_xy,
-                       jnp.where(place == PLACE_DRAWER, drawer_xy, shelf_xy))
-        floor = jnp.where(spec.block_place == PLACE_TABLE, 0.0,
-                          jnp.where(spec.block_place == PLACE_DRAWER, scene.DRAWER_BOTTOM_Z,
-                                    scene.SHELF_Z))
+        xy = jnp.where(
+            place == PLACE_TABLE, table_xy, jnp.where(place == PLACE_DRAWER, drawer_xy, shelf_xy)
+        )
+        floor = jnp.where(
+            spec.block_place == PLACE_TABLE,
+            0.0,
+            jnp.where(spec.block_place == PLACE_DRAWER, scene.DRAWER_BOTTOM_Z, scene.SHELF_Z),
+        )
         # 0.2 mm into the support: MJX box contacts report nothing for a gap, so a block set
         # down just above its support would have no contact (and fail the task checks) at reset.
         z = floor + half[:, 2] - 2e-4
@@ -261,25 +290,44 @@ class Env:
         """A world laid out from `spec`, robot at the ready pose; `key` draws the render DR."""
         m = self.model_for(spec.variant)
         qpos = self.layout_qpos(spec, m.qpos0)
-        ctrl = jnp.zeros(self.model.nu).at[self.index.arm_actuators].set(
-            jnp.asarray(robot.READY_QPOS, jnp.float32))
+        ctrl = (
+            jnp.zeros(self.model.nu)
+            .at[self.index.arm_actuators]
+            .set(jnp.asarray(robot.READY_QPOS, jnp.float32))
+        )
         ctrl = ctrl.at[self.index.gripper_actuator].set(robot.FINGER_TRAVEL)
-        d = self.data0.replace(qpos=qpos, qvel=jnp.zeros_like(self.data0.qvel), ctrl=ctrl,
-                               time=jnp.zeros_like(self.data0.time))
+        d = self.data0.replace(
+            qpos=qpos,
+            qvel=jnp.zeros_like(self.data0.qvel),
+            ctrl=ctrl,
+            time=jnp.zeros_like(self.data0.time),
+        )
         d = mjx.forward(m, d)
         tcp_pos, tcp_rot = robot.fk(jnp.asarray(robot.READY_QPOS, jnp.float32))
         cfg = self.config
         rp = render.randomize_render_params(
-            key, self.model.ngeom, self.model.ncam, cfg.colour_jitter, cfg.light_jitter,
-            cfg.cam_pos_jitter, cfg.cam_rot_jitter)
+            key,
+            self.model.ngeom,
+            self.model.ncam,
+            cfg.colour_jitter,
+            cfg.light_jitter,
+            cfg.cam_pos_jitter,
+            cfg.cam_rot_jitter,
+        )
         return EnvState(
-            data=d, variant=jnp.asarray(spec.variant, jnp.int32), target_pos=tcp_pos,
-            target_euler=mat_to_euler(tcp_rot), q_target=jnp.asarray(robot.READY_QPOS,
-                                                                      jnp.float32),
-            gripper_action=jnp.float32(1.0), led=jnp.asarray(spec.led, jnp.float32),
+            data=d,
+            variant=jnp.asarray(spec.variant, jnp.int32),
+            target_pos=tcp_pos,
+            target_euler=mat_to_euler(tcp_rot),
+            q_target=jnp.asarray(robot.READY_QPOS, jnp.float32),
+            gripper_action=jnp.float32(1.0),
+            led=jnp.asarray(spec.led, jnp.float32),
             lightbulb=jnp.asarray(spec.lightbulb, jnp.float32),
-            button_pressed=jnp.bool_(False), step_count=jnp.int32(0),
-            invalid_actions=jnp.int32(0), render_params=rp)
+            button_pressed=jnp.bool_(False),
+            step_count=jnp.int32(0),
+            invalid_actions=jnp.int32(0),
+            render_params=rp,
+        )
 
     # -- step -----------------------------------------------------------------------------
     def joint_targets(self, q_prev, target_pos, target_euler):
@@ -287,16 +335,24 @@ class Env:
         target_rot = euler_to_mat(target_euler)
         q = q_prev
         for _ in range(self.config.ik_iters):
-            q = robot.ik_step(q, target_pos, target_rot, damping=self.config.ik_damping,
-                              posture=jnp.asarray(robot.READY_QPOS, jnp.float32))
+            q = robot.ik_step(
+                q,
+                target_pos,
+                target_rot,
+                damping=self.config.ik_damping,
+                posture=jnp.asarray(robot.READY_QPOS, jnp.float32),
+            )
         return q
 
     def step(self, state: EnvState, action) -> EnvState:
         """One control step: relative action [7] -> new state (physics substeps inside)."""
         cfg, idx = self.config, self.index
         a, gripper, n_bad = sanitize_action(action, state.gripper_action)
-        target_pos = jnp.clip(state.target_pos + POS_SCALE * a[:3],
-                              jnp.asarray(cfg.workspace_lo), jnp.asarray(cfg.workspace_hi))
+        target_pos = jnp.clip(
+            state.target_pos + POS_SCALE * a[:3],
+            jnp.asarray(cfg.workspace_lo),
+            jnp.asarray(cfg.workspace_hi),
+        )
         target_euler = wrap_angle(state.target_euler + ROT_SCALE * a[3:6])
         q = self.joint_targets(state.q_target, target_pos, target_euler)
         ctrl = state.data.ctrl.at[idx.arm_actuators].set(q)
@@ -311,13 +367,22 @@ class Env:
             return (d, led, pressed), None
 
         (d, led, pressed), _ = jax.lax.scan(
-            substep, (state.data, state.led, state.button_pressed), None, length=cfg.substeps)
+            substep, (state.data, state.led, state.button_pressed), None, length=cfg.substeps
+        )
         switch = d.qpos[int(idx.fixture_qpos[3])]
         lightbulb = lightbulb_from_switch(switch)
         return state._replace(
-            data=d, target_pos=target_pos, target_euler=target_euler, q_target=q,
-            gripper_action=gripper, led=led, lightbulb=lightbulb, button_pressed=pressed,
-            step_count=state.step_count + 1, invalid_actions=state.invalid_actions + n_bad)
+            data=d,
+            target_pos=target_pos,
+            target_euler=target_euler,
+            q_target=q,
+            gripper_action=gripper,
+            led=led,
+            lightbulb=lightbulb,
+            button_pressed=pressed,
+            step_count=state.step_count + 1,
+            invalid_actions=state.invalid_actions + n_bad,
+        )
 
     # -- observe --------------------------------------------------------------------------
     def robot_obs(self, state: EnvState):
@@ -326,8 +391,9 @@ class Env:
         tcp_pos = d.site_xpos[idx.tcp_site]
         tcp_euler = mat_to_euler(d.site_xmat[idx.tcp_site].reshape(3, 3))
         width = jnp.sum(d.qpos[idx.finger_qpos])[None]
-        return jnp.concatenate([tcp_pos, tcp_euler, width, d.qpos[idx.arm_qpos],
-                                state.gripper_action[None]])
+        return jnp.concatenate(
+            [tcp_pos, tcp_euler, width, d.qpos[idx.arm_qpos], state.gripper_action[None]]
+        )
 
     def scene_obs(self, state: EnvState):
         """[24] see the module docstring."""
@@ -335,34 +401,47 @@ class Env:
         cols = idx.block_qpos[:, None] + np.arange(7)[None, :]
         pose = d.qpos[cols]  # [3, 7]
         blocks = jnp.concatenate([pose[:, :3], quat_to_euler(pose[:, 3:])], -1).reshape(-1)
-        return jnp.concatenate([d.qpos[idx.fixture_qpos], state.lightbulb[None],
-                                state.led[None], blocks])
+        return jnp.concatenate(
+            [d.qpos[idx.fixture_qpos], state.lightbulb[None], state.led[None], blocks]
+        )
 
     def render_state(self, state: EnvState):
         """Per camera name: (rgb [H, W, 3] uint8, depth [H, W], seg [H, W])."""
         m = self.model_for(state.variant)
         idx = self.index
         albedo = render.geom_albedo(m)
-        led_rgb = jnp.where(state.led > 0.5, jnp.array([0.2, 1.0, 0.25]),
-                            jnp.array([0.05, 0.22, 0.05]))
-        bulb_rgb = jnp.where(state.lightbulb > 0.5, jnp.array([1.0, 0.92, 0.35]),
-                             jnp.array([0.35, 0.33, 0.2]))
+        led_rgb = jnp.where(
+            state.led > 0.5, jnp.array([0.2, 1.0, 0.25]), jnp.array([0.05, 0.22, 0.05])
+        )
+        bulb_rgb = jnp.where(
+            state.lightbulb > 0.5, jnp.array([1.0, 0.92, 0.35]), jnp.array([0.35, 0.33, 0.2])
+        )
         albedo = albedo.at[idx.led_geom].set(led_rgb).at[idx.bulb_geom].set(bulb_rgb)
         emissive = jnp.zeros(self.model.ngeom)
         emissive = emissive.at[idx.led_geom].set(state.led).at[idx.bulb_geom].set(state.lightbulb)
         out = {}
         for cam_id, spec in zip(self.camera_ids, self.config.cameras, strict=True):
             out[spec.name] = render.render_camera(
-                m, state.data, cam_id, spec, state.render_params, albedo=albedo,
-                emissive=emissive, texture=self.textures[state.variant])
+                m,
+                state.data,
+                cam_id,
+                spec,
+                state.render_params,
+                albedo=albedo,
+                emissive=emissive,
+                texture=self.textures[state.variant],
+            )
         return out
 
     def observe(self, state: EnvState) -> Obs:
         images = self.render_state(state) if self.config.render_images else {}
-        return Obs(rgb={k: v[0] for k, v in images.items()},
-                   depth={k: v[1] for k, v in images.items()},
-                   seg={k: v[2] for k, v in images.items()},
-                   robot_obs=self.robot_obs(state), scene_obs=self.scene_obs(state))
+        return Obs(
+            rgb={k: v[0] for k, v in images.items()},
+            depth={k: v[1] for k, v in images.items()},
+            seg={k: v[2] for k, v in images.items()},
+            robot_obs=self.robot_obs(state),
+            scene_obs=self.scene_obs(state),
+        )
 
     # -- batched, jitted ------------------------------------------------------------------
     @functools.cached_property
@@ -381,8 +460,11 @@ class Env:
 def make_env(config: EnvConfig | None = None) -> Env:
     """Compile the four variants and build the Env (a few seconds; no JAX tracing yet)."""
     config = EnvConfig() if config is None else config
-    kw = dict(timestep=config.timestep, solver_iterations=config.solver_iterations,
-              max_contact_points=config.max_contact_points)
+    kw = dict(
+        timestep=config.timestep,
+        solver_iterations=config.solver_iterations,
+        max_contact_points=config.max_contact_points,
+    )
     models = [scene.build_model(v, **kw) for v in scene.VARIANTS]
     mxs = [mjx.put_model(m) for m in models]
     fields = {}
@@ -390,27 +472,46 @@ def make_env(config: EnvConfig | None = None) -> Env:
         vals = [getattr(mx, f.name) for mx in mxs]
         if not isinstance(vals[0], jax.Array):
             continue
-        if any(v.shape != vals[0].shape or not np.array_equal(np.asarray(v), np.asarray(vals[0]))
-               for v in vals[1:]):
+        if any(
+            v.shape != vals[0].shape or not np.array_equal(np.asarray(v), np.asarray(vals[0]))
+            for v in vals[1:]
+        ):
             fields[f.name] = jnp.stack(vals)
     base = models[3]
     idx = scene.scene_index(base)
     d = mujoco.MjData(base)
     mujoco.mj_forward(base, d)
-    layout = np.array([[scene.VARIANT_SPECS[v].drawer_y, scene.VARIANT_SPECS[v].cabinet_y, 0.0]
-                       for v in scene.VARIANTS], np.float32)
+    layout = np.array(
+        [
+            [scene.VARIANT_SPECS[v].drawer_y, scene.VARIANT_SPECS[v].cabinet_y, 0.0]
+            for v in scene.VARIANTS
+        ],
+        np.float32,
+    )
     cam_ids = []
     for spec in config.cameras:
         cid = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_CAMERA, spec.name)
         if cid < 0:
-            raise ValueError(f"EnvConfig.cameras: no camera {spec.name!r}; the model has "
-                             f"{[base.camera(i).name for i in range(base.ncam)]}")
+            raise ValueError(
+                f"EnvConfig.cameras: no camera {spec.name!r}; the model has "
+                f"{[base.camera(i).name for i in range(base.ncam)]}"
+            )
         cam_ids.append(cid)
     return Env(
-        config=config, model=mxs[3], variant_fields=fields, index=idx,
+        config=config,
+        model=mxs[3],
+        variant_fields=fields,
+        index=idx,
         data0=mjx.put_data(base, d),
-        textures=jnp.stack([jnp.asarray(scene.geom_textures(m, v))
-                            for m, v in zip(models, scene.VARIANTS, strict=True)]),
-        block_half=jnp.asarray(np.stack([scene.block_half_sizes(v) for v in scene.VARIANTS]),
-                               jnp.float32),
-        layout=jnp.asarray(layout), camera_ids=tuple(cam_ids))
+        textures=jnp.stack(
+            [
+                jnp.asarray(scene.geom_textures(m, v))
+                for m, v in zip(models, scene.VARIANTS, strict=True)
+            ]
+        ),
+        block_half=jnp.asarray(
+            np.stack([scene.block_half_sizes(v) for v in scene.VARIANTS]), jnp.float32
+        ),
+        layout=jnp.asarray(layout),
+        camera_ids=tuple(cam_ids),
+    )

@@ -70,9 +70,15 @@ def default_render_params(ngeom: int, ncam: int) -> RenderParams:
     )
 
 
-def randomize_render_params(key, ngeom: int, ncam: int, colour_jitter: float = 0.1,
-                            light_jitter: float = 0.3, cam_pos_jitter: float = 0.01,
-                            cam_rot_jitter: float = 0.02) -> RenderParams:
+def randomize_render_params(
+    key,
+    ngeom: int,
+    ncam: int,
+    colour_jitter: float = 0.1,
+    light_jitter: float = 0.3,
+    cam_pos_jitter: float = 0.01,
+    cam_rot_jitter: float = 0.02,
+) -> RenderParams:
     """Sample RenderParams: gains 1 +- colour_jitter (uniform, per geom and channel), the light
     direction tilted by ~light_jitter rad, camera offsets ~N(0, jitter^2) per axis."""
     k_gain, k_light, k_pos, k_rot = jax.random.split(key, 4)
@@ -109,8 +115,7 @@ def pixel_directions(width: int, height: int, fovy_deg) -> jax.Array:
     return dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
 
 
-def camera_rays(m: mjx.Model, d: mjx.Data, cam_id: int, spec: CameraSpec,
-                params: RenderParams):
+def camera_rays(m: mjx.Model, d: mjx.Data, cam_id: int, spec: CameraSpec, params: RenderParams):
     """Ray origin [3], world directions [H, W, 3] and camera-frame directions [H, W, 3]."""
     rot = d.cam_xmat[cam_id] @ _rodrigues(params.cam_rot_offset[cam_id])
     origin = d.cam_xpos[cam_id] + params.cam_pos_offset[cam_id]
@@ -130,11 +135,13 @@ def _local_normals(gtype, size, p):
     box_axis = jnp.argmax(jnp.abs(p) / jnp.maximum(size, 1e-6), axis=-1)
     n_box = jax.nn.one_hot(box_axis, 3) * jnp.sign(p)
     half = size[:, 1:2]
-    n_capsule = p - jnp.concatenate([jnp.zeros_like(p[:, :2]),
-                                     jnp.clip(p[:, 2:3], -half, half)], axis=-1)
+    n_capsule = p - jnp.concatenate(
+        [jnp.zeros_like(p[:, :2]), jnp.clip(p[:, 2:3], -half, half)], axis=-1
+    )
     on_cap = jnp.abs(p[:, 2:3]) >= half - 1e-4
-    n_cyl = jnp.where(on_cap, jnp.array([0.0, 0.0, 1.0]) * jnp.sign(p),
-                      p * jnp.array([1.0, 1.0, 0.0]))
+    n_cyl = jnp.where(
+        on_cap, jnp.array([0.0, 0.0, 1.0]) * jnp.sign(p), p * jnp.array([1.0, 1.0, 0.0])
+    )
     n_ellipsoid = p / jnp.maximum(size, 1e-6) ** 2
     n_plane = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), p.shape)
     t = gtype[:, None]
@@ -146,8 +153,16 @@ def _local_normals(gtype, size, p):
     return n / (jnp.linalg.norm(n, axis=-1, keepdims=True) + 1e-9)
 
 
-def render_camera(m: mjx.Model, d: mjx.Data, cam_id: int, spec: CameraSpec,
-                  params: RenderParams, albedo=None, emissive=None, texture=None):
+def render_camera(
+    m: mjx.Model,
+    d: mjx.Data,
+    cam_id: int,
+    spec: CameraSpec,
+    params: RenderParams,
+    albedo=None,
+    emissive=None,
+    texture=None,
+):
     """Render one camera of one world.
 
     albedo [G, 3] overrides the model colours (e.g. LED on/off), emissive [G] in [0, 1] mixes in
@@ -184,5 +199,8 @@ def render_camera(m: mjx.Model, d: mjx.Data, cam_id: int, spec: CameraSpec,
     # Depth along the optical axis (what a depth camera reports), not along the ray.
     depth = jnp.where(hit, dist * -local.reshape(-1, 3)[:, 2], FAR)
     shape = (spec.height, spec.width)
-    return (rgb.reshape(*shape, 3), depth.reshape(shape).astype(jnp.float32),
-            jnp.where(hit, gid, -1).reshape(shape).astype(jnp.int32))
+    return (
+        rgb.reshape(*shape, 3),
+        depth.reshape(shape).astype(jnp.float32),
+        jnp.where(hit, gid, -1).reshape(shape).astype(jnp.int32),
+    )

@@ -36,36 +36,103 @@ WRIST_CAMERA = "wrist"
 # (body name, pos in parent, quat (w x y z) in parent, inertial: pos, quat, mass, diaginertia)
 # from the Gen3's published figures; each body's joint is a hinge about its local z.
 _LINKS: tuple[tuple, ...] = (
-    ("shoulder_link", (0, 0, 0.15643), (0, 1, 0, 0),
-     ((-2.3e-05, -0.010364, -0.07336), (0.707051, 0.0451246, -0.0453544, 0.704263), 1.3773,
-      (0.00488868, 0.00457, 0.00135132))),
-    ("half_arm_1_link", (0, 0.005375, -0.12838), (1, 1, 0, 0),
-     ((-4.4e-05, -0.09958, -0.013278), (0.482348, 0.516286, -0.516862, 0.483366), 1.1636,
-      (0.0113017, 0.011088, 0.00102532))),
-    ("half_arm_2_link", (0, -0.21038, -0.006375), (1, -1, 0, 0),
-     ((-4.4e-05, -0.006641, -0.117892), (0.706144, 0.0213722, -0.0209128, 0.707437), 1.1636,
-      (0.0111633, 0.010932, 0.00100671))),
-    ("forearm_link", (0, 0.006375, -0.21038), (1, 1, 0, 0),
-     ((-1.8e-05, -0.075478, -0.015006), (0.483678, 0.515961, -0.515859, 0.483455), 0.9302,
-      (0.00834839, 0.008147, 0.000598606))),
-    ("spherical_wrist_1_link", (0, -0.20843, -0.006375), (1, -1, 0, 0),
-     ((1e-06, -0.009432, -0.063883), (0.703558, 0.0707492, -0.0707492, 0.703558), 0.6781,
-      (0.00165901, 0.001596, 0.000346988))),
-    ("spherical_wrist_2_link", (0, 0.00017505, -0.10593), (1, 1, 0, 0),
-     ((1e-06, -0.045483, -0.00965), (0.44426, 0.550121, -0.550121, 0.44426), 0.6781,
-      (0.00170087, 0.001641, 0.00035013))),
-    ("bracelet_link", (0, -0.10593, -0.00017505), (1, -1, 0, 0),
-     ((0.000281, 0.011402, -0.029798), (0.394358, 0.596779, -0.577293, 0.393789), 0.5,
-      (0.000657336, 0.000587019, 0.000320645))),
+    (
+        "shoulder_link",
+        (0, 0, 0.15643),
+        (0, 1, 0, 0),
+        (
+            (-2.3e-05, -0.010364, -0.07336),
+            (0.707051, 0.0451246, -0.0453544, 0.704263),
+            1.3773,
+            (0.00488868, 0.00457, 0.00135132),
+        ),
+    ),
+    (
+        "half_arm_1_link",
+        (0, 0.005375, -0.12838),
+        (1, 1, 0, 0),
+        (
+            (-4.4e-05, -0.09958, -0.013278),
+            (0.482348, 0.516286, -0.516862, 0.483366),
+            1.1636,
+            (0.0113017, 0.011088, 0.00102532),
+        ),
+    ),
+    (
+        "half_arm_2_link",
+        (0, -0.21038, -0.006375),
+        (1, -1, 0, 0),
+        (
+            (-4.4e-05, -0.006641, -0.117892),
+            (0.706144, 0.0213722, -0.0209128, 0.707437),
+            1.1636,
+            (0.0111633, 0.010932, 0.00100671),
+        ),
+    ),
+    (
+        "forearm_link",
+        (0, 0.006375, -0.21038),
+        (1, 1, 0, 0),
+        (
+            (-1.8e-05, -0.075478, -0.015006),
+            (0.483678, 0.515961, -0.515859, 0.483455),
+            0.9302,
+            (0.00834839, 0.008147, 0.000598606),
+        ),
+    ),
+    (
+        "spherical_wrist_1_link",
+        (0, -0.20843, -0.006375),
+        (1, -1, 0, 0),
+        (
+            (1e-06, -0.009432, -0.063883),
+            (0.703558, 0.0707492, -0.0707492, 0.703558),
+            0.6781,
+            (0.00165901, 0.001596, 0.000346988),
+        ),
+    ),
+    (
+        "spherical_wrist_2_link",
+        (0, 0.00017505, -0.10593),
+        (1, 1, 0, 0),
+        (
+            (1e-06, -0.045483, -0.00965),
+            (0.44426, 0.550121, -0.550121, 0.44426),
+            0.6781,
+            (0.00170087, 0.001641, 0.00035013),
+        ),
+    ),
+    (
+        "bracelet_link",
+        (0, -0.10593, -0.00017505),
+        (1, -1, 0, 0),
+        (
+            (0.000281, 0.011402, -0.029798),
+            (0.394358, 0.596779, -0.577293, 0.393789),
+            0.5,
+            (0.000657336, 0.000587019, 0.000320645),
+        ),
+    ),
 )
-_BASE_INERTIAL = ((-0.000648, -0.000166, 0.084487), (0.999294, 0.00139618, -0.0118387, 0.035636),
-                  1.697, (0.00462407, 0.00449437, 0.00207755))
+_BASE_INERTIAL = (
+    (-0.000648, -0.000166, 0.084487),
+    (0.999294, 0.00139618, -0.0118387, 0.035636),
+    1.697,
+    (0.00462407, 0.00449437, 0.00207755),
+)
 # Capsule radius per link (base first), fitted by eye to the Gen3's ~90 mm actuator housings.
 _LINK_RADII = (0.045, 0.045, 0.042, 0.042, 0.036, 0.034, 0.034, 0.038)
 
 JOINT_RANGES = np.array(
-    [[-2 * np.pi, 2 * np.pi], [-2.24, 2.24], [-2 * np.pi, 2 * np.pi], [-2.57, 2.57],
-     [-2 * np.pi, 2 * np.pi], [-2.09, 2.09], [-2 * np.pi, 2 * np.pi]]
+    [
+        [-2 * np.pi, 2 * np.pi],
+        [-2.24, 2.24],
+        [-2 * np.pi, 2 * np.pi],
+        [-2.57, 2.57],
+        [-2 * np.pi, 2 * np.pi],
+        [-2.09, 2.09],
+        [-2 * np.pi, 2 * np.pi],
+    ]
 )
 """[7, 2] rad. Joints 1, 3, 5, 7 are continuous on the real arm; the IK keeps them within one
 turn either side of zero so joint targets never wind up without bound."""
@@ -102,33 +169,54 @@ def _fmt(values) -> str:
 
 def _inertial_xml(inertial) -> str:
     pos, quat, mass, diag = inertial
-    return (f'<inertial pos="{_fmt(pos)}" quat="{_fmt(quat)}" mass="{mass}" '
-            f'diaginertia="{_fmt(diag)}"/>')
+    return (
+        f'<inertial pos="{_fmt(pos)}" quat="{_fmt(quat)}" mass="{mass}" '
+        f'diaginertia="{_fmt(diag)}"/>'
+    )
 
 
 def _link_capsule(name: str, to, radius: float) -> str:
-    return (f'<geom name="{name}_geom" type="capsule" fromto="0 0 0 {_fmt(to)}" size="{radius}" '
-            f'material="arm" group="1" contype="0" conaffinity="0"/>')
+    return (
+        f'<geom name="{name}_geom" type="capsule" fromto="0 0 0 {_fmt(to)}" size="{radius}" '
+        f'material="arm" group="1" contype="0" conaffinity="0"/>'
+    )
 
 
 def gripper_xml() -> str:
     """The gripper body tree (palm, two fingers, pads, TCP site), to nest in the bracelet."""
     px, py, pz = PAD_HALF
-    pad = (f'type="box" size="{px} {py} {pz}" material="pad" group="1" contype="0" '
-           f'conaffinity="0" friction="{PAD_FRICTION} 0.01 0.001" solref="0.004 1" '
-           f'solimp="0.95 0.99 0.001" priority="1" mass="0"')
-    link = 'type="box" size="0.012 0.006 0.03" material="gripper" group="1" contype="0" ' \
-           'conaffinity="0" mass="0"'
-    finger = ('<joint name="{j}" type="slide" axis="0 {s} 0" range="0 {t}" armature="0.01" '
-              'damping="2"/>'
-              '<inertial pos="0 0 {zc}" mass="0.05" diaginertia="2e-5 2e-5 1e-5"/>'
-              '<geom name="{n}_link" {link} pos="0 {sy} {zl}"/>'
-              '<geom name="{n}_pad" {pad} pos="0 {sp} {zp}"/>')
+    pad = (
+        f'type="box" size="{px} {py} {pz}" material="pad" group="1" contype="0" '
+        f'conaffinity="0" friction="{PAD_FRICTION} 0.01 0.001" solref="0.004 1" '
+        f'solimp="0.95 0.99 0.001" priority="1" mass="0"'
+    )
+    link = (
+        'type="box" size="0.012 0.006 0.03" material="gripper" group="1" contype="0" '
+        'conaffinity="0" mass="0"'
+    )
+    finger = (
+        '<joint name="{j}" type="slide" axis="0 {s} 0" range="0 {t}" armature="0.01" '
+        'damping="2"/>'
+        '<inertial pos="0 0 {zc}" mass="0.05" diaginertia="2e-5 2e-5 1e-5"/>'
+        '<geom name="{n}_link" {link} pos="0 {sy} {zl}"/>'
+        '<geom name="{n}_pad" {pad} pos="0 {sp} {zp}"/>'
+    )
     zl, zp = TCP_OFFSET - 0.03, TCP_OFFSET
     fingers = "".join(
         f'<body name="{n}" pos="0 0 0" gravcomp="1">'
-        + finger.format(j=j, s=s, t=FINGER_TRAVEL, zc=TCP_OFFSET - 0.02, n=n, link=link,
-                        sy=s * (2 * py + 0.006), zl=zl, pad=pad, sp=s * py, zp=zp)
+        + finger.format(
+            j=j,
+            s=s,
+            t=FINGER_TRAVEL,
+            zc=TCP_OFFSET - 0.02,
+            n=n,
+            link=link,
+            sy=s * (2 * py + 0.006),
+            zl=zl,
+            pad=pad,
+            sp=s * py,
+            zp=zp,
+        )
         + "</body>"
         for n, j, s in (("left_finger", "finger_left", 1), ("right_finger", "finger_right", -1))
     )
@@ -139,14 +227,18 @@ def gripper_xml() -> str:
         '<geom name="palm" type="box" size="0.03 0.05 0.03" pos="0 0 0.03" material="gripper" '
         'group="1" contype="0" conaffinity="0" mass="0"/>'
         f'<site name="{TCP_SITE}" pos="0 0 {TCP_OFFSET}" size="0.005" group="4"/>'
-        + fingers + "</body>"
+        + fingers
+        + "</body>"
     )
 
 
 def arm_xml(base_pos=(0.0, 0.0, 0.0)) -> str:
     """The arm's <body> tree (base to bracelet + gripper + wrist camera) as an XML string."""
-    parts = [f'<body name="base_link" pos="{_fmt(base_pos)}">', _inertial_xml(_BASE_INERTIAL),
-             _link_capsule("base_link", (0, 0, 0.13), _LINK_RADII[0])]
+    parts = [
+        f'<body name="base_link" pos="{_fmt(base_pos)}">',
+        _inertial_xml(_BASE_INERTIAL),
+        _link_capsule("base_link", (0, 0, 0.13), _LINK_RADII[0]),
+    ]
     for i, (name, pos, quat, inertial) in enumerate(_LINKS):
         child_pos = _LINKS[i + 1][1] if i + 1 < len(_LINKS) else (0, 0, -0.055)
         lo, hi = JOINT_RANGES[i]
@@ -231,8 +323,9 @@ def quat_to_mat(q):
 def _rot_z(angle):
     c, s = jnp.cos(angle), jnp.sin(angle)
     zero, one = jnp.zeros_like(angle), jnp.ones_like(angle)
-    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]),
-                      jnp.stack([zero, zero, one])])
+    return jnp.stack(
+        [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
+    )
 
 
 _LINK_POS = np.array([link[1] for link in _LINKS], dtype=np.float32)  # [7, 3]
@@ -284,8 +377,17 @@ def rotation_error(rot, target_rot):
     return jnp.where(sin > 1e-9, skew * (angle / jnp.maximum(sin, 1e-9)), skew)
 
 
-def ik_step(q, target_pos, target_rot, damping=0.05, rot_weight=0.5, posture=None,
-            posture_gain=0.05, max_dq=0.3, base_pos=(0.0, 0.0, 0.0)):
+def ik_step(
+    q,
+    target_pos,
+    target_rot,
+    damping=0.05,
+    rot_weight=0.5,
+    posture=None,
+    posture_gain=0.05,
+    max_dq=0.3,
+    base_pos=(0.0, 0.0, 0.0),
+):
     """One damped-least-squares step toward a TCP pose. q [7] -> q [7] (clamped to the ranges).
 
     dq = J^T (J J^T + damping^2 I)^-1 e with e = [position error, rot_weight * rotation error];
@@ -293,8 +395,10 @@ def ik_step(q, target_pos, target_rot, damping=0.05, rot_weight=0.5, posture=Non
     """
     pos, rot = fk(q, base_pos)
     err = jnp.concatenate([target_pos - pos, rot_weight * rotation_error(rot, target_rot)])
-    jac = tcp_jacobian(q, base_pos) * jnp.array([1, 1, 1, rot_weight, rot_weight, rot_weight])[
-        :, None]
+    jac = (
+        tcp_jacobian(q, base_pos)
+        * jnp.array([1, 1, 1, rot_weight, rot_weight, rot_weight])[:, None]
+    )
     jjt = jac @ jac.T + (damping**2) * jnp.eye(6)
     dq = jac.T @ jnp.linalg.solve(jjt, err)
     if posture is not None:

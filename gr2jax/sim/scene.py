@@ -50,11 +50,17 @@ from gr2jax.sim import robot
 
 VARIANTS: tuple[str, ...] = ("A", "B", "C", "D")
 BLOCKS: tuple[str, ...] = ("red", "blue", "pink")
-BLOCK_RGBA = {"red": (0.85, 0.12, 0.1, 1), "blue": (0.12, 0.3, 0.85, 1),
-              "pink": (0.95, 0.45, 0.7, 1)}
+BLOCK_RGBA = {
+    "red": (0.85, 0.12, 0.1, 1),
+    "blue": (0.12, 0.3, 0.85, 1),
+    "pink": (0.95, 0.45, 0.7, 1),
+}
 # Full block dimensions (x long, y, z), metres; the short side fits the 85 mm gripper.
-BLOCK_DIMS = {"small": (0.06, 0.04, 0.04), "middle": (0.07, 0.045, 0.045),
-              "big": (0.08, 0.05, 0.05)}
+BLOCK_DIMS = {
+    "small": (0.06, 0.04, 0.04),
+    "middle": (0.07, 0.045, 0.045),
+    "big": (0.08, 0.05, 0.05),
+}
 
 DESK_X = (0.20, 0.75)
 DESK_HALF_Y = 0.55
@@ -87,18 +93,50 @@ class Variant:
 
 
 VARIANT_SPECS: dict[str, Variant] = {
-    "A": Variant("A", (0.78, 0.62, 0.45, 1), (0.10, 14.0, 0.0), (0.55, 0.38, 0.24, 1),
-                 0.28, 0.0, (0.30, -0.30), (0.50, -0.42),
-                 {"pink": "small", "blue": "big", "red": "middle"}),
-    "B": Variant("B", (0.58, 0.62, 0.68, 1), (0.0, 0.0, 0.0), (0.85, 0.85, 0.82, 1),
-                 -0.28, 0.0, (0.30, 0.30), (0.50, 0.42),
-                 {"red": "small", "blue": "big", "pink": "middle"}),
-    "C": Variant("C", (0.55, 0.66, 0.52, 1), (0.06, 0.0, 18.0), (0.35, 0.36, 0.40, 1),
-                 0.20, -0.05, (0.28, -0.24), (0.50, 0.42),
-                 {"blue": "small", "red": "big", "pink": "middle"}),
-    "D": Variant("D", (0.50, 0.37, 0.26, 1), (0.12, 9.0, 3.0), (0.80, 0.72, 0.60, 1),
-                 -0.20, 0.05, (0.30, 0.25), (0.50, -0.42),
-                 {"red": "middle", "blue": "small", "pink": "big"}),
+    "A": Variant(
+        "A",
+        (0.78, 0.62, 0.45, 1),
+        (0.10, 14.0, 0.0),
+        (0.55, 0.38, 0.24, 1),
+        0.28,
+        0.0,
+        (0.30, -0.30),
+        (0.50, -0.42),
+        {"pink": "small", "blue": "big", "red": "middle"},
+    ),
+    "B": Variant(
+        "B",
+        (0.58, 0.62, 0.68, 1),
+        (0.0, 0.0, 0.0),
+        (0.85, 0.85, 0.82, 1),
+        -0.28,
+        0.0,
+        (0.30, 0.30),
+        (0.50, 0.42),
+        {"red": "small", "blue": "big", "pink": "middle"},
+    ),
+    "C": Variant(
+        "C",
+        (0.55, 0.66, 0.52, 1),
+        (0.06, 0.0, 18.0),
+        (0.35, 0.36, 0.40, 1),
+        0.20,
+        -0.05,
+        (0.28, -0.24),
+        (0.50, 0.42),
+        {"blue": "small", "red": "big", "pink": "middle"},
+    ),
+    "D": Variant(
+        "D",
+        (0.50, 0.37, 0.26, 1),
+        (0.12, 9.0, 3.0),
+        (0.80, 0.72, 0.60, 1),
+        -0.20,
+        0.05,
+        (0.30, 0.25),
+        (0.50, -0.42),
+        {"red": "middle", "blue": "small", "pink": "big"},
+    ),
 }
 
 STATIC_CAMERA = {"pos": (0.50, -0.92, 0.78), "lookat": (0.42, 0.0, 0.0), "fovy": 45.0}
@@ -117,8 +155,10 @@ def _fmt(values) -> str:
 
 
 def _box(name, pos, half, material, extra=""):
-    return (f'<geom name="{name}" type="box" pos="{_fmt(pos)}" size="{_fmt(half)}" '
-            f'material="{material}" group="1" contype="0" conaffinity="0" {extra}/>')
+    return (
+        f'<geom name="{name}" type="box" pos="{_fmt(pos)}" size="{_fmt(half)}" '
+        f'material="{material}" group="1" contype="0" conaffinity="0" {extra}/>'
+    )
 
 
 def look_at_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> tuple[float, ...]:
@@ -132,13 +172,21 @@ def look_at_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> tuple[float, ...]:
 
 
 def _materials(v: Variant) -> str:
-    mats = {"desk": v.desk_rgba, "wood": v.wood_rgba, "metal": (0.6, 0.6, 0.62, 1),
-            "handle": (0.2, 0.2, 0.22, 1), "floor": (0.32, 0.32, 0.34, 1),
-            "button": (0.9, 0.9, 0.9, 1), "switch": (0.25, 0.25, 0.28, 1),
-            "led": (0.05, 0.25, 0.05, 1), "bulb": (0.35, 0.33, 0.2, 1),
-            **{f"{c}_block": BLOCK_RGBA[c] for c in BLOCKS}}
+    mats = {
+        "desk": v.desk_rgba,
+        "wood": v.wood_rgba,
+        "metal": (0.6, 0.6, 0.62, 1),
+        "handle": (0.2, 0.2, 0.22, 1),
+        "floor": (0.32, 0.32, 0.34, 1),
+        "button": (0.9, 0.9, 0.9, 1),
+        "switch": (0.25, 0.25, 0.28, 1),
+        "led": (0.05, 0.25, 0.05, 1),
+        "bulb": (0.35, 0.33, 0.2, 1),
+        **{f"{c}_block": BLOCK_RGBA[c] for c in BLOCKS},
+    }
     return robot.ROBOT_MATERIALS + "".join(
-        f'<material name="{k}" rgba="{_fmt(r)}"/>' for k, r in mats.items())
+        f'<material name="{k}" rgba="{_fmt(r)}"/>' for k, r in mats.items()
+    )
 
 
 def _desk_xml(v: Variant) -> str:
@@ -161,13 +209,28 @@ def _drawer_xml(v: Variant) -> str:
         '<inertial pos="0.13 0 -0.06" mass="1.0" diaginertia="0.01 0.01 0.01"/>'
         f'<joint name="drawer_joint" type="slide" axis="-1 0 0" range="0 {DRAWER_TRAVEL}" '
         'damping="20" frictionloss="2" armature="0.1"/>'
-        + _box("drawer_bottom", (DRAWER_DEPTH / 2, 0, floor_z), (DRAWER_DEPTH / 2, 0.11,
-               floor_half), "wood", 'mass="0"')
+        + _box(
+            "drawer_bottom",
+            (DRAWER_DEPTH / 2, 0, floor_z),
+            (DRAWER_DEPTH / 2, 0.11, floor_half),
+            "wood",
+            'mass="0"',
+        )
         + _box("drawer_front", (0.0, 0, -0.055), (0.01, 0.13, 0.05), "wood", 'mass="0"')
-        + _box("drawer_side_l", (DRAWER_DEPTH / 2, 0.105, -0.06), (DRAWER_DEPTH / 2, 0.005, 0.03),
-               "wood", 'mass="0"')
-        + _box("drawer_side_r", (DRAWER_DEPTH / 2, -0.105, -0.06),
-               (DRAWER_DEPTH / 2, 0.005, 0.03), "wood", 'mass="0"')
+        + _box(
+            "drawer_side_l",
+            (DRAWER_DEPTH / 2, 0.105, -0.06),
+            (DRAWER_DEPTH / 2, 0.005, 0.03),
+            "wood",
+            'mass="0"',
+        )
+        + _box(
+            "drawer_side_r",
+            (DRAWER_DEPTH / 2, -0.105, -0.06),
+            (DRAWER_DEPTH / 2, 0.005, 0.03),
+            "wood",
+            'mass="0"',
+        )
         + _box("drawer_handle", (-0.035, 0, -0.055), (0.008, 0.05, 0.008), "handle", 'mass="0"')
         + "</body>"
     )
@@ -182,21 +245,36 @@ def _cabinet_xml(v: Variant) -> str:
         + _box("cabinet_side_l", (0, 0.33, SHELF_Z / 2), (0.08, 0.01, SHELF_Z / 2), "wood")
         + _box("cabinet_side_r", (0, -0.33, SHELF_Z / 2), (0.08, 0.01, SHELF_Z / 2), "wood")
         + '<geom name="bulb_post" type="capsule" fromto="0 -0.33 0.11 0 -0.33 0.33" size="0.008" '
-          'material="metal" group="1" contype="0" conaffinity="0"/>'
-        + _box("cabinet_base", (0, 0, (SHELF_Z - 0.02) / 2), (0.07, 0.31, (SHELF_Z - 0.02) / 2),
-               "wood")
+        'material="metal" group="1" contype="0" conaffinity="0"/>'
+        + _box(
+            "cabinet_base", (0, 0, (SHELF_Z - 0.02) / 2), (0.07, 0.31, (SHELF_Z - 0.02) / 2), "wood"
+        )
         + '<geom name="bulb" type="sphere" pos="0 -0.33 0.36" size="0.03" material="bulb" '
-          'group="1" contype="0" conaffinity="0"/>'
-        + '<body name="slider" pos="-0.095 0 0">'
+        'group="1" contype="0" conaffinity="0"/>' + '<body name="slider" pos="-0.095 0 0">'
         '<inertial pos="0 -0.16 0.2" mass="0.8" diaginertia="0.01 0.01 0.01"/>'
         f'<joint name="slider_joint" type="slide" axis="0 1 0" range="0 {SLIDER_TRAVEL}" '
         'damping="15" frictionloss="2" armature="0.1"/>'
-        + _box("door", (0, -door_half[1] + 0.005, SHELF_Z + door_half[2] + 0.005), door_half,
-               "wood", 'mass="0"')
-        + _box("door_handle", (-0.035, -0.08, SHELF_Z + 0.13), (0.008, 0.012, 0.04), "handle",
-               'mass="0"')
-        + _box("door_handle_post", (-0.018, -0.08, SHELF_Z + 0.13), (0.01, 0.006, 0.006),
-               "handle", 'mass="0"')
+        + _box(
+            "door",
+            (0, -door_half[1] + 0.005, SHELF_Z + door_half[2] + 0.005),
+            door_half,
+            "wood",
+            'mass="0"',
+        )
+        + _box(
+            "door_handle",
+            (-0.035, -0.08, SHELF_Z + 0.13),
+            (0.008, 0.012, 0.04),
+            "handle",
+            'mass="0"',
+        )
+        + _box(
+            "door_handle_post",
+            (-0.018, -0.08, SHELF_Z + 0.13),
+            (0.01, 0.006, 0.006),
+            "handle",
+            'mass="0"',
+        )
         + "</body></body>"
     )
 
@@ -207,8 +285,7 @@ def _button_xml(v: Variant) -> str:
         f'<body name="button_base" pos="{bx} {by} 0">'
         + _box("button_housing", (0, 0, 0.01), (0.03, 0.03, 0.01), "switch")
         + '<geom name="led" type="sphere" pos="0 0.055 0.012" size="0.014" material="led" '
-          'group="1" contype="0" conaffinity="0"/>'
-        + '<body name="button" pos="0 0 0.02">'
+        'group="1" contype="0" conaffinity="0"/>' + '<body name="button" pos="0 0 0.02">'
         '<inertial pos="0 0 0.008" mass="0.02" diaginertia="1e-5 1e-5 1e-5"/>'
         f'<joint name="button_joint" type="slide" axis="0 0 -1" range="0 {BUTTON_TRAVEL}" '
         'stiffness="300" damping="3" armature="0.01"/>'
@@ -239,8 +316,9 @@ def _blocks_xml(v: Variant) -> str:
         rows.append(
             f'<body name="{c}_block" pos="{slot[0]} {slot[1] + 0.2 * (i == 2)} {half[2]}">'
             f'<freejoint name="{c}_block_joint"/>'
-            + _box(f"{c}_block", (0, 0, 0), half, f"{c}_block",
-                   'density="600" friction="1 0.01 0.001"')
+            + _box(
+                f"{c}_block", (0, 0, 0), half, f"{c}_block", 'density="600" friction="1 0.01 0.001"'
+            )
             + "</body>"
         )
     return "".join(rows)
@@ -249,11 +327,14 @@ def _blocks_xml(v: Variant) -> str:
 def _pairs_xml() -> str:
     fixtures_for_blocks = ("desk_top", "shelf", "drawer_bottom")
     pairs = [(f"{c}_block", f) for c in BLOCKS for f in fixtures_for_blocks]
-    pairs += [(f"{a}_block", f"{b}_block") for i, a in enumerate(BLOCKS) for b in BLOCKS[i + 1:]]
+    pairs += [(f"{a}_block", f"{b}_block") for i, a in enumerate(BLOCKS) for b in BLOCKS[i + 1 :]]
     pairs += [(p, f"{c}_block") for p in _PAD_GEOMS for c in BLOCKS]
     pairs += [(p, f) for p in _PAD_GEOMS for f in _FIXTURE_TOUCH]
-    return "<contact>" + "".join(
-        f'<pair geom1="{a}" geom2="{b}" condim="3"/>' for a, b in pairs) + "</contact>"
+    return (
+        "<contact>"
+        + "".join(f'<pair geom1="{a}" geom2="{b}" condim="3"/>' for a, b in pairs)
+        + "</contact>"
+    )
 
 
 def contact_pairs() -> tuple[tuple[str, str], ...]:
@@ -263,8 +344,12 @@ def contact_pairs() -> tuple[tuple[str, str], ...]:
     return tuple(re.findall(r'geom1="([^"]+)" geom2="([^"]+)"', _pairs_xml()))
 
 
-def scene_xml(variant: str = "D", timestep: float = 1 / 210, solver_iterations: int = 6,
-              max_contact_points: int = 32) -> str:
+def scene_xml(
+    variant: str = "D",
+    timestep: float = 1 / 210,
+    solver_iterations: int = 6,
+    max_contact_points: int = 32,
+) -> str:
     """The full MJCF (robot + desk) of one variant as a string."""
     v = VARIANT_SPECS[variant]
     cam = STATIC_CAMERA
@@ -281,10 +366,16 @@ def scene_xml(variant: str = "D", timestep: float = 1 / 210, solver_iterations: 
         f'<camera name="static" pos="{_fmt(cam["pos"])}" '
         f'xyaxes="{_fmt(look_at_xyaxes(cam["pos"], cam["lookat"]))}" fovy="{cam["fovy"]}"/>'
         + robot.arm_xml()
-        + _desk_xml(v) + _drawer_xml(v) + _cabinet_xml(v) + _button_xml(v) + _switch_xml(v)
+        + _desk_xml(v)
+        + _drawer_xml(v)
+        + _cabinet_xml(v)
+        + _button_xml(v)
+        + _switch_xml(v)
         + _blocks_xml(v)
         + "</worldbody>"
-        + robot.coupling_xml() + _pairs_xml() + robot.actuator_xml()
+        + robot.coupling_xml()
+        + _pairs_xml()
+        + robot.actuator_xml()
         + "</mujoco>"
     )
 
@@ -346,19 +437,25 @@ def scene_index(m: mujoco.MjModel) -> SceneIndex:
     for i, c in enumerate(BLOCKS):
         category[gid(f"{c}_block")] = CAT_RED + i
     return SceneIndex(
-        arm_qpos=m.jnt_qposadr[arm].copy(), arm_dof=m.jnt_dofadr[arm].copy(),
+        arm_qpos=m.jnt_qposadr[arm].copy(),
+        arm_dof=m.jnt_dofadr[arm].copy(),
         finger_qpos=m.jnt_qposadr[[jid(j) for j in robot.FINGER_JOINTS]].copy(),
-        fixture_qpos=m.jnt_qposadr[fixtures].copy(), fixture_dof=m.jnt_dofadr[fixtures].copy(),
-        block_qpos=m.jnt_qposadr[blocks].copy(), block_dof=m.jnt_dofadr[blocks].copy(),
+        fixture_qpos=m.jnt_qposadr[fixtures].copy(),
+        fixture_dof=m.jnt_dofadr[fixtures].copy(),
+        block_qpos=m.jnt_qposadr[blocks].copy(),
+        block_dof=m.jnt_dofadr[blocks].copy(),
         block_geom=np.array([gid(f"{c}_block") for c in BLOCKS]),
         block_body=np.array([bid(f"{c}_block") for c in BLOCKS]),
-        geom_category=category, led_geom=gid("led"), bulb_geom=gid("bulb"),
+        geom_category=category,
+        led_geom=gid("led"),
+        bulb_geom=gid("bulb"),
         desk_geom=gid("desk_top"),
         tcp_site=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.TCP_SITE),
         static_camera=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "static"),
         wrist_camera=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, robot.WRIST_CAMERA),
-        arm_actuators=np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, j)
-                                for j in robot.ARM_JOINTS]),
+        arm_actuators=np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, j) for j in robot.ARM_JOINTS]
+        ),
         gripper_actuator=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "gripper"),
         robot_bodies=robot_bodies,
     )
@@ -382,5 +479,6 @@ def geom_textures(m: mujoco.MjModel, variant: str) -> np.ndarray:
     """[ngeom, 3] stripe texture per geom (amplitude, cycles/m along local x, y); desk only."""
     tex = np.zeros((m.ngeom, 3), np.float32)
     tex[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "desk_top")] = VARIANT_SPECS[
-        variant].desk_texture
+        variant
+    ].desk_texture
     return tex

@@ -59,7 +59,8 @@ def block_contacts(index: scene.SceneIndex, data) -> jax.Array:
     block = jnp.asarray(index.block_geom)[:, None]  # [3, 1]
     cats = jnp.arange(scene.N_CATEGORIES)[:, None, None]  # [K, 1, 1]
     hit = ((g1[None] == block)[None] & (cat[g2][None, None] == cats)) | (
-        (g2[None] == block)[None] & (cat[g1][None, None] == cats))  # [K, 3, ncon]
+        (g2[None] == block)[None] & (cat[g1][None, None] == cats)
+    )  # [K, 3, ncon]
     return jnp.any(hit & active[None, None], axis=-1).T  # [3, K]
 
 
@@ -71,11 +72,15 @@ def task_state(env, state) -> TaskState:
     dof = idx.block_dof[:, None] + np.arange(6)[None, :]
     vel = d.qvel[dof]
     return TaskState(
-        block_pos=pose[:, :3], block_quat=pose[:, 3:],
+        block_pos=pose[:, :3],
+        block_quat=pose[:, 3:],
         block_linspeed=jnp.linalg.norm(vel[:, :3], axis=-1),
         block_angspeed=jnp.linalg.norm(vel[:, 3:], axis=-1),
-        fixtures=d.qpos[idx.fixture_qpos], lightbulb=state.lightbulb, led=state.led,
-        contacts=block_contacts(idx, d))
+        fixtures=d.qpos[idx.fixture_qpos],
+        lightbulb=state.lightbulb,
+        led=state.led,
+        contacts=block_contacts(idx, d),
+    )
 
 
 def _euler_xyz_deg(r):
@@ -115,8 +120,11 @@ def _robot_only(contacts, b):
 
 def _lift(b, where, start: TaskState, now: TaskState):
     rise = now.block_pos[b, 2] - start.block_pos[b, 2]
-    return (rise > _LIFT_RISE[where]) & _robot_only(now.contacts, b) & start.contacts[
-        b, _SUPPORT_CATS[where]]
+    return (
+        (rise > _LIFT_RISE[where])
+        & _robot_only(now.contacts, b)
+        & start.contacts[b, _SUPPORT_CATS[where]]
+    )
 
 
 def _place(support_cat, start: TaskState, now: TaskState):
@@ -163,11 +171,9 @@ def _flip(value_start, value_now, turn_on: bool):
 def _check(name: str, start: TaskState, now: TaskState):
     parts = name.split("_")
     if name.startswith("rotate_"):
-        return _rotate(scene.BLOCKS.index(parts[1]), 1 if parts[-1] == "left" else -1, start,
-                       now)
+        return _rotate(scene.BLOCKS.index(parts[1]), 1 if parts[-1] == "left" else -1, start, now)
     if name.startswith("push_") and name != "push_into_drawer":
-        return _push(scene.BLOCKS.index(parts[1]), 1 if parts[-1] == "right" else -1, start,
-                     now)
+        return _push(scene.BLOCKS.index(parts[1]), 1 if parts[-1] == "right" else -1, start, now)
     if name.startswith("move_slider_"):
         delta = now.fixtures[0] - start.fixtures[0]
         return delta > 0.15 if parts[-1] == "left" else delta < -0.15

@@ -67,3 +67,19 @@ def test_close_stops_a_blocked_worker():
     it.close()
     assert not it._thread.is_alive()
     it.close()  # twice is fine
+
+
+def test_prefetches_window_batches_in_order(episodes):
+    from gr2jax.data.windows import WindowConfig, WindowSampler
+
+    eps = [{"views": e["frames"], "actions": e["actions"]} for e in episodes]
+    sampler = WindowSampler(eps, WindowConfig(history=3, delta_t=2, chunk=4), 5, seed=7)
+    with Prefetcher(sampler.batches(stop=6), size=3) as it:
+        for n, got in enumerate(it):
+            want = sampler.sample(n)
+            for path, leaf in jax.tree_util.tree_leaves_with_path(want):
+                got_leaf = got
+                for key in path:
+                    got_leaf = got_leaf[key.key]
+                np.testing.assert_array_equal(np.asarray(got_leaf), leaf)
+    assert n == 5

@@ -217,6 +217,7 @@ def test_missing_meta(tmp_path):
         (lambda m: m["episodes"][2].update(length="5"), "episodes[2].length"),
         (lambda m: m["episodes"][1].update(instruction_index=7), "episodes[1].instruction_index"),
         (lambda m: m.pop("instructions"), "instructions"),
+        (lambda m: m.update(num_episodes=3), "num_episodes"),
     ],
 )
 def test_malformed_meta_names_field(written, edit, field):
@@ -323,6 +324,7 @@ def test_writer_validates_episodes(tmp_path, episodes, template, change, field):
         (lambda t: t.update(kind="demos"), "kind"),
         (lambda t: t.update(action_layout=["x"]), "action_layout"),
         (lambda t: t.update(colour="red"), "colour"),
+        (lambda t: t.update(info=["not", "a", "dict"]), "info"),
     ],
 )
 def test_writer_validates_template(tmp_path, template, change, field):

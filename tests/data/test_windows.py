@@ -53,34 +53,42 @@ def test_deterministic_given_seed(episodes):
     assert any((np.stack(c.draw(n)) != d).any() for n, d in enumerate(draws))
 
 
-def test_future_offset_and_no_boundary_crossing(episodes):
+@pytest.mark.parametrize("align", ["right", "left"])
+def test_future_offset_and_no_boundary_crossing(episodes, align):
     eps = _host_episodes(episodes)
-    s = WindowSampler(eps, CFG, 64, seed=0)
+    cfg = WindowConfig(history=4, delta_t=3, chunk=5, align=align)
+    s = WindowSampler(eps, cfg, 64, seed=0)
     for n in range(5):
         b = s.sample(n)
         for i in range(64):
             e, start = int(b["episode"][i]), int(b["start"][i])
             length = len(episodes[e]["actions"])
-            t = start + np.arange(CFG.history)
+            t = start + np.arange(cfg.history)
+            inside = (t >= 0) & (t < length)
             for view in ("static", "gripper"):
                 obs, fut = b["views"][view][i], b["future_views"][view][i]
                 # Channel 0 holds each frame's own step index, channel 1 its episode.
-                np.testing.assert_array_equal(obs[:, 0, 0, 0], np.minimum(t, length - 1))
+                np.testing.assert_array_equal(obs[:, 0, 0, 0], np.clip(t, 0, length - 1))
                 np.testing.assert_array_equal(
-                    fut[:, 0, 0, 0], np.minimum(t + CFG.delta_t, length - 1)
+                    fut[:, 0, 0, 0], np.clip(t + cfg.delta_t, 0, length - 1)
                 )
                 assert (obs[..., 1] == e).all() and (fut[..., 1] == e).all()
-            np.testing.assert_array_equal(b["future_mask"][i], t + CFG.delta_t < length)
+            np.testing.assert_array_equal(b["mask"][i], inside)
+            np.testing.assert_array_equal(b["future_mask"][i], inside & (t + cfg.delta_t < length))
             np.testing.assert_array_equal(
-                b["robot_obs"][i], episodes[e]["robot_obs"][np.minimum(t, length - 1)]
+                b["robot_obs"][i], episodes[e]["robot_obs"][np.clip(t, 0, length - 1)]
             )
+            if align == "right":  # the newest step is always real
+                assert b["mask"][i, -1]
+            else:
+                assert b["mask"][i, 0]
 
 
 def test_end_of_episode_masking(episode_factory):
     rng = np.random.default_rng(0)
     short = episode_factory(rng, 3, 0)  # shorter than the history
     eps = _host_episodes([short])
-    cfg = WindowConfig(history=5, delta_t=2, chunk=4)
+    cfg = WindowConfig(history=5, delta_t=2, chunk=4, align="left", full_history=True)
     b = WindowSampler(eps, cfg, 2, seed=0).sample(0)
     assert (b["start"] == 0).all()
     np.testing.assert_array_equal(b["mask"][0], [1, 1, 1, 0, 0])
@@ -93,19 +101,41 @@ def test_end_of_episode_masking(episode_factory):
     np.testing.assert_array_equal(b["actions"][0], short["actions"][np.minimum(t_plus_j, 2)])
 
 
-def test_window_starts_cover_each_episode(episodes):
-    eps = _host_episodes(episodes)
-    lengths = [len(e["actions"]) for e in episodes]
-    for full in (True, False):
-        cfg = WindowConfig(history=4, delta_t=1, chunk=2, full_history=full)
-        s = WindowSampler(eps, cfg, 512, seed=1)
-        seen = {(int(e), int(st)) for n in range(4) for e, st in zip(*s.draw(n), strict=True)}
-        want = {
-            (e, st) for e, n in enumerate(lengths) for st in range(max(n - 4 + 1, 1) if full else n)
-        }
-        assert seen == want  # every valid start is drawn, nothing else
-        if full:
-            assert all(b.all() for b in [s.sample(0)["mask"]])
+def test_right_aligned_short_episode(episode_factory):
+    short = episode_factory(np.random.default_rng(0), 3, 0)
+    cfg = WindowConfig(history=5, delta_t=2, chunk=4, align="right", full_history=True)
+    b = WindowSampler(_host_episodes([short]), cfg, 2, seed=0).sample(0)
+    assert (b["start"] == -2).all()  # steps -2, -1 are padding, the newest is step 2
+    np.testing.assert_array_equal(b["mask"][0], [0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(b["views"]["static"][0, :, 0, 0, 0], [0, 0, 0, 1, 2])
+    np.testing.assert_array_equal(b["future_views"]["static"][0, :, 0, 0, 0], [0, 1, 2, 2, 2])
+    np.testing.assert_array_equal(b["future_mask"][0], [0, 0, 1, 0, 0])
+    t_plus_j = np.arange(-2, 3)[:, None] + np.arange(4)
+    real = np.array([0, 0, 1, 1, 1], bool)[:, None]  # padded steps predict no actions at all
+    np.testing.assert_array_equal(b["action_mask"][0], real & (t_plus_j < 3))
+    np.testing.assert_array_equal(b["actions"][0], short["actions"][np.clip(t_plus_j, 0, 2)])
+
+
+def _expected_starts(length, h, align, full):
+    if align == "left":
+        return range(max(length - h, 0) + 1) if full else range(length)
+    if full:
+        return range(length - h + 1) if length >= h else [length - h]
+    return range(1 - h, length - h + 1)  # newest step 0 .. L-1
+
+
+@pytest.mark.parametrize("align", ["right", "left"])
+@pytest.mark.parametrize("full", [True, False])
+def test_window_starts_cover_each_episode(episodes, episode_factory, align, full):
+    eps = _host_episodes(episodes) + _host_episodes([episode_factory(np.random.default_rng(1), 2)])
+    lengths = [len(e["actions"]) for e in eps]
+    h = 4
+    cfg = WindowConfig(history=h, delta_t=1, chunk=2, align=align, full_history=full)
+    s = WindowSampler(eps, cfg, 512, seed=1)
+    seen = {(int(e), int(st)) for n in range(4) for e, st in zip(*s.draw(n), strict=True)}
+    want = {(e, st) for e, n in enumerate(lengths) for st in _expected_starts(n, h, align, full)}
+    assert seen == want  # every valid window is drawn, nothing else
+    assert s.num_windows == len(want)
 
 
 def test_token_views(written):

@@ -13,14 +13,26 @@ HOLD_OPEN = jnp.zeros(7).at[6].set(1.0)
 
 def _set_qpos(state, adr, value):
     d = state.data
-    return state._replace(data=d.replace(qpos=d.qpos.at[adr].set(value),
-                                         qvel=jnp.zeros_like(d.qvel)))
+    return state._replace(
+        data=d.replace(qpos=d.qpos.at[adr].set(value), qvel=jnp.zeros_like(d.qvel))
+    )
 
 
 def test_batched_reset_step_observe_shapes_and_finite(env):
-    specs = [sim_env.make_spec("A", red="table", blue="slider_right", pink="table", seed=1),
-             sim_env.make_spec("D", led=1, lightbulb=1, slider="left", drawer="open",
-                               red="slider_left", blue="table", pink="slider_right", seed=2)]
+    specs = [
+        sim_env.make_spec("A", red="table", blue="slider_right", pink="table", seed=1),
+        sim_env.make_spec(
+            "D",
+            led=1,
+            lightbulb=1,
+            slider="left",
+            drawer="open",
+            red="slider_left",
+            blue="table",
+            pink="slider_right",
+            seed=2,
+        ),
+    ]
     spec = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *specs)
     state = env.reset_batch(jax.random.split(jax.random.PRNGKey(1), 2), spec)
     state = env.step_batch(state, jnp.tile(HOLD_OPEN, (2, 1)))

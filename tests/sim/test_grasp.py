@@ -3,7 +3,6 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 import gr2jax  # noqa: F401
 from gr2jax.sim import env as sim_env
@@ -15,12 +14,15 @@ def _drive(env, step, state, goal, grip, n):
     """Servo the TCP target toward goal [3] with saturated relative actions."""
     for _ in range(n):
         a = np.clip((np.asarray(goal) - np.asarray(state.target_pos)) / sim_env.POS_SCALE, -1, 1)
-        state = step(state, jnp.concatenate([jnp.asarray(a, jnp.float32), jnp.zeros(3),
-                                             jnp.array([grip], jnp.float32)]))
+        state = step(
+            state,
+            jnp.concatenate(
+                [jnp.asarray(a, jnp.float32), jnp.zeros(3), jnp.array([grip], jnp.float32)]
+            ),
+        )
     return state
 
 
-@pytest.mark.slow
 def test_pick_up_red_block_fires_lift_red_block_table(env, jitted):
     spec = sim_env.make_spec("D", red="table", blue="table", pink="slider_left", seed=3)
     state = jitted["reset"](jax.random.PRNGKey(0), spec)

@@ -13,21 +13,29 @@ T, S, DR, R = scene.CAT_TABLE, scene.CAT_SHELF, scene.CAT_DRAWER, scene.CAT_ROBO
 BLOCK_CAT = (scene.CAT_RED, scene.CAT_BLUE, scene.CAT_PINK)
 
 
-def make_state(pos=None, yaw=(0.0, 0.0, 0.0), contacts=None, fixtures=(0, 0, 0, 0), bulb=0,
-               led=0, speed=0.0):
-    pos = np.array([[0.4, -0.1, 0.02], [0.4, 0.1, 0.02], [0.6, 0.16, 0.13]]) if pos is None \
+def make_state(
+    pos=None, yaw=(0.0, 0.0, 0.0), contacts=None, fixtures=(0, 0, 0, 0), bulb=0, led=0, speed=0.0
+):
+    pos = (
+        np.array([[0.4, -0.1, 0.02], [0.4, 0.1, 0.02], [0.6, 0.16, 0.13]])
+        if pos is None
         else np.asarray(pos, float)
+    )
     yaw = np.asarray(yaw)
     quat = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], -1)
     c = np.zeros((3, scene.N_CATEGORIES), bool)
     for b, cats in (contacts or {}).items():
         c[b, list(cats)] = True
     return tasks.TaskState(
-        block_pos=jnp.asarray(pos, jnp.float32), block_quat=jnp.asarray(quat, jnp.float32),
+        block_pos=jnp.asarray(pos, jnp.float32),
+        block_quat=jnp.asarray(quat, jnp.float32),
         block_linspeed=jnp.full(3, speed, jnp.float32),
         block_angspeed=jnp.full(3, speed, jnp.float32),
-        fixtures=jnp.asarray(fixtures, jnp.float32), lightbulb=jnp.float32(bulb),
-        led=jnp.float32(led), contacts=jnp.asarray(c))
+        fixtures=jnp.asarray(fixtures, jnp.float32),
+        lightbulb=jnp.float32(bulb),
+        led=jnp.float32(led),
+        contacts=jnp.asarray(c),
+    )
 
 
 _success = jax.jit(tasks.success_all)
@@ -60,8 +68,7 @@ def test_rotate(b, colour):
     yaw[b] = np.pi / 2
     assert f"rotate_{colour}_block_left" in fired(BASE, make_state(yaw=yaw, contacts=ON_TABLE))
     yaw[b] = np.deg2rad(50)  # near miss: not past 60 degrees
-    assert f"rotate_{colour}_block_left" not in fired(BASE, make_state(yaw=yaw,
-                                                                       contacts=ON_TABLE))
+    assert f"rotate_{colour}_block_left" not in fired(BASE, make_state(yaw=yaw, contacts=ON_TABLE))
     yaw[b] = np.pi / 2  # held in the air by the robot only: not resting
     held = {**ON_TABLE, b: [R]}
     assert f"rotate_{colour}_block_left" not in fired(BASE, make_state(yaw=yaw, contacts=held))
@@ -75,9 +82,15 @@ def test_push_right_is_minus_y_and_needs_support():
     assert "push_red_block_right" not in fired(BASE, lifted)
 
 
-@pytest.mark.parametrize("name,idx,delta", [
-    ("move_slider_left", 0, 0.16), ("move_slider_right", 0, -0.16),
-    ("open_drawer", 1, 0.13), ("close_drawer", 1, -0.13)])
+@pytest.mark.parametrize(
+    "name,idx,delta",
+    [
+        ("move_slider_left", 0, 0.16),
+        ("move_slider_right", 0, -0.16),
+        ("open_drawer", 1, 0.13),
+        ("close_drawer", 1, -0.13),
+    ],
+)
 def test_slider_and_drawer(name, idx, delta):
     start_f = np.array([0.14, 0.11, 0, 0])
     now_f = start_f.copy()
@@ -90,16 +103,21 @@ def test_slider_and_drawer(name, idx, delta):
 
 def test_lift_from_table_slider_drawer():
     assert fired(BASE, moved(1, [0, 0, 0.06], contacts={0: [T], 1: [R], 2: [S]})) == {
-        "lift_blue_block_table"}
+        "lift_blue_block_table"
+    }
     # Still touching the table as well as the robot: not lifted.
     assert fired(BASE, moved(1, [0, 0, 0.06], contacts={0: [T], 1: [R, T], 2: [S]})) == set()
-    assert "lift_pink_block_slider" in fired(BASE, moved(2, [0, 0, 0.035],
-                                                         contacts={0: [T], 1: [T], 2: [R]}))
-    assert "lift_pink_block_slider" not in fired(BASE, moved(2, [0, 0, 0.025],
-                                                             contacts={0: [T], 1: [T], 2: [R]}))
+    assert "lift_pink_block_slider" in fired(
+        BASE, moved(2, [0, 0, 0.035], contacts={0: [T], 1: [T], 2: [R]})
+    )
+    assert "lift_pink_block_slider" not in fired(
+        BASE, moved(2, [0, 0, 0.025], contacts={0: [T], 1: [T], 2: [R]})
+    )
     start = make_state(contacts={0: [DR], 1: [T], 2: [S]})
-    now = make_state(pos=np.asarray(start.block_pos) + [[0, 0, 0.06], [0, 0, 0], [0, 0, 0]],
-                     contacts={0: [R], 1: [T], 2: [S]})
+    now = make_state(
+        pos=np.asarray(start.block_pos) + [[0, 0, 0.06], [0, 0, 0], [0, 0, 0]],
+        contacts={0: [R], 1: [T], 2: [S]},
+    )
     assert fired(start, now) == {"lift_red_block_drawer"}
 
 
@@ -108,8 +126,7 @@ def test_place_in_slider_and_drawer():
     assert "place_in_slider" in fired(start, make_state(contacts={0: [S], 1: [T], 2: [S]}))
     assert "place_in_drawer" in fired(start, make_state(contacts={0: [DR], 1: [T], 2: [S]}))
     # Still in the gripper: not placed.
-    assert "place_in_slider" not in fired(start, make_state(contacts={0: [S, R], 1: [T],
-                                                                      2: [S]}))
+    assert "place_in_slider" not in fired(start, make_state(contacts={0: [S, R], 1: [T], 2: [S]}))
     # Robot touched two blocks at the start: not a clean place.
     two = make_state(contacts={0: [R], 1: [R], 2: [S]})
     assert "place_in_slider" not in fired(two, make_state(contacts={0: [S], 1: [T], 2: [S]}))
@@ -135,8 +152,10 @@ def test_stack_and_unstack():
 
 @pytest.mark.parametrize("kind", ["lightbulb", "led"])
 def test_lights(kind):
-    off, on = make_state(contacts=ON_TABLE), make_state(contacts=ON_TABLE, **{
-        "bulb" if kind == "lightbulb" else "led": 1})
+    off, on = (
+        make_state(contacts=ON_TABLE),
+        make_state(contacts=ON_TABLE, **{"bulb" if kind == "lightbulb" else "led": 1}),
+    )
     assert fired(off, on) == {f"turn_on_{kind}"}
     assert fired(on, off) == {f"turn_off_{kind}"}
     assert fired(on, on) == set()

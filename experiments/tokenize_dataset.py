@@ -1,0 +1,70 @@
+"""Encode every frame of a dataset with a trained tokenizer into a token store.
+
+    python experiments/tokenize_dataset.py data=<store dir | frames.npz> checkpoint=runs/tokenizer \
+        out=corpus/tokens [views=static,gripper] [batch=256] [overwrite=false] [dtype=bfloat16]
+
+Writes out/meta.json (tokenizer checkpoint path, step and config; per-view image and code shapes;
+episode lengths) and out/<view>/episode_XXXXXX.npy (uint16 [T, h, w]), all into a temporary
+directory renamed into place at the end.
+"""
+
+import sys
+
+import gr2jax  # noqa: F401  (before jax: XLA flags)
+from gr2jax.checkpoint import CheckpointError
+from gr2jax.config import ConfigError, parse_value
+from gr2jax.tokenizer.data import DataError
+from gr2jax.tokenizer.store import tokenize_dataset
+from gr2jax.tokenizer.train import load_tokenizer
+
+KEYS = {
+    "data": str,
+    "checkpoint": str,
+    "out": str,
+    "views": tuple[str, ...],
+    "batch": int,
+    "overwrite": bool,
+    "dtype": str | None,
+}
+REQUIRED = ("data", "checkpoint", "out")
+
+
+def parse(argv: list[str]) -> dict:
+    args = {"views": (), "batch": 256, "overwrite": False, "dtype": None}
+    for item in argv:
+        if item in ("-h", "--help"):
+            print(__doc__)
+            sys.exit(0)
+        key, sep, text = item.partition("=")
+        if not sep or key not in KEYS:
+            raise ConfigError(
+                f"argument {item!r}: expected key=value with key in {', '.join(KEYS)}"
+            )
+        args[key] = parse_value(text, KEYS[key], where=key)
+    missing = [k for k in REQUIRED if k not in args]
+    if missing:
+        raise ConfigError(f"missing {', '.join(f'{k}=...' for k in missing)}")
+    return args
+
+
+def main(argv: list[str]) -> int:
+    try:
+        args = parse(argv)
+        tok = load_tokenizer(args["checkpoint"], dtype=args["dtype"])
+        out = tokenize_dataset(
+            args["data"],
+            tok,
+            args["out"],
+            views=args["views"],
+            batch=args["batch"],
+            overwrite=args["overwrite"],
+        )
+    except (ConfigError, DataError, CheckpointError, FileExistsError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"token store: {out} (tokenizer step {tok.step})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,69 @@
+"""Train the VQ image tokenizer, resume if the run dir has checkpoints, then write its report.
+
+    python experiments/train_tokenizer.py [preset=default] [key=value ...]
+
+    python experiments/train_tokenizer.py data=corpus/episodes run_dir=runs/tokenizer
+    python experiments/train_tokenizer.py preset=tiny data=synthetic:512 steps=300
+    python experiments/train_tokenizer.py data=frames.npz model.quantizer=vq model.dtype=float32
+
+Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for the
+TokenizerConfig); presets: tiny, default, default_gan. Extra keys: stop_at=N (stop after step N).
+"""
+
+import json
+import sys
+
+import gr2jax  # noqa: F401  (before jax: XLA flags)
+from gr2jax.config import ConfigError, apply_overrides, get_preset, preset_names
+from gr2jax.tokenizer.data import DataError
+from gr2jax.tokenizer.train import train
+
+
+def parse(argv: list[str]):
+    preset, stop_at, overrides = "default", None, []
+    for arg in argv:
+        if arg in ("-h", "--help"):
+            print(__doc__)
+            sys.exit(0)
+        if arg.startswith("preset="):
+            preset = arg.split("=", 1)[1]
+        elif arg.startswith("stop_at="):
+            stop_at = int(arg.split("=", 1)[1])
+        else:
+            overrides.append(arg)
+    if preset not in preset_names("tokenizer_train"):
+        raise ConfigError(
+            f"unknown preset {preset!r}; choose one of {', '.join(preset_names('tokenizer_train'))}"
+        )
+    return apply_overrides(get_preset("tokenizer_train", preset), overrides), stop_at
+
+
+def main(argv: list[str]) -> int:
+    try:
+        cfg, stop_at = parse(argv)
+        summary = train(cfg, stop_at=stop_at)
+    except (ConfigError, DataError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    report = summary.get("report")
+    if report:
+        print(f"report: {cfg.run_dir}/report.md")
+        print(
+            json.dumps(
+                {
+                    "psnr_db": report["psnr_db"],
+                    "ssim": report["ssim"],
+                    "usage": {v: r["usage"] for v, r in report["views"].items()},
+                    "encode_frames_per_s": report["throughput"]["frames_per_s"],
+                    "device": report["throughput"]["device"],
+                },
+                indent=1,
+            )
+        )
+    else:
+        print(f"stopped at step {summary['step']} of {cfg.steps}; rerun to resume")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
