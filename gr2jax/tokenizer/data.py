@@ -125,7 +125,7 @@ def iter_episodes(
     ds = _open_store(path)
     chosen = _select_views(list(ds.meta["cameras"]), views, str(path))
     for i in range(len(ds)):
-        frames = ds.episode(i)["frames"]
+        frames = ds.episode(i, mmap=True)["frames"]  # read only the rows we take
         yield (
             i,
             {
@@ -145,7 +145,7 @@ def frames_from_dataset(
     for _, episode in iter_episodes(path, views):
         take = None
         for v, frames in episode.items():
-            sel = frames[::stride]
+            sel = np.asarray(frames[::stride])
             take = min(len(sel), max_frames - total) if take is None else take
             chunks.setdefault(v, []).append(sel[:take])
         total += take or 0

@@ -26,7 +26,7 @@ _FSQ_EPS = 1e-3  # keeps tanh's range strictly inside the outer rounding boundar
 
 def round_ste(x: Array) -> Array:
     """round(x) forward, identity backward."""
-    return jnp.round(x)
+    return x + jax.lax.stop_gradient(jnp.round(x) - x)
 
 
 # --- FSQ -----------------------------------------------------------------------------------------

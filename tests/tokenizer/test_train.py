@@ -142,3 +142,22 @@ def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, t
     with pytest.raises(FileExistsError):
         tokenize_dataset(str(npz), run_dir, out, progress=False)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp")]
+
+
+def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, trained):
+    store = pytest.importorskip("gr2jax.data.store")
+    run_dir, _ = trained
+    path = tmp_path / "videos"
+    cams = {"static": [32, 32], "gripper": [32, 32]}
+    with store.DatasetWriter(path, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
+        for e in range(3):
+            f = synthetic_frames(5, size=32, seed=10 + e)
+            w.add_episode(frames={"static": f, "gripper": f[::-1].copy()}, caption=f"clip {e}")
+    frames = frames_from_dataset(str(path), ("static",), max_frames=12, stride=2)
+    assert frames["static"].shape == (9, 32, 32, 3)  # 3 + 3 + 3 of 5 frames each, stride 2
+    both = frames_from_dataset(str(path), (), max_frames=7)
+    assert set(both) == {"static", "gripper"} and len(both["gripper"]) == 7
+    out = tokenize_dataset(str(path), run_dir, tmp_path / "tok", batch=4, progress=False)
+    meta, codes = load_token_store(out)
+    assert meta["episodes"] == 3 and meta["lengths"] == [5, 5, 5]
+    assert set(codes) == {"static", "gripper"} and codes["gripper"][2].shape == (5, 4, 4)

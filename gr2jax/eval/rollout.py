@@ -1,0 +1,507 @@
+"""CALVIN's multi-step rollout, batched: every evaluation sequence is one parallel world.
+
+    world = mjx_world(env)
+    result = run_rollout(world, policy, params, env_state0, task_ids, instruction_table,
+                         rule=ExecRule("first"), max_steps=360, chunk_steps=60)
+    result.scores        # [W] subtasks completed in a row, 0..5
+
+Per world the carry holds the current subtask index, the control steps spent in it (at most
+`max_steps`, CALVIN's 360), the TaskState saved when the subtask began (its success check
+compares against it), and whether the sequence is over (failed or all done). At each step:
+
+1. worlds that begin a subtask this step have their policy history cleared (`Policy.reset`),
+   their execution buffer emptied and their start TaskState taken from the current state;
+2. the policy returns an action chunk [W, k, 7]; the execution rule (`ExecRule`) picks the
+   action: the chunk's first action, the first m of every m-th chunk, or ACT's temporal
+   ensemble;
+3. the world steps; worlds whose sequence is over are frozen (their state is kept as is);
+4. the current subtask's oracle is checked against (start, now); `advance` does the
+   bookkeeping (a success moves on to the next subtask, `max_steps` without one ends the
+   sequence), as a pure function of arrays so that it can be tested without MJX.
+
+The whole rollout is a jitted `lax.scan`, run `chunk_steps` steps per call so that the host
+can show progress, stop as soon as every sequence is over, and keep any recording small.
+The scan does not depend on where chunks begin, so chunked and unchunked rollouts agree.
+
+The world is abstracted as `World` (step / observe / task_state / success / render, all
+batched), so the bookkeeping and the policy plumbing are tested on a toy world; `mjx_world`
+builds the real one from an `env.Env`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+SEQUENCE_LENGTH = 5
+MAX_STEPS = 360  # CALVIN's EP_LEN: control steps allowed per subtask
+ACTION_DIM = 7
+ACT_ENSEMBLE_COEF = 0.01  # ACT's temporal-ensembling weight exp(-0.01 i)
+
+
+# --------------------------------------------------------------------------------------------
+# Bookkeeping (pure, MJX-free)
+# --------------------------------------------------------------------------------------------
+
+
+class Book(NamedTuple):
+    """Per-world sequence bookkeeping.
+
+    subtask int32 [W]: index of the current subtask = subtasks completed so far (the score).
+    steps int32 [W]: control steps spent in the current subtask.
+    done bool [W]: the sequence is over (failed, or all subtasks completed).
+    begin bool [W]: the next step starts a subtask (clear history, take the start state).
+    subtask_steps int32 [W, L]: steps each subtask took (a failed one: max_steps; 0: never run).
+    """
+
+    subtask: jax.Array
+    steps: jax.Array
+    done: jax.Array
+    begin: jax.Array
+    subtask_steps: jax.Array
+
+
+def init_book(num_worlds: int, length: int = SEQUENCE_LENGTH, done=None) -> Book:
+    """Every world at subtask 0, about to begin it. `done` [W] marks padding worlds."""
+    done = jnp.zeros(num_worlds, bool) if done is None else jnp.asarray(done, bool)
+    return Book(
+        subtask=jnp.zeros(num_worlds, jnp.int32),
+        steps=jnp.zeros(num_worlds, jnp.int32),
+        done=done,
+        begin=~done,
+        subtask_steps=jnp.zeros((num_worlds, length), jnp.int32),
+    )
+
+
+def advance(book: Book, ok, max_steps: int = MAX_STEPS) -> Book:
+    """The bookkeeping after one control step; `ok` [W]: the current subtask's check now holds.
+
+    A success moves a world to its next subtask (or ends the sequence after the last); a world
+    whose subtask has used `max_steps` steps without success ends with its current score.
+    Worlds already done are left unchanged.
+    """
+    length = book.subtask_steps.shape[1]
+    active = ~book.done
+    ok = jnp.asarray(ok, bool) & active
+    steps = book.steps + active.astype(jnp.int32)
+    current = jax.nn.one_hot(book.subtask, length, dtype=bool) & active[:, None]
+    subtask_steps = jnp.where(current, steps[:, None], book.subtask_steps)
+    subtask = book.subtask + ok.astype(jnp.int32)
+    timed_out = active & ~ok & (steps >= max_steps)
+    done = book.done | timed_out | (subtask >= length)
+    return Book(
+        subtask=subtask,
+        steps=jnp.where(ok, 0, steps),
+        done=done,
+        begin=ok & ~done,
+        subtask_steps=subtask_steps,
+    )
+
+
+def tree_where(mask, on_true, on_false):
+    """Per-world select over two pytrees whose leaves have a leading world axis [W, ...]."""
+
+    def pick(a, b):
+        m = jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(a) - mask.ndim))
+        return jnp.where(m, a, b)
+
+    return jax.tree_util.tree_map(pick, on_true, on_false)
+
+
+def tree_take(tree, index):
+    """Leaves [W, ...] -> [len(index), ...]."""
+    return jax.tree_util.tree_map(lambda x: x[jnp.asarray(index)], tree)
+
+
+# --------------------------------------------------------------------------------------------
+# Execution rules
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ExecRule:
+    """How an action chunk [k, 7] becomes the executed action.
+
+    mode "first": the first action of the chunk (re-query every step).
+    mode "chunk": the first `m` actions of every m-th chunk (action i of a chunk at step i).
+    mode "ensemble": ACT's temporal ensemble: every chunk predicted in the last k steps (since
+    the subtask began) has one action for now; they are averaged with weights exp(-coef i),
+    i = 0 for the oldest prediction (ACT's convention: older predictions weigh more).
+    The policy is called every step in every mode (its history must see every frame).
+    """
+
+    mode: str = "first"
+    m: int = 1
+    coef: float = ACT_ENSEMBLE_COEF
+
+    def __post_init__(self):
+        if self.mode not in ("first", "chunk", "ensemble"):
+            raise ValueError(f"ExecRule.mode={self.mode!r}; expected first, chunk or ensemble")
+        if self.m < 1:
+            raise ValueError(f"ExecRule.m must be >= 1, got {self.m}")
+
+    @classmethod
+    def parse(cls, text: str) -> ExecRule:
+        """'first', 'chunk:M' (or 'chunkM'), 'ensemble' or 'ensemble:COEF'."""
+        name, _, arg = text.partition(":")
+        if name.startswith("chunk") and not arg and name != "chunk":
+            name, arg = "chunk", name[5:]
+        if name == "first" and not arg:
+            return cls("first")
+        if name == "chunk":
+            return cls("chunk", m=int(arg) if arg else 1)
+        if name == "ensemble":
+            return cls("ensemble", coef=float(arg) if arg else ACT_ENSEMBLE_COEF)
+        raise ValueError(f"execution rule {text!r}; expected first, chunk:M or ensemble[:COEF]")
+
+    def describe(self) -> str:
+        return {"first": "first", "chunk": f"chunk:{self.m}", "ensemble": f"ensemble:{self.coef}"}[
+            self.mode
+        ]
+
+
+class ExecState(NamedTuple):
+    """buf [W, k, k, 7]: the chunks of the last k steps, newest first; valid [W, k]: which of
+    them were predicted since the subtask began; since int32 [W]: steps since then."""
+
+    buf: jax.Array
+    valid: jax.Array
+    since: jax.Array
+
+
+def exec_init(num_worlds: int, chunk: int) -> ExecState:
+    return ExecState(
+        buf=jnp.zeros((num_worlds, chunk, chunk, ACTION_DIM), jnp.float32),
+        valid=jnp.zeros((num_worlds, chunk), bool),
+        since=jnp.zeros(num_worlds, jnp.int32),
+    )
+
+
+def exec_reset(state: ExecState, mask) -> ExecState:
+    """Forget the buffered chunks of the worlds in `mask` [W]."""
+    return ExecState(
+        buf=state.buf,
+        valid=state.valid & ~mask[:, None],
+        since=jnp.where(mask, 0, state.since),
+    )
+
+
+def ensemble_weights(valid, coef: float = ACT_ENSEMBLE_COEF):
+    """valid [..., k] (newest first) -> normalised weights [..., k], exp(-coef i) with i = 0 for
+    the oldest valid prediction (ACT); invalid entries weigh 0."""
+    k = valid.shape[-1]
+    age = jnp.arange(k)
+    # Valid predictions are the newest n (contiguous from age 0): the oldest has age n - 1.
+    n = jnp.sum(valid, axis=-1, keepdims=True)
+    w = jnp.exp(-coef * (n - 1 - age)) * valid
+    return w / jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1e-12)
+
+
+def execute(rule: ExecRule, state: ExecState, chunk) -> tuple[jax.Array, ExecState]:
+    """chunk [W, k, 7] just predicted -> (action [W, 7], new ExecState)."""
+    k = state.buf.shape[1]
+    if chunk.shape[1] != k:
+        raise ValueError(f"policy returned chunks of {chunk.shape[1]} actions, expected {k}")
+    chunk = chunk.astype(jnp.float32)
+    buf = jnp.concatenate([chunk[:, None], state.buf[:, :-1]], axis=1)
+    valid = jnp.concatenate([jnp.ones_like(state.valid[:, :1]), state.valid[:, :-1]], axis=1)
+    w_idx = jnp.arange(chunk.shape[0])
+    if rule.mode == "first":
+        action = chunk[:, 0]
+    elif rule.mode == "chunk":
+        if rule.m > k:
+            raise ValueError(f"ExecRule chunk:{rule.m} needs chunks of >= {rule.m}, got {k}")
+        r = state.since % rule.m  # the chunk predicted r steps ago (at a multiple of m)
+        action = buf[w_idx, r, r]
+    else:
+        age = jnp.arange(k)
+        preds = buf[:, age, age]  # [W, k, 7]: the chunk of age j, its action j
+        action = jnp.einsum("wk,wka->wa", ensemble_weights(valid, rule.coef), preds)
+    return action, ExecState(buf=buf, valid=valid, since=state.since + 1)
+
+
+# --------------------------------------------------------------------------------------------
+# Policies and worlds
+# --------------------------------------------------------------------------------------------
+
+
+class Policy(NamedTuple):
+    """A policy as pure functions over a carry whose leaves are batched over W worlds.
+
+    init(key, num_worlds) -> carry
+    reset(carry, world_mask [W]) -> carry            clear the history of worlds in the mask
+    act(params, carry, env_state, obs, task_id [W], instruction_embedding [W, D])
+        -> (chunk [W, k, 7] in CALVIN's action units, carry)
+    chunk: k, the actions per chunk.
+    needs_images: whether `obs` must carry rendered images.
+    imagine: optional (params, carry, instruction_embedding [R, D], index [R]) ->
+        {view: uint8 [R, H, W, 3]}, the policy's predicted next frames (recordings only).
+    """
+
+    init: Callable[..., Any]
+    reset: Callable[..., Any]
+    act: Callable[..., Any]
+    chunk: int = 1
+    needs_images: bool = False
+    imagine: Callable[..., Any] | None = None
+    name: str = "policy"
+
+
+class World(NamedTuple):
+    """A batched world: every function maps states with a leading world axis.
+
+    step(env_state, action [W, 7]) -> env_state; observe(env_state) -> obs;
+    task_state(env_state) -> TaskState pytree; success(task_id [W], start, now) -> bool [W];
+    render(env_state) -> {camera: (rgb, ...)} or None (recordings when obs has no images);
+    substeps: physics steps per control step (for world-steps/s).
+    """
+
+    step: Callable
+    observe: Callable
+    task_state: Callable
+    success: Callable
+    render: Callable | None = None
+    substeps: int = 1
+
+
+def mjx_world(env) -> World:
+    """The World of an env.Env (vmapped single-world functions; jitted by the rollout)."""
+    from gr2jax.sim import tasks
+
+    return World(
+        step=jax.vmap(env.step),
+        observe=jax.vmap(env.observe),
+        task_state=jax.vmap(lambda s: tasks.task_state(env, s)),
+        success=jax.vmap(tasks.success),
+        render=jax.vmap(env.render_state),
+        substeps=env.config.substeps,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The scan
+# --------------------------------------------------------------------------------------------
+
+
+class RolloutState(NamedTuple):
+    env: Any  # env state [W]
+    book: Book
+    start: Any  # TaskState [W] at the start of each world's current subtask
+    now: Any  # TaskState [W] of the current env state
+    policy: Any  # policy carry
+    exec: ExecState
+    t: jax.Array  # int32, control steps run
+    active_steps: jax.Array  # int32, sum over steps of worlds not yet done
+
+
+def rollout_init(world: World, policy: Policy, env_state, key, done=None) -> RolloutState:
+    """The carry at step 0 (jit it; `done` [W] marks padding worlds that never run)."""
+    num_worlds = jax.tree_util.tree_leaves(env_state)[0].shape[0]
+    now = world.task_state(env_state)
+    return RolloutState(
+        env=env_state,
+        book=init_book(num_worlds, done=done),
+        start=now,
+        now=now,
+        policy=policy.init(key, num_worlds),
+        exec=exec_init(num_worlds, policy.chunk),
+        t=jnp.int32(0),
+        active_steps=jnp.int32(0),
+    )
+
+
+def make_step(
+    world: World,
+    policy: Policy,
+    rule: ExecRule,
+    *,
+    max_steps: int = MAX_STEPS,
+    record: Sequence[int] = (),
+):
+    """step(params, rs, task_ids [W, L], instruction_table [num_tasks, D]) -> (rs, frame).
+
+    `frame` is None without `record`; with it, per-step data of the recorded worlds.
+    """
+    record = tuple(int(i) for i in record)
+
+    def step(params, rs: RolloutState, task_ids, instruction_table):
+        book = rs.book
+        length = task_ids.shape[1]
+        begin = book.begin & ~book.done
+        carry = policy.reset(rs.policy, begin)
+        ex = exec_reset(rs.exec, begin)
+        start = tree_where(begin, rs.now, rs.start)
+        task = jnp.take_along_axis(task_ids, jnp.clip(book.subtask, 0, length - 1)[:, None], 1)
+        task = task[:, 0]
+        emb = instruction_table[task]
+        obs = world.observe(rs.env)
+        chunk, carry = policy.act(params, carry, rs.env, obs, task, emb)
+        action, ex = execute(rule, ex, chunk)
+        active = ~book.done
+        env_state = tree_where(active, world.step(rs.env, action), rs.env)
+        now = world.task_state(env_state)
+        ok = world.success(task, start, now) & active
+        new_book = advance(book, ok, max_steps)
+        out = RolloutState(
+            env=env_state,
+            book=new_book,
+            start=start,
+            now=now,
+            policy=carry,
+            exec=ex,
+            t=rs.t + 1,
+            active_steps=rs.active_steps + jnp.sum(active).astype(jnp.int32),
+        )
+        if not record:
+            return out, None
+        idx = jnp.asarray(record)
+        rgb = {k: v[idx] for k, v in getattr(obs, "rgb", {}).items()}
+        if not rgb and world.render is not None:
+            rgb = {k: v[0] for k, v in world.render(tree_take(rs.env, idx)).items()}
+        frame = {
+            "rgb": rgb,
+            "action": action[idx],
+            "task": task[idx],
+            "subtask": book.subtask[idx],
+            "begin": begin[idx],
+            "active": active[idx],
+            "ok": ok[idx],
+            "steps": new_book.steps[idx],
+            "done_after": new_book.done[idx],
+            "t": rs.t,
+        }
+        if policy.imagine is not None:
+            frame["imagined"] = policy.imagine(params, carry, emb[idx], idx)
+        return out, frame
+
+    return step
+
+
+def make_chunk_fn(step, chunk_steps: int, donate: bool = False):
+    """jit(params, rs, task_ids, instruction_table) -> (rs, frames), `chunk_steps` steps."""
+
+    def run(params, rs, task_ids, instruction_table):
+        def body(carry, _):
+            return step(params, carry, task_ids, instruction_table)
+
+        return jax.lax.scan(body, rs, None, length=chunk_steps)
+
+    return jax.jit(run, donate_argnums=(1,) if donate else ())
+
+
+@dataclasses.dataclass
+class RolloutResult:
+    scores: np.ndarray  # int [W]
+    subtask_steps: np.ndarray  # int [W, L]
+    steps: int  # control steps the scan ran (every world, frozen ones included)
+    active_control_steps: int  # control steps of worlds whose sequence was not over
+    num_worlds: int
+    substeps: int
+    compile_s: float
+    run_s: float
+    recording: dict | None  # per-step arrays of recorded worlds, [steps, R, ...]
+    record: tuple[int, ...] = ()
+
+    @property
+    def wall_s(self) -> float:
+        return self.compile_s + self.run_s
+
+    def timing(self) -> dict:
+        computed = self.steps * self.num_worlds
+        run = max(self.run_s, 1e-9)
+        return {
+            "compile_s": round(self.compile_s, 3),
+            "run_s": round(self.run_s, 3),
+            "wall_s": round(self.wall_s, 3),
+            "control_steps": self.steps,
+            "worlds": self.num_worlds,
+            "world_control_steps": computed,
+            "active_world_control_steps": self.active_control_steps,
+            "substeps": self.substeps,
+            # A world-step is one physics step of one world (gr2jax.sim.bench's unit).
+            "world_steps_per_s": computed * self.substeps / run,
+            "active_world_steps_per_s": self.active_control_steps * self.substeps / run,
+            "control_steps_per_s": computed / run,
+        }
+
+
+def run_rollout(
+    world: World,
+    policy: Policy,
+    params,
+    env_state,
+    task_ids,
+    instruction_table,
+    *,
+    rule: ExecRule = ExecRule(),
+    max_steps: int = MAX_STEPS,
+    chunk_steps: int = 60,
+    key=None,
+    record: Sequence[int] = (),
+    done=None,
+    progress: bool = True,
+    max_total_steps: int | None = None,
+) -> RolloutResult:
+    """Roll every world through its sequence; stops when all are over (or after L x max_steps).
+
+    task_ids int [W, L]; instruction_table [num_tasks, D] (row = task id); env_state: the
+    reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks).
+    """
+    task_ids = jnp.asarray(task_ids, jnp.int32)
+    instruction_table = jnp.asarray(instruction_table, jnp.float32)
+    num_worlds, length = task_ids.shape
+    key = jax.random.PRNGKey(0) if key is None else key
+    t0 = time.perf_counter()
+    rs = jax.jit(lambda e, k: rollout_init(world, policy, e, k, done))(env_state, key)
+    donate = jax.default_backend() != "cpu"
+    step = make_step(world, policy, rule, max_steps=max_steps, record=record)
+    chunk_fn = make_chunk_fn(step, chunk_steps, donate=donate)
+    compiled = chunk_fn.lower(params, rs, task_ids, instruction_table).compile()
+    compile_s = time.perf_counter() - t0
+
+    total = length * max_steps if max_total_steps is None else max_total_steps
+    n_chunks = math.ceil(total / chunk_steps)
+    frames = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_chunks * chunk_steps, desc=f"eval {policy.name}", unit="step")
+    t1 = time.perf_counter()
+    for _ in range(n_chunks):
+        rs, ys = compiled(params, rs, task_ids, instruction_table)
+        book = jax.device_get(rs.book)
+        if record:
+            frames.append(jax.device_get(ys))
+        if bar is not None:
+            bar.update(chunk_steps)
+            bar.set_postfix(
+                done=f"{int(book.done.sum())}/{num_worlds}", avg_len=f"{book.subtask.mean():.2f}"
+            )
+        if book.done.all():
+            break
+    run_s = time.perf_counter() - t1
+    if bar is not None:
+        bar.close()
+    recording = None
+    if record:
+        recording = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *frames)
+    return RolloutResult(
+        scores=np.asarray(book.subtask),
+        subtask_steps=np.asarray(book.subtask_steps),
+        steps=int(rs.t),
+        active_control_steps=int(rs.active_steps),
+        num_worlds=num_worlds,
+        substeps=world.substeps,
+        compile_s=compile_s,
+        run_s=run_s,
+        recording=recording,
+        record=tuple(int(i) for i in record),
+    )
