@@ -68,16 +68,16 @@ class SmoothingConfig:
     action_hz: float = 30.0  # the rate the policy's relative actions are defined at
     tick_hz: float = 200.0  # output sample rate (the tracker's rate)
     fit_weight: float = 1.0
-    jerk_weight: float = 0.05
+    jerk_weight: float = 0.5
     accel_weight: float = 0.0
     pin_end: bool = True
     rest_at_end: bool = True
     # Cartesian limits of the commanded TCP (Gen3: 0.5 m/s is Kinova's published top speed).
     max_lin_vel: float = 0.5  # m/s
-    max_lin_acc: float = 2.5  # m/s^2
+    max_lin_acc: float = 4.0  # m/s^2
     max_ang_vel: float = 1.5  # rad/s (norm of euler rates)
-    max_ang_acc: float = 10.0  # rad/s^2
-    max_scale: float = 3.0
+    max_ang_acc: float = 20.0  # rad/s^2
+    max_scale: float = 4.0
     scale_iters: int = 3
     # The env's action convention (defaults = EnvConfig's).
     pos_scale: float = sim_env.POS_SCALE
@@ -317,11 +317,12 @@ def hold_trajectory(
     n_out = cfg.out_len(k)
     dt = 1.0 / cfg.tick_hz
     t = jnp.arange(n_out, dtype=jnp.float32) * dt
-    # Sample j (after tick j) commands waypoint floor(t / tau); sample 0 already jumps to p_1.
-    idx = jnp.clip(jnp.floor(t * cfg.action_hz + 1e-4).astype(jnp.int32), 0, k - 1)
+    # Sample 0 is the pose being commanded now; from sample 1 on, waypoint i is held for tau.
+    idx = jnp.clip(jnp.floor((t - dt) * cfg.action_hz + 1e-4).astype(jnp.int32), 0, k - 1)
     x = jnp.concatenate([waypoints.pos, waypoints.euler], -1)[idx]
-    x = x.at[0].set(jnp.concatenate([jnp.asarray(start_pos), jnp.asarray(start_euler)]))
-    x = jnp.where((t > 0)[:, None], jnp.concatenate([waypoints.pos, waypoints.euler], -1)[idx], x)
+    start = jnp.concatenate([jnp.asarray(start_pos), jnp.asarray(start_euler)])
+    offset = sim_env.wrap_angle(x[:, 3:] - start[3:])  # unwrap euler near the start
+    x = jnp.concatenate([x[:, :3], start[3:] + offset], -1).at[0].set(start)
     vel = jnp.concatenate([jnp.diff(x, axis=0) / dt, jnp.zeros((1, 6))], 0)
     duration = jnp.float32(k / cfg.action_hz)
     return Trajectory(

@@ -408,6 +408,7 @@ class RolloutResult:
     run_s: float
     recording: dict | None  # per-step arrays of recorded worlds, [steps, R, ...]
     record: tuple[int, ...] = ()
+    final: Any = None  # the last RolloutState (env states, bookkeeping, policy carry)
 
     @property
     def wall_s(self) -> float:
@@ -504,4 +505,5 @@ def run_rollout(
         run_s=run_s,
         recording=recording,
         record=tuple(int(i) for i in record),
+        final=rs,
     )

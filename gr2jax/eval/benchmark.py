@@ -1,0 +1,114 @@
+"""The CALVIN-protocol benchmark end to end: sequences -> layouts -> batched rollout -> results.
+
+    out = evaluate(policy, params, env, n=1000, variant="D")
+    out["metrics"]["avg_len"]
+
+Every sequence is one world of one batch (`num_worlds = n`; worlds may be padded up to a
+multiple with `pad_to`, padding worlds start finished and are dropped from the metrics).
+Worlds are reset once, from each sequence's symbolic initial state (gr2jax/eval/layout.py),
+with the robot at the ready pose; render domain randomisation, if the env has any, is drawn
+from `seed`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax.eval import layout, metrics, rollout
+from gr2jax.eval.sequences import evaluation_sequences
+from gr2jax.sim.instructions import EVAL_INSTRUCTION
+from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
+
+
+def instruction_table(embed: bool) -> np.ndarray:
+    """[34, 384] MiniLM embeddings of the held-out eval instruction of each task (row = task
+    id); `embed=False` gives a [34, 1] zero table for policies that ignore language."""
+    if not embed:
+        return np.zeros((len(TASK_NAMES), 1), np.float32)
+    from gr2jax.text import embed_sentences
+
+    return embed_sentences([EVAL_INSTRUCTION[t] for t in TASK_NAMES])
+
+
+def task_id_array(sequences) -> np.ndarray:
+    """[N, 5] int32 task ids of (state, tasks) pairs or of task tuples."""
+    return np.array(
+        [[TASK_INDEX[t] for t in (s[1] if isinstance(s[0], dict) else s)] for s in sequences],
+        np.int32,
+    )
+
+
+def evaluate(
+    policy: rollout.Policy,
+    params,
+    env,
+    *,
+    n: int = 8,
+    variant: str = "D",
+    sequences=None,
+    rule: rollout.ExecRule = rollout.ExecRule(),
+    max_steps: int = rollout.MAX_STEPS,
+    chunk_steps: int = 60,
+    record=(),
+    seed: int = 0,
+    progress: bool = True,
+    pad_to: int = 1,
+    embed: bool | None = None,
+    max_total_steps: int | None = None,
+) -> dict:
+    """Run the benchmark; returns {"metrics", "timing", "sequences", "result"}.
+
+    `sequences`: (state, tasks) pairs (default: the first n of CALVIN's 1000-list for n).
+    """
+    seqs = evaluation_sequences(n) if sequences is None else list(sequences)
+    if not seqs:
+        raise ValueError("evaluate: no sequences (n must be >= 1)")
+    states = [s for s, _ in seqs]
+    num = len(seqs)
+    width = -(-num // pad_to) * pad_to
+    padded_states = states + [states[-1]] * (width - num)
+    specs = layout.layout_specs(padded_states, variant)
+    tasks = task_id_array([t for _, t in seqs])
+    tasks = np.concatenate([tasks, np.repeat(tasks[-1:], width - num, 0)], 0)
+    done = np.arange(width) >= num
+    key = jax.random.PRNGKey(seed)
+    reset_keys = jax.random.split(jax.random.fold_in(key, 1), width)
+    env_state = env.reset_batch(reset_keys, jax.tree_util.tree_map(jnp.asarray, specs))
+    table = instruction_table(policy.needs_images if embed is None else embed)
+    result = rollout.run_rollout(
+        rollout.mjx_world(env),
+        policy,
+        params,
+        env_state,
+        tasks,
+        table,
+        rule=rule,
+        max_steps=max_steps,
+        chunk_steps=chunk_steps,
+        key=jax.random.fold_in(key, 2),
+        record=record,
+        done=done,
+        progress=progress,
+        max_total_steps=max_total_steps,
+    )
+    scores = result.scores[:num]
+    steps = result.subtask_steps[:num]
+    task_lists = [t for _, t in seqs]
+    per_seq = [
+        {
+            "index": i,
+            "initial_state": s,
+            "tasks": list(t),
+            "score": int(scores[i]),
+            "subtask_steps": steps[i].tolist(),
+        }
+        for i, (s, t) in enumerate(seqs)
+    ]
+    return {
+        "metrics": metrics.summarize(scores, task_lists, steps),
+        "timing": result.timing(),
+        "sequences": per_seq,
+        "result": result,
+    }

@@ -1,0 +1,274 @@
+"""Policies for the rollout (gr2jax/eval/rollout.py's `Policy`): random, scripted expert, GR-2.
+
+- `random_policy()`: uniform arm actions in [-1, 1], a random gripper sign: the lower bound.
+- `expert_policy(env)`: the scripted experts of gr2jax/sim/experts.py (imported lazily; that
+  module is optional): the world's upper bound. `expert_init` runs when a subtask begins (from
+  the env state at that moment), `expert_act` every step, vmapped over worlds.
+- `gr2_policy(cfg, encode_fn, stats)`: a GR-2 checkpoint. It keeps a right-aligned history of
+  the last T observations (newest at T-1; cleared at each subtask), each the image codes of
+  every view (`encode_fn(tokenizer_params, frames uint8 [W, H, W, 3], view) -> [W, h, w]`) and
+  the state (robot_obs[:6] normalised with the checkpoint's robot_obs stats + the last
+  gripper action robot_obs[14]); `predict_actions` gives a normalised chunk, de-normalised
+  with the checkpoint's action stats (the gripper stays +-1). Its params are
+  {"model": GR-2 params, "tokenizer": tokenizer params}.
+  `load_gr2(ckpt, tokenizer=None)` builds it (and its params) from checkpoint directories.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax.eval.rollout import ACTION_DIM, Policy, tree_where
+
+STATE_DIMS = 6  # TCP xyz + euler
+GRIPPER_OBS = 14  # robot_obs index of the last gripper action
+
+
+def experts_available() -> bool:
+    """Whether gr2jax.sim.experts (the scripted experts) exists in this checkout."""
+    return importlib.util.find_spec("gr2jax.sim.experts") is not None
+
+
+# --------------------------------------------------------------------------------------------
+# Random
+# --------------------------------------------------------------------------------------------
+
+
+def random_policy(chunk: int = 1) -> Policy:
+    """Uniform random actions (lower bound). The carry is one PRNG key."""
+
+    def init(key, num_worlds):
+        del num_worlds
+        return key
+
+    def reset(carry, mask):
+        del mask
+        return carry
+
+    def act(params, carry, env_state, obs, task_id, emb):
+        del params, env_state, obs, emb
+        key, sub_a, sub_g = jax.random.split(carry, 3)
+        w = task_id.shape[0]
+        arm = jax.random.uniform(sub_a, (w, chunk, ACTION_DIM - 1), minval=-1.0, maxval=1.0)
+        grip = jnp.where(jax.random.bernoulli(sub_g, 0.5, (w, chunk, 1)), 1.0, -1.0)
+        return jnp.concatenate([arm, grip], -1), key
+
+    return Policy(init=init, reset=reset, act=act, chunk=chunk, name="random")
+
+
+# --------------------------------------------------------------------------------------------
+# Scripted expert
+# --------------------------------------------------------------------------------------------
+
+
+class ExpertCarry(NamedTuple):
+    state: object  # batched ExpertState
+    fresh: jax.Array  # bool [W]: initialise from the env state at the next act
+
+
+def expert_policy(env, experts=None) -> Policy:
+    """The scripted experts as a Policy (k = 1). `experts`: the module (default: import
+    gr2jax.sim.experts; raises ModuleNotFoundError when it does not exist)."""
+    if experts is None:
+        experts = importlib.import_module("gr2jax.sim.experts")
+    init_one = experts.expert_init
+    act_one = experts.expert_act
+
+    def init(key, num_worlds):
+        from gr2jax.eval.layout import state_spec
+        from gr2jax.eval.sequences import symbolic_initial_states
+
+        spec = state_spec(symbolic_initial_states()[0])
+        env_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0), spec)
+        shape = jax.eval_shape(lambda s: init_one(env, s, jnp.int32(0)), env_shape)
+        state = jax.tree_util.tree_map(
+            lambda s: jnp.zeros((num_worlds, *s.shape), s.dtype), shape
+        )
+        del key
+        return ExpertCarry(state=state, fresh=jnp.ones(num_worlds, bool))
+
+    def reset(carry, mask):
+        return carry._replace(fresh=carry.fresh | mask)
+
+    def act(params, carry, env_state, obs, task_id, emb):
+        del params, obs, emb
+        started = jax.vmap(lambda s, t: init_one(env, s, t))(env_state, task_id)
+        state = tree_where(carry.fresh, started, carry.state)
+        action, state = jax.vmap(lambda s, e, t: act_one(env, s, e, t))(env_state, state, task_id)
+        return action[:, None], ExpertCarry(state=state, fresh=jnp.zeros_like(carry.fresh))
+
+    return Policy(init=init, reset=reset, act=act, chunk=1, name="expert")
+
+
+# --------------------------------------------------------------------------------------------
+# GR-2
+# --------------------------------------------------------------------------------------------
+
+
+class History(NamedTuple):
+    """Right-aligned observation history (newest at T-1): codes [W, T, V, N] int32,
+    state [W, T, 7] float32, step_mask [W, T] bool."""
+
+    codes: jax.Array
+    state: jax.Array
+    step_mask: jax.Array
+
+
+def push_history(h: History, codes, state) -> History:
+    """Append one step (codes [W, V, N], state [W, 7]); the oldest step drops out."""
+    return History(
+        codes=jnp.concatenate([h.codes[:, 1:], codes[:, None].astype(h.codes.dtype)], 1),
+        state=jnp.concatenate([h.state[:, 1:], state[:, None].astype(h.state.dtype)], 1),
+        step_mask=jnp.concatenate([h.step_mask[:, 1:], jnp.ones_like(h.step_mask[:, :1])], 1),
+    )
+
+
+def clear_history(h: History, mask) -> History:
+    """Worlds in `mask` [W] forget every step."""
+    return h._replace(step_mask=h.step_mask & ~mask[:, None])
+
+
+def policy_state(robot_obs, robot_stats: Mapping[str, np.ndarray]):
+    """robot_obs [W, 15] -> the model's state [W, 7]: normalised TCP pose + gripper action."""
+    mean = jnp.asarray(robot_stats["mean"], jnp.float32)[:STATE_DIMS]
+    std = jnp.asarray(robot_stats["std"], jnp.float32)[:STATE_DIMS]
+    pose = (robot_obs[:, :STATE_DIMS] - mean) / std
+    return jnp.concatenate([pose, robot_obs[:, GRIPPER_OBS : GRIPPER_OBS + 1]], -1)
+
+
+def denormalize_actions(chunk, action_stats: Mapping[str, np.ndarray]):
+    """chunk [..., 7] normalised arm + gripper +-1 -> CALVIN relative actions."""
+    mean = jnp.asarray(action_stats["mean"], jnp.float32)[:STATE_DIMS]
+    std = jnp.asarray(action_stats["std"], jnp.float32)[:STATE_DIMS]
+    arm = chunk[..., :STATE_DIMS] * std + mean
+    return jnp.concatenate([arm, chunk[..., STATE_DIMS:]], -1)
+
+
+def gr2_policy(
+    cfg,
+    encode_fn: Callable,
+    stats: Mapping[str, Mapping[str, np.ndarray]],
+    *,
+    views: tuple[str, ...] | None = None,
+    decode_fn: Callable | None = None,
+) -> Policy:
+    """A GR-2 policy. cfg: GR2Config; stats: {"robot_obs": {mean, std}, "actions": {...}};
+    views: the env camera feeding each model view (default: cfg.views, same names);
+    decode_fn(tokenizer_params, codes [R, h, w], view) -> uint8 frames enables `imagine`."""
+    from gr2jax.model import gr2 as gr2_model
+
+    views = tuple(cfg.views) if views is None else tuple(views)
+    if len(views) != len(cfg.views):
+        raise ValueError(f"views={views} must name one camera per model view {cfg.views}")
+    t, v, n = cfg.history, len(cfg.views), cfg.tokens_per_view
+
+    def init(key, num_worlds):
+        del key
+        return History(
+            codes=jnp.zeros((num_worlds, t, v, n), jnp.int32),
+            state=jnp.zeros((num_worlds, t, 7), jnp.float32),
+            step_mask=jnp.zeros((num_worlds, t), bool),
+        )
+
+    def encode(tok_params, obs):
+        codes = []
+        for model_view, camera in zip(cfg.views, views, strict=True):
+            if camera not in obs.rgb:
+                raise KeyError(
+                    f"GR-2 view {model_view!r} reads camera {camera!r}, but the env renders "
+                    f"{sorted(obs.rgb)}; set EnvConfig.cameras or views="
+                )
+            c = encode_fn(tok_params, obs.rgb[camera], model_view)
+            if c.shape[1] * c.shape[2] != n:
+                raise ValueError(
+                    f"view {model_view!r}: tokenizer gives {c.shape[1:]} codes, the model "
+                    f"expects {cfg.grid} x {cfg.grid}"
+                )
+            codes.append(c.reshape(c.shape[0], n).astype(jnp.int32))
+        return jnp.stack(codes, 1)
+
+    def act(params, carry, env_state, obs, task_id, emb):
+        del env_state, task_id
+        state = policy_state(obs.robot_obs, stats["robot_obs"])
+        h = push_history(carry, encode(params["tokenizer"], obs), state)
+        batch = {"codes": h.codes, "state": h.state, "step_mask": h.step_mask}
+        chunk = gr2_model.predict_actions(params["model"], cfg, batch, emb)
+        return denormalize_actions(chunk, stats["actions"]), h
+
+    imagine = None
+    if decode_fn is not None:
+
+        def imagine(params, carry, emb, index):
+            h = History(*(x[index] for x in carry))
+            batch = {"codes": h.codes, "state": h.state, "step_mask": h.step_mask}
+            codes = gr2_model.next_frame_codes(params["model"], cfg, batch, emb, finetune=True)
+            out = {}
+            for i, (model_view, camera) in enumerate(zip(cfg.views, views, strict=True)):
+                grid = codes[:, i].reshape(-1, cfg.grid, cfg.grid)
+                out[camera] = decode_fn(params["tokenizer"], grid, model_view)
+            return out
+
+    return Policy(
+        init=init,
+        reset=clear_history,
+        act=act,
+        chunk=cfg.chunk,
+        needs_images=True,
+        imagine=imagine,
+        name="gr2",
+    )
+
+
+def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
+    """(policy, params, info) from a GR-2 fine-tuning checkpoint (run dir or step dir).
+
+    The checkpoint's meta.json must hold config.model (a GR2Config dict) and
+    metadata.stats.{robot_obs, actions} (gr2jax.data.store's stats format); the tokenizer is
+    `tokenizer` or metadata.tokenizer (a tokenizer checkpoint path).
+    """
+    from gr2jax import checkpoint
+    from gr2jax.config import from_dict
+    from gr2jax.data.store import stats_arrays
+    from gr2jax.model.config import GR2Config
+    from gr2jax.tokenizer import model as tok_model
+    from gr2jax.tokenizer.train import load_tokenizer
+
+    state, meta = checkpoint.restore(ckpt)
+    where = f"{ckpt}/meta.json"
+    model_cfg = meta.get("config", {}).get("model")
+    if not isinstance(model_cfg, dict):
+        raise checkpoint.CheckpointError(f"{where}: config.model (the GR2Config) is missing")
+    cfg = from_dict(GR2Config, model_cfg, where=f"{where} config.model")
+    metadata = meta.get("metadata", {})
+    if "stats" not in metadata or not all(k in metadata["stats"] for k in ("robot_obs", "actions")):
+        raise checkpoint.CheckpointError(
+            f"{where}: metadata.stats.robot_obs / metadata.stats.actions are missing (the "
+            "normalisation statistics of the fine-tuning data)"
+        )
+    stats = {k: stats_arrays(metadata, k) for k in ("robot_obs", "actions")}
+    tok_path = tokenizer or metadata.get("tokenizer")
+    if tok_path is None:
+        raise checkpoint.CheckpointError(
+            f"{where}: no tokenizer: pass tokenizer=<checkpoint> or store metadata.tokenizer"
+        )
+    tok = load_tokenizer(tok_path)
+    tok_cfg = tok.cfg
+
+    def encode_fn(p, frames, view):
+        return tok_model.encode(p, frames, tok_cfg, view)
+
+    def decode_fn(p, codes, view):
+        return tok_model.decode(p, codes, tok_cfg, view)
+
+    params = state["params"] if isinstance(state, dict) and "params" in state else state
+    policy = gr2_policy(cfg, encode_fn, stats, decode_fn=decode_fn)
+    info = {"ckpt": str(ckpt), "step": meta.get("step"), "tokenizer": tok.path}
+    return policy, {"model": params, "tokenizer": tok.params}, info
+

@@ -1,0 +1,144 @@
+"""Evaluation outputs: results.json, results.md, and an optional rerun recording (.rrd).
+
+results.json: {"config", "metrics" (metrics.summarize: success rates for 1..5 in a row, average
+length, score counts, per-task attempts / successes / rate / mean steps), "timing" (compile and
+run seconds, world-steps/s), "sequences" (per sequence: initial state, tasks, score, steps per
+subtask)}. results.md: the same as Markdown tables.
+
+Recording (rerun-sdk): per recorded sequence `seq_XXXX/`: `static` and `wrist` (the frames the
+policy saw), `imagined/<camera>` (GR-2's predicted next frames, when the policy has them),
+`instruction` (a TextLog at each subtask start), `events` (success / timeout marks), and the
+scalars `subtask` and `subtask_step`. Timeline "step" = the rollout's control step.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from gr2jax.sim.task_catalog import TASK_NAMES
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so a reader never sees half a file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def results_markdown(results: Mapping) -> str:
+    m, cfg, timing = results["metrics"], results.get("config", {}), results.get("timing", {})
+    rates = m["success_rates"]
+    lines = [
+        f"# CALVIN-protocol evaluation: {cfg.get('policy', '?')} policy",
+        "",
+        ", ".join(f"{k}={v}" for k, v in cfg.items() if v not in (None, "", ())),
+        "",
+        "| n | 1 | 2 | 3 | 4 | 5 | avg len |",
+        "|---|---|---|---|---|---|---|",
+        f"| {m['n']} | "
+        + " | ".join(f"{rates[str(k)]:.3f}" for k in range(1, 6))
+        + f" | {m['avg_len']:.2f} |",
+        "",
+        "Success rate of completing 1..5 tasks in a row; avg len = mean tasks completed (0..5).",
+    ]
+    if timing:
+        lines += [
+            "",
+            "| compile s | run s | control steps | worlds | world-steps/s | active world-steps/s |",
+            "|---|---|---|---|---|---|",
+            f"| {timing['compile_s']:.1f} | {timing['run_s']:.1f} | {timing['control_steps']} "
+            f"| {timing['worlds']} | {timing['world_steps_per_s']:,.0f} "
+            f"| {timing['active_world_steps_per_s']:,.0f} |",
+            "",
+            f"A world-step is one physics step of one world ({timing['substeps']} per control "
+            "step); 'active' counts only worlds whose sequence was not over yet.",
+        ]
+    per_task = m.get("per_task", {})
+    if per_task:
+        lines += [
+            "",
+            "| task | attempts | successes | rate | mean steps |",
+            "|---|---|---|---|---|",
+        ]
+        for task in TASK_NAMES:
+            if task in per_task:
+                t = per_task[task]
+                steps = f"{t['mean_steps']:.0f}" if "mean_steps" in t else "-"
+                lines.append(
+                    f"| {task} | {t['attempts']} | {t['successes']} | {t['rate']:.2f} | {steps} |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def write_results(out_dir: str | Path, results: Mapping) -> tuple[Path, Path]:
+    """results.json + results.md in `out_dir` (created)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    js, md = out / "results.json", out / "results.md"
+    _write_text(js, json.dumps(results, indent=1, default=_jsonable) + "\n")
+    _write_text(md, results_markdown(results))
+    return js, md
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def write_recording(
+    path: str | Path,
+    recording: Mapping,
+    record: Sequence[int],
+    sequences: Sequence[Sequence[str]],
+    instructions: Mapping[str, str],
+    app_id: str = "gr2jax_eval",
+) -> Path:
+    """Write the rollout's per-step recording (RolloutResult.recording) as an .rrd file.
+
+    recording: leaves [steps, R, ...] (rgb {camera: uint8 [steps, R, H, W, 3]}, task, subtask,
+    begin, active, ok, steps, done_after, t, optionally imagined {camera: ...}).
+    """
+    import rerun as rr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(app_id)
+    rec.save(str(path))
+    n_steps = len(recording["t"])
+    for r, seq in enumerate(record):
+        root = f"seq_{seq:04d}"
+        rec.log(f"{root}/tasks", rr.TextDocument("\n".join(sequences[seq])), static=True)
+        for s in range(n_steps):
+            if not recording["active"][s, r]:
+                break
+            rec.set_time("step", sequence=int(recording["t"][s]))
+            task = TASK_NAMES[int(recording["task"][s, r])]
+            sub = int(recording["subtask"][s, r])
+            if recording["begin"][s, r]:
+                rec.log(
+                    f"{root}/instruction",
+                    rr.TextLog(f"subtask {sub + 1}: {task}: {instructions[task]}"),
+                )
+            for cam, frames in recording["rgb"].items():
+                rec.log(f"{root}/{cam}", rr.Image(frames[s, r]))
+            for cam, frames in recording.get("imagined", {}).items():
+                rec.log(f"{root}/imagined/{cam}", rr.Image(np.asarray(frames[s, r])))
+            rec.log(f"{root}/subtask", rr.Scalars(float(sub)))
+            rec.log(f"{root}/subtask_step", rr.Scalars(float(recording["steps"][s, r])))
+            if recording["ok"][s, r]:
+                rec.log(f"{root}/events", rr.TextLog(f"success: {task}"))
+            elif recording["done_after"][s, r]:
+                rec.log(
+                    f"{root}/events",
+                    rr.TextLog(f"failed: {task} (timeout)", level=rr.TextLogLevel.WARN),
+                )
+    rec.flush()
+    return path

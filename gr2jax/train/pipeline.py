@@ -1,0 +1,301 @@
+"""End-to-end pre-training and fine-tuning jobs: data -> tokenizer -> token store -> GR-2.
+
+    run_pretrain(PretrainConfig())   # `make pretrain`: the CPU default end to end
+    run_finetune(FinetuneConfig())   # `make finetune`
+
+Each stage reuses what exists (dataset, tokenizer checkpoint, token store, text-embedding cache,
+training checkpoints) and builds what is missing, so a job can be stopped and started again.
+Every check that can fail (unknown preset, views or grid that don't fit the model, a checkpoint
+of another preset) runs before the first training step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gr2jax import checkpoint, optim
+from gr2jax.config import ConfigError, get_preset, to_dict
+from gr2jax.data.store import open_dataset
+from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
+from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
+from gr2jax.parallel import DATA_AXIS, check_divisible
+from gr2jax.train import plots
+from gr2jax.train.batches import model_batch
+from gr2jax.train.loop import LoopConfig, train
+from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
+
+
+@dataclasses.dataclass(frozen=True)
+class JobConfig:
+    preset: str = "tiny"
+    data: str = "data/video_default"
+    tokenizer: str = "runs/tokenizer_default"  # a tokenizer run dir; trained on `data` if empty
+    tokenizer_preset: str = "tiny"
+    tokenizer_steps: int = 400
+    run_dir: str = "runs/pretrain_tiny"
+    steps: int = 300
+    batch_size: int = 8
+    lr: float = 3.6e-4  # GR-MG pre-training
+    warmup_steps: int = 30
+    weight_decay: float = 0.01
+    delta_t: int = 3  # future frame offset (GR-1: 3 is best)
+    val_episodes: int = 2  # held out from the end of the dataset
+    seed: int = 0
+    log_every: int = 10
+    ckpt_every: int = 100
+    val_every: int = 50
+    dtype: str = ""  # "" keeps the preset's (float32); bfloat16 on GPU
+    attention: str = ""  # "" keeps the preset's (xla); cudnn on GPU
+    remat: str = ""
+    backend: str = "shard_map"
+    num_devices: int = 0  # 0: all visible devices
+    record: bool = True  # rerun recording + PNG of predicted vs real next frames
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainConfig(JobConfig):
+    pass
+
+
+@dataclasses.dataclass(frozen=True)
+class FinetuneConfig(JobConfig):
+    data: str = "data/demos_default"
+    run_dir: str = "runs/finetune_tiny"
+    init: str = "runs/pretrain_tiny"  # pre-trained run dir; "" = from scratch (the ablation)
+    freeze_backbone: bool = False
+    lr: float = 1e-3  # GR-MG CALVIN fine-tuning
+    steps: int = 300
+    data_fraction: float = 1.0  # use only the first fraction of training episodes (ablation)
+
+
+# --- stages ---------------------------------------------------------------------------------
+def ensure_dataset(path: str, kind: str) -> None:
+    """Generate the small default corpus when the default path is missing; else insist it exists."""
+    p = Path(path)
+    if (p / "meta.json").is_file():
+        return
+    if p.name in ("video_default", "demos_default"):
+        from gr2jax.data import generate  # lazy: pulls in the simulator
+
+        generate.generate_default(kind, out=str(p.parent))
+        return
+    raise FileNotFoundError(
+        f"dataset {p} not found (no meta.json); run `make data` or pass data=<dir>"
+    )
+
+
+def ensure_tokenizer(cfg: JobConfig) -> str:
+    from gr2jax.tokenizer import train as tok_train
+    from gr2jax.tokenizer.config import TokenizerTrainConfig  # noqa: F401  (registers presets)
+
+    if checkpoint.latest_step(cfg.tokenizer) is not None:
+        return cfg.tokenizer
+    tcfg = get_preset("tokenizer_train", cfg.tokenizer_preset)
+    tcfg = dataclasses.replace(
+        tcfg, data=cfg.data, run_dir=cfg.tokenizer, steps=cfg.tokenizer_steps
+    )
+    tok_train.train(tcfg)
+    return cfg.tokenizer
+
+
+def ensure_token_store(data: str, tokenizer: str) -> str:
+    from gr2jax.tokenizer.store import tokenize_dataset
+
+    out = Path(str(Path(data)) + "_tokens")
+    meta_file = out / "meta.json"
+    tok_path = str(checkpoint.step_dir(tokenizer, checkpoint.latest_step(tokenizer)).resolve())
+    if (
+        meta_file.is_file()
+        and json.loads(meta_file.read_text())["tokenizer"]["checkpoint"] == tok_path
+    ):
+        return str(out)
+    tokenize_dataset(data, tokenizer, out, overwrite=True)
+    return str(out)
+
+
+def model_config(
+    cfg: JobConfig, codebook_size: int, grid: int, views: tuple[str, ...]
+) -> GR2Config:
+    base = get_preset("gr2", cfg.preset)
+    bb = base.backbone
+    bb = dataclasses.replace(
+        bb,
+        dtype=cfg.dtype or bb.dtype,
+        attention=cfg.attention or bb.attention,
+        remat=cfg.remat or bb.remat,
+    )
+    if grid != base.grid:
+        raise ConfigError(
+            f"the token store has {grid}x{grid} codes per view, preset {cfg.preset!r} "
+            f"expects {base.grid}x{base.grid}: use a tokenizer with downsample "
+            f"image_size/{base.grid}"
+        )
+    return dataclasses.replace(base, backbone=bb, codebook_size=codebook_size, views=views)
+
+
+SHARED_FIELDS = ("backbone", "views", "grid", "codebook_size", "history", "text_dim")
+
+
+def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
+    """The fields that shape shared weights must agree between pre-training and fine-tuning."""
+    want = to_dict(model_cfg)
+    for field in SHARED_FIELDS:
+        have = pre_model.get(field)
+        if have != want[field] and not (
+            isinstance(have, list) and tuple(have) == tuple(want[field])
+        ):
+            raise ConfigError(
+                f"{where} was pre-trained with {field}={have}, this fine-tuning run "
+                f"has {field}={want[field]}; use the same preset and tokenizer"
+            )
+
+
+def _load_tokens(token_store: str):
+    from gr2jax.tokenizer.store import load_token_store
+
+    meta, codes = load_token_store(token_store)
+    grids = {tuple(v["codes"]) for v in meta["views"].values()}
+    if len(grids) != 1:
+        raise ConfigError(f"{token_store}: views have different code grids {grids}")
+    ((h, w),) = grids
+    if h != w:
+        raise ConfigError(f"{token_store}: code grid {h}x{w} is not square")
+    return meta, codes, h
+
+
+def _text_table(ds, run_dir: Path) -> np.ndarray:
+    from gr2jax.text import embed_instructions_cached
+
+    return embed_instructions_cached(ds.instructions, run_dir / "text_embeddings.npz")
+
+
+def _samplers(ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction: float = 1.0):
+    n = len(ds)
+    n_val = min(cfg.val_episodes, max(n - 1, 0))
+    if n - n_val < 1:
+        raise ConfigError(f"{ds.path} has {n} episodes; need at least one for training")
+    per_episode = [{v: codes[v][i] for v in model_cfg.views} for i in range(n)]
+    episodes = dataset_episodes(ds, views=per_episode)
+    train_idx = list(range(n - n_val))
+    train_idx = train_idx[: max(1, int(round(len(train_idx) * data_fraction)))]
+    val_idx = list(range(n - n_val, n)) or train_idx[:1]
+    wcfg = WindowConfig(history=model_cfg.history, delta_t=cfg.delta_t, chunk=model_cfg.chunk)
+    subset = lambda idx: [episodes[i] for i in idx]  # noqa: E731
+    lengths = ds.episode_lengths
+    train_s = WindowSampler(
+        subset(train_idx),
+        wcfg,
+        cfg.batch_size,
+        seed=cfg.seed,
+        lengths=[lengths[i] for i in train_idx],
+    )
+    val_s = WindowSampler(
+        subset(val_idx),
+        wcfg,
+        cfg.batch_size,
+        seed=cfg.seed + 1,
+        lengths=[lengths[i] for i in val_idx],
+    )
+    return train_s, val_s, len(train_idx)
+
+
+def _run(cfg: JobConfig, *, finetune: bool) -> dict:
+    kind = "demos" if finetune else "video"
+    get_preset("gr2", cfg.preset)  # unknown preset: refuse before any work
+    ndev = cfg.num_devices or jax.device_count()
+    check_divisible(cfg.batch_size, ndev)
+    ensure_dataset(cfg.data, kind)
+    ds = open_dataset(cfg.data)
+    tokenizer = ensure_tokenizer(cfg)
+    token_store = ensure_token_store(cfg.data, tokenizer)
+    tmeta, codes, grid = _load_tokens(token_store)
+    views = tuple(v for v in ("static", "wrist") if v in tmeta["views"]) or tuple(tmeta["views"])
+    model_cfg = model_config(cfg, tmeta["tokenizer"]["codebook_size"], grid, views)
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    text_table = _text_table(ds, run_dir)
+    stats = ds.meta.get("stats") if finetune else None
+    train_s, val_s, n_train = _samplers(
+        ds, codes, model_cfg, cfg, data_fraction=getattr(cfg, "data_fraction", 1.0)
+    )
+
+    def batch_fn(step):
+        return model_batch(
+            train_s.sample(step), model_cfg, text_table, stats=stats, finetune=finetune
+        )
+
+    def val_fn(i):
+        return model_batch(val_s.sample(i), model_cfg, text_table, stats=stats, finetune=finetune)
+
+    batch_fn(0)  # views, grid, state size, instructions: fail here, before training
+
+    params = init_params(jax.random.key(cfg.seed), model_cfg, finetune=finetune)
+    trainable = None
+    if finetune and getattr(cfg, "init", ""):
+        pre, pre_meta = checkpoint.restore(cfg.init)
+        check_pretrained_compatible(pre_meta["config"].get("model", {}), model_cfg, cfg.init)
+        params = transfer_pretrained(params, jax.tree.map(np.asarray, pre["params"]))
+        if getattr(cfg, "freeze_backbone", False):
+            trainable = optim.mask_by_prefix(params, ("backbone",))
+    schedule = optim.warmup_cosine(cfg.lr, min(cfg.warmup_steps, cfg.steps), cfg.steps)
+    opt = optim.adamw(schedule, b2=0.999, weight_decay=cfg.weight_decay, trainable=trainable)
+    loss_fn = finetune_loss if finetune else pretrain_loss
+    step = make_train_step(loss_fn, model_cfg, opt, seed=cfg.seed, axis_name=DATA_AXIS)
+    evaluate = make_eval_step(loss_fn, model_cfg, axis_name=DATA_AXIS)
+    loop = LoopConfig(
+        total_steps=cfg.steps,
+        log_every=cfg.log_every,
+        ckpt_every=cfg.ckpt_every,
+        val_every=cfg.val_every,
+        backend=cfg.backend,
+        num_devices=cfg.num_devices or None,
+    )
+    config = {
+        "model": to_dict(model_cfg),
+        "job": to_dict(cfg),
+        "kind": "finetune" if finetune else "pretrain",
+    }
+    metadata = {
+        "stats": stats,
+        "instructions": ds.instructions,
+        "views": list(views),
+        "tokenizer": tmeta["tokenizer"]["checkpoint"],
+        "token_store": token_store,
+        "dataset": str(cfg.data),
+        "train_episodes": n_train,
+    }
+    from gr2jax.model.gr2 import make_layout
+
+    tokens = cfg.batch_size * make_layout(model_cfg, finetune=finetune).length
+    out = train(
+        run_dir=run_dir,
+        init_state=init_train_state(params, opt),
+        train_step=step,
+        batch_fn=batch_fn,
+        loop=loop,
+        config=config,
+        metadata=metadata,
+        eval_step=evaluate,
+        val_batch_fn=val_fn,
+        tokens_per_batch=tokens,
+        desc=config["kind"],
+    )
+    summary = plots.write_summary(run_dir, config)
+    if cfg.record:
+        plots.record_predictions(
+            run_dir, out["state"]["params"], model_cfg, val_fn(0), tokenizer, finetune=finetune
+        )
+    return {"run_dir": str(run_dir), "summary": summary, "model": model_cfg}
+
+
+def run_pretrain(cfg: PretrainConfig) -> dict:
+    return _run(cfg, finetune=False)
+
+
+def run_finetune(cfg: FinetuneConfig) -> dict:
+    return _run(cfg, finetune=True)

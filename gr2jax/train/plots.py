@@ -1,0 +1,143 @@
+"""Human-readable outputs of a training run: loss curve PNG, summary JSON/Markdown, and a
+rerun recording + PNG of predicted next frames beside the real ones."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+CURVE_SIZE = (640, 360)
+
+
+def read_metrics(run_dir: Path) -> list[dict]:
+    path = Path(run_dir) / "metrics.jsonl"
+    return (
+        [json.loads(line) for line in path.read_text().splitlines() if line]
+        if path.exists()
+        else []
+    )
+
+
+def loss_curve_png(records: list[dict], path: Path, *, key: str = "loss") -> Path:
+    """Train (blue) and validation (orange) `key` against step, log-free linear axes."""
+    w, h = CURVE_SIZE
+    margin = 50
+    img = Image.new("RGB", (w, h), "white")
+    draw = ImageDraw.Draw(img)
+    series = {
+        split: [(r["step"], r[key]) for r in records if r["split"] == split and key in r]
+        for split in ("train", "val")
+    }
+    points = [p for s in series.values() for p in s]
+    if points:
+        xs, ys = zip(*points, strict=True)
+        x0, x1 = min(xs), max(max(xs), min(xs) + 1)
+        y0, y1 = min(ys), max(max(ys), min(ys) + 1e-6)
+
+        def to_px(x, y):
+            return (
+                margin + (x - x0) / (x1 - x0) * (w - 2 * margin),
+                h - margin - (y - y0) / (y1 - y0) * (h - 2 * margin),
+            )
+
+        draw.rectangle([margin, margin, w - margin, h - margin], outline="black")
+        for split, colour in (("train", (31, 119, 180)), ("val", (255, 127, 14))):
+            pts = [to_px(x, y) for x, y in series[split]]
+            if len(pts) > 1:
+                draw.line(pts, fill=colour, width=2)
+            for p in pts if split == "val" else []:
+                draw.ellipse([p[0] - 3, p[1] - 3, p[0] + 3, p[1] + 3], fill=colour)
+        draw.text((margin, 10), f"{key}: train (blue), validation (orange)", fill="black")
+        draw.text((margin, h - margin + 8), f"step {x0} .. {x1}", fill="black")
+        draw.text((5, margin - 14), f"{y1:.3f}", fill="black")
+        draw.text((5, h - margin), f"{y0:.3f}", fill="black")
+    img.save(path)
+    return path
+
+
+def write_summary(run_dir: Path, config: dict) -> dict:
+    run_dir = Path(run_dir)
+    records = read_metrics(run_dir)
+    train = [r for r in records if r["split"] == "train"]
+    val = [r for r in records if r["split"] == "val"]
+    summary = {
+        "kind": config.get("kind"),
+        "preset": config.get("job", {}).get("preset"),
+        "steps": train[-1]["step"] if train else 0,
+        "first_train_loss": train[0]["loss"] if train else None,
+        "final_train_loss": train[-1]["loss"] if train else None,
+        "final_val_loss": val[-1]["loss"] if val else None,
+        "final_val_video_acc": val[-1].get("video_acc") if val else None,
+        "tokens_per_s": train[-1].get("tokens_per_s") if train else None,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    rows = "\n".join(
+        f"| {k} | {v if not isinstance(v, float) else f'{v:.4g}'} |" for k, v in summary.items()
+    )
+    (run_dir / "summary.md").write_text(
+        f"# {summary['kind']} run\n\n| what | value |\n|---|---|\n{rows}\n\n"
+        "![loss](loss_curve.png)\n"
+    )
+    loss_curve_png(records, run_dir / "loss_curve.png")
+    return summary
+
+
+def record_predictions(
+    run_dir: Path, params, model_cfg, batch: dict, tokenizer: str, *, finetune: bool
+) -> Path:
+    """Predicted next-frame codes (greedy) decoded beside the real target frames: a PNG grid
+    (rows: samples; columns per view: real | predicted) and a rerun recording of the same."""
+    import jax
+
+    from gr2jax.model.gr2 import next_frame_codes
+    from gr2jax.tokenizer.train import load_tokenizer
+
+    tok = load_tokenizer(tokenizer)
+    obs = {k: batch[k] for k in ("codes", "step_mask") + (("state",) if finetune else ())}
+    pred = np.asarray(
+        jax.jit(lambda p, o, t: next_frame_codes(p, model_cfg, o, t, finetune=finetune))(
+            params, obs, batch["text"]
+        )
+    )  # [B, V, N]
+    real = np.asarray(batch["target_codes"][:, -1])  # [B, V, N]
+    g = model_cfg.grid
+    b = min(4, pred.shape[0])
+    tiles = []
+    for i in range(b):
+        row = []
+        for v, view in enumerate(model_cfg.views):
+            for codes in (real[i, v], pred[i, v]):
+                row.append(np.asarray(tok.decode(codes.reshape(g, g).astype(np.uint16), view)))
+        tiles.append(np.concatenate(row, axis=1))
+    grid = np.concatenate(tiles, axis=0)
+    png = Path(run_dir) / "predicted_vs_real.png"
+    Image.fromarray(grid).save(png)
+    try:
+        import rerun as rr
+
+        rr.init("gr2jax_predictions", spawn=False)
+        rr.save(str(Path(run_dir) / "predictions.rrd"))
+        for i in range(b):
+            rr.set_time("sample", sequence=i)
+            for v, view in enumerate(model_cfg.views):
+                rr.log(
+                    f"{view}/real",
+                    rr.Image(
+                        np.asarray(tok.decode(real[i, v].reshape(g, g).astype(np.uint16), view))
+                    ),
+                )
+                rr.log(
+                    f"{view}/predicted",
+                    rr.Image(
+                        np.asarray(tok.decode(pred[i, v].reshape(g, g).astype(np.uint16), view))
+                    ),
+                )
+        rr.disconnect()
+    except (
+        Exception
+    ) as e:  # the PNG is the primary artefact; a recording failure must not lose the run
+        (Path(run_dir) / "predictions_rrd_error.txt").write_text(repr(e))
+    return png
