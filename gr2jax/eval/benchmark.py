@@ -48,7 +48,7 @@ def evaluate(
     n: int = 8,
     variant: str = "D",
     sequences=None,
-    rule: rollout.ExecRule = rollout.ExecRule(),
+    rule: rollout.ExecRule | None = None,
     max_steps: int = rollout.MAX_STEPS,
     chunk_steps: int = 60,
     record=(),

@@ -88,9 +88,7 @@ def expert_policy(env, experts=None) -> Policy:
         spec = state_spec(symbolic_initial_states()[0])
         env_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0), spec)
         shape = jax.eval_shape(lambda s: init_one(env, s, jnp.int32(0)), env_shape)
-        state = jax.tree_util.tree_map(
-            lambda s: jnp.zeros((num_worlds, *s.shape), s.dtype), shape
-        )
+        state = jax.tree_util.tree_map(lambda s: jnp.zeros((num_worlds, *s.shape), s.dtype), shape)
         del key
         return ExpertCarry(state=state, fresh=jnp.ones(num_worlds, bool))
 
@@ -271,4 +269,3 @@ def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
     policy = gr2_policy(cfg, encode_fn, stats, decode_fn=decode_fn)
     info = {"ckpt": str(ckpt), "step": meta.get("step"), "tokenizer": tok.path}
     return policy, {"model": params, "tokenizer": tok.params}, info
-

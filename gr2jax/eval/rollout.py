@@ -441,7 +441,7 @@ def run_rollout(
     task_ids,
     instruction_table,
     *,
-    rule: ExecRule = ExecRule(),
+    rule: ExecRule | None = None,
     max_steps: int = MAX_STEPS,
     chunk_steps: int = 60,
     key=None,
@@ -455,6 +455,7 @@ def run_rollout(
     task_ids int [W, L]; instruction_table [num_tasks, D] (row = task id); env_state: the
     reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks).
     """
+    rule = ExecRule() if rule is None else rule
     task_ids = jnp.asarray(task_ids, jnp.int32)
     instruction_table = jnp.asarray(instruction_table, jnp.float32)
     num_worlds, length = task_ids.shape

@@ -90,8 +90,8 @@ def ensure_dataset(path: str, kind: str) -> None:
 
 
 def ensure_tokenizer(cfg: JobConfig) -> str:
-    from gr2jax.tokenizer import train as tok_train
-    from gr2jax.tokenizer.config import TokenizerTrainConfig  # noqa: F401  (registers presets)
+    import gr2jax.tokenizer.config  # noqa: F401  (registers the tokenizer presets)
+    from gr2jax.tokenizer.train import train as train_tokenizer
 
     if checkpoint.latest_step(cfg.tokenizer) is not None:
         return cfg.tokenizer
@@ -99,7 +99,7 @@ def ensure_tokenizer(cfg: JobConfig) -> str:
     tcfg = dataclasses.replace(
         tcfg, data=cfg.data, run_dir=cfg.tokenizer, steps=cfg.tokenizer_steps
     )
-    tok_train.train(tcfg)
+    train_tokenizer(tcfg)
     return cfg.tokenizer
 
 

@@ -1,0 +1,119 @@
+"""The whole job on a tiny synthetic dataset: dataset -> tokenizer -> token store -> pretrain ->
+finetune (transfer), with the outputs a user reads; and bad input refused before training."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from gr2jax import checkpoint
+from gr2jax.config import ConfigError, get_preset, register_preset
+from gr2jax.data.store import DatasetWriter
+from gr2jax.train.pipeline import FinetuneConfig, PretrainConfig, run_finetune, run_pretrain
+
+
+def _write_dataset(path, kind, episodes=4, length=12):
+    rng = np.random.default_rng(0)
+    template = {
+        "kind": kind,
+        "control_rate_hz": 30.0,
+        "cameras": {"static": [16, 16], "wrist": [16, 16]},
+    }
+    with DatasetWriter(path, template) as w:
+        for e in range(episodes):
+            base = rng.integers(0, 255, (1, 16, 16, 3))
+            frames = {
+                c: np.clip(base + np.arange(length)[:, None, None, None] * 10, 0, 255).astype(
+                    np.uint8
+                )
+                for c in ("static", "wrist")
+            }
+            if kind == "video":
+                w.add_episode(frames=frames, caption=f"caption {e % 2}")
+            else:
+                w.add_episode(
+                    frames=frames,
+                    robot_obs=rng.normal(size=(length, 15)).astype(np.float32),
+                    scene_obs=rng.normal(size=(length, 24)).astype(np.float32),
+                    actions=rng.uniform(-1, 1, (length, 7)).astype(np.float32),
+                    instruction=f"open the drawer {e % 2}",
+                    task="open_drawer",
+                    success=True,
+                )
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    _write_dataset(root / "video", "video")
+    _write_dataset(root / "demos", "demonstrations")
+    common = dict(
+        preset="tiny",
+        tokenizer=str(root / "tok"),
+        tokenizer_preset="tiny",
+        tokenizer_steps=4,
+        steps=4,
+        batch_size=2,
+        log_every=2,
+        ckpt_every=4,
+        val_every=4,
+        val_episodes=1,
+        num_devices=1,
+        warmup_steps=1,
+    )
+    # 16x16 frames with the tiny tokenizer (8x downsampling) give 2x2 codes: shrink the preset's grid.
+    register_preset(
+        "gr2", "pipeline-test", dataclasses.replace(get_preset("gr2", "tiny"), grid=2, history=3)
+    )
+    common["preset"] = "pipeline-test"
+    pre = run_pretrain(
+        PretrainConfig(data=str(root / "video"), run_dir=str(root / "pre"), **common)
+    )
+    fine = run_finetune(
+        FinetuneConfig(
+            data=str(root / "demos"), run_dir=str(root / "fine"), init=str(root / "pre"), **common
+        )
+    )
+    return root, pre, fine
+
+
+def test_pretrain_then_finetune_writes_what_a_user_reads(tiny_runs):
+    root, pre, fine = tiny_runs
+    for run in ("pre", "fine"):
+        d = root / run
+        assert checkpoint.latest_step(d) == 4
+        summary = json.loads((d / "summary.json").read_text())
+        assert summary["steps"] == 4 and np.isfinite(summary["final_train_loss"])
+        for name in ("loss_curve.png", "predicted_vs_real.png", "metrics.jsonl", "summary.md"):
+            assert (d / name).is_file(), name
+    meta = checkpoint.read_meta(checkpoint.step_dir(root / "fine", 4))
+    assert meta["metadata"]["stats"]["actions"]["mean"], (
+        "normalisation stats travel with the checkpoint"
+    )
+
+
+def test_finetune_starts_from_the_pretrained_backbone(tiny_runs):
+    root, _, _ = tiny_runs
+    pre, _ = checkpoint.restore(checkpoint.step_dir(root / "pre", 4))
+    # A fresh initialisation differs from the pre-trained weights by ~0.1 per entry (init std);
+    # four small fine-tuning steps from the transferred weights stay far closer than that.
+    fine, _ = checkpoint.restore(checkpoint.step_dir(root / "fine", 4))
+    for a, b in zip(
+        jax.tree.leaves(pre["params"]["backbone"]),
+        jax.tree.leaves(fine["params"]["backbone"]),
+        strict=True,
+    ):
+        assert a.shape == b.shape
+        assert np.abs(a - b).max() < 0.05, "fine-tuning must start from the pre-trained weights"
+
+
+def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
+    root, _, _ = tiny_runs
+    with pytest.raises(ConfigError, match="unknown gr2 preset 'M'"):
+        run_pretrain(PretrainConfig(preset="M", data=str(root / "video")))
+    with pytest.raises(FileNotFoundError, match="no meta.json"):
+        run_pretrain(PretrainConfig(data=str(tmp_path / "nothing"), run_dir=str(tmp_path / "r")))
+    with pytest.raises(ValueError, match="does not divide"):
+        run_pretrain(PretrainConfig(batch_size=3, num_devices=2, data=str(root / "video")))
