@@ -63,7 +63,7 @@ def tiny_runs(tmp_path_factory):
         num_devices=1,
         warmup_steps=1,
     )
-    # 16x16 frames with the tiny tokenizer (8x downsampling) give 2x2 codes: shrink the preset's grid.
+    # 16x16 frames through the tiny tokenizer (8x downsampling) give 2x2 codes: shrink the grid.
     register_preset(
         "gr2", "pipeline-test", dataclasses.replace(get_preset("gr2", "tiny"), grid=2, history=3)
     )
