@@ -10,7 +10,23 @@ export PYTHONUNBUFFERED := 1
 
 .PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim bench clean
 
+# Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
+ARGS ?=
+PRESET ?= default
+TOKENIZER_DATA ?= data/video_default
+TOKENIZER_RUN ?= runs/tokenizer_default
+POLICY ?= expert
+N ?= 8
+VARIANT ?= D
+CKPT ?=
+
 help:
+	@echo "make pretrain   main job: data -> tokenizer -> GR-2 video pre-training (CPU default, minutes)"
+	@echo "make finetune   video + action fine-tuning from the pre-trained run (init= for scratch)"
+	@echo "make data       generate the default demonstration and video datasets (PRESET=large on GPU)"
+	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report"
+	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=1000 VARIANT=D)"
+	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
 	@echo "make test-slow  run the slow tests too"
 	@echo "make lint       ruff check + format check"
@@ -39,6 +55,24 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(VENV)/bin/ruff format gr2jax tests experiments
 	$(VENV)/bin/ruff check --fix gr2jax tests experiments
+
+pretrain: $(STAMP)
+	$(PY) experiments/pretrain.py $(ARGS)
+
+finetune: $(STAMP)
+	$(PY) experiments/finetune.py $(ARGS)
+
+data: $(STAMP)
+	$(PY) experiments/make_data.py preset=$(PRESET) $(ARGS)
+
+tokenizer: $(STAMP)
+	$(PY) experiments/train_tokenizer.py preset=$(PRESET) data=$(TOKENIZER_DATA) run_dir=$(TOKENIZER_RUN) $(ARGS)
+
+eval-sim: $(STAMP)
+	$(PY) experiments/eval_sim.py policy=$(if $(CKPT),gr2,$(POLICY)) n=$(N) variant=$(VARIANT) $(if $(CKPT),ckpt=$(CKPT),) $(ARGS)
+
+bench: $(STAMP)
+	$(PY) benchmarks/run_all.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -1,0 +1,980 @@
+"""Simulated datasets: labelled demonstrations and an action-free captioned video corpus.
+
+    cfg = get_data_config("default", ["demos.singles_per_variant=4"])
+    runner = Runner(cfg)                          # one env + compiled rollout for both sets
+    generate_demos(cfg, "data/demos_default", runner=runner)
+    generate_video(cfg, "data/video_default", runner=runner)
+
+The policy is the scripted expert (`gr2jax.sim.experts`, imported lazily by `expert_policy`)
+or any `Policy(init, act, done)` with the same interface. Rollouts run as one jitted
+`lax.scan` over `cfg.chunk` control steps, vmapped over `cfg.batch` worlds; between chunks the
+host cuts the recorded steps into episodes and refills finished worlds with the next planned
+rollouts (continuous batching: one compile, no world idles longer than a chunk).
+
+Demonstrations (kind "demonstrations"): per variant, single-task rollouts and 5-task chains,
+success-filtered by the oracle (`tasks.success_all`); a chain keeps its successful prefix as
+one episode per subtask, each with its own training paraphrase. Video (kind "video"): chains
+from random resettable layouts with domain randomisation, action noise and random perturbation
+segments, cut into fixed-length clips, each captioned in hindsight with a training paraphrase of
+a task achieved during the clip relative to the clip's first state. docs/data_format.md
+("Generated datasets") documents every choice.
+
+Runs are resumable (a crash keeps every finished rollout) and skipped when a finalized dataset
+with the same config hash exists.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import itertools
+import json
+import shutil
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax.config import apply_overrides, get_preset, register_preset, to_dict
+from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset
+from gr2jax.eval import sequences
+from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
+from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
+
+GENERATOR_VERSION = 1
+PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a write is unfinished
+GENERIC_CAPTION = "the robot arm moves above the desk"
+# Independent RNG streams (numpy SeedSequence entropy), never CALVIN's legacy evaluation draw.
+_STREAM_DEMOS, _STREAM_VIDEO, _STREAM_TEXT = 101, 202, 303
+# Config fields that change how fast data is made, not what is made: left out of the hash.
+_EXECUTION_FIELDS = ("batch", "chunk")
+
+
+class GenerationError(RuntimeError):
+    """Generation could not produce a dataset (no successful episode, config mismatch, ...)."""
+
+
+# ------------------------------------------------------------------------------------------
+# Configuration
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """Labelled demonstrations. Counts are rollouts per variant; failures are filtered out."""
+
+    singles_per_variant: int = 6
+    chains_per_variant: int = 1
+    tasks: tuple[str, ...] = ()  # single-task rollouts draw from these; () = every resettable one
+    action_noise: float = 0.0  # std of Gaussian noise on the 6 motion components (action units)
+    perturb_prob: float = 0.0  # per-step chance to start a random perturbation segment
+
+    def __post_init__(self):
+        if self.singles_per_variant < 0 or self.chains_per_variant < 0:
+            raise ValueError("DemoConfig: rollout counts must be >= 0")
+        unknown = [t for t in self.tasks if t not in TASK_INDEX]
+        if unknown:
+            raise ValueError(f"DemoConfig.tasks: unknown {unknown}; expected names of TASK_NAMES")
+        if self.action_noise < 0 or not 0 <= self.perturb_prob <= 1:
+            raise ValueError("DemoConfig: action_noise >= 0 and perturb_prob in [0, 1]")
+
+
+@dataclasses.dataclass(frozen=True)
+class VideoConfig:
+    """The action-free captioned video corpus (domain randomisation on)."""
+
+    rollouts: int = 8
+    steps: int = 120  # control steps per rollout (fewer if its 5-task chain finishes earlier)
+    clip_len: int = 40  # consecutive, non-overlapping clips of this many steps
+    unachieved: Literal["drop", "generic"] = "drop"  # clips in which no task was achieved
+    action_noise: float = 0.1
+    perturb_prob: float = 0.02
+    colour_jitter: float = 0.15  # render.randomize_render_params, as EnvConfig's jitters
+    light_jitter: float = 0.4
+    cam_pos_jitter: float = 0.02
+    cam_rot_jitter: float = 0.03
+
+    def __post_init__(self):
+        if self.rollouts < 0 or self.clip_len < 1 or self.steps < self.clip_len:
+            raise ValueError("VideoConfig: rollouts >= 0, clip_len >= 1 and steps >= clip_len")
+        if self.action_noise < 0 or not 0 <= self.perturb_prob <= 1:
+            raise ValueError("VideoConfig: action_noise >= 0 and perturb_prob in [0, 1]")
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Everything `make data` needs. `batch` and `chunk` only change speed (not in the hash)."""
+
+    seed: int = 0
+    variants: tuple[str, ...] = ("A", "B", "C", "D")
+    image_size: int = 64  # static and wrist cameras, square
+    chain_length: int = 5
+    max_steps_per_task: int = 180  # a subtask not achieved by then fails
+    expert_done_grace: int = 10  # steps a policy may report done without success before failing
+    perturb_len: int = 10  # steps of one random perturbation segment
+    batch: int = 8  # worlds stepped in parallel
+    chunk: int = 16  # control steps per jitted scan call
+    demos: DemoConfig = DemoConfig()
+    video: VideoConfig = VideoConfig()
+
+    def __post_init__(self):
+        bad = [v for v in self.variants if v not in ("A", "B", "C", "D")]
+        if bad or not self.variants:
+            raise ValueError(f"DataConfig.variants: {self.variants}; expected letters A-D")
+        for name in ("image_size", "chain_length", "max_steps_per_task", "batch", "chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DataConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.perturb_len < 1 or self.expert_done_grace < 0:
+            raise ValueError("DataConfig: perturb_len >= 1 and expert_done_grace >= 0")
+
+
+register_preset("data", "default", DataConfig())
+register_preset(
+    "data",
+    "large",
+    DataConfig(
+        batch=1024,
+        chunk=32,
+        demos=DemoConfig(singles_per_variant=1000, chains_per_variant=250),
+        video=VideoConfig(rollouts=8192, steps=240),
+    ),
+)
+
+
+def get_data_config(preset: str = "default", overrides: Sequence[str] = ()) -> DataConfig:
+    """A preset ("default", "large") with `key=value` overrides (dotted for demos./video.)."""
+    return apply_overrides(get_preset("data", preset), list(overrides))
+
+
+def _hashed_config(cfg: DataConfig, what: str) -> dict:
+    shared = {k: v for k, v in to_dict(cfg).items() if k not in ("demos", "video")}
+    for k in _EXECUTION_FIELDS:
+        shared.pop(k)
+    return {"what": what, **shared, what: to_dict(getattr(cfg, what))}
+
+
+def config_hash(cfg: DataConfig, what: str, policy_name: str) -> str:
+    """16 hex digits identifying what a dataset of `what` ("demos"/"video") will contain."""
+    blob = {"generator_version": GENERATOR_VERSION, "policy": policy_name}
+    blob.update(_hashed_config(cfg, what))
+    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------------------
+# Symbolic planning: which layouts and tasks to roll out
+
+BLOCK_KEYS = sequences.BLOCK_KEYS
+_PLACES = ("table", "slider_right", "slider_left", "drawer")  # what env.make_spec can lay out
+
+
+@functools.cache
+def resettable_states() -> tuple[tuple[tuple[str, object], ...], ...]:
+    """Every symbolic state env.reset can lay out (hand empty), frozen for caching.
+
+    CALVIN's initial-state keys; blocks on the table (up to 3 slots), in either shelf spot (at
+    most one each) or in the drawer (at most one, open or closed). A superset of CALVIN's 192.
+    """
+    keys = ("led", "lightbulb", "slider", "drawer", *BLOCK_KEYS)
+    out = []
+    for values in itertools.product(
+        (0, 1), (0, 1), ("right", "left"), ("closed", "open"), _PLACES, _PLACES, _PLACES
+    ):
+        blocks = values[4:]
+        if any(blocks.count(p) > 1 for p in ("slider_right", "slider_left", "drawer")):
+            continue
+        out.append(tuple(zip(keys, values, strict=True)) + (("grasped", 0),))
+    return tuple(out)
+
+
+def _applicable(state: Mapping[str, object], task: str) -> bool:
+    return len(sequences.matching_branches(state, task)) == 1
+
+
+@functools.cache
+def single_task_names() -> tuple[str, ...]:
+    """Tasks that some resettable layout allows (all but place_*, stack and unstack, which need
+    a grasped block or a stack: those are demonstrated inside chains)."""
+    return tuple(
+        t for t in TASK_NAMES if any(_applicable(dict(s), t) for s in resettable_states())
+    )
+
+
+@functools.cache
+def _states_for_task(task: str) -> tuple[tuple[tuple[str, object], ...], ...]:
+    return tuple(s for s in resettable_states() if _applicable(dict(s), task))
+
+
+@functools.cache
+def valid_chains(frozen_state: tuple, length: int) -> tuple[tuple[str, ...], ...]:
+    """Every valid `length`-task sequence from a state under sequences.py's rules (each step has
+    exactly one matching precondition branch; no category twice), in TASK_NAMES order."""
+    out: list[tuple[str, ...]] = []
+
+    def extend(state, prefix, used):
+        if len(prefix) == length:
+            out.append(tuple(prefix))
+            return
+        for task in TASK_NAMES:
+            if task_category(task) in used:
+                continue
+            branches = sequences.matching_branches(state, task)
+            if len(branches) == 1:
+                extend({**state, **branches[0][1]}, [*prefix, task], used | {task_category(task)})
+
+    extend(dict(frozen_state), [], frozenset())
+    return tuple(out)
+
+
+def sample_chain(
+    rng: np.random.Generator, states: Sequence[tuple], length: int
+) -> tuple[dict, tuple[str, ...]]:
+    """(state, tasks): a uniform state of `states`, then a uniform valid chain from it.
+
+    Uniform over valid sequences is the distribution of CALVIN's rejection sampler; the draw
+    uses a numpy Generator (PCG64) seeded from our config, not the evaluation's legacy RNG.
+    """
+    for _ in range(1000):
+        state = states[int(rng.integers(len(states)))]
+        chains = valid_chains(state, length)
+        if chains:
+            return dict(state), chains[int(rng.integers(len(chains)))]
+    raise GenerationError(f"no valid {length}-task chain from the sampled layouts")
+
+
+class Rollout(NamedTuple):
+    """One planned rollout: a layout, the tasks to perform in order, and its noise settings."""
+
+    rid: int  # index in the plan: seeds every random draw of this rollout
+    kind: str  # "single", "chain" or "video"
+    variant: str
+    state: dict  # symbolic layout (sequences.py keys)
+    tasks: tuple[str, ...]
+    yaw_seed: int  # ResetSpec.seed (block yaws)
+
+
+def plan_demos(cfg: DataConfig) -> list[Rollout]:
+    """Singles first (variants interleaved), then chains; a pure function of the config."""
+    rng = np.random.default_rng([cfg.seed, _STREAM_DEMOS])
+    allowed = cfg.demos.tasks or single_task_names()
+    unreachable = [t for t in allowed if t not in single_task_names()]
+    if unreachable:
+        raise GenerationError(
+            f"demos.tasks {unreachable} cannot start from a reset layout (they need a grasped "
+            "block or a stack); they are demonstrated inside chains"
+        )
+    out: list[Rollout] = []
+    for _ in range(cfg.demos.singles_per_variant):
+        for v in cfg.variants:
+            task = allowed[int(rng.integers(len(allowed)))]
+            states = _states_for_task(task)
+            state = dict(states[int(rng.integers(len(states)))])
+            out.append(Rollout(len(out), "single", v, state, (task,), int(rng.integers(2**31))))
+    initial = sequences._initial_states()  # CALVIN's 192 evaluation layouts, hashable
+    for _ in range(cfg.demos.chains_per_variant):
+        for v in cfg.variants:
+            state, tasks = sample_chain(rng, initial, cfg.chain_length)
+            out.append(Rollout(len(out), "chain", v, state, tasks, int(rng.integers(2**31))))
+    return out
+
+
+def plan_video(cfg: DataConfig) -> list[Rollout]:
+    """Chains from any resettable layout, variants in turn."""
+    rng = np.random.default_rng([cfg.seed, _STREAM_VIDEO])
+    out: list[Rollout] = []
+    for i in range(cfg.video.rollouts):
+        v = cfg.variants[i % len(cfg.variants)]
+        state, tasks = sample_chain(rng, resettable_states(), cfg.chain_length)
+        out.append(Rollout(i, "video", v, state, tasks, int(rng.integers(2**31))))
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Policies
+
+
+class Policy(NamedTuple):
+    """A per-world policy with the scripted expert's interface (jax-traceable, vmapped by us).
+
+    init(env, env_state, task_id) -> state; act(env, env_state, state, task_id) ->
+    (action float32 [7], state); done(state) -> bool. `name` enters the config hash.
+    """
+
+    init: Callable
+    act: Callable
+    done: Callable
+    name: str
+
+
+def expert_policy() -> Policy:
+    """The scripted experts of gr2jax.sim.experts (imported here, so this module loads without)."""
+    from gr2jax.sim import experts
+
+    return Policy(experts.expert_init, experts.expert_act, experts.expert_done, "sim.experts")
+
+
+# ------------------------------------------------------------------------------------------
+# The batched rollout
+
+
+class SlotParams(NamedTuple):
+    tasks: jax.Array  # int32 [chain_length] task ids (padded by repeating the last)
+    n_tasks: jax.Array  # int32
+    action_noise: jax.Array  # float32
+    perturb_prob: jax.Array  # float32
+    max_total_steps: jax.Array  # int32
+    stop_on_fail: jax.Array  # bool: a failed subtask ends the rollout (else: go to the next)
+    clip_len: jax.Array  # int32, 0 = no clips
+    active: jax.Array  # bool: False for an empty world slot
+
+
+class Slot(NamedTuple):
+    """One world's rollout state (batched over worlds in the scan carry)."""
+
+    env: Any  # env.EnvState
+    expert: Any  # the policy's state
+    start: Any  # tasks.TaskState at the current subtask's start
+    clip_start: Any  # tasks.TaskState at the current clip's first step
+    j: jax.Array  # current subtask
+    t: jax.Array  # control steps since reset
+    t_task: jax.Array  # steps since the current subtask started
+    stall: jax.Array  # consecutive steps the policy reported done without success
+    perturb_left: jax.Array
+    perturb_dir: jax.Array  # [3]
+    done: jax.Array
+    key: jax.Array
+    params: SlotParams
+
+
+def _where(mask, new, old):
+    """Per-leaf select of pytrees (mask: scalar, or [B] broadcast over trailing axes)."""
+
+    def pick(a, b):
+        m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
+        return jnp.where(m, a, b)
+
+    return jax.tree.map(pick, new, old)
+
+
+class Runner:
+    """One compiled env + rollout for a config's shapes (batch, chunk, cameras, chain length).
+
+    Build it once and pass it to generate_demos and generate_video: they share the compiled
+    functions (MJX compiles take ~30 s on CPU).
+    """
+
+    def __init__(self, cfg: DataConfig, policy: Policy | None = None):
+        from gr2jax.sim import env as sim_env
+        from gr2jax.sim import render, tasks
+
+        self.cfg = cfg
+        self.policy = expert_policy() if policy is None else policy
+        size = cfg.image_size
+        self.env_config = sim_env.EnvConfig(
+            cameras=(render.CameraSpec("static", size, size), render.CameraSpec("wrist", size, size))
+        )
+        self.env = sim_env.make_env(self.env_config)
+        self.cameras = {c.name: [c.height, c.width] for c in self.env_config.cameras}
+        self._sim_env, self._render, self._tasks = sim_env, render, tasks
+        self.reset = jax.jit(jax.vmap(self._reset_one))
+        self.merge = jax.jit(_where)
+        self.chunk = jax.jit(self._chunk, donate_argnums=0)
+
+    # -- per world ------------------------------------------------------------------------
+    def _reset_one(self, spec, rid, seed, params: SlotParams, dr):
+        """dr: float32 [5] = colour, light, cam_pos, cam_rot jitter, use (> 0 = randomise)."""
+        env, policy = self.env, self.policy
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), rid)
+        k_env, k_dr, k_run = jax.random.split(key, 3)
+        state = env.reset(k_env, spec)
+        rp = self._render.randomize_render_params(
+            k_dr, env.model.ngeom, env.model.ncam, dr[0], dr[1], dr[2], dr[3]
+        )
+        state = state._replace(render_params=_where(dr[4] > 0, rp, state.render_params))
+        ts = self._tasks.task_state(env, state)
+        z = jnp.int32(0)
+        return Slot(
+            env=state,
+            expert=policy.init(env, state, params.tasks[0]),
+            start=ts,
+            clip_start=ts,
+            j=z,
+            t=z,
+            t_task=z,
+            stall=z,
+            perturb_left=z,
+            perturb_dir=jnp.zeros(3, jnp.float32),
+            done=~params.active,
+            key=k_run,
+            params=params,
+        )
+
+    def _step_one(self, s: Slot):
+        """Observe, check the oracle, act (with noise), step. Returns (slot, this step's record)."""
+        env, policy, cfg, p = self.env, self.policy, self.cfg, s.params
+        tasks = self._tasks
+        live = ~s.done
+        obs = env.observe(s.env)
+        now = tasks.task_state(env, s.env)
+        clip_len = jnp.maximum(p.clip_len, 1)
+        new_clip = (p.clip_len > 0) & (s.t % clip_len == 0)
+        clip_start = _where(new_clip, now, s.clip_start)
+        clip_ok = tasks.success_all(clip_start, now)
+        last = p.tasks.shape[0] - 1
+        task = p.tasks[jnp.minimum(s.j, last)]
+        pending = live & (s.j < p.n_tasks)
+        ok = pending & (s.t_task > 0) & tasks.success_all(s.start, now)[task]
+        timeout = (s.t_task >= cfg.max_steps_per_task) | (s.stall > cfg.expert_done_grace)
+        fail = pending & ~ok & timeout
+        advance = ok | (fail & ~p.stop_on_fail)
+        j = s.j + advance.astype(jnp.int32)
+        next_task = p.tasks[jnp.minimum(j, last)]
+        start = _where(advance, now, s.start)
+        expert = _where(advance, policy.init(env, s.env, next_task), s.expert)
+        action, expert = policy.act(env, s.env, expert, next_task)
+        action = jnp.asarray(action, jnp.float32)
+        stall = jnp.where(~advance & policy.done(expert), s.stall + 1, 0)
+
+        key, k_noise, k_start, k_dir = jax.random.split(s.key, 4)
+        action = action.at[:6].add(p.action_noise * jax.random.normal(k_noise, (6,)))
+        begin = (s.perturb_left == 0) & (jax.random.uniform(k_start) < p.perturb_prob)
+        perturb_dir = jnp.where(
+            begin, jax.random.uniform(k_dir, (3,), minval=-1.0, maxval=1.0), s.perturb_dir
+        )
+        perturb_left = jnp.where(begin, cfg.perturb_len, s.perturb_left)
+        perturbed = jnp.concatenate([perturb_dir, jnp.zeros(3), action[6:]])
+        action = jnp.where(perturb_left > 0, perturbed, action)
+        clean, gripper, _ = self._sim_env.sanitize_action(action, s.env.gripper_action)
+        executed = jnp.concatenate([clean[:6], gripper[None]])
+        env_state = env.step(s.env, action)
+
+        t = s.t + 1
+        done = (
+            s.done
+            | (j >= p.n_tasks)
+            | (fail & p.stop_on_fail)
+            | (t >= p.max_total_steps)
+        )
+        slot = Slot(
+            env=env_state,
+            expert=expert,
+            start=start,
+            clip_start=clip_start,
+            j=j,
+            t=t,
+            t_task=jnp.where(advance, 1, s.t_task + 1),
+            stall=stall,
+            perturb_left=jnp.maximum(perturb_left - 1, 0),
+            perturb_dir=perturb_dir,
+            done=done,
+            key=key,
+            params=p,
+        )
+        record = {
+            "rgb": obs.rgb,
+            "robot_obs": obs.robot_obs,
+            "scene_obs": obs.scene_obs,
+            "actions": executed,
+            "live": live,
+            "ok": ok,
+            "fail": fail,
+            "j": s.j,
+            "t": s.t,
+            "clip_ok": clip_ok,
+            "done": done,
+        }
+        return slot, record
+
+    def _chunk(self, slots: Slot):
+        def body(carry, _):
+            return jax.vmap(self._step_one)(carry)
+
+        slots, records = jax.lax.scan(body, slots, None, length=self.cfg.chunk)
+        return slots, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records)  # [B, chunk, ...]
+
+    # -- host side inputs -----------------------------------------------------------------
+    def reset_inputs(self, rollouts: Sequence[Rollout | None]):
+        """Batched arguments of `reset` for one rollout (or None = empty slot) per world."""
+        sim_env, cfg, n = self._sim_env, self.cfg, len(rollouts)
+        places = {
+            "table": sim_env.PLACE_TABLE,
+            "slider_right": sim_env.PLACE_SLIDER_RIGHT,
+            "slider_left": sim_env.PLACE_SLIDER_LEFT,
+            "drawer": sim_env.PLACE_DRAWER,
+        }
+        a = {k: np.zeros(n, np.int32) for k in ("variant", "led", "lightbulb", "slider", "drawer")}
+        block_place = np.zeros((n, 3), np.int32)
+        yaw_seed, rid = np.zeros(n, np.int32), np.zeros(n, np.int32)
+        length = cfg.chain_length
+        tasks, n_tasks = np.zeros((n, length), np.int32), np.ones(n, np.int32)
+        noise, pprob = np.zeros(n, np.float32), np.zeros(n, np.float32)
+        max_total, stop = np.ones(n, np.int32), np.ones(n, bool)
+        clip_len, active = np.zeros(n, np.int32), np.zeros(n, bool)
+        dr = np.zeros((n, 5), np.float32)
+        v = cfg.video
+        for b, r in enumerate(rollouts):
+            if r is None:
+                continue
+            st = r.state
+            a["variant"][b] = "ABCD".index(r.variant)
+            a["led"][b], a["lightbulb"][b] = int(st["led"]), int(st["lightbulb"])
+            a["slider"][b] = st["slider"] == "left"
+            a["drawer"][b] = st["drawer"] == "open"
+            block_place[b] = [places[st[k]] for k in BLOCK_KEYS]
+            yaw_seed[b], rid[b] = r.yaw_seed, r.rid
+            ids = [TASK_INDEX[t] for t in r.tasks]
+            tasks[b] = ids + [ids[-1]] * (length - len(ids))
+            n_tasks[b], active[b] = len(ids), True
+            if r.kind == "video":
+                noise[b], pprob[b] = v.action_noise, v.perturb_prob
+                max_total[b], stop[b], clip_len[b] = v.steps, False, v.clip_len
+                dr[b] = (v.colour_jitter, v.light_jitter, v.cam_pos_jitter, v.cam_rot_jitter, 1)
+            else:
+                noise[b], pprob[b] = cfg.demos.action_noise, cfg.demos.perturb_prob
+                max_total[b] = len(ids) * cfg.max_steps_per_task + 2
+        spec = sim_env.ResetSpec(
+            variant=a["variant"],
+            led=a["led"],
+            lightbulb=a["lightbulb"],
+            slider_left=a["slider"],
+            drawer_open=a["drawer"],
+            block_place=block_place,
+            seed=yaw_seed,
+        )
+        params = SlotParams(tasks, n_tasks, noise, pprob, max_total, stop, clip_len, active)
+        seed = np.full(n, cfg.seed, np.int32)
+        return spec, rid, seed, params, dr
+
+
+# ------------------------------------------------------------------------------------------
+# Cutting recorded steps into episodes (host, NumPy)
+
+_ARRAYS = ("robot_obs", "scene_obs", "actions")
+
+
+def _take(rec: Mapping, b: int, lo: int, hi: int) -> dict:
+    """Steps lo..hi-1 of world b of a chunk record, copied (frames, vectors, oracle bits)."""
+    out = {f"rgb/{c}": np.array(v[b, lo:hi]) for c, v in rec["rgb"].items()}
+    for k in (*_ARRAYS, "clip_ok", "j", "t"):
+        out[k] = np.array(rec[k][b, lo:hi])
+    return out
+
+
+def _concat(parts: list[dict]) -> dict:
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+class _Track:
+    """The host-side record of one world's rollout: finished episodes and the open segment."""
+
+    def __init__(self, rollout: Rollout):
+        self.rollout = rollout
+        self.segment: list[dict] = []
+        self.episodes: list[dict] = []  # {"steps": concatenated arrays, "task"/"achieved": ...}
+        self.outcomes: list[tuple[str, bool]] = []  # (subtask, success) in order
+        self.clips = 0
+
+    def add(self, rec: Mapping, b: int) -> bool:
+        """Take world b's live steps of a chunk; True when the rollout has finished."""
+        live = np.asarray(rec["live"][b])
+        n = int(live.sum())  # live steps are a prefix: `done` only ever turns on
+        if n == 0:
+            return True
+        if self.rollout.kind == "video":
+            self._add_clips(rec, b, n)
+        else:
+            self._add_subtasks(rec, b, n)
+        return bool(rec["done"][b, n - 1])
+
+    def _add_subtasks(self, rec, b, n):
+        pos = 0
+        ok, fail, j = rec["ok"][b, :n], rec["fail"][b, :n], rec["j"][b, :n]
+        for k in np.nonzero(ok | fail)[0]:
+            task = self.rollout.tasks[int(j[k])]
+            self.outcomes.append((task, bool(ok[k])))
+            if ok[k]:  # the success step ends this episode and starts the next one
+                steps = _concat([*self.segment, _take(rec, b, pos, k + 1)])
+                self.episodes.append({"steps": steps, "task": task, "j": int(j[k])})
+            self.segment, pos = [_take(rec, b, k, k + 1)], k + 1
+        self.segment.append(_take(rec, b, pos, n))
+
+    def _add_clips(self, rec, b, n):
+        pos, clip_len = 0, self.rollout_clip_len
+        t = rec["t"][b, :n]
+        for k in np.nonzero((t + 1) % clip_len == 0)[0]:
+            steps = _concat([*self.segment, _take(rec, b, pos, k + 1)])
+            achieved = np.nonzero(steps["clip_ok"].any(axis=0))[0]
+            executing = {self.rollout.tasks[min(int(i), len(self.rollout.tasks) - 1)]
+                         for i in steps["j"]}
+            self.episodes.append(
+                {"steps": steps, "achieved": [TASK_NAMES[i] for i in achieved],
+                 "executing": executing}
+            )
+            self.segment, pos = [], k + 1
+            self.clips += 1
+        self.segment.append(_take(rec, b, pos, n))
+
+
+def run_rollouts(
+    runner: Runner,
+    rollouts: Sequence[Rollout],
+    on_done: Callable[[_Track], None],
+    *,
+    progress: Callable[[], None] | None = None,
+) -> None:
+    """Roll out every plan entry on `runner.cfg.batch` worlds; `on_done(track)` per rollout,
+    in completion order. Finished worlds are refilled between chunks."""
+    batch, clip_len = runner.cfg.batch, runner.cfg.video.clip_len
+    queue = deque(rollouts)
+    tracks: list[_Track | None] = [None] * batch
+    slots = None
+    while True:
+        fill = [b for b in range(batch) if tracks[b] is None and queue]
+        for b in fill:
+            tracks[b] = _Track(queue.popleft())
+            tracks[b].rollout_clip_len = clip_len
+        if all(t is None for t in tracks):
+            break
+        if fill or slots is None:
+            inputs = runner.reset_inputs([t.rollout if t else None for t in tracks])
+            fresh = runner.reset(*inputs)
+            mask = np.zeros(batch, bool)
+            mask[fill] = True
+            slots = fresh if slots is None else runner.merge(jnp.asarray(mask), fresh, slots)
+        slots, rec = runner.chunk(slots)
+        rec = jax.device_get(rec)
+        for b, track in enumerate(tracks):
+            if track is not None and track.add(rec, b):
+                on_done(track)
+                tracks[b] = None
+                if progress is not None:
+                    progress()
+
+
+# ------------------------------------------------------------------------------------------
+# Writing datasets
+
+
+class Result(NamedTuple):
+    path: Path
+    skipped: bool  # a finalized dataset of the same config hash was already there
+    num_episodes: int
+    info: dict  # the generation counters written into meta["info"]["generation"]
+    seconds: float
+
+
+def _progress_file(path: Path) -> Path:
+    return path.with_name(path.name + PROGRESS_SUFFIX)
+
+
+def _train_texts() -> list[str]:
+    return [s for t in TASK_NAMES for s in TRAIN_INSTRUCTIONS[t]]
+
+
+def _open_writer(path: Path, template: dict, h: str, overwrite: bool, say) -> tuple:
+    """(writer, progress) for a fresh or resumed write; (None, dataset) when skipping."""
+    progress_file = _progress_file(path)
+    if (path / META).is_file():
+        meta = json.loads((path / META).read_text())
+        if meta.get("info", {}).get("config_hash") == h and not overwrite:
+            progress_file.unlink(missing_ok=True)
+            return None, open_dataset(path)
+        if not overwrite:
+            raise GenerationError(
+                f"{path} holds a dataset of another config (hash "
+                f"{meta.get('info', {}).get('config_hash')}, this one {h}); pass overwrite=true "
+                "or choose another out="
+            )
+    staging = path.with_name(path.name + ".partial")
+    progress = {"config_hash": h, "done": [], "episodes": 0, "counters": {}}
+    if staging.is_dir() and not overwrite:
+        stored = json.loads(progress_file.read_text()) if progress_file.is_file() else None
+        if stored is not None and stored.get("config_hash") == h:
+            episodes = staging / "episodes"
+            for d in episodes.iterdir() if episodes.is_dir() else ():
+                if d.name.isdigit() and int(d.name) >= stored["episodes"]:
+                    shutil.rmtree(d)  # written by a rollout that had not finished
+            try:
+                writer = DatasetWriter(path, template, resume=True)
+                say(f"resuming {path}: {len(stored['done'])} rollouts already written")
+                return writer, stored
+            except DatasetError:
+                pass
+        say(f"discarding an unfinished write of another config in {staging}")
+    writer = DatasetWriter(path, template, overwrite=True)
+    progress_file.write_text(json.dumps(progress))
+    return writer, progress
+
+
+def _save_progress(path: Path, progress: dict) -> None:
+    f = _progress_file(path)
+    tmp = f.with_name(f.name + ".tmp")
+    tmp.write_text(json.dumps(progress))
+    tmp.replace(f)
+
+
+def _generate(
+    cfg: DataConfig,
+    path: str | Path,
+    what: str,
+    rollouts: Sequence[Rollout],
+    handle: Callable[[_Track, DatasetWriter, dict], None],
+    template: dict,
+    *,
+    runner: Runner | None,
+    policy: Policy | None,
+    overwrite: bool,
+    progress: bool,
+    say: Callable[[str], None],
+    empty_message: Callable[[dict], str],
+) -> Result:
+    t0 = time.time()
+    path = Path(path)
+    policy_name = (runner.policy if runner else policy or expert_policy()).name
+    h = config_hash(cfg, what, policy_name)
+    template = dict(template)
+    template["info"] = {
+        "generator": "gr2jax.data.generate",
+        "generator_version": GENERATOR_VERSION,
+        "what": what,
+        "config_hash": h,
+        "policy": policy_name,
+        "config": _hashed_config(cfg, what),
+        **template.get("info", {}),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer, state = _open_writer(path, template, h, overwrite, say)
+    if writer is None:
+        say(f"{path}: a finalized dataset of this config ({h}) exists; skipped")
+        gen = state.meta["info"].get("generation", {})
+        return Result(path, True, len(state), gen, time.time() - t0)
+    if runner is None:
+        runner = Runner(cfg, policy)
+    elif dataclasses.replace(runner.cfg, batch=cfg.batch, chunk=cfg.chunk) != cfg:
+        raise GenerationError("runner was built for another DataConfig")
+    done = set(state["done"])
+    todo = [r for r in rollouts if r.rid not in done]
+    counters = state["counters"]
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(rollouts), initial=len(done), desc=f"{what} {path.name}",
+               unit="rollout", disable=not progress)
+
+    def on_done(track: _Track) -> None:
+        handle(track, writer, counters)
+        state["done"].append(track.rollout.rid)
+        state["episodes"] = writer.num_episodes
+        _save_progress(path, state)
+        bar.set_postfix(episodes=writer.num_episodes)
+
+    try:
+        run_rollouts(runner, todo, on_done, progress=bar.update)
+    finally:
+        bar.close()
+    if writer.num_episodes == 0:
+        shutil.rmtree(writer.staging, ignore_errors=True)
+        _progress_file(path).unlink(missing_ok=True)
+        raise GenerationError(empty_message(counters))
+    ds = writer.finalize(info={"generation": counters})
+    _progress_file(path).unlink(missing_ok=True)
+    say(f"{path}: {len(ds)} episodes, {ds.meta['num_steps']} steps ({time.time() - t0:.0f} s)")
+    return Result(path, False, len(ds), counters, time.time() - t0)
+
+
+def _bump(counters: dict, *keys) -> None:
+    d = counters
+    for k in keys[:-1]:
+        d = d.setdefault(k, {})
+    d[keys[-1]] = d.get(keys[-1], 0) + 1
+
+
+def _instruction_rng(cfg: DataConfig, what: str, rid: int, j: int) -> np.random.Generator:
+    return np.random.default_rng([cfg.seed, _STREAM_TEXT, ("demos", "video").index(what), rid, j])
+
+
+def _episode_arrays(steps: dict, cameras) -> dict:
+    return {"frames": {c: steps[f"rgb/{c}"] for c in cameras}}
+
+
+def generate_demos(
+    cfg: DataConfig,
+    path: str | Path,
+    *,
+    runner: Runner | None = None,
+    policy: Policy | None = None,
+    rollouts: Sequence[Rollout] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    say: Callable[[str], None] = print,
+) -> Result:
+    """Success-filtered demonstrations at `path` (see the module docstring).
+
+    rollouts: the plan (default `plan_demos(cfg)`; tests pass their own). Raises
+    GenerationError when no rollout succeeded, naming the attempts per task.
+    """
+    plan = plan_demos(cfg) if rollouts is None else list(rollouts)
+    cameras = ("static", "wrist")
+    size = cfg.image_size
+
+    def handle(track: _Track, writer: DatasetWriter, counters: dict) -> None:
+        r = track.rollout
+        _bump(counters, "rollouts", r.kind)
+        for task, ok in track.outcomes:
+            _bump(counters, "attempts", task)
+            if ok:
+                _bump(counters, "successes", task)
+        if r.kind == "chain":
+            _bump(counters, "chain_prefix", str(len(track.episodes)))
+        for ep in track.episodes:
+            steps, j = ep["steps"], ep["j"]
+            text = sample_train_instruction(ep["task"], _instruction_rng(cfg, "demos", r.rid, j))
+            where = f"{r.kind}:r{r.rid:06d}" + (
+                f":{j + 1}of{len(r.tasks)}" if r.kind == "chain" else ""
+            )
+            writer.add_episode(
+                **_episode_arrays(steps, cameras),
+                robot_obs=steps["robot_obs"],
+                scene_obs=steps["scene_obs"],
+                actions=steps["actions"],
+                instruction=text,
+                task=ep["task"],
+                success=True,
+                variant=r.variant,
+                seed=r.rid,
+                source=where,
+            )
+
+    def empty(counters):
+        att, suc = counters.get("attempts", {}), counters.get("successes", {})
+        per_task = ", ".join(f"{t} {suc.get(t, 0)}/{n}" for t, n in sorted(att.items()))
+        return (
+            f"no successful demonstrations: {sum(suc.values())} of {sum(att.values())} "
+            f"attempted (sub)tasks succeeded (per task: {per_task}); nothing written. Check "
+            "the policy (gr2jax/sim/experts.py) on these tasks."
+        )
+
+    template = {
+        "kind": "demonstrations",
+        "cameras": {c: [size, size] for c in cameras},
+        "control_rate_hz": 30.0,
+        "tasks": list(TASK_NAMES),
+        "instructions": _train_texts(),
+        "info": {
+            "chains": "one episode per successful subtask of the chain's successful prefix",
+            "last_step": "the final step is the success state; its action is the one executed "
+            "from it (for a chain subtask: the next subtask's first action)",
+            "actions": "executed (noise included, clipped, gripper +-1)",
+        },
+    }
+    return _generate(cfg, path, "demos", plan, handle, template, runner=runner, policy=policy,
+                     overwrite=overwrite, progress=progress, say=say, empty_message=empty)
+
+
+def generate_video(
+    cfg: DataConfig,
+    path: str | Path,
+    *,
+    runner: Runner | None = None,
+    policy: Policy | None = None,
+    rollouts: Sequence[Rollout] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    say: Callable[[str], None] = print,
+) -> Result:
+    """The captioned video corpus at `path` (kind "video"; see the module docstring)."""
+    plan = plan_video(cfg) if rollouts is None else list(rollouts)
+    cameras = ("static", "wrist")
+    size = cfg.image_size
+    generic = cfg.video.unachieved == "generic"
+
+    def handle(track: _Track, writer: DatasetWriter, counters: dict) -> None:
+        r = track.rollout
+        _bump(counters, "rollouts", "video")
+        for k, ep in enumerate(track.episodes):
+            steps, achieved = ep["steps"], ep["achieved"]
+            _bump(counters, "clips", "total")
+            rng = _instruction_rng(cfg, "video", r.rid, k)
+            if achieved:
+                preferred = [t for t in achieved if t in ep["executing"]] or achieved
+                task = preferred[int(rng.integers(len(preferred)))]
+                caption = sample_train_instruction(task, rng)
+                _bump(counters, "captioned", task)
+                _bump(counters, "clips", "kept")
+            elif generic:
+                caption = GENERIC_CAPTION
+                _bump(counters, "clips", "generic")
+            else:
+                _bump(counters, "clips", "dropped")
+                continue
+            t0 = int(steps["t"][0])
+            writer.add_episode(
+                **_episode_arrays(steps, cameras),
+                caption=caption,
+                variant=r.variant,
+                seed=r.rid,
+                source=f"sim:r{r.rid:06d}:t{t0}-{t0 + len(steps['t']) - 1}:"
+                + ("+".join(achieved) or "none"),
+            )
+
+    def empty(counters):
+        clips = counters.get("clips", {})
+        return (
+            f"no captioned clips: none of {clips.get('total', 0)} clips achieved a task "
+            "(video.unachieved=drop); check the policy or use video.unachieved=generic"
+        )
+
+    instructions = _train_texts() + ([GENERIC_CAPTION] if generic else [])
+    template = {
+        "kind": "video",
+        "cameras": {c: [size, size] for c in cameras},
+        "control_rate_hz": 30.0,
+        "tasks": list(TASK_NAMES),
+        "instructions": instructions,
+        "info": {
+            "captions": "hindsight: a training paraphrase of a task that tasks.success_all "
+            "reports achieved during the clip relative to its first state (preferring the task "
+            "the expert was executing); source lists every achieved task",
+            "unachieved_clips": cfg.video.unachieved,
+            "distractors": "none: the env has no distractor objects",
+        },
+    }
+    return _generate(cfg, path, "video", plan, handle, template, runner=runner, policy=policy,
+                     overwrite=overwrite, progress=progress, say=say, empty_message=empty)
+
+
+def make_data(
+    cfg: DataConfig,
+    out: str | Path = "data",
+    *,
+    preset: str = "default",
+    what: Sequence[str] = ("demos", "video"),
+    policy: Policy | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    say: Callable[[str], None] = print,
+) -> dict[str, Result]:
+    """`make data`: out/demos_<preset>/ and out/video_<preset>/, sharing one compiled Runner
+    (built only when something has to be generated)."""
+    unknown = [w for w in what if w not in ("demos", "video")]
+    if unknown:
+        raise GenerationError(f"what={','.join(what)}: expected demos and/or video")
+    runner: list[Runner] = []
+
+    class _Lazy:
+        def __getattr__(self, name):
+            if not runner:
+                runner.append(Runner(cfg, policy))
+            return getattr(runner[0], name)
+
+    results = {}
+    for w in what:
+        fn = generate_demos if w == "demos" else generate_video
+        results[w] = fn(cfg, Path(out) / f"{'demos' if w == 'demos' else 'video'}_{preset}",
+                        runner=None if policy is None and not runner else None, policy=policy,
+                        overwrite=overwrite, progress=progress, say=say)
+    return results
