@@ -49,12 +49,12 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -q -m ""
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check gr2jax tests experiments
-	$(VENV)/bin/ruff format --check gr2jax tests experiments
+	$(VENV)/bin/ruff check gr2jax tests experiments benchmarks
+	$(VENV)/bin/ruff format --check gr2jax tests experiments benchmarks
 
 format: $(STAMP)
-	$(VENV)/bin/ruff format gr2jax tests experiments
-	$(VENV)/bin/ruff check --fix gr2jax tests experiments
+	$(VENV)/bin/ruff format gr2jax tests experiments benchmarks
+	$(VENV)/bin/ruff check --fix gr2jax tests experiments benchmarks
 
 pretrain: $(STAMP)
 	$(PY) experiments/pretrain.py $(ARGS)

@@ -21,11 +21,10 @@ import sys
 import time
 from pathlib import Path
 
-import gr2jax  # noqa: F401  (XLA flags before jax)
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax import optim
 from gr2jax.config import get_preset
 from gr2jax.model import count_params, finetune_loss, init_params, predict_actions, pretrain_loss
@@ -109,10 +108,18 @@ def bench_train(cfg, mode, batch, iters):
     peak = peak_flops()
     mem = jax.devices()[0].memory_stats() or {}
     return {
-        "mode": mode, "batch": batch, "seq_len": seq, "params": n_params, "backbone_params": n_backbone,
-        "step_s": dt, "tokens_per_s": tokens / dt, "tflops": flops / dt / 1e12,
-        "mfu": (flops / dt / peak) if peak else None, "compile_s": t_compile,
-        "loss": float(m["loss"]), "peak_mem_gb": mem.get("peak_bytes_in_use", 0) / 1e9,
+        "mode": mode,
+        "batch": batch,
+        "seq_len": seq,
+        "params": n_params,
+        "backbone_params": n_backbone,
+        "step_s": dt,
+        "tokens_per_s": tokens / dt,
+        "tflops": flops / dt / 1e12,
+        "mfu": (flops / dt / peak) if peak else None,
+        "compile_s": t_compile,
+        "loss": float(m["loss"]),
+        "peak_mem_gb": mem.get("peak_bytes_in_use", 0) / 1e9,
     }
 
 
@@ -121,13 +128,17 @@ def bench_latency(cfg, iters=50):
     b = synthetic_batch(cfg, 1, np.random.default_rng(1))
     obs = jax.device_put({k: b[k] for k in ("codes", "state", "step_mask")})
     text = jax.device_put(b["text"])
-    dt, _ = time_fn(lambda o, t: predict_actions(params, cfg, o, t), obs, text, warmup=3, iters=iters)
+    dt, _ = time_fn(
+        lambda o, t: predict_actions(params, cfg, o, t), obs, text, warmup=3, iters=iters
+    )
     return {"batch": 1, "views": len(cfg.views), "latency_ms": dt * 1e3}
 
 
 def run_isolated(argv: list[str]) -> dict:
     """One measurement in a fresh process, so peak memory and compile caches are its own."""
-    proc = subprocess.run([sys.executable, __file__, "single=1", *argv], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, __file__, "single=1", *argv], capture_output=True, text=True
+    )
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     if proc.returncode or not lines:
         return {"error": (proc.stderr or proc.stdout)[-400:]}
@@ -136,8 +147,15 @@ def run_isolated(argv: list[str]) -> dict:
 
 def single(opts):
     base = get_preset("gr2", opts["preset"])
-    cfg = dataclasses.replace(base, backbone=dataclasses.replace(
-        base.backbone, dtype=opts["dtype"], attention=opts["attention"], remat=opts.get("remat", "none")))
+    cfg = dataclasses.replace(
+        base,
+        backbone=dataclasses.replace(
+            base.backbone,
+            dtype=opts["dtype"],
+            attention=opts["attention"],
+            remat=opts.get("remat", "none"),
+        ),
+    )
     if opts["mode"] == "latency":
         r = bench_latency(cfg)
     else:
@@ -156,14 +174,23 @@ def main(argv):
     attention = opts.get("attention", "cudnn" if jax.default_backend() == "gpu" else "xla")
     remats = opts.get("remat", "none").split(",")
     modes = opts.get("modes", "pretrain,finetune").split(",")
-    results = {"device": device_name(), "jax": jax.__version__, "python": platform.python_version(),
-               "dtype": dtype, "attention": attention, "runs": [], "latency": []}
+    results = {
+        "device": device_name(),
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "dtype": dtype,
+        "attention": attention,
+        "runs": [],
+        "latency": [],
+    }
     common = [f"dtype={dtype}", f"attention={attention}", f"iters={iters}"]
     for name in presets:
         for remat in remats:
             for mode in modes:
                 for b in batches:
-                    r = run_isolated([f"preset={name}", f"remat={remat}", f"mode={mode}", f"batch={b}", *common])
+                    r = run_isolated(
+                        [f"preset={name}", f"remat={remat}", f"mode={mode}", f"batch={b}", *common]
+                    )
                     r.update(preset=name, remat=remat, mode=mode, batch=b)
                     print(json.dumps(r), flush=True)
                     results["runs"].append(r)

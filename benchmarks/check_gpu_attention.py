@@ -3,18 +3,19 @@
 import json
 import sys
 
-import gr2jax  # noqa: F401
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import gr2jax  # noqa: F401
 from gr2jax import nn
 from gr2jax.model.layout import Layout
 
 
 def main(out):
-    layout = Layout(history=4, views=2, tokens_per_view=16, with_state=True, with_action=True,
-                    with_frames=True)
+    layout = Layout(
+        history=4, views=2, tokens_per_view=16, with_state=True, with_action=True, with_frames=True
+    )
     mask = jnp.asarray(layout.mask())
     b, d, heads = 2, 256, 4
     params = nn.init_attention(jax.random.key(0), d)
@@ -30,14 +31,23 @@ def main(out):
         got = nn.attention(params, x, heads=heads, implementation="cudnn", dtype=jnp.bfloat16, **kw)
         err = float(jnp.max(jnp.abs(ref.astype(jnp.float32) - got.astype(jnp.float32))))
         scale = float(jnp.max(jnp.abs(ref.astype(jnp.float32))))
-        g_ref = jax.grad(lambda p: nn.attention(p, x, heads=heads, implementation="xla", dtype=jnp.bfloat16, **kw)
-                         .astype(jnp.float32).sum())(params)
-        g_got = jax.grad(lambda p: nn.attention(p, x, heads=heads, implementation="cudnn", dtype=jnp.bfloat16, **kw)
-                         .astype(jnp.float32).sum())(params)
-        g_err = max(float(jnp.max(jnp.abs(a - c)) / (jnp.max(jnp.abs(a)) + 1e-9))
-                    for a, c in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_got)))
-        results[name] = {"max_abs_err": err, "max_abs_ref": scale, "grad_max_rel_err": g_err,
-                         "ok": err < 0.05 * scale + 1e-2 and g_err < 0.05}
+
+        def total(p, impl, kw=kw):
+            y = nn.attention(p, x, heads=heads, implementation=impl, dtype=jnp.bfloat16, **kw)
+            return y.astype(jnp.float32).sum()
+
+        g_ref = jax.grad(total)(params, "xla")
+        g_got = jax.grad(total)(params, "cudnn")
+        g_err = max(
+            float(jnp.max(jnp.abs(a - c)) / (jnp.max(jnp.abs(a)) + 1e-9))
+            for a, c in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_got), strict=True)
+        )
+        results[name] = {
+            "max_abs_err": err,
+            "max_abs_ref": scale,
+            "grad_max_rel_err": g_err,
+            "ok": err < 0.05 * scale + 1e-2 and g_err < 0.05,
+        }
     results["device"] = str(jax.devices()[0].device_kind)
     print(json.dumps(results, indent=1))
     with open(out, "w") as f:

@@ -151,15 +151,12 @@ def manipulability_and_grad(jac: np.ndarray) -> tuple[float, np.ndarray]:
     if w < 1e-12:
         return w, np.zeros(n)
     b_mat = np.linalg.solve(a_mat, jac)  # A^-1 J  [6, n]
-    grad = np.zeros(n)
-    for j in range(n):
-        h = np.zeros((6, n))
-        for i in range(n):
-            lo, hi = min(i, j), max(i, j)
-            h[:3, i] = np.cross(ang[:, lo], lin[:, hi])
-            if j < i:
-                h[3:, i] = np.cross(ang[:, j], ang[:, i])
-        grad[j] = w * float(np.sum(b_mat * h))
+    idx = np.arange(n)
+    lo, hi = np.minimum.outer(idx, idx), np.maximum.outer(idx, idx)  # [j, i]
+    h_lin = np.cross(ang[:, lo], lin[:, hi], axis=0)  # [3, j, i]
+    h_ang = np.cross(ang[:, idx[:, None]], ang[:, idx[None, :]], axis=0)
+    h_ang = h_ang * (idx[:, None] < idx[None, :])
+    grad = w * (np.einsum("kji,ki->j", h_lin, b_mat[:3]) + np.einsum("kji,ki->j", h_ang, b_mat[3:]))
     return w, grad
 
 

@@ -32,7 +32,7 @@ import itertools
 import json
 import shutil
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
@@ -49,6 +49,7 @@ from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
 
 GENERATOR_VERSION = 1
 PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a write is unfinished
+EXPERT_NAME = "sim.experts"
 GENERIC_CAPTION = "the robot arm moves above the desk"
 # Independent RNG streams (numpy SeedSequence entropy), never CALVIN's legacy evaluation draw.
 _STREAM_DEMOS, _STREAM_VIDEO, _STREAM_TEXT = 101, 202, 303
@@ -199,9 +200,7 @@ def _applicable(state: Mapping[str, object], task: str) -> bool:
 def single_task_names() -> tuple[str, ...]:
     """Tasks that some resettable layout allows (all but place_*, stack and unstack, which need
     a grasped block or a stack: those are demonstrated inside chains)."""
-    return tuple(
-        t for t in TASK_NAMES if any(_applicable(dict(s), t) for s in resettable_states())
-    )
+    return tuple(t for t in TASK_NAMES if any(_applicable(dict(s), t) for s in resettable_states()))
 
 
 @functools.cache
@@ -314,7 +313,7 @@ def expert_policy() -> Policy:
     """The scripted experts of gr2jax.sim.experts (imported here, so this module loads without)."""
     from gr2jax.sim import experts
 
-    return Policy(experts.expert_init, experts.expert_act, experts.expert_done, "sim.experts")
+    return Policy(experts.expert_init, experts.expert_act, experts.expert_done, EXPERT_NAME)
 
 
 # ------------------------------------------------------------------------------------------
@@ -329,6 +328,9 @@ class SlotParams(NamedTuple):
     max_total_steps: jax.Array  # int32
     stop_on_fail: jax.Array  # bool: a failed subtask ends the rollout (else: go to the next)
     clip_len: jax.Array  # int32, 0 = no clips
+    max_steps_per_task: jax.Array  # int32
+    done_grace: jax.Array  # int32
+    perturb_len: jax.Array  # int32
     active: jax.Array  # bool: False for an empty world slot
 
 
@@ -360,6 +362,19 @@ def _where(mask, new, old):
     return jax.tree.map(pick, new, old)
 
 
+def _shape_key(cfg: DataConfig) -> tuple:
+    return (cfg.image_size, cfg.batch, cfg.chunk, cfg.chain_length)
+
+
+def check_runner(runner: Runner, cfg: DataConfig) -> None:
+    """A Runner serves every config with its shapes (image_size, batch, chunk, chain_length)."""
+    if _shape_key(runner.cfg) != _shape_key(cfg):
+        raise GenerationError(
+            f"the Runner was built for (image_size, batch, chunk, chain_length) = "
+            f"{_shape_key(runner.cfg)}, the config has {_shape_key(cfg)}"
+        )
+
+
 class Runner:
     """One compiled env + rollout for a config's shapes (batch, chunk, cameras, chain length).
 
@@ -375,14 +390,18 @@ class Runner:
         self.policy = expert_policy() if policy is None else policy
         size = cfg.image_size
         self.env_config = sim_env.EnvConfig(
-            cameras=(render.CameraSpec("static", size, size), render.CameraSpec("wrist", size, size))
+            cameras=(
+                render.CameraSpec("static", size, size),
+                render.CameraSpec("wrist", size, size),
+            )
         )
         self.env = sim_env.make_env(self.env_config)
         self.cameras = {c.name: [c.height, c.width] for c in self.env_config.cameras}
         self._sim_env, self._render, self._tasks = sim_env, render, tasks
         self.reset = jax.jit(jax.vmap(self._reset_one))
         self.merge = jax.jit(_where)
-        self.chunk = jax.jit(self._chunk, donate_argnums=0)
+        donate = (0,) if jax.default_backend() != "cpu" else ()  # CPU cannot donate buffers
+        self.chunk = jax.jit(self._chunk, donate_argnums=donate)
 
     # -- per world ------------------------------------------------------------------------
     def _reset_one(self, spec, rid, seed, params: SlotParams, dr):
@@ -415,7 +434,7 @@ class Runner:
 
     def _step_one(self, s: Slot):
         """Observe, check the oracle, act (with noise), step. Returns (slot, this step's record)."""
-        env, policy, cfg, p = self.env, self.policy, self.cfg, s.params
+        env, policy, p = self.env, self.policy, s.params
         tasks = self._tasks
         live = ~s.done
         obs = env.observe(s.env)
@@ -428,7 +447,7 @@ class Runner:
         task = p.tasks[jnp.minimum(s.j, last)]
         pending = live & (s.j < p.n_tasks)
         ok = pending & (s.t_task > 0) & tasks.success_all(s.start, now)[task]
-        timeout = (s.t_task >= cfg.max_steps_per_task) | (s.stall > cfg.expert_done_grace)
+        timeout = (s.t_task >= p.max_steps_per_task) | (s.stall > p.done_grace)
         fail = pending & ~ok & timeout
         advance = ok | (fail & ~p.stop_on_fail)
         j = s.j + advance.astype(jnp.int32)
@@ -445,7 +464,7 @@ class Runner:
         perturb_dir = jnp.where(
             begin, jax.random.uniform(k_dir, (3,), minval=-1.0, maxval=1.0), s.perturb_dir
         )
-        perturb_left = jnp.where(begin, cfg.perturb_len, s.perturb_left)
+        perturb_left = jnp.where(begin, p.perturb_len, s.perturb_left)
         perturbed = jnp.concatenate([perturb_dir, jnp.zeros(3), action[6:]])
         action = jnp.where(perturb_left > 0, perturbed, action)
         clean, gripper, _ = self._sim_env.sanitize_action(action, s.env.gripper_action)
@@ -453,12 +472,7 @@ class Runner:
         env_state = env.step(s.env, action)
 
         t = s.t + 1
-        done = (
-            s.done
-            | (j >= p.n_tasks)
-            | (fail & p.stop_on_fail)
-            | (t >= p.max_total_steps)
-        )
+        done = s.done | (j >= p.n_tasks) | (fail & p.stop_on_fail) | (t >= p.max_total_steps)
         slot = Slot(
             env=env_state,
             expert=expert,
@@ -497,9 +511,9 @@ class Runner:
         return slots, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records)  # [B, chunk, ...]
 
     # -- host side inputs -----------------------------------------------------------------
-    def reset_inputs(self, rollouts: Sequence[Rollout | None]):
+    def reset_inputs(self, cfg: DataConfig, rollouts: Sequence[Rollout | None]):
         """Batched arguments of `reset` for one rollout (or None = empty slot) per world."""
-        sim_env, cfg, n = self._sim_env, self.cfg, len(rollouts)
+        sim_env, n = self._sim_env, len(rollouts)
         places = {
             "table": sim_env.PLACE_TABLE,
             "slider_right": sim_env.PLACE_SLIDER_RIGHT,
@@ -545,7 +559,19 @@ class Runner:
             block_place=block_place,
             seed=yaw_seed,
         )
-        params = SlotParams(tasks, n_tasks, noise, pprob, max_total, stop, clip_len, active)
+        params = SlotParams(
+            tasks=tasks,
+            n_tasks=n_tasks,
+            action_noise=noise,
+            perturb_prob=pprob,
+            max_total_steps=max_total,
+            stop_on_fail=stop,
+            clip_len=clip_len,
+            max_steps_per_task=np.full(n, cfg.max_steps_per_task, np.int32),
+            done_grace=np.full(n, cfg.expert_done_grace, np.int32),
+            perturb_len=np.full(n, cfg.perturb_len, np.int32),
+            active=active,
+        )
         seed = np.full(n, cfg.seed, np.int32)
         return spec, rid, seed, params, dr
 
@@ -571,8 +597,9 @@ def _concat(parts: list[dict]) -> dict:
 class _Track:
     """The host-side record of one world's rollout: finished episodes and the open segment."""
 
-    def __init__(self, rollout: Rollout):
+    def __init__(self, rollout: Rollout, clip_len: int):
         self.rollout = rollout
+        self.clip_len = clip_len
         self.segment: list[dict] = []
         self.episodes: list[dict] = []  # {"steps": concatenated arrays, "task"/"achieved": ...}
         self.outcomes: list[tuple[str, bool]] = []  # (subtask, success) in order
@@ -603,16 +630,20 @@ class _Track:
         self.segment.append(_take(rec, b, pos, n))
 
     def _add_clips(self, rec, b, n):
-        pos, clip_len = 0, self.rollout_clip_len
+        pos, clip_len = 0, self.clip_len
         t = rec["t"][b, :n]
         for k in np.nonzero((t + 1) % clip_len == 0)[0]:
             steps = _concat([*self.segment, _take(rec, b, pos, k + 1)])
             achieved = np.nonzero(steps["clip_ok"].any(axis=0))[0]
-            executing = {self.rollout.tasks[min(int(i), len(self.rollout.tasks) - 1)]
-                         for i in steps["j"]}
+            executing = {
+                self.rollout.tasks[min(int(i), len(self.rollout.tasks) - 1)] for i in steps["j"]
+            }
             self.episodes.append(
-                {"steps": steps, "achieved": [TASK_NAMES[i] for i in achieved],
-                 "executing": executing}
+                {
+                    "steps": steps,
+                    "achieved": [TASK_NAMES[i] for i in achieved],
+                    "executing": executing,
+                }
             )
             self.segment, pos = [], k + 1
             self.clips += 1
@@ -621,26 +652,27 @@ class _Track:
 
 def run_rollouts(
     runner: Runner,
+    cfg: DataConfig,
     rollouts: Sequence[Rollout],
     on_done: Callable[[_Track], None],
     *,
     progress: Callable[[], None] | None = None,
 ) -> None:
-    """Roll out every plan entry on `runner.cfg.batch` worlds; `on_done(track)` per rollout,
-    in completion order. Finished worlds are refilled between chunks."""
-    batch, clip_len = runner.cfg.batch, runner.cfg.video.clip_len
+    """Roll out every plan entry on `cfg.batch` worlds; `on_done(track)` per rollout, in
+    completion order. Finished worlds are refilled between chunks."""
+    check_runner(runner, cfg)
+    batch, clip_len = cfg.batch, cfg.video.clip_len
     queue = deque(rollouts)
     tracks: list[_Track | None] = [None] * batch
     slots = None
     while True:
         fill = [b for b in range(batch) if tracks[b] is None and queue]
         for b in fill:
-            tracks[b] = _Track(queue.popleft())
-            tracks[b].rollout_clip_len = clip_len
+            tracks[b] = _Track(queue.popleft(), clip_len)
         if all(t is None for t in tracks):
             break
         if fill or slots is None:
-            inputs = runner.reset_inputs([t.rollout if t else None for t in tracks])
+            inputs = runner.reset_inputs(cfg, [t.rollout if t else None for t in tracks])
             fresh = runner.reset(*inputs)
             mask = np.zeros(batch, bool)
             mask[fill] = True
@@ -725,7 +757,7 @@ def _generate(
     handle: Callable[[_Track, DatasetWriter, dict], None],
     template: dict,
     *,
-    runner: Runner | None,
+    runner: Runner | Callable[[], Runner] | None,
     policy: Policy | None,
     overwrite: bool,
     progress: bool,
@@ -734,7 +766,10 @@ def _generate(
 ) -> Result:
     t0 = time.time()
     path = Path(path)
-    policy_name = (runner.policy if runner else policy or expert_policy()).name
+    if isinstance(runner, Runner):
+        policy_name = runner.policy.name
+    else:
+        policy_name = EXPERT_NAME if policy is None else policy.name
     h = config_hash(cfg, what, policy_name)
     template = dict(template)
     template["info"] = {
@@ -754,16 +789,22 @@ def _generate(
         return Result(path, True, len(state), gen, time.time() - t0)
     if runner is None:
         runner = Runner(cfg, policy)
-    elif dataclasses.replace(runner.cfg, batch=cfg.batch, chunk=cfg.chunk) != cfg:
-        raise GenerationError("runner was built for another DataConfig")
+    elif not isinstance(runner, Runner):
+        runner = runner()
+    check_runner(runner, cfg)
     done = set(state["done"])
     todo = [r for r in rollouts if r.rid not in done]
     counters = state["counters"]
 
     from tqdm import tqdm
 
-    bar = tqdm(total=len(rollouts), initial=len(done), desc=f"{what} {path.name}",
-               unit="rollout", disable=not progress)
+    bar = tqdm(
+        total=len(rollouts),
+        initial=len(done),
+        desc=f"{what} {path.name}",
+        unit="rollout",
+        disable=not progress,
+    )
 
     def on_done(track: _Track) -> None:
         handle(track, writer, counters)
@@ -773,7 +814,7 @@ def _generate(
         bar.set_postfix(episodes=writer.num_episodes)
 
     try:
-        run_rollouts(runner, todo, on_done, progress=bar.update)
+        run_rollouts(runner, cfg, todo, on_done, progress=bar.update)
     finally:
         bar.close()
     if writer.num_episodes == 0:
@@ -805,7 +846,7 @@ def generate_demos(
     cfg: DataConfig,
     path: str | Path,
     *,
-    runner: Runner | None = None,
+    runner: Runner | Callable[[], Runner] | None = None,
     policy: Policy | None = None,
     rollouts: Sequence[Rollout] | None = None,
     overwrite: bool = False,
@@ -871,15 +912,27 @@ def generate_demos(
             "actions": "executed (noise included, clipped, gripper +-1)",
         },
     }
-    return _generate(cfg, path, "demos", plan, handle, template, runner=runner, policy=policy,
-                     overwrite=overwrite, progress=progress, say=say, empty_message=empty)
+    return _generate(
+        cfg,
+        path,
+        "demos",
+        plan,
+        handle,
+        template,
+        runner=runner,
+        policy=policy,
+        overwrite=overwrite,
+        progress=progress,
+        say=say,
+        empty_message=empty,
+    )
 
 
 def generate_video(
     cfg: DataConfig,
     path: str | Path,
     *,
-    runner: Runner | None = None,
+    runner: Runner | Callable[[], Runner] | None = None,
     policy: Policy | None = None,
     rollouts: Sequence[Rollout] | None = None,
     overwrite: bool = False,
@@ -943,8 +996,20 @@ def generate_video(
             "distractors": "none: the env has no distractor objects",
         },
     }
-    return _generate(cfg, path, "video", plan, handle, template, runner=runner, policy=policy,
-                     overwrite=overwrite, progress=progress, say=say, empty_message=empty)
+    return _generate(
+        cfg,
+        path,
+        "video",
+        plan,
+        handle,
+        template,
+        runner=runner,
+        policy=policy,
+        overwrite=overwrite,
+        progress=progress,
+        say=say,
+        empty_message=empty,
+    )
 
 
 def make_data(
@@ -961,20 +1026,19 @@ def make_data(
     """`make data`: out/demos_<preset>/ and out/video_<preset>/, sharing one compiled Runner
     (built only when something has to be generated)."""
     unknown = [w for w in what if w not in ("demos", "video")]
-    if unknown:
+    if unknown or not what:
         raise GenerationError(f"what={','.join(what)}: expected demos and/or video")
-    runner: list[Runner] = []
-
-    class _Lazy:
-        def __getattr__(self, name):
-            if not runner:
-                runner.append(Runner(cfg, policy))
-            return getattr(runner[0], name)
-
+    shared = functools.cache(lambda: Runner(cfg, policy))
     results = {}
     for w in what:
         fn = generate_demos if w == "demos" else generate_video
-        results[w] = fn(cfg, Path(out) / f"{'demos' if w == 'demos' else 'video'}_{preset}",
-                        runner=None if policy is None and not runner else None, policy=policy,
-                        overwrite=overwrite, progress=progress, say=say)
+        results[w] = fn(
+            cfg,
+            Path(out) / f"{w}_{preset}",
+            runner=shared,
+            policy=policy,
+            overwrite=overwrite,
+            progress=progress,
+            say=say,
+        )
     return results

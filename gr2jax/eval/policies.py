@@ -133,19 +133,27 @@ def clear_history(h: History, mask) -> History:
     return h._replace(step_mask=h.step_mask & ~mask[:, None])
 
 
+def _arm_stats(stats: Mapping[str, np.ndarray]):
+    """(mean, std) of the 6 arm dims, std floored at 1e-2 as gr2jax.train.batches does."""
+    mean = jnp.asarray(np.asarray(stats["mean"], np.float32)[:STATE_DIMS])
+    std = jnp.asarray(np.maximum(np.asarray(stats["std"], np.float32)[:STATE_DIMS], 1e-2))
+    return mean, std
+
+
 def policy_state(robot_obs, robot_stats: Mapping[str, np.ndarray]):
-    """robot_obs [W, 15] -> the model's state [W, 7]: normalised TCP pose + gripper action."""
-    mean = jnp.asarray(robot_stats["mean"], jnp.float32)[:STATE_DIMS]
-    std = jnp.asarray(robot_stats["std"], jnp.float32)[:STATE_DIMS]
+    """robot_obs [W, 15] -> the model's state [W, 7]: z-scored TCP pose + gripper sign
+    (the JAX twin of gr2jax.train.batches.normalize_state)."""
+    mean, std = _arm_stats(robot_stats)
     pose = (robot_obs[:, :STATE_DIMS] - mean) / std
-    return jnp.concatenate([pose, robot_obs[:, GRIPPER_OBS : GRIPPER_OBS + 1]], -1)
+    grip = jnp.where(robot_obs[:, GRIPPER_OBS : GRIPPER_OBS + 1] > 0, 1.0, -1.0)
+    return jnp.concatenate([pose, grip], -1)
 
 
 def denormalize_actions(chunk, action_stats: Mapping[str, np.ndarray]):
-    """chunk [..., 7] normalised arm + gripper +-1 -> CALVIN relative actions."""
-    mean = jnp.asarray(action_stats["mean"], jnp.float32)[:STATE_DIMS]
-    std = jnp.asarray(action_stats["std"], jnp.float32)[:STATE_DIMS]
-    arm = chunk[..., :STATE_DIMS] * std + mean
+    """chunk [..., 7] z-scored arm + gripper +-1 -> CALVIN relative actions, arm clipped to
+    [-1, 1] (the JAX twin of gr2jax.train.batches.denormalize_actions)."""
+    mean, std = _arm_stats(action_stats)
+    arm = jnp.clip(chunk[..., :STATE_DIMS] * std + mean, -1.0, 1.0)
     return jnp.concatenate([arm, chunk[..., STATE_DIMS:]], -1)
 
 
@@ -227,6 +235,9 @@ def gr2_policy(
 def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
     """(policy, params, info) from a GR-2 fine-tuning checkpoint (run dir or step dir).
 
+    info["views"] are the cameras the model reads (the env must render them, named alike) and
+    info["image_size"] their square resolution (grid x the tokenizer's downsampling).
+
     The checkpoint's meta.json must hold config.model (a GR2Config dict) and
     metadata.stats.{robot_obs, actions} (gr2jax.data.store's stats format); the tokenizer is
     `tokenizer` or metadata.tokenizer (a tokenizer checkpoint path).
@@ -267,5 +278,11 @@ def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
 
     params = state["params"] if isinstance(state, dict) and "params" in state else state
     policy = gr2_policy(cfg, encode_fn, stats, decode_fn=decode_fn)
-    info = {"ckpt": str(ckpt), "step": meta.get("step"), "tokenizer": tok.path}
+    info = {
+        "ckpt": str(ckpt),
+        "step": meta.get("step"),
+        "tokenizer": tok.path,
+        "views": list(cfg.views),
+        "image_size": cfg.grid * tok_cfg.downsample,  # camera resolution the model expects
+    }
     return policy, {"model": params, "tokenizer": tok.params}, info

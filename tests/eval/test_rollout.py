@@ -359,14 +359,20 @@ def test_gr2_policy_history_and_actions():
     np.testing.assert_array_equal(carry.codes[0, :, 0, 0], np.arange(1, t + 1))  # oldest dropped
     np.testing.assert_allclose(carry.state[0, -1], [2.0, -0.5, -1, -1.5, -2, -2.5, -1.0])
     assert chunk.shape == (2, cfg.chunk, 7)
-    # De-normalised: the arm is raw * 0.1 + 0.5, the gripper stays +-1.
+    # De-normalised: the arm is raw * 0.1 + 0.5 (clipped to [-1, 1]), the gripper stays +-1.
     raw = gr2_model.predict_actions(
         params["model"],
         cfg,
         {"codes": carry.codes, "state": carry.state, "step_mask": carry.step_mask},
         jnp.ones((2, 384)),
     )
-    np.testing.assert_allclose(chunk[..., :6], raw[..., :6] * 0.1 + 0.5, rtol=1e-5)
+    np.testing.assert_allclose(chunk[..., :6], np.clip(raw[..., :6] * 0.1 + 0.5, -1, 1), rtol=1e-5)
+    from gr2jax.train import batches
+
+    np.testing.assert_allclose(chunk, batches.denormalize_actions(raw, stats), rtol=1e-5)
+    np.testing.assert_allclose(
+        carry.state[:, -1], batches.normalize_state(np.asarray(robot_obs), stats), rtol=1e-6
+    )
     np.testing.assert_array_equal(chunk[..., 6], raw[..., 6])
     cleared = pol.reset(carry, jnp.array([True, False]))
     assert not cleared.step_mask[0].any() and cleared.step_mask[1].all()

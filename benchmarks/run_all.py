@@ -1,0 +1,108 @@
+"""`make bench`: re-run every benchmark the issues ask for, results under benchmarks/results/.
+
+    python benchmarks/run_all.py                 # all that apply on this machine
+    python benchmarks/run_all.py only=model,sim  # a subset
+    python benchmarks/run_all.py quick=1         # smaller sizes (CPU smoke run)
+
+Each benchmark runs in its own process and writes <name>_<device>.json (the device is named in
+the file and in its name); SUMMARY_<device>.md lists what ran, how long it took and where the
+numbers are. A benchmark whose module is missing or that fails is reported, not fatal.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def device_tag() -> str:
+    code = (
+        "import gr2jax, jax; d = jax.devices()[0]; "
+        "print(getattr(d, 'device_kind', d.platform) if d.platform != 'cpu' else 'cpu')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    kind = (out.stdout.strip().splitlines() or ["cpu"])[-1]
+    for name in ("H100", "H200", "A100"):
+        if name in kind:
+            return name.lower()
+    return "cpu" if kind == "cpu" else kind.replace(" ", "_").lower()
+
+
+def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
+    gpu = dev != "cpu"
+    out = lambda name: str(RESULTS / f"{name}_{dev}.json")  # noqa: E731
+    worlds = ["1", "64"] if not gpu else ["1024", "4096"]
+    return {
+        "model": [
+            sys.executable,
+            "benchmarks/bench_model.py",
+            f"presets={'S,B' if gpu else 'tiny'}",
+            f"batch={'16,32' if gpu else '2'}",
+            f"iters={10 if gpu else 2}",
+            f"out={out('model')}",
+        ],
+        "sim": [
+            sys.executable,
+            "-m",
+            "gr2jax.sim.bench",
+            "--worlds",
+            *worlds,
+            "--steps",
+            "5" if quick or not gpu else "20",
+            "--out",
+            out("sim"),
+        ],
+        "control": [sys.executable, "-m", "gr2jax.control.bench", f"out={out('control')}"],
+        "tokenizer": [sys.executable, "benchmarks/bench_tokenizer.py", f"out={out('tokenizer')}"],
+        "eval": [
+            sys.executable,
+            "experiments/eval_sim.py",
+            "policy=expert",
+            f"n={8 if not gpu else 1000}",
+            f"out={RESULTS / f'eval_expert_{dev}'}",
+        ],
+    }
+
+
+def main(argv: list[str]) -> None:
+    opts = dict(a.split("=", 1) for a in argv)
+    dev = device_tag()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    todo = benchmarks(dev, bool(int(opts.get("quick", "0"))))
+    only = opts.get("only", "").split(",") if opts.get("only") else list(todo)
+    rows = []
+    for name in only:
+        cmd = todo[name]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        dt = time.perf_counter() - t0
+        status = "ok" if proc.returncode == 0 else f"failed ({proc.returncode})"
+        print(f"[{name}] {status} in {dt:.0f} s", flush=True)
+        if proc.returncode:
+            print(proc.stderr[-2000:], file=sys.stderr)
+        rows.append(
+            {"benchmark": name, "status": status, "seconds": round(dt, 1), "command": " ".join(cmd)}
+        )
+    summary = RESULTS / f"SUMMARY_{dev}.md"
+    lines = [
+        f"# Benchmarks on {dev}",
+        "",
+        "| benchmark | status | wall-clock s | command |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['benchmark']} | {r['status']} | {r['seconds']} | `{r['command']}` |" for r in rows
+    ]
+    summary.write_text("\n".join(lines) + "\n")
+    (RESULTS / f"SUMMARY_{dev}.json").write_text(json.dumps(rows, indent=1))
+    print(f"wrote {summary}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

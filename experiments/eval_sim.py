@@ -1,0 +1,172 @@
+"""CALVIN-protocol evaluation in the MJX desk world (`make eval-sim`).
+
+    python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune] [n=8]
+        [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
+        [max_steps=360] [seed=0] [tokenizer=...] [progress=true]
+
+policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
+        gr2 (a GR-2 fine-tuning checkpoint `ckpt=`; its tokenizer comes from the checkpoint's
+        metadata unless `tokenizer=` is given).
+n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), all run as
+        parallel worlds.
+exec    first | chunk:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only matters).
+record  how many sequences (the first ones) to record into out/recording.rrd (rerun).
+
+Writes out/results.json and out/results.md and prints the results table.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import gr2jax  # noqa: F401  (before jax: XLA flags)
+from gr2jax.config import ConfigError, parse_value
+
+KEYS = {
+    "policy": str,
+    "ckpt": str,
+    "tokenizer": str,
+    "n": int,
+    "variant": str,
+    "chunk_steps": int,
+    "out": str,
+    "record": int,
+    "exec": str,
+    "max_steps": int,
+    "seed": int,
+    "progress": bool,
+}
+POLICIES = ("expert", "random", "gr2")
+
+
+def parse(argv: list[str]) -> dict:
+    from gr2jax.eval.policies import experts_available
+
+    args = {
+        "policy": "expert" if experts_available() else "random",
+        "ckpt": "",
+        "tokenizer": "",
+        "n": 8,
+        "variant": "D",
+        "chunk_steps": 60,
+        "out": "",
+        "record": 0,
+        "exec": "first",
+        "max_steps": 360,
+        "seed": 0,
+        "progress": True,
+    }
+    for item in argv:
+        if item in ("-h", "--help"):
+            print(__doc__)
+            sys.exit(0)
+        key, sep, text = item.partition("=")
+        if not sep or key not in KEYS:
+            raise ConfigError(
+                f"argument {item!r}: expected key=value with key in {', '.join(KEYS)}"
+            )
+        if text == "" and key in ("ckpt", "tokenizer", "out"):
+            continue  # `make eval-sim CKPT=` passes an empty value: keep the default
+        args[key] = parse_value(text, KEYS[key], where=key)
+    if args["policy"] not in POLICIES:
+        raise ConfigError(f"policy={args['policy']!r}; expected one of {', '.join(POLICIES)}")
+    if args["policy"] == "gr2" and not args["ckpt"]:
+        raise ConfigError("policy=gr2 needs ckpt=<GR-2 fine-tuning run or step directory>")
+    if args["n"] < 1 or args["chunk_steps"] < 1 or args["max_steps"] < 1:
+        raise ConfigError("n, chunk_steps and max_steps must be >= 1")
+    if not 0 <= args["record"] <= args["n"]:
+        raise ConfigError(f"record={args['record']} must be in 0..n={args['n']}")
+    if not args["out"]:
+        args["out"] = f"runs/eval/{args['policy']}_{args['variant']}_n{args['n']}"
+    return args
+
+
+def build(args: dict):
+    """(env, policy, params, info) for the arguments."""
+    from gr2jax.eval import policies
+    from gr2jax.sim import env as sim_env
+    from gr2jax.sim import render
+
+    if args["policy"] == "gr2":
+        policy, params, info = policies.load_gr2(args["ckpt"], args["tokenizer"] or None)
+        size = info["image_size"]
+        cameras = tuple(render.CameraSpec(v, size, size) for v in info["views"])
+        env = sim_env.make_env(sim_env.EnvConfig(cameras=cameras, render_images=True))
+        return env, policy, params, info
+    # Images are rendered only for recordings (the expert and random policy ignore them).
+    env = sim_env.make_env(sim_env.EnvConfig(render_images=False))
+    if args["policy"] == "expert":
+        if not policies.experts_available():
+            raise ConfigError("policy=expert: gr2jax/sim/experts.py does not exist in this tree")
+        return env, policies.expert_policy(env), None, {}
+    return env, policies.random_policy(), None, {}
+
+
+def main(argv: list[str]) -> int:
+    try:
+        args = parse(argv)
+    except ConfigError as e:
+        print(f"eval_sim: {e}", file=sys.stderr)
+        return 2
+    import jax
+
+    from gr2jax.eval import benchmark, report
+    from gr2jax.eval.rollout import ExecRule
+    from gr2jax.sim.instructions import EVAL_INSTRUCTION
+
+    t0 = time.perf_counter()
+    try:
+        rule = ExecRule.parse(args["exec"])
+        env, policy, params, info = build(args)
+    except (ConfigError, ValueError, OSError) as e:
+        print(f"eval_sim: {e}", file=sys.stderr)
+        return 2
+    record = tuple(range(args["record"]))
+    out = benchmark.evaluate(
+        policy,
+        params,
+        env,
+        n=args["n"],
+        variant=args["variant"],
+        rule=rule,
+        max_steps=args["max_steps"],
+        chunk_steps=args["chunk_steps"],
+        record=record,
+        seed=args["seed"],
+        progress=args["progress"],
+    )
+    timing = dict(out["timing"], total_s=round(time.perf_counter() - t0, 3))
+    devices = jax.devices()
+    config = {
+        "policy": args["policy"],
+        "n": args["n"],
+        "variant": args["variant"],
+        "exec": rule.describe(),
+        "max_steps": args["max_steps"],
+        "chunk_steps": args["chunk_steps"],
+        "seed": args["seed"],
+        "ckpt": args["ckpt"] or None,
+        "device": f"{devices[0].platform}:{devices[0].device_kind}",
+    }
+    results = {
+        "config": config,
+        "policy_info": info,
+        "metrics": out["metrics"],
+        "timing": timing,
+        "sequences": out["sequences"],
+    }
+    js, md = report.write_results(args["out"], results)
+    if record:
+        tasks = [s["tasks"] for s in out["sequences"]]
+        rrd = report.write_recording(
+            f"{args['out']}/recording.rrd", out["result"].recording, record, tasks, EVAL_INSTRUCTION
+        )
+        print(f"recording: {rrd}")
+    print(report.results_markdown(results))
+    print(f"wrote {js} and {md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
