@@ -1,6 +1,6 @@
 """Tokenizer encode/decode throughput (frames/s) for a preset at 64x64, on this device.
 
-python benchmarks/bench_tokenizer.py preset=default batch=1024 out=benchmarks/results/tokenizer_h100.json
+python benchmarks/bench_tokenizer.py preset=default batch=1024 out=results.json
 """
 
 from __future__ import annotations
