@@ -208,7 +208,10 @@ def _catmull_rom(grid, u):
     p3 = jnp.where((i + 2 > n)[:, None], 2 * p2 - p1, p3)
     f2, f3 = f * f, f * f * f
     return 0.5 * (
-        2 * p1 + (p2 - p0) * f + (2 * p0 - 5 * p1 + 4 * p2 - p3) * f2 + (3 * p1 - p0 - 3 * p2 + p3) * f3
+        2 * p1
+        + (p2 - p0) * f
+        + (2 * p0 - 5 * p1 + 4 * p2 - p3) * f2
+        + (3 * p1 - p0 - 3 * p2 + p3) * f3
     )
 
 

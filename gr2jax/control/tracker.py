@@ -241,9 +241,7 @@ class MinkTracker:
         )
         self.limits: list = [
             mink.ConfigurationLimit(m, gain=cfg.limit_gain),
-            mink.VelocityLimit(
-                m, dict(zip(robot.ARM_JOINTS, cfg.max_joint_vel, strict=True))
-            ),
+            mink.VelocityLimit(m, dict(zip(robot.ARM_JOINTS, cfg.max_joint_vel, strict=True))),
         ]
         self.fixture_geoms = FIXTURE_GEOMS + tuple(b.name for b in obstacles)
         self.collision_limit = None

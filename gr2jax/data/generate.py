@@ -115,8 +115,8 @@ class DataConfig:
     variants: tuple[str, ...] = ("A", "B", "C", "D")
     image_size: int = 64  # static and wrist cameras, square
     chain_length: int = 5
-    max_steps_per_task: int = 180  # a subtask not achieved by then fails
-    expert_done_grace: int = 10  # steps a policy may report done without success before failing
+    max_steps_per_task: int = 360  # a subtask not achieved by then fails (CALVIN's 360)
+    expert_done_grace: int = 30  # steps a policy may report done without success before failing
     perturb_len: int = 10  # steps of one random perturbation segment
     batch: int = 8  # worlds stepped in parallel
     chunk: int = 16  # control steps per jitted scan call
@@ -603,7 +603,6 @@ class _Track:
         self.segment: list[dict] = []
         self.episodes: list[dict] = []  # {"steps": concatenated arrays, "task"/"achieved": ...}
         self.outcomes: list[tuple[str, bool]] = []  # (subtask, success) in order
-        self.clips = 0
 
     def add(self, rec: Mapping, b: int) -> bool:
         """Take world b's live steps of a chunk; True when the rollout has finished."""
@@ -646,7 +645,6 @@ class _Track:
                 }
             )
             self.segment, pos = [], k + 1
-            self.clips += 1
         self.segment.append(_take(rec, b, pos, n))
 
 
@@ -666,9 +664,11 @@ def run_rollouts(
     tracks: list[_Track | None] = [None] * batch
     slots = None
     while True:
-        fill = [b for b in range(batch) if tracks[b] is None and queue]
-        for b in fill:
-            tracks[b] = _Track(queue.popleft(), clip_len)
+        fill = []
+        for b in range(batch):
+            if tracks[b] is None and queue:
+                tracks[b] = _Track(queue.popleft(), clip_len)
+                fill.append(b)
         if all(t is None for t in tracks):
             break
         if fill or slots is None:
@@ -801,7 +801,7 @@ def _generate(
     bar = tqdm(
         total=len(rollouts),
         initial=len(done),
-        desc=f"{what} {path.name}",
+        desc=path.name,
         unit="rollout",
         disable=not progress,
     )
@@ -1042,3 +1042,9 @@ def make_data(
             say=say,
         )
     return results
+
+
+def generate_default(what: str, out: str | Path = "data", **kw) -> Result:
+    """The default preset's `what` ("demos" or "video") at out/<what>_default (the pipeline's
+    fallback when data/demos_default or data/video_default is missing)."""
+    return make_data(get_data_config("default"), out, preset="default", what=(what,), **kw)[what]

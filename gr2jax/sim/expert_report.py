@@ -12,7 +12,9 @@ most one block per shelf spot) filtered by the task's precondition, with a rando
 door, drawer and yaw seed. Tasks whose CALVIN precondition is a grasped or stacked block run
 the expert through the set-up tasks first, as in a CALVIN chain, and count the task itself:
 place_in_* and stack_block run after lift_<c>_block_table; unstack_block after a lift and a
-stack_block; lift_<c>_block_drawer starts with that block laid out in the open drawer. A start
+stack_block; lift_<c>_block_drawer after lift_<c>_block_table and place_in_drawer (CALVIN's
+chains are the only way a block gets into the drawer; env.py's drawer layout puts the inner block
+of variants C and D out of the arm's straight-down reach, see experts.py). A start
 whose set-up failed counts as a failure of the task (the JSON also gives the set-up success).
 """
 
@@ -48,7 +50,10 @@ def calvin_states() -> list[dict]:
         n_table = sum(x == "table" for x in blocks)
         if n_table not in (1, 2):
             continue
-        if sum(x == "slider_right" for x in blocks) > 1 or sum(x == "slider_left" for x in blocks) > 1:
+        if (
+            sum(x == "slider_right" for x in blocks) > 1
+            or sum(x == "slider_left" for x in blocks) > 1
+        ):
             continue
         out.append(
             dict(led=led, lightbulb=bulb, slider=slider, drawer=drawer, red=r, blue=b, pink=p)
@@ -84,7 +89,7 @@ def _feasible(task: str, st: dict) -> list[tuple[dict, list[str]]]:
             )
             return [(st, [])] if ok else []
         if st[c] == "table" and st["drawer"] == "open":
-            return [({**st, c: "drawer"}, [])]
+            return [(st, [f"lift_{c}_block_table", "place_in_drawer"])]
         return []
     if task == "place_in_slider":
         return [(st, [f"lift_{c}_block_table"]) for c in table]

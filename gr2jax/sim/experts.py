@@ -133,6 +133,7 @@ PUSH_DIST = 0.13  # slide distance for push_* (success needs > 0.10)
 DRAWER_OPEN_TO = 0.20  # drawer travel the open expert pulls to
 DRAWER_CLOSE_TO = 0.02
 SLIDER_PUSH = 0.26
+DRAWER_DROP_X = 0.145
 SWITCH_ON_TO = 0.5
 SWITCH_OFF_TO = 0.05
 LEVER_HALF = 0.008
@@ -400,11 +401,20 @@ def _plan_place_slider(c: _Ctx):
 
 
 def _drawer_goal_xy(c: _Ctx, exclude):
+    """Where to set a block down in the open drawer: near the desk edge (x = 0.145; the arm's
+    elbow limit leaves nothing closer to the base reachable straight down), on the drawer's
+    outer side (|y| large), away from blocks already there."""
     q = c.fixtures[1]
-    x = scene.DESK_X[0] - 0.5 * q - 0.005  # middle of the floor's exposed part
+    x = jnp.minimum(DRAWER_DROP_X, scene.DESK_X[0] - 0.5 * q)
     dy = c.drawer_pos[1]
-    cands = jnp.stack([_xyz(x, dy, 0.0)[:2], _xyz(x, dy - 0.06, 0.0)[:2], _xyz(x, dy + 0.06, 0.0)[:2]])
-    return _free_spot(c, cands, exclude)
+    out = jnp.sign(dy)
+    cands = jnp.stack(
+        [_xyz(x, dy + out * off, 0.0)[:2] for off in (0.05, 0.0, -0.05)]
+    )  # most reachable first
+    others = jnp.where((jnp.arange(3) == exclude)[:, None], 1e3, c.bpos[:, :2])
+    dist = jnp.min(jnp.linalg.norm(cands[:, None] - others[None], axis=-1), axis=1)
+    score = jnp.minimum(dist, 0.08) - 1e-3 * jnp.arange(3)
+    return cands[jnp.argmax(score)]
 
 
 def _plan_place_drawer(c: _Ctx):
@@ -586,9 +596,7 @@ def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     """One step of the expert for one world -> (action float32 [7], new ExpertState)."""
     task_id = jnp.asarray(task_id, jnp.int32)
     fresh = _make_plan(env, env_state, task_id, es.was_closed)
-    plan = jax.tree_util.tree_map(
-        lambda a, b: jnp.where(es.phase < PRELUDE, a, b), fresh, es.plan
-    )
+    plan = jax.tree_util.tree_map(lambda a, b: jnp.where(es.phase < PRELUDE, a, b), fresh, es.plan)
     tgt, eul = env_state.target_pos, env_state.target_euler
     tcp = env_state.data.site_xpos[env.index.tcp_site]
 
@@ -602,7 +610,9 @@ def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     k, dp, dyaw = errors(es.phase)
     arrived = (jnp.linalg.norm(dp) < 1e-4) & (jnp.abs(dyaw) < 1e-3)
     settled = jnp.linalg.norm(plan.pos[k] - tcp) < plan.tol[k]
-    ready = arrived & (settled | (es.timer >= plan.dwell[k] + TIMEOUT)) & (es.timer >= plan.dwell[k])
+    ready = (
+        arrived & (settled | (es.timer >= plan.dwell[k] + TIMEOUT)) & (es.timer >= plan.dwell[k])
+    )
     ready = ready & (es.phase < plan.n)
     phase = es.phase + ready.astype(jnp.int32)
     timer = jnp.where(ready, 0, es.timer + 1)

@@ -1,0 +1,73 @@
+"""Generate the simulated datasets (`make data`): demonstrations and captioned video.
+
+    python experiments/make_data.py preset=default out=data what=demos,video \
+        [overwrite=false] [progress=true] [any DataConfig key, e.g. demos.singles_per_variant=4
+        batch=16 video.unachieved=generic]
+
+Writes <out>/demos_<preset>/ and <out>/video_<preset>/ (gr2jax/data/generate.py; format in
+docs/data_format.md). A finalized dataset of the same config hash is skipped; an interrupted
+run resumes where it stopped. Presets: default (a few minutes on a 2-core CPU) and large (GPU).
+"""
+
+import sys
+
+import gr2jax  # noqa: F401  (before jax: XLA flags)
+from gr2jax.config import ConfigError, parse_value
+from gr2jax.data.generate import DataConfig, GenerationError, get_data_config, make_data
+
+KEYS = {"preset": str, "out": str, "what": tuple[str, ...], "overwrite": bool, "progress": bool}
+DEFAULTS = {
+    "preset": "default",
+    "out": "data",
+    "what": ("demos", "video"),
+    "overwrite": False,
+    "progress": True,
+}
+
+
+def parse(argv: list[str]) -> tuple[dict, DataConfig]:
+    """(script arguments, DataConfig); every key not in KEYS is a DataConfig override."""
+    args, overrides = dict(DEFAULTS), []
+    for item in argv:
+        if item in ("-h", "--help"):
+            print(__doc__)
+            sys.exit(0)
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"argument {item!r}: expected key=value")
+        if key in KEYS:
+            args[key] = parse_value(text, KEYS[key], where=key)
+        else:
+            overrides.append(item)
+    bad = [w for w in args["what"] if w not in ("demos", "video")]
+    if bad or not args["what"]:
+        raise ConfigError(f"what={','.join(args['what'])}: expected demos and/or video")
+    return args, get_data_config(args["preset"], overrides)
+
+
+def main(argv: list[str]) -> int:
+    try:
+        args, cfg = parse(argv)
+    except (ConfigError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:
+        results = make_data(
+            cfg,
+            args["out"],
+            preset=args["preset"],
+            what=args["what"],
+            overwrite=args["overwrite"],
+            progress=args["progress"],
+        )
+    except GenerationError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    for what, r in results.items():
+        state = "existing (skipped)" if r.skipped else f"written in {r.seconds:.0f} s"
+        print(f"{what}: {r.path} - {r.num_episodes} episodes, {state}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,190 @@
+"""Smoothing, mink tracking, the JAX-vs-mink comparison and the deployment loop (CPU, ~1 min)."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import gr2jax  # noqa: F401  (XLA flags before jax)
+from gr2jax.control import compare, deploy
+from gr2jax.control import smoothing as sm
+from gr2jax.control import tracker as tk
+from gr2jax.sim import env as sim_env
+from gr2jax.sim import robot
+
+CFG = sm.SmoothingConfig()
+READY_POS = np.asarray(robot.fk(jnp.asarray(robot.READY_QPOS))[0])
+READY_EULER = deploy.mat_to_euler(robot.READY_TCP_ROT)
+
+
+def _noisy_chunk(k=10, seed=0, noise=0.4):
+    rng = np.random.default_rng(seed)
+    chunk = np.zeros((k, 7), np.float32)
+    chunk[:, 0], chunk[:, 2], chunk[:, 5], chunk[:, 6] = 0.5, -0.3, 0.3, 1.0
+    chunk[:, :6] += noise * rng.standard_normal((k, 6))
+    return np.clip(chunk, -1, 1)
+
+
+def _rel(traj, start_euler):
+    e = np.unwrap(np.asarray(traj.euler), axis=0)
+    e = e - e[0] + sim_env_wrap(e[0] - start_euler)
+    return np.concatenate([np.asarray(traj.pos), e], -1)
+
+
+def sim_env_wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_smoothing_keeps_endpoints_and_lowers_jerk():
+    chunk = _noisy_chunk()
+    traj, wp = jax.jit(lambda c: sm.smooth_chunk(c, READY_POS, READY_EULER, cfg=CFG))(chunk)
+    n = int(traj.n_valid)
+    np.testing.assert_allclose(traj.pos[0], READY_POS, atol=1e-6)
+    np.testing.assert_allclose(sim_env_wrap(traj.euler[0] - READY_EULER), 0, atol=1e-5)
+    np.testing.assert_allclose(traj.pos[n - 1], wp.pos[-1], atol=1e-5)
+    np.testing.assert_allclose(sim_env_wrap(traj.euler[n - 1] - wp.euler[-1]), 0, atol=1e-5)
+    np.testing.assert_allclose(traj.pos[-1], wp.pos[-1], atol=1e-5)  # held after the end
+    # Reference: the waypoints linearly interpolated at 200 Hz over the same (scaled) duration.
+    x = _rel(traj, READY_EULER)[:n]
+    t = np.linspace(0, 1, n)
+    knots = np.linspace(0, 1, len(chunk) + 1)
+    pts = np.concatenate(
+        [np.concatenate([READY_POS, READY_EULER])[None], np.concatenate([wp.pos, wp.euler], -1)]
+    )
+    lin = np.stack([np.interp(t, knots, pts[:, d]) for d in range(6)], -1)
+    dt = 1 / CFG.tick_hz
+    assert float(sm.jerk_cost(x, dt)) < 0.05 * float(sm.jerk_cost(lin, dt))
+    hold = sm.hold_trajectory(wp, READY_POS, READY_EULER, CFG)
+    assert float(sm.jerk_cost(x, dt)) < 0.01 * float(sm.jerk_cost(_rel(hold, READY_EULER), dt))
+    # The fit stays close to the waypoints it smooths.
+    dev = np.min(
+        np.linalg.norm(np.asarray(traj.pos)[:, None] - np.asarray(wp.pos)[None], axis=-1), 0
+    )
+    assert dev.max() < 0.02
+
+
+def test_smoothing_respects_limits_and_batches():
+    chunks = np.stack([_noisy_chunk(seed=s, noise=0.6) for s in range(8)])
+    chunks[0, :, :6] = 1.0  # the fastest chunk the env accepts
+    f = jax.jit(jax.vmap(lambda c: sm.smooth_chunk(c, READY_POS, READY_EULER, cfg=CFG)[0]))
+    traj = f(chunks)
+    assert traj.pos.shape == (8, CFG.out_len(10), 3)
+    assert bool(jnp.all(traj.within_limits))
+    dt = 1 / CFG.tick_hz
+    lim = np.array([CFG.max_lin_vel, CFG.max_lin_acc, CFG.max_ang_vel, CFG.max_ang_acc])
+    for b in range(8):
+        x = _rel(jax.tree.map(lambda a, b=b: a[b], traj), READY_EULER)
+        v = np.diff(x, axis=0) / dt
+        a = np.diff(v, axis=0) / dt
+        peaks = [
+            np.linalg.norm(v[:, :3], axis=-1).max(),
+            np.linalg.norm(a[:, :3], axis=-1).max(),
+            np.linalg.norm(v[:, 3:], axis=-1).max(),
+            np.linalg.norm(a[:, 3:], axis=-1).max(),
+        ]
+        assert np.all(np.array(peaks) <= lim * 1.01), (b, peaks)
+    assert float(traj.scale[0]) > 1.0  # the full-speed chunk had to be slowed down
+
+
+@pytest.fixture(scope="module")
+def tracker():
+    return tk.MinkTracker()
+
+
+@pytest.mark.parametrize(
+    "offset, yaw", [((0.08, 0.1, -0.1), 0.3), ((-0.1, -0.15, -0.05), -0.4), ((0.0, 0.0, 0.1), 0.0)]
+)
+def test_tracker_reaches_reachable_targets(tracker, offset, yaw):
+    tracker.reset(robot.READY_QPOS)
+    target = READY_POS + np.asarray(offset)
+    rot = deploy.euler_to_mat(READY_EULER + np.array([0.0, 0.0, yaw]))
+    for _ in range(300):
+        tracker.step(target, rot)
+    pos, r = tracker.tcp_pose()
+    assert np.linalg.norm(pos - target) < 0.005
+    assert deploy.rotation_angle(r, rot) < 0.02
+    assert tracker.failures == 0
+
+
+def test_collision_avoidance_keeps_distance_from_a_wall():
+    wall = tk.Box("wall", (0.50, 0.0, 0.25), (0.01, 0.3, 0.3))
+    target = np.array([0.62, 0.0, 0.25])  # behind the wall
+    for collision in (True, False):
+        tr = tk.MinkTracker(tk.TrackerConfig(collision=collision), obstacles=(wall,))
+        tr.reset(robot.READY_QPOS)
+        pairs = tk.geom_pairs(tr.model, ("wall",))
+        dists = []
+        for _ in range(300):
+            tr.step(target, robot.READY_TCP_ROT)
+            dists.append(tk.min_arm_distance(tr.model, tr.configuration.data, pairs=pairs))
+        if collision:
+            assert min(dists) > tr.config.min_distance - 0.004, min(dists)
+            assert tr.failures == 0
+        else:  # the same target drives the arm through the wall without the limit
+            assert min(dists) < 0
+
+
+def test_joint_limits_hold_on_unreachable_targets(tracker):
+    lo, hi = robot.JOINT_RANGES.T
+    for target in ([1.2, 0.0, 0.3], [0.05, 0.05, -0.3], [0.3, -0.6, 0.9]):
+        tracker.reset(robot.READY_QPOS)
+        for _ in range(300):
+            q = tracker.step(np.asarray(target), robot.READY_TCP_ROT)
+            assert np.all(q[robot.JOINT_LIMITED] >= lo[robot.JOINT_LIMITED] - 1e-6)
+            assert np.all(q[robot.JOINT_LIMITED] <= hi[robot.JOINT_LIMITED] + 1e-6)
+        assert tracker.failures == 0
+
+
+def test_jax_ik_and_mink_agree_on_the_same_trajectories():
+    for name, (pos, euler) in compare.reference_trajectories(seconds=1.5).items():
+        r = compare.compare(pos, euler)
+        assert r["jax_pos_err_max"] < compare.TOLERANCE_M, (name, r["jax_pos_err_max"])
+        assert r["mink_pos_err_max"] < compare.TOLERANCE_M, (name, r["mink_pos_err_max"])
+        assert r["jax_vs_mink_pos_max"] < compare.TOLERANCE_M, (name, r["jax_vs_mink_pos_max"])
+
+
+def test_manipulability_gradient_matches_finite_differences():
+    m = tk.tracker_model()
+    d = mujoco.MjData(m)
+    site = m.site(robot.TCP_SITE).id
+    dofs = [m.jnt_dofadr[m.joint(j).id] for j in robot.ARM_JOINTS]
+    adr = [m.jnt_qposadr[m.joint(j).id] for j in robot.ARM_JOINTS]
+
+    def w_and_grad(q):
+        d.qpos[adr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, site)
+        return tk.manipulability_and_grad(np.concatenate([jp, jr])[:, dofs])
+
+    q = robot.READY_QPOS + 0.1
+    _, g = w_and_grad(q)
+    eye = np.eye(7) * 1e-6
+    fd = [(w_and_grad(q + e)[0] - w_and_grad(q - e)[0]) / 2e-6 for e in eye]
+    np.testing.assert_allclose(g, fd, atol=1e-6)
+
+
+def test_deploy_loop_observations_and_tracking():
+    k = 10
+
+    def policy(obs):
+        assert obs.robot_obs.shape == (15,) and obs.scene_obs.shape == (24,)
+        chunk = np.zeros((k, 7), np.float32)
+        chunk[:, 1], chunk[:, 6] = 0.5, 1.0  # +y at 0.3 m/s
+        return chunk
+
+    dep = deploy.Deployment(policy, deploy.DeployConfig())
+    obs = dep.reset(sim_env.make_spec("D"))
+    np.testing.assert_allclose(obs.robot_obs[:3], robot.READY_TCP_POS, atol=2e-3)
+    assert abs(obs.robot_obs[6] - 2 * robot.FINGER_TRAVEL) < 1e-3
+    np.testing.assert_allclose(obs.robot_obs[7:14], robot.READY_QPOS, atol=1e-5)
+    log = dep.run(1.0)
+    # 1 s of +0.5 actions: the env-style target moved 30 * 0.01 = 0.30 m; the command lags a bit.
+    assert abs(dep.target_pos[1] - 0.30) < 1e-4
+    assert 0.15 < log["cmd_pos"][-1, 1] <= 0.30 + 1e-6
+    assert np.max(np.linalg.norm(log["ik_pos"] - log["cmd_pos"], axis=-1)) < 0.005
+    assert np.max(np.linalg.norm(log["tcp_pos"] - log["cmd_pos"], axis=-1)[40:]) < 0.02
+    assert np.min(log["min_dist"]) > 0
+    assert np.median(log["solve_s"]) < 5e-3

@@ -1,0 +1,346 @@
+"""Dataset generation (gr2jax/data/generate.py) with a stand-in policy and tiny sizes.
+
+The stand-in is tests/sim/test_grasp.py's pick-up written as a JAX phase machine behind the
+scripted expert's interface: for any task it lifts the block named in the task (red when none),
+so it succeeds at lift_*_table and fails at everything else, which exercises success filtering.
+One Runner (16 x 16 cameras, 4 worlds, 16-step chunks) is compiled for the whole module.
+"""
+
+import importlib.util
+import json
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gr2jax  # noqa: F401  (XLA flags before jax)
+from gr2jax.config import ConfigError
+from gr2jax.data import generate as gen
+from gr2jax.data import open_dataset
+from gr2jax.data.store import DatasetWriter
+from gr2jax.eval import sequences
+from gr2jax.sim import env as sim_env
+from gr2jax.sim.instructions import EVAL_INSTRUCTION, TRAIN_INSTRUCTIONS, normalise
+from gr2jax.sim.task_catalog import TASK_NAMES
+
+REPO = Path(__file__).resolve().parents[2]
+
+# ---- the stand-in policy ---------------------------------------------------------------------
+
+_BLOCK_OF_TASK = np.array(
+    [next((i for i, c in enumerate(("red", "blue", "pink")) if c in t), 0) for t in TASK_NAMES],
+    np.int32,
+)
+_DURATION = np.array([30, 20, 15, 30], np.int32)  # approach, descend, close, lift (test_grasp)
+_DZ = np.array([0.10, -0.005, -0.005, 0.15], np.float32)
+_GRIP = np.array([1.0, 1.0, -1.0, -1.0], np.float32)
+
+
+class PickState(NamedTuple):
+    phase: jax.Array
+    count: jax.Array
+    target: jax.Array  # [3] the block's position when the task began
+
+
+def pick_init(env, state, task_id):
+    b = jnp.asarray(_BLOCK_OF_TASK)[task_id]
+    pos = jax.lax.dynamic_slice(env.scene_obs(state), (6 + 6 * b,), (3,))
+    return PickState(jnp.int32(0), jnp.int32(0), pos)
+
+
+def pick_act(env, state, ps, task_id):
+    phase = jnp.minimum(ps.phase, 3)
+    goal = ps.target.at[2].add(jnp.asarray(_DZ)[phase])
+    move = jnp.clip((goal - state.target_pos) / sim_env.POS_SCALE, -1.0, 1.0)
+    action = jnp.concatenate([move, jnp.zeros(3), jnp.asarray(_GRIP)[phase][None]])
+    count = ps.count + 1
+    advance = (count >= jnp.asarray(_DURATION)[phase]) & (ps.phase < 4)
+    return action, PickState(ps.phase + advance, jnp.where(advance, 0, count), ps.target)
+
+
+def pick_done(ps):
+    return ps.phase >= 4
+
+
+PICK = gen.Policy(pick_init, pick_act, pick_done, "test.pick_up")
+
+TINY = [
+    "image_size=16",
+    "batch=4",
+    "chunk=16",
+    "variants=A,D",
+    "max_steps_per_task=90",  # the pick-up lifts by step ~70
+    "demos.singles_per_variant=1",
+    "demos.chains_per_variant=0",
+    "demos.tasks=lift_red_block_table,lift_blue_block_table",
+    "video.rollouts=2",
+    "video.steps=80",
+    "video.clip_len=40",
+]
+
+
+def tiny(*extra):
+    return gen.get_data_config("default", TINY + list(extra))
+
+
+@pytest.fixture(scope="module")
+def runner():
+    return gen.Runner(tiny(), PICK)
+
+
+def _single(rid, task, variant="D", **state):
+    layout = {
+        "led": 0,
+        "lightbulb": 0,
+        "slider": "right",
+        "drawer": "closed",
+        "red_block": "table",
+        "blue_block": "table",
+        "pink_block": "slider_left",
+        "grasped": 0,
+    }
+    layout.update(state)
+    kind = "chain" if isinstance(task, tuple) else "single"
+    tasks = task if isinstance(task, tuple) else (task,)
+    return gen.Rollout(rid, kind, variant, layout, tasks, 3 + rid)
+
+
+def _run(cfg, path, runner, **kw):
+    said = []
+    result = gen.generate_demos(cfg, path, runner=runner, progress=False, say=said.append, **kw)
+    return result, said
+
+
+def _check_instruction(task, text):
+    assert text in TRAIN_INSTRUCTIONS[task]
+    assert normalise(text) != normalise(EVAL_INSTRUCTION[task])
+
+
+# ---- planning and config (no simulation) --------------------------------------------------------
+
+
+def test_plans_are_valid_deterministic_and_seeded():
+    cfg = gen.get_data_config(
+        "default", ["demos.singles_per_variant=5", "demos.chains_per_variant=3"]
+    )
+    plan = gen.plan_demos(cfg)
+    assert plan == gen.plan_demos(cfg)
+    assert [r.rid for r in plan] == list(range(len(plan)))
+    singles = [r for r in plan if r.kind == "single"]
+    chains = [r for r in plan if r.kind == "chain"]
+    assert len(singles) == 20 and len(chains) == 12
+    assert {r.variant for r in singles} == {r.variant for r in chains} == set("ABCD")
+    for r in singles:
+        assert len(sequences.matching_branches(r.state, r.tasks[0])) == 1
+    initial = sequences.symbolic_initial_states()
+    for r in chains:
+        assert r.state in initial and len(r.tasks) == 5
+        assert sequences.is_valid_sequence(r.state, r.tasks)
+    other = gen.plan_demos(gen.get_data_config("default", ["seed=1", "demos.chains_per_variant=3"]))
+    assert [r.tasks for r in other] != [r.tasks for r in plan]
+    for r in gen.plan_video(cfg):
+        assert sequences.is_valid_sequence(r.state, r.tasks)
+    # Tasks that need a grasped block or a stack only occur inside chains.
+    assert set(TASK_NAMES) - set(gen.single_task_names()) == {
+        "place_in_slider",
+        "place_in_drawer",
+        "stack_block",
+        "unstack_block",
+    }
+
+
+def test_config_overrides_and_hash():
+    cfg = gen.get_data_config("default", ["demos.action_noise=0.1", "video.unachieved=generic"])
+    assert cfg.demos.action_noise == 0.1 and cfg.video.unachieved == "generic"
+    with pytest.raises(ConfigError, match="valid keys"):
+        gen.get_data_config("default", ["demos.bogus=1"])
+    with pytest.raises(ConfigError):
+        gen.get_data_config("default", ["demos.tasks=not_a_task"])
+    h = gen.config_hash(cfg, "demos", "p")
+    assert (
+        gen.config_hash(
+            gen.get_data_config(
+                "default",
+                ["demos.action_noise=0.1", "video.unachieved=generic", "batch=64", "chunk=8"],
+            ),
+            "demos",
+            "p",
+        )
+        == h
+    )  # execution-only fields
+    assert gen.config_hash(cfg, "demos", "q") != h
+    assert gen.config_hash(gen.get_data_config("default"), "demos", "p") != h
+    # Video settings do not change the demonstrations' hash, and vice versa.
+    assert (
+        gen.config_hash(gen.get_data_config("default", ["demos.action_noise=0.1"]), "demos", "p")
+        == h
+    )
+    assert gen.get_data_config("large").batch > gen.get_data_config("default").batch
+
+
+def test_cli_parses_keys_and_overrides():
+    spec = importlib.util.spec_from_file_location("make_data", REPO / "experiments/make_data.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    args, cfg = mod.parse(["preset=default", "out=/tmp/x", "what=demos", "batch=2"])
+    assert args["out"] == "/tmp/x" and args["what"] == ("demos",) and cfg.batch == 2
+    with pytest.raises(ConfigError):
+        mod.parse(["what=pictures"])
+
+
+# ---- demonstrations -----------------------------------------------------------------------------
+
+
+def test_demos_open_validate_and_skip_if_exists(runner, tmp_path):
+    cfg = tiny()
+    path = tmp_path / "demos_tiny"
+    result, _ = _run(cfg, path, runner)
+    assert not result.skipped and result.num_episodes == 2
+    ds = open_dataset(path)
+    ds.validate()
+    meta = ds.meta
+    assert meta["kind"] == "demonstrations"
+    assert meta["cameras"] == {"static": [16, 16], "wrist": [16, 16]}
+    assert meta["control_rate_hz"] == 30.0
+    assert meta["info"]["config_hash"] == gen.config_hash(cfg, "demos", PICK.name)
+    assert meta["info"]["generation"]["rollouts"] == {"single": 2}
+    assert {r["variant"] for r in meta["episodes"]} == {"A", "D"}
+    for i in range(len(ds)):
+        ep = ds.episode(i)
+        t = ep["length"]
+        assert ep["frames"]["static"].shape == (t, 16, 16, 3)
+        assert ep["frames"]["wrist"].dtype == np.uint8
+        assert ep["robot_obs"].shape == (t, 15) and ep["scene_obs"].shape == (t, 24)
+        assert ep["actions"].shape == (t, 7) and np.all(np.abs(ep["actions"]) <= 1)
+        assert set(np.unique(ep["actions"][:, 6])) <= {-1.0, 1.0}
+        assert ep["success"] and ep["task"] in ("lift_red_block_table", "lift_blue_block_table")
+        _check_instruction(ep["task"], ep["instruction"])
+        block = ("red", "blue", "pink").index(ep["task"].split("_")[1])
+        z = ep["scene_obs"][:, 8 + 6 * block]
+        assert z[-1] - z[0] > 0.05 and z[-2] - z[0] < 0.06  # ends at the lift oracle's step
+    # Same config again: skipped without rolling anything out.
+    stamp = (path / "meta.json").stat().st_mtime_ns
+    again, said = _run(cfg, path, runner)
+    assert again.skipped and again.num_episodes == 2 and "skipped" in said[-1]
+    assert (path / "meta.json").stat().st_mtime_ns == stamp
+    # Another config at the same path: refused unless overwrite.
+    with pytest.raises(gen.GenerationError, match="another config"):
+        _run(tiny("demos.action_noise=0.01"), path, runner)
+
+
+def test_chain_keeps_successful_prefix_one_episode_per_subtask(runner, tmp_path):
+    cfg = tiny()
+    plan = [
+        _single(0, ("lift_red_block_table", "lift_blue_block_table", "open_drawer")),
+        _single(1, "open_drawer", variant="A"),
+    ]
+    result, _ = _run(cfg, tmp_path / "chains", runner, rollouts=plan)
+    ds = open_dataset(result.path)
+    eps = [ds.episode(i) for i in range(len(ds))]
+    assert [e["task"] for e in eps] == ["lift_red_block_table", "lift_blue_block_table"]
+    assert [ds.record(i)["source"] for i in range(2)] == [
+        "chain:r000000:1of3",
+        "chain:r000000:2of3",
+    ]
+    for e in eps:
+        _check_instruction(e["task"], e["instruction"])
+    # The success step of subtask 1 is the first step of subtask 2.
+    np.testing.assert_array_equal(eps[0]["frames"]["static"][-1], eps[1]["frames"]["static"][0])
+    np.testing.assert_array_equal(eps[0]["robot_obs"][-1], eps[1]["robot_obs"][0])
+    gen_info = ds.meta["info"]["generation"]
+    assert gen_info["attempts"]["open_drawer"] == 2 and "open_drawer" not in gen_info["successes"]
+    assert gen_info["chain_prefix"] == {"2": 1}
+
+
+def test_policy_that_never_succeeds_yields_no_dataset(runner, tmp_path):
+    cfg = tiny("demos.tasks=open_drawer", "variants=A", "max_steps_per_task=20")
+    path = tmp_path / "none"
+    with pytest.raises(gen.GenerationError, match="no successful demonstrations.*open_drawer 0/1"):
+        _run(cfg, path, runner)
+    assert not path.exists() and not path.with_name("none.partial").exists()
+    assert not gen._progress_file(path).exists()
+
+
+def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
+    cfg = tiny()
+    plan = [
+        _single(0, ("lift_red_block_table", "lift_blue_block_table")),
+        _single(1, "lift_red_block_table", variant="A"),
+    ]
+    path = tmp_path / "resume"
+    real_add = DatasetWriter.add_episode
+    calls = []
+
+    def crash_on_third(self, **kw):
+        calls.append(kw["source"])
+        if len(calls) == 3:  # the chain's second subtask, after the single finished
+            raise KeyboardInterrupt
+        return real_add(self, **kw)
+
+    monkeypatch.setattr(DatasetWriter, "add_episode", crash_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        _run(cfg, path, runner, rollouts=plan)
+    monkeypatch.undo()
+    progress = json.loads(gen._progress_file(path).read_text())
+    assert progress["done"] == [1] and progress["episodes"] == 1
+    assert len(list((path.with_name("resume.partial") / "episodes").iterdir())) == 2
+    result, said = _run(cfg, path, runner, rollouts=plan)
+    assert any("resuming" in s for s in said)
+    ds = open_dataset(path)
+    assert [ds.record(i)["source"] for i in range(len(ds))] == [
+        "single:r000001",
+        "chain:r000000:1of2",
+        "chain:r000000:2of2",
+    ]
+    assert ds.meta["info"]["generation"]["rollouts"] == {"single": 1, "chain": 1}
+    assert not gen._progress_file(path).exists()
+
+
+# ---- video --------------------------------------------------------------------------------------
+
+
+def test_video_clips_are_captioned_in_hindsight(runner, tmp_path):
+    cfg = tiny("video.unachieved=generic")
+    plan = [
+        _single(0, ("lift_blue_block_table", "open_drawer"), variant="A"),
+        _single(1, ("turn_on_led",), variant="D"),  # the stand-in lifts red instead
+    ]
+    plan = [r._replace(kind="video") for r in plan]
+    said = []
+    result = gen.generate_video(
+        cfg, tmp_path / "video", runner=runner, rollouts=plan, progress=False, say=said.append
+    )
+    ds = open_dataset(result.path)
+    ds.validate()
+    assert ds.meta["kind"] == "video" and ds.meta["stats"] == {}
+    assert ds.meta["cameras"] == {"static": [16, 16], "wrist": [16, 16]}
+    assert len(ds) == 4  # 2 rollouts x 80 steps / 40
+    captions = {}
+    for i in range(len(ds)):
+        ep, rec = ds.episode(i), ds.record(i)
+        assert ep["length"] == 40 and ep["frames"]["static"].shape == (40, 16, 16, 3)
+        achieved = rec["source"].rsplit(":", 1)[1].split("+")
+        captions[rec["source"]] = ep["caption"]
+        if ep["caption"] == gen.GENERIC_CAPTION:
+            assert achieved == ["none"]
+            continue
+        task = next(t for t in achieved if ep["caption"] in TRAIN_INSTRUCTIONS[t])
+        _check_instruction(task, ep["caption"])
+    # The lifts happen in the second clip of each rollout (steps ~65-70), relative to step 40.
+    assert "lift_blue_block_table" in next(s for s in captions if s.startswith("sim:r000000:t40"))
+    assert "lift_red_block_table" in next(s for s in captions if s.startswith("sim:r000001:t40"))
+    assert ds.meta["info"]["distractors"].startswith("none")
+
+
+def test_video_worlds_are_domain_randomised(runner):
+    cfg = tiny()
+    plan = [_single(0, "lift_red_block_table")._replace(kind="video"), _single(1, "open_drawer")]
+    slots = runner.reset(*runner.reset_inputs(cfg, plan + [None, None]))
+    rp = slots.env.render_params
+    assert not np.allclose(rp.rgb_gain[0], 1.0) and np.allclose(rp.rgb_gain[1], 1.0)
+    assert np.abs(np.asarray(rp.cam_pos_offset[0])).max() > 0
+    assert np.all(np.asarray(rp.cam_pos_offset[1]) == 0)
+    assert bool(slots.done[2]) and not bool(slots.done[0])  # empty slots start done

@@ -1,0 +1,94 @@
+"""Scripted experts: representative tasks succeed from a fixed start, a chain runs, the expert
+is jittable / vmappable over worlds doing different tasks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gr2jax  # noqa: F401
+from gr2jax.sim import env as sim_env
+from gr2jax.sim import expert_report, experts
+from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
+
+SINGLE = (
+    "open_drawer",
+    "turn_on_led",
+    "lift_red_block_table",
+    "move_slider_left",
+    "rotate_red_block_left",
+    "push_blue_block_right",
+)
+CHAIN = ("turn_on_led", "lift_red_block_table", "stack_block")
+
+
+def _spec(seed=3):
+    return sim_env.make_spec(
+        "D",
+        led=0,
+        lightbulb=0,
+        slider="right",
+        drawer="closed",
+        red="table",
+        blue="table",
+        pink="slider_left",
+        seed=seed,
+    )
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def test_task_tables_cover_every_task():
+    assert experts.TASK_FAMILY.shape == (len(TASK_NAMES),)
+    assert set(experts.TASK_FAMILY.tolist()) == set(range(len(experts.FAMILIES)))
+    assert experts.TASK_SIGN[TASK_INDEX["push_red_block_right"]] < 0  # right = -y
+    assert experts.TASK_SIGN[TASK_INDEX["rotate_red_block_right"]] < 0  # right = -yaw
+    assert experts.TASK_BLOCK[TASK_INDEX["lift_pink_block_slider"]] == 2
+
+
+def test_feasible_starts_exist_for_every_task():
+    rng = np.random.default_rng(0)
+    for name in TASK_NAMES:
+        rows = expert_report.draw_starts(name, "A", 2, rng)
+        assert len(rows) == 2 and rows[0][1][-1] == TASK_INDEX[name]
+
+
+def test_expert_act_jits_and_vmaps_over_mixed_tasks(env):
+    tids = jnp.array([TASK_INDEX[n] for n in ("open_drawer", "stack_block", "turn_off_led")])
+    specs = _stack([_spec(s) for s in range(3)])
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 3), specs)
+    init = jax.jit(jax.vmap(lambda s, t: experts.expert_init(env, s, t)))
+    act = jax.jit(jax.vmap(lambda s, e, t: experts.expert_act(env, s, e, t)))
+    es = init(state, tids)
+    assert es.phase.shape == (3,) and es.plan.pos.shape == (3, experts.P, 3)
+    action, es2 = act(state, es, tids)
+    a = np.asarray(action)
+    assert a.shape == (3, 7) and a.dtype == np.float32 and np.isfinite(a).all()
+    assert np.all(np.abs(a) <= 1.0 + 1e-6)
+    assert a[0, 6] > 0 and a[1, 6] < 0  # open for the drawer; stack keeps the (held) grip shut
+    assert not np.asarray(experts.expert_done(es2)).any()
+
+
+def test_single_tasks_and_a_chain_succeed(env):
+    """One jitted, vmapped run_chain (lax.scan): six single tasks + one 3-task chain."""
+    rows = [[TASK_INDEX[n], -1, -1] for n in SINGLE] + [[TASK_INDEX[n] for n in CHAIN]]
+    ids = jnp.asarray(rows, jnp.int32)
+    specs = _stack([_spec()] * len(rows))
+    keys = jax.random.split(jax.random.PRNGKey(1), len(rows))
+    run = jax.jit(
+        jax.vmap(lambda k, s, t: experts.run_chain(env, k, s, t, max_steps=240, total_steps=420))
+    )
+    ok = np.asarray(run(keys, specs, ids))
+    for i, name in enumerate(SINGLE):
+        assert ok[i, 0], f"{name} failed"
+    assert ok[-1].all(), f"chain {CHAIN}: {ok[-1]}"
+
+
+@pytest.mark.slow
+def test_expert_report_small_batch(env):
+    per, _ = expert_report.evaluate(
+        env, ["close_drawer", "place_in_slider", "unstack_block"], ["B"], 2, max_steps=360
+    )
+    assert all(per[t]["B"]["rate"] == 1.0 for t in per), per
