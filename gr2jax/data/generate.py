@@ -89,12 +89,14 @@ class DemoConfig:
 class VideoConfig:
     """The action-free captioned video corpus (domain randomisation on)."""
 
-    rollouts: int = 8
-    steps: int = 120  # control steps per rollout (fewer if its 5-task chain finishes earlier)
+    rollouts: int = 12
+    steps: int = 160  # control steps per rollout (fewer if its 5-task chain finishes earlier)
     clip_len: int = 40  # consecutive, non-overlapping clips of this many steps
     unachieved: Literal["drop", "generic"] = "drop"  # clips in which no task was achieved
-    action_noise: float = 0.1
-    perturb_prob: float = 0.02
+    # Per-step action noise stalls sim.experts (its waypoints need the target to arrive within
+    # 0.1 mm), so diversity comes from perturbation segments, which it recovers from.
+    action_noise: float = 0.0
+    perturb_prob: float = 0.01
     colour_jitter: float = 0.15  # render.randomize_render_params, as EnvConfig's jitters
     light_jitter: float = 0.4
     cam_pos_jitter: float = 0.02

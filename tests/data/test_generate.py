@@ -303,7 +303,7 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
 
 
 def test_video_clips_are_captioned_in_hindsight(runner, tmp_path):
-    cfg = tiny("video.unachieved=generic")
+    cfg = tiny("video.unachieved=generic", "video.perturb_prob=0", "video.action_noise=0.05")
     plan = [
         _single(0, ("lift_blue_block_table", "open_drawer"), variant="A"),
         _single(1, ("turn_on_led",), variant="D"),  # the stand-in lifts red instead
