@@ -150,7 +150,7 @@ def tracker_model(variant: str = "D", obstacles: tuple[Box, ...] = ()) -> mujoco
             mujoco.mju_mulQuat(quat, np.array(g.quat, float), np.array(turn))
             g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
             g.quat = quat
-            g.size = [radius, max(half[ax] - radius, 1e-4), 0.0]
+            g.size = [radius, half[ax], 0.0]  # encloses the box (conservative at the ends)
     return spec.compile()
 
 

@@ -91,7 +91,7 @@ class VideoConfig:
 
     rollouts: int = 12
     steps: int = 160  # control steps per rollout (fewer if its 5-task chain finishes earlier)
-    clip_len: int = 40  # consecutive, non-overlapping clips of this many steps
+    clip_len: int = 80  # consecutive, non-overlapping clips (a task takes the expert ~86 steps)
     unachieved: Literal["drop", "generic"] = "drop"  # clips in which no task was achieved
     # Per-step action noise stalls sim.experts (its waypoints need the target to arrive within
     # 0.1 mm), so diversity comes from perturbation segments, which it recovers from.
