@@ -12,3 +12,4 @@ step() { local name=$1 limit=$2; shift 2; echo "== $name"; local t0=$SECONDS
 step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out "$OUT/sim_gpu.json"
 step tokenizer 70 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out="$OUT/tokenizer_gpu.json"
 step eval_expert ${EVAL_LIMIT:-240} python3 experiments/eval_sim.py policy=expert n=1000 variant=D out="$OUT/eval_expert"
+step experts ${EXPERT_LIMIT:-200} python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-25} variants=A,B,C,D out="$OUT/experts_gpu.json"
