@@ -90,13 +90,19 @@ def compare(pos, euler, q0=robot.READY_QPOS, tracker: tk.MinkTracker | None = No
 
 
 def reference_trajectories(seconds: float = 2.0, hz: float = 200.0) -> dict:
-    """Smooth, reachable, fixture-free TCP paths around the ready pose (pos, euler) [T, 3]."""
+    """Smooth, reachable TCP paths around the ready pose, clear of the fixtures by more than the
+    collision limit keeps (so both trackers are asked the same thing): (pos, euler) [T, 3]."""
     t = np.arange(int(seconds * hz)) / hz
     p0 = np.asarray(robot.fk(jnp.asarray(robot.READY_QPOS))[0], np.float64)
     e0 = deploy.mat_to_euler(np.asarray(robot.READY_TCP_ROT))
     ramp = np.minimum(t / 0.5, 1.0)[:, None]  # start at rest on the ready pose
     circle = p0 + ramp * np.stack(
-        [0.08 * np.sin(2 * np.pi * 0.5 * t), 0.08 * (1 - np.cos(2 * np.pi * 0.5 * t)), 0 * t], -1
+        [
+            0.08 * np.sin(2 * np.pi * 0.5 * t) - 0.04,
+            0.08 * (1 - np.cos(2 * np.pi * 0.5 * t)),
+            0 * t,
+        ],
+        -1,
     )
     s = 0.5 - 0.5 * np.cos(np.pi * np.minimum(t / seconds, 1.0))
     down = p0 + s[:, None] * np.array([0.05, -0.15, -0.17])

@@ -136,21 +136,24 @@ def tracker_model(variant: str = "D", obstacles: tuple[Box, ...] = ()) -> mujoco
     # mj_geomDistance between two boxes does not report a separation distance (it only sees
     # them once they overlap; measured: the palm box went 7.6 mm into a wall box while capsule
     # links held 10 mm), and every fixture is a box. So the arm's boxes (palm, camera housing,
-    # finger links) are replaced by enclosing capsules along their longest axis in this model.
+    # finger links) are replaced by capsules along their longest axis in this model: radius =
+    # the larger other half size, same extent along the axis. Tight on the faces; the box edges
+    # along the axis stick out by up to (sqrt(2) - 1) x radius (12 mm for the palm), which the
+    # 10 mm minimum distance mostly covers (an enclosing capsule made the shelf front unreachable).
     for name in ARM_GEOMS:
         g = spec.geom(name)
         if g.type == mujoco.mjtGeom.mjGEOM_BOX:
             half = np.array(g.size, float)
             ax = int(np.argmax(half))
             others = np.delete(half, ax)
-            radius = float(np.linalg.norm(others))
+            radius = float(np.max(others))
             c = np.sqrt(0.5)
             turn = [(c, 0.0, c, 0.0), (c, -c, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)][ax]  # z -> axis
             quat = np.zeros(4)
             mujoco.mju_mulQuat(quat, np.array(g.quat, float), np.array(turn))
             g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
             g.quat = quat
-            g.size = [radius, half[ax], 0.0]  # encloses the box (conservative at the ends)
+            g.size = [radius, max(half[ax] - radius, 1e-4), 0.0]
     return spec.compile()
 
 

@@ -38,8 +38,8 @@ class JobConfig:
     tokenizer_preset: str = "tiny"
     tokenizer_steps: int = 400
     run_dir: str = "runs/pretrain_tiny"
-    steps: int = 300
-    batch_size: int = 8
+    steps: int = 150  # the CPU default finishes in minutes; GPU runs set steps/batch_size
+    batch_size: int = 4
     lr: float = 3.6e-4  # GR-MG pre-training
     warmup_steps: int = 30
     weight_decay: float = 0.01
@@ -47,7 +47,7 @@ class JobConfig:
     val_episodes: int = 2  # held out from the end of the dataset
     seed: int = 0
     log_every: int = 10
-    ckpt_every: int = 100
+    ckpt_every: int = 50
     val_every: int = 50
     dtype: str = ""  # "" keeps the preset's (float32); bfloat16 on GPU
     attention: str = ""  # "" keeps the preset's (xla); cudnn on GPU
@@ -69,7 +69,7 @@ class FinetuneConfig(JobConfig):
     init: str = "runs/pretrain_tiny"  # pre-trained run dir; "" = from scratch (the ablation)
     freeze_backbone: bool = False
     lr: float = 1e-3  # GR-MG CALVIN fine-tuning
-    steps: int = 300
+    steps: int = 150
     data_fraction: float = 1.0  # use only the first fraction of training episodes (ablation)
 
 

@@ -108,8 +108,8 @@ def test_tracker_reaches_reachable_targets(tracker, offset, yaw):
 
 
 def test_collision_avoidance_keeps_distance_from_a_wall():
-    wall = tk.Box("wall", (0.50, 0.0, 0.25), (0.01, 0.3, 0.3))
-    target = np.array([0.62, 0.0, 0.25])  # behind the wall
+    wall = tk.Box("wall", (0.56, 0.0, 0.25), (0.01, 0.3, 0.3))
+    target = np.array([0.68, 0.0, 0.25])  # behind the wall
     for collision in (True, False):
         tr = tk.MinkTracker(tk.TrackerConfig(collision=collision), obstacles=(wall,))
         tr.reset(robot.READY_QPOS)
