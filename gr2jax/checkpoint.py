@@ -117,6 +117,19 @@ def latest_step(run_dir: str | Path) -> int | None:
     return steps[-1] if steps else None
 
 
+def replace_dir(tmp: Path, final: Path) -> None:
+    """Move a completed directory `tmp` to `final`; an existing `final` is moved aside first and
+    deleted only once the new one is in place, so a crash leaves one of the two complete."""
+    if final.exists():
+        old = final.parent / f".old_{final.name}"
+        shutil.rmtree(old, ignore_errors=True)
+        final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.rename(final)
+
+
 def save(
     run_dir: str | Path,
     step: int,
@@ -146,14 +159,7 @@ def save(
             json.dump(meta, f, indent=1, sort_keys=True)
             f.flush()
             os.fsync(f.fileno())
-        if final.exists():  # re-saving a step: move the old one aside first, then drop it
-            old = run_dir / f".old_{final.name}"
-            shutil.rmtree(old, ignore_errors=True)
-            final.rename(old)
-            tmp.rename(final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(final)
+        replace_dir(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

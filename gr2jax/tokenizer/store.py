@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from gr2jax.checkpoint import replace_dir
 from gr2jax.config import to_dict
 from gr2jax.tokenizer.data import dataset_views, iter_episodes
 from gr2jax.tokenizer.report import encode_frames
@@ -90,14 +91,7 @@ def tokenize_dataset(
             "files": "<view>/episode_XXXXXX.npy",
         }
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
-        if out_dir.exists():  # overwrite: move the old store aside, then drop it
-            old = out_dir.parent / f".old_{out_dir.name}"
-            shutil.rmtree(old, ignore_errors=True)
-            out_dir.rename(old)
-            tmp.rename(out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out_dir)
+        replace_dir(tmp, out_dir)  # an old store is deleted only once the new one is in place
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
