@@ -21,7 +21,7 @@ import sys
 import time
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, parse_value
+from gr2jax.config import ConfigError, key_value_pairs, parse_value
 
 KEYS = {
     "policy": str,
@@ -57,15 +57,7 @@ def parse(argv: list[str]) -> dict:
         "seed": 0,
         "progress": True,
     }
-    for item in argv:
-        if item in ("-h", "--help"):
-            print(__doc__)
-            sys.exit(0)
-        key, sep, text = item.partition("=")
-        if not sep or key not in KEYS:
-            raise ConfigError(
-                f"argument {item!r}: expected key=value with key in {', '.join(KEYS)}"
-            )
+    for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
         if text == "" and key in ("ckpt", "tokenizer", "out"):
             continue  # `make eval-sim CKPT=` passes an empty value: keep the default
         args[key] = parse_value(text, KEYS[key], where=key)

@@ -12,7 +12,7 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.checkpoint import CheckpointError
-from gr2jax.config import ConfigError, parse_value
+from gr2jax.config import ConfigError, key_value_pairs, parse_value
 from gr2jax.tokenizer.data import DataError
 from gr2jax.tokenizer.store import tokenize_dataset
 from gr2jax.tokenizer.train import load_tokenizer
@@ -31,15 +31,7 @@ REQUIRED = ("data", "checkpoint", "out")
 
 def parse(argv: list[str]) -> dict:
     args = {"views": (), "batch": 256, "overwrite": False, "dtype": None}
-    for item in argv:
-        if item in ("-h", "--help"):
-            print(__doc__)
-            sys.exit(0)
-        key, sep, text = item.partition("=")
-        if not sep or key not in KEYS:
-            raise ConfigError(
-                f"argument {item!r}: expected key=value with key in {', '.join(KEYS)}"
-            )
+    for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
         args[key] = parse_value(text, KEYS[key], where=key)
     missing = [k for k in REQUIRED if k not in args]
     if missing:

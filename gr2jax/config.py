@@ -12,6 +12,7 @@ can be passed to `jax.jit` as static arguments.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import types
 import typing
 from typing import Any, Literal, TypeVar
@@ -142,6 +143,21 @@ def parse_value(text: str, tp, *, where: str) -> Any:
     if tp is str:
         return text
     raise ConfigError(f"{where}: fields of type {tp} cannot be set from the command line")
+
+
+def key_value_pairs(argv, keys, *, doc: str = ""):
+    """Split CLI arguments into (key, text) pairs, refusing anything but key=value with a known
+    key; `-h`/`--help` prints `doc` and exits."""
+    for item in argv:
+        if item in ("-h", "--help"):
+            print(doc)
+            sys.exit(0)
+        key, sep, text = item.partition("=")
+        if not sep or key not in keys:
+            raise ConfigError(
+                f"argument {item!r}: expected key=value with key in {', '.join(keys)}"
+            )
+        yield key, text
 
 
 def _check_value(value: Any, tp, *, where: str) -> Any:
