@@ -145,7 +145,24 @@ def run_isolated(argv: list[str]) -> dict:
     return json.loads(lines[-1])
 
 
+def use_diagnostic_mask(kind: str) -> None:
+    """Swap the timestep-block mask for a plain causal one or none (diagnosis only: what the
+    block mask costs the fused attention kernel). Runs inside the isolated process."""
+    if kind == "block":
+        return
+    if kind not in ("causal", "none"):
+        raise SystemExit(f"mask={kind!r}; expected block, causal or none")
+    import functools
+
+    from gr2jax.model import gr2 as gr2_model
+
+    gr2_model.attention_mask = lambda layout, step_mask: None
+    if kind == "causal":
+        gr2_model.nn.stack = functools.partial(gr2_model.nn.stack, causal=True)
+
+
 def single(opts):
+    use_diagnostic_mask(opts.get("mask", "block"))
     base = get_preset("gr2", opts["preset"])
     cfg = dataclasses.replace(
         base,
@@ -173,6 +190,7 @@ def main(argv):
     dtype = opts.get("dtype", "bfloat16" if jax.default_backend() == "gpu" else "float32")
     attention = opts.get("attention", "cudnn" if jax.default_backend() == "gpu" else "xla")
     remats = opts.get("remat", "none").split(",")
+    masks = opts.get("mask", "block").split(",")
     modes = opts.get("modes", "pretrain,finetune").split(",")
     results = {
         "device": device_name(),
@@ -184,16 +202,26 @@ def main(argv):
         "latency": [],
     }
     common = [f"dtype={dtype}", f"attention={attention}", f"iters={iters}"]
-    for name in presets:
-        for remat in remats:
-            for mode in modes:
-                for b in batches:
-                    r = run_isolated(
-                        [f"preset={name}", f"remat={remat}", f"mode={mode}", f"batch={b}", *common]
-                    )
-                    r.update(preset=name, remat=remat, mode=mode, batch=b)
-                    print(json.dumps(r), flush=True)
-                    results["runs"].append(r)
+    grid = [
+        (name, remat, mode, b, mask)
+        for name in presets
+        for remat in remats
+        for mode in modes
+        for b in batches
+        for mask in masks
+    ]
+    if "configs" in opts:  # explicit list: preset:remat:mode:batch[:mask] separated by ","
+        grid = [
+            tuple(c.split(":")) + ("block",) * (c.count(":") == 3)
+            for c in opts["configs"].split(",")
+        ]
+    for name, remat, mode, b, mask in grid:
+        argv_one = [f"preset={name}", f"remat={remat}", f"mode={mode}", f"batch={b}"]
+        r = run_isolated([*argv_one, f"mask={mask}", *common])
+        r.update(preset=name, remat=remat, mode=mode, batch=int(b), mask=mask)
+        print(json.dumps(r), flush=True)
+        results["runs"].append(r)
+    for name in dict.fromkeys(g[0] for g in grid):
         lat = run_isolated([f"preset={name}", "mode=latency", "batch=1", *common])
         lat["preset"] = name
         print(json.dumps(lat), flush=True)

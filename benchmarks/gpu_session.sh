@@ -1,20 +1,30 @@
 #!/usr/bin/env bash
-# One lent-GPU call (< 10 min) that re-measures the sim-side GPU figures; results land in $OUT
-# (copied to benchmarks/results/ by hand, with the device named). From the repo root:
-#   bash benchmarks/gpu_session.sh
-# Knobs: EVAL_LIMIT, EXPERT_N, EXPERT_VARIANTS, DEADLINE (seconds for the whole call).
+# One lent-GPU call (< 10 min) that runs the named measurement steps; results land in $OUT as
+# one results.tgz (the device returns only a few files) plus the logs' tails on stdout. Copy
+# them to benchmarks/results/ with the device named. From the repo root on the device:
+#   bash benchmarks/gpu_session.sh sim experts_B tokenizer eval_gr2_S ...
+# Steps: sim (1024 + 4096 worlds), sim4096, eval_expert (n=1000, D), experts_<V> (100 starts
+# per task, variant V), tokenizer (encode/decode frames/s), eval_gr2_<preset> (eval wall-clock),
+# model (S and B tokens/s, MFU, memory, latency). DEADLINE (s) bounds the whole call.
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+OUT=${OUT:-/tmp/out}; R=/tmp/results; mkdir -p "$OUT" $R
 DEADLINE=${DEADLINE:-560}
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/device.txt"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $R/device.txt
 step() { local name=$1 limit=$2; shift 2; local left=$((DEADLINE - SECONDS))
   (( limit > left )) && limit=$left; (( limit < 20 )) && { echo "== $name skipped (no time)"; return; }
   echo "== $name (limit $limit s)"; local t0=$SECONDS
-  timeout "$limit" "$@" > "$OUT/$name.log" 2>&1; echo "rc=$? ($((SECONDS - t0)) s)"; tail -4 "$OUT/$name.log"; }
-step sim 150 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out "$OUT/sim_gpu.json"
-step eval_expert ${EVAL_LIMIT:-240} python3 experiments/eval_sim.py policy=expert n=1000 variant=D progress=false out="$OUT/eval_expert"
-for v in ${EXPERT_VARIANTS:-D A B C}; do
-  step experts_$v 200 python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=$v out="$OUT/experts_gpu_$v.json"
-done
+  timeout "$limit" "$@" > "$R/$name.log" 2>&1; echo "rc=$? ($((SECONDS - t0)) s)"
+  grep -v "import warp\|import mujoco_warp" "$R/$name.log" | tail -${TAIL:-4}
+  tar czf "$OUT/results.tgz" -C $R .; }
+for s in "$@"; do case $s in
+  sim) step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
+  sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 --out $R/sim_gpu_4096.json ;;
+  eval_expert) step eval_expert 240 python3 experiments/eval_sim.py policy=expert n=1000 variant=D progress=false out=$R/eval_expert ;;
+  experts_*) step $s 200 python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} out=$R/experts_gpu_${s#experts_}.json ;;
+  tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
+  eval_gr2_*) step $s 300 python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 out=$R/$s.json ;;
+  model) step model 300 python3 benchmarks/bench_model.py configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16} out=$R/model_gpu.json ;;
+  *) echo "unknown step $s" ;;
+esac; done

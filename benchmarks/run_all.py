@@ -6,7 +6,9 @@
 
 Each benchmark runs in its own process and writes <name>_<device>.json (the device is named in
 the file and in its name); SUMMARY_<device>.md lists what ran, how long it took and where the
-numbers are. A benchmark whose module is missing or that fails is reported, not fatal.
+numbers are. A benchmark whose module is missing or that fails is reported, not fatal. Last,
+benchmarks/results_table.py gathers every results file into benchmarks/RESULTS.md (device,
+versions, date, and the ratio to the ceilings of shared/reference/h100.md).
 """
 
 from __future__ import annotations
@@ -60,6 +62,22 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
         ],
         "control": [sys.executable, "-m", "gr2jax.control.bench", f"out={out('control')}"],
         "tokenizer": [sys.executable, "benchmarks/bench_tokenizer.py", f"out={out('tokenizer')}"],
+        "eval_gr2": [
+            sys.executable,
+            "benchmarks/bench_eval_gr2.py",
+            f"preset={'S' if gpu else 'tiny'}",
+            f"n={1000 if gpu else 2}",
+            *([] if gpu else ["tokenizer=tiny", "steps=4", "chunk_steps=2"]),
+            f"out={RESULTS / f'eval_gr2_timing_{dev}.json'}",
+        ],
+        "experts": [
+            sys.executable,
+            "-m",
+            "gr2jax.sim.expert_report",
+            f"n={100 if gpu else 1}",
+            f"variants={'A,B,C,D' if gpu else 'D'}",
+            f"out={out('experts')}",
+        ],
         "eval": [
             sys.executable,
             "experiments/eval_sim.py",
@@ -102,6 +120,7 @@ def main(argv: list[str]) -> None:
     summary.write_text("\n".join(lines) + "\n")
     (RESULTS / f"SUMMARY_{dev}.json").write_text(json.dumps(rows, indent=1))
     print(f"wrote {summary}")
+    subprocess.run([sys.executable, "benchmarks/results_table.py"], cwd=ROOT, check=False)
 
 
 if __name__ == "__main__":

@@ -57,10 +57,12 @@ def evaluate(
     pad_to: int = 1,
     embed: bool | None = None,
     max_total_steps: int | None = None,
+    table: np.ndarray | None = None,
 ) -> dict:
     """Run the benchmark; returns {"metrics", "timing", "sequences", "result"}.
 
     `sequences`: (state, tasks) pairs (default: the first n of CALVIN's 1000-list for n).
+    `table`: [34, D] instruction embeddings per task id (default: `instruction_table`).
     """
     seqs = evaluation_sequences(n) if sequences is None else list(sequences)
     if not seqs:
@@ -76,7 +78,8 @@ def evaluate(
     key = jax.random.PRNGKey(seed)
     reset_keys = jax.random.split(jax.random.fold_in(key, 1), width)
     env_state = env.reset_batch(reset_keys, jax.tree_util.tree_map(jnp.asarray, specs))
-    table = instruction_table(policy.needs_images if embed is None else embed)
+    if table is None:
+        table = instruction_table(policy.needs_images if embed is None else embed)
     result = rollout.run_rollout(
         rollout.mjx_world(env),
         policy,

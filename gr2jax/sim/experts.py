@@ -120,7 +120,8 @@ _HOLDING = np.array([FAMILIES[f] in _HOLDING_FAMILIES for f in TASK_FAMILY])
 # Plan geometry (metres, radians).
 
 P_TASK = 10  # waypoints a family may use
-PRELUDE = 3  # shared phases before the task's own
+PRELUDE = 9  # shared phases before the task's own (see _prelude)
+N_FROZEN = 7  # prelude phases fixed at expert_init; the rest are re-planned while it runs
 P = PRELUDE + P_TASK
 READY_YAW = np.pi / 2  # TCP yaw of the ready pose (fingers along world x)
 SAFE_Z = 0.15  # TCP height for travelling over the desk
@@ -138,6 +139,19 @@ SWITCH_ON_TO = 0.5
 SWITCH_OFF_TO = 0.05
 LEVER_HALF = 0.008
 TIMEOUT = 90  # extra steps a phase may wait for the measured TCP before advancing anyway
+# rotate / push end with a short drop: the block is lifted LIFT_CLEAR off the table for the last
+# part of the motion and let go DROP_GAP above it. Both success rules need the block resting on
+# something other than the robot, so they fire when it lands, with the pads already off it: the
+# next subtask starts with the block untouched (push_into_drawer's rule needs that at its start).
+LIFT_CLEAR = 0.012
+DROP_GAP = 0.006
+ROT_ON_TABLE = np.deg2rad(45.0)  # turn on the table first (below the 60 degrees success needs)
+PUSH_ON_TABLE = 0.085  # slide on the table first (below the 0.10 m success needs)
+RISE_CLEAR = 0.012  # pads above the top of any block near the TCP before the prelude moves on
+NEAR_XY = 0.08  # "near the TCP" for RISE_CLEAR
+HANDLE_HALF_Z = 0.04  # door handle half height (scene.py)
+HANDLE_R = 0.07  # xy distance from the door handle within which a travel path must clear it
+HANDLE_MARGIN = 0.012
 FAST, MID, SLOW = 0.6, 0.4, 0.25  # fraction of the 0.02 m/step action limit
 
 
@@ -278,12 +292,43 @@ def _pick(c: _Ctx, b, lift=0.12):
     ]
 
 
+def _seg_dist(p, a, b):
+    """Distance from point p to the segment a-b (any dimension)."""
+    ab = b - a
+    t = jnp.clip(jnp.dot(p - a, ab) / jnp.maximum(jnp.dot(ab, ab), 1e-9), 0.0, 1.0)
+    return jnp.linalg.norm(a + t * ab - p)
+
+
+def _over_handle(c: _Ctx, a, b, z):
+    """TCP height for a straight move a -> b (xy) at height z that keeps the finger pads off the
+    door handle. The handle (z ~0.20..0.28, in front of the shelf) is the one fixture the pads
+    collide with at travel heights: a carried block catching it is knocked out of the fingers and
+    the door is dragged along. z itself when the path passes far from the handle or the pads
+    stay above / below it; else just over its top."""
+    h = c.door_handle
+    near = _seg_dist(h[:2], a[:2], b[:2]) < HANDLE_R
+    top = h[2] + HANDLE_HALF_Z + PAD_HALF_Z + HANDLE_MARGIN
+    bottom = h[2] - HANDLE_HALF_Z - PAD_HALF_Z - HANDLE_MARGIN
+    return jnp.where(near & (z < top) & (z > bottom), top, z)
+
+
+def _air_held(c: _Ctx):
+    """(whether some block hangs in the gripper touching nothing else, which block)."""
+    non_robot = jnp.any(c.contacts & jnp.asarray(tasks._NON_ROBOT), axis=-1)
+    held = c.contacts[:, scene.CAT_ROBOT] & ~non_robot
+    dist = jnp.linalg.norm(c.bpos - c.tcp, axis=-1)
+    b = jnp.argmin(jnp.where(held, dist, dist + 10.0)).astype(jnp.int32)
+    return jnp.any(held), b
+
+
 def _carry_release(c: _Ctx, start, b, goal_centre, yaw, travel_clear=0.10):
     """Waypoints that carry held block b (from TCP `start`) so its centre lands at goal_centre
-    [3]: rise, travel with the block's bottom `travel_clear` above the goal, lower, open, rise."""
+    [3]: rise, travel with the block's bottom `travel_clear` above the goal (or over the door
+    handle if the path passes it), lower, open, rise."""
     off = c.bpos[b] - c.tcp  # block centre relative to the TCP
     goal = goal_centre - off
     z_tr = jnp.maximum(goal[2] + travel_clear, start[2])
+    z_tr = _over_handle(c, start, goal, z_tr)
     return [
         _wp(_xyz(start[0], start[1], z_tr), yaw, -1.0, MID),
         _wp(_xyz(goal[0], goal[1], z_tr), yaw, -1.0, MID),
@@ -306,35 +351,49 @@ def _free_spot(c: _Ctx, candidates, exclude, obstacles=None):
 
 
 def _plan_rotate(c: _Ctx):
+    """Grasp, turn 45 degrees on the table, lift LIFT_CLEAR, finish the turn in the air, lower to
+    DROP_GAP and let go: the turn passes 60 degrees only in the air, so the success (which needs
+    the block resting on a non-robot surface) fires when it lands, untouched."""
     b = c.block
     p = c.bpos[b]
     yaw = _grasp_yaw(c.byaw[b])
     zg = _grasp_z(c, b)
     above = jnp.maximum(p[2] + c.bhalf[b, 2] + 0.08, SAFE_Z)
+    half = sim_env.wrap_angle(yaw + c.sign * ROT_ON_TABLE)
     turned = sim_env.wrap_angle(yaw + c.sign * ROT_TURN)
     return [
         _wp(_xyz(p[0], p[1], above), yaw, 1.0, FAST),
         _wp(_xyz(p[0], p[1], zg), yaw, 1.0, MID, tol=0.004),
         _wp(_xyz(p[0], p[1], zg), yaw, -1.0, MID, dwell=12),
-        _wp(_xyz(p[0], p[1], zg), turned, -1.0, 0.5),
-        _wp(_xyz(p[0], p[1], zg), turned, 1.0, MID, dwell=10),
+        _wp(_xyz(p[0], p[1], zg), half, -1.0, 0.5),
+        _wp(_xyz(p[0], p[1], zg + LIFT_CLEAR), half, -1.0, SLOW, tol=0.004),
+        _wp(_xyz(p[0], p[1], zg + LIFT_CLEAR), turned, -1.0, 0.5),
+        _wp(_xyz(p[0], p[1], zg + DROP_GAP), turned, -1.0, SLOW, tol=0.003),
+        _wp(_xyz(p[0], p[1], zg + DROP_GAP), turned, 1.0, MID, dwell=10),
         _wp(_xyz(p[0], p[1], above), turned, 1.0, MID),
     ]
 
 
 def _plan_push(c: _Ctx):
+    """Grasp at mid-height, slide PUSH_ON_TABLE along y on the table, lift LIFT_CLEAR, carry the
+    rest of PUSH_DIST, lower to DROP_GAP and let go: the block passes the 0.10 m the success
+    needs only in the air, so the success fires when it lands, untouched."""
     b = c.block
     p = c.bpos[b]
     yaw = _grasp_yaw(c.byaw[b])
     zg = _grasp_z(c, b)
     above = jnp.maximum(p[2] + c.bhalf[b, 2] + 0.08, SAFE_Z)
+    y_mid = p[1] + c.sign * PUSH_ON_TABLE
     y1 = p[1] + c.sign * PUSH_DIST
     return [
         _wp(_xyz(p[0], p[1], above), yaw, 1.0, FAST),
         _wp(_xyz(p[0], p[1], zg), yaw, 1.0, MID, tol=0.004),
         _wp(_xyz(p[0], p[1], zg), yaw, -1.0, MID, dwell=12),
-        _wp(_xyz(p[0], y1, zg), yaw, -1.0, SLOW),
-        _wp(_xyz(p[0], y1, zg), yaw, 1.0, MID, dwell=10),
+        _wp(_xyz(p[0], y_mid, zg), yaw, -1.0, SLOW),
+        _wp(_xyz(p[0], y_mid, zg + LIFT_CLEAR), yaw, -1.0, SLOW, tol=0.004),
+        _wp(_xyz(p[0], y1, zg + LIFT_CLEAR), yaw, -1.0, SLOW),
+        _wp(_xyz(p[0], y1, zg + DROP_GAP), yaw, -1.0, SLOW, tol=0.003),
+        _wp(_xyz(p[0], y1, zg + DROP_GAP), yaw, 1.0, MID, dwell=10),
         _wp(_xyz(p[0], y1, above), yaw, 1.0, MID),
     ]
 
@@ -537,25 +596,80 @@ _PLANNERS = {
 }
 
 
-def _prelude(c: _Ctx, holding, was_closed):
-    """Open the gripper (unless holding for a place), back out from under the desk, rise."""
-    grip = jnp.where(holding, -1.0, 1.0)
-    dwell = jnp.where(~holding & was_closed, 10, 0)
-    t = c.tgt
+def _set_down_xy(c: _Ctx, b):
+    """A free table spot for block b (hanging in the gripper) about 0.11 m from where it is."""
+    p = c.bpos[b, :2]
+    offs = jnp.array(
+        [[0.0, 0.11], [0.0, -0.11], [0.11, 0.0], [-0.11, 0.0], [0.08, 0.08], [0.08, -0.08]]
+    )
+    cands = jnp.clip(p[None] + offs, jnp.array([0.30, -0.35]), jnp.array([0.55, 0.35]))
+    fixtures = jnp.stack([c.button_pos[:2], c.switch_pivot[:2]])
+    return _free_spot(c, cands, b, fixtures)
+
+
+def _prelude(c: _Ctx, holding, was_closed, first):
+    """The PRELUDE shared phases, from the state at the start of the subtask. `first` is the
+    task's first waypoint (pos, yaw, grip, ...), which only the last two phases read.
+
+    0 grip: open (after 10 steps of dwell if it was closed) unless the task holds a block or a
+      block hangs in the gripper; 1 back out from under the desk edge;
+    2 rise until the pads clear every block near the TCP (the previous subtask may have ended
+      with the fingers around a block it just released: closing them there would pick it up
+      again), waiting for the measured TCP;
+    3-6 set down a block that hangs in the gripper when the task does not hold one (unstack_block
+      succeeds as soon as the top block is lifted, so the next subtask starts with it in the
+      hand): carry it to a free table spot, lower it to DROP_GAP, open, rise. No-ops otherwise;
+    7-8 (re-planned every step) rise to the travel height, then travel over the first task
+      waypoint; the travel height clears the door handle if the path passes it. No-ops for the
+      tasks that hold a block (_carry_release plans their travel).
+    Phases 0-6 (N_FROZEN) are fixed at expert_init: they read the subtask's start."""
+    t, yaw0 = c.tgt, c.tgt_yaw
+    air, hb = _air_held(c)
+    set_down = air & ~holding
+    closed = holding | set_down
+    grip = jnp.where(closed, -1.0, 1.0)
+    grip_after = jnp.where(holding, -1.0, 1.0)  # after a set-down the gripper is open
+    dwell = jnp.where(~closed & was_closed, 10, 0)
     x_out = jnp.where((t[2] < 0.0) & (t[0] > 0.14), 0.14, t[0])
+    near = (jnp.linalg.norm(c.bpos[:, :2] - t[:2], axis=-1) < NEAR_XY) & ~(
+        set_down & (jnp.arange(3) == hb)
+    )
+    top = jnp.max(jnp.where(near, c.bpos[:, 2] + c.bhalf[:, 2], -1.0))
+    z_rise = jnp.maximum(jnp.maximum(t[2], SAFE_Z), top + PAD_HALF_Z + RISE_CLEAR)
+    z_rise = jnp.where(set_down, jnp.maximum(t[2] + 0.04, SAFE_Z), z_rise)
+    rise = _xyz(x_out, t[1], z_rise)
+    # Set-down (the block's bottom DROP_GAP over the table when the gripper opens).
+    xy = _set_down_xy(c, hb) - (c.bpos[hb, :2] - c.tcp[:2])
+    z_low = c.bhalf[hb, 2] + DROP_GAP - (c.bpos[hb, 2] - c.tcp[2])
+    sd_tol = jnp.where(set_down, 0.01, 1.0)
+
+    def sd(pos):
+        return jnp.where(set_down, pos, rise)
+
+    # Travel (re-planned): straight up first, so a raise for the door handle is not a diagonal
+    # that could clip it on the way up.
+    z_tr = jnp.maximum(t[2], first[0][2])
+    z_tr = _over_handle(c, t, first[0], z_tr)
+    up = jnp.where(holding, t, _xyz(t[0], t[1], z_tr))
+    over = jnp.where(holding, t, _xyz(first[0][0], first[0][1], z_tr))
     return [
-        _wp(t, c.tgt_yaw, grip, MID, dwell=dwell, tol=1.0),
-        _wp(_xyz(x_out, t[1], t[2]), c.tgt_yaw, grip, MID, tol=1.0),
-        _wp(_xyz(x_out, t[1], jnp.maximum(t[2], SAFE_Z)), c.tgt_yaw, grip, MID, tol=1.0),
+        _wp(t, yaw0, grip, MID, dwell=dwell, tol=1.0),
+        _wp(_xyz(x_out, t[1], t[2]), yaw0, grip, MID, tol=1.0),
+        _wp(rise, yaw0, grip, MID, tol=0.01),
+        _wp(sd(_xyz(xy[0], xy[1], z_rise)), yaw0, grip, MID, tol=sd_tol),
+        _wp(sd(_xyz(xy[0], xy[1], z_low)), yaw0, grip, SLOW, tol=jnp.where(set_down, 0.004, 1.0)),
+        _wp(sd(_xyz(xy[0], xy[1], z_low)), yaw0, grip_after, SLOW, dwell=jnp.where(set_down, 10, 0), tol=1.0),
+        _wp(sd(_xyz(xy[0], xy[1], jnp.maximum(z_rise, SAFE_Z))), yaw0, grip_after, MID, tol=sd_tol),
+        _wp(up, yaw0, grip_after, MID, tol=jnp.where(holding, 1.0, 0.02)),
+        _wp(over, first[1], grip_after, FAST, tol=1.0),
     ]
 
 
-def _stack_wps(wps, lo, hi) -> Plan:
+def _stack_wps(wps, rows):
     n = len(wps)
-    wps = wps + [wps[-1]] * (P - n)
+    wps = wps + [wps[-1]] * (rows - n)
     pos, yaw, grip, speed, dwell, tol = (jnp.stack(list(x)) for x in zip(*wps, strict=True))
-    pos = jnp.clip(pos, lo + 1e-3, hi - 1e-3)
-    return Plan(pos, sim_env.wrap_angle(yaw), grip, speed, dwell, tol, jnp.int32(n))
+    return Plan(pos, yaw, grip, speed, dwell, tol, jnp.int32(n))
 
 
 def _make_plan(env, s: sim_env.EnvState, task_id, was_closed) -> Plan:
@@ -564,14 +678,18 @@ def _make_plan(env, s: sim_env.EnvState, task_id, was_closed) -> Plan:
     lo = jnp.asarray(env.config.workspace_lo, jnp.float32)
     hi = jnp.asarray(env.config.workspace_hi, jnp.float32)
     holding = jnp.asarray(_HOLDING)[task_id]
-    pre = _prelude(c, holding, was_closed)
 
     def branch(fam):
         planner = _PLANNERS[fam]
-        return lambda ctx: _stack_wps(pre + planner(ctx), lo, hi)
+        return lambda ctx: _stack_wps(planner(ctx), P_TASK)
 
     fam = jnp.asarray(TASK_FAMILY)[task_id]
-    return jax.lax.switch(fam, [branch(f) for f in FAMILIES], c)
+    own = jax.lax.switch(fam, [branch(f) for f in FAMILIES], c)
+    first = (own.pos[0], own.yaw[0], own.grip[0])
+    pre = _stack_wps(_prelude(c, holding, was_closed, first), PRELUDE)
+    plan = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), pre[:-1], own[:-1])
+    pos = jnp.clip(plan[0], lo + 1e-3, hi - 1e-3)
+    return Plan(pos, sim_env.wrap_angle(plan[1]), *plan[2:], PRELUDE + own.n)
 
 
 # ------------------------------------------------------------------------------------------
@@ -595,8 +713,21 @@ def expert_init(env, env_state: sim_env.EnvState, task_id) -> ExpertState:
 def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     """One step of the expert for one world -> (action float32 [7], new ExpertState)."""
     task_id = jnp.asarray(task_id, jnp.int32)
+    # While the prelude runs, its first N_FROZEN phases keep what expert_init planned and the
+    # rest (travel, the task's own waypoints) follow the scene as it is now.
     fresh = _make_plan(env, env_state, task_id, es.was_closed)
-    plan = jax.tree_util.tree_map(lambda a, b: jnp.where(es.phase < PRELUDE, a, b), fresh, es.plan)
+    frozen_rows = jnp.arange(P) < N_FROZEN
+
+    def merge(a_es, a_new):
+        if a_es.ndim == 0:
+            return a_new
+        keep = frozen_rows.reshape((P,) + (1,) * (a_es.ndim - 1))
+        return jnp.where(keep, a_es, a_new)
+
+    replanned = jax.tree_util.tree_map(merge, es.plan, fresh)
+    plan = jax.tree_util.tree_map(
+        lambda a, b: jnp.where(es.phase < PRELUDE, a, b), replanned, es.plan
+    )
     tgt, eul = env_state.target_pos, env_state.target_euler
     tcp = env_state.data.site_xpos[env.index.tcp_site]
 

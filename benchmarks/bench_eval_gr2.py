@@ -1,0 +1,98 @@
+"""Wall-clock of the CALVIN-protocol evaluation of a GR-2 policy (n sequences, one world each).
+
+    python benchmarks/bench_eval_gr2.py preset=S n=1000 out=eval_gr2_timing.json
+
+The policy is a GR-2 of the preset with random weights, a default tokenizer with random
+weights and a random instruction table: the compute per control step (render both cameras,
+tokenise, one transformer pass, step the world) is exactly a trained policy's, only the
+outcomes differ. Random weights fail every first subtask, so the run is 360 control steps;
+the JSON projects the seconds for a trained policy's steps (the expert used 900 control
+steps for n=1000) and for the worst case (5 x 360 steps), from the measured s/step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import gr2jax  # noqa: F401  (XLA flags before jax)
+import gr2jax.model.config  # noqa: F401  (registers presets)
+import gr2jax.tokenizer.config  # noqa: F401
+from gr2jax.config import get_preset, key_value_pairs, parse_value
+from gr2jax.eval import benchmark, policies
+from gr2jax.eval.rollout import ExecRule
+from gr2jax.model import gr2 as gr2_model
+from gr2jax.sim import env as sim_env
+from gr2jax.sim import render
+from gr2jax.sim.task_catalog import TASK_NAMES
+from gr2jax.tokenizer import model as tok_model
+
+KEYS = {"preset": str, "tokenizer": str, "n": int, "chunk_steps": int, "exec": str, "out": str}
+KEYS["steps"] = int  # stop after this many control steps (0 = the full protocol)
+EXPERT_STEPS_N1000 = 900  # control steps the scripted expert's n=1000 run took (H100)
+WORST_STEPS = 5 * 360
+
+
+def main(argv: list[str]) -> None:
+    args = {"preset": "S", "tokenizer": "default", "n": 1000, "chunk_steps": 60}
+    args |= {"exec": "first", "out": "eval_gr2_timing.json", "steps": 0}
+    for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
+        args[k] = parse_value(v, KEYS[k], where=k)
+    cfg = get_preset("gr2", args["preset"])
+    tok_cfg = dataclasses.replace(get_preset("tokenizer", args["tokenizer"]), views=cfg.views)
+    size = cfg.grid * tok_cfg.downsample
+    key = jax.random.PRNGKey(0)
+    params = {
+        "model": gr2_model.init_params(key, cfg),
+        "tokenizer": tok_model.init_tokenizer(jax.random.fold_in(key, 1), tok_cfg),
+    }
+    unit = {"mean": np.zeros(15, np.float32), "std": np.ones(15, np.float32)}
+    stats = {"robot_obs": unit, "actions": {k: v[:7] for k, v in unit.items()}}
+    policy = policies.gr2_policy(cfg, lambda p, f, v: tok_model.encode(p, f, tok_cfg, v), stats)
+    cameras = tuple(render.CameraSpec(v, size, size) for v in cfg.views)
+    env = sim_env.make_env(sim_env.EnvConfig(cameras=cameras, render_images=True))
+    table = np.random.default_rng(0).normal(size=(len(TASK_NAMES), cfg.text_dim))
+    table = (table / np.linalg.norm(table, axis=1, keepdims=True)).astype(np.float32)
+    t0 = time.perf_counter()
+    out = benchmark.evaluate(
+        policy,
+        params,
+        env,
+        n=args["n"],
+        rule=ExecRule.parse(args["exec"]),
+        chunk_steps=args["chunk_steps"],
+        table=table,
+        progress=False,
+        max_total_steps=args["steps"] or None,  # a short run (CPU checks)
+    )
+    timing = out["timing"]
+    per_step = timing["run_s"] / timing["control_steps"]
+    dev = jax.devices()[0]
+    result = {
+        "device": f"{dev.platform}:{dev.device_kind}",
+        "jax": jax.__version__,
+        "preset": args["preset"],
+        "params_M": round(sum(x.size for x in jax.tree.leaves(params["model"])) / 1e6, 2),
+        "n": args["n"],
+        "image_size": size,
+        "views": list(cfg.views),
+        "exec": args["exec"],
+        "timing": timing,
+        "total_s": round(time.perf_counter() - t0, 2),
+        "s_per_control_step": per_step,
+        "projected_s_expert_steps": timing["compile_s"] + per_step * EXPERT_STEPS_N1000,
+        "projected_s_worst_case": timing["compile_s"] + per_step * WORST_STEPS,
+    }
+    print(json.dumps(result, indent=1))
+    Path(args["out"]).parent.mkdir(parents=True, exist_ok=True)
+    Path(args["out"]).write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,336 @@
+"""Collect every results file under benchmarks/results/ into benchmarks/RESULTS.md.
+
+    python benchmarks/results_table.py        # (also the last step of `make bench`)
+
+One table per benchmark kind, one row per results file, each row naming the device the file
+says it ran on. Where shared/reference/h100.md measured a ceiling for the same kind of work, a
+column gives our figure as a fraction of it. Files of unknown shape are listed, not fatal.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import platform
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+# shared/reference/h100.md (jax 0.11.2, one H100 80 GB)
+CEILINGS = {
+    "bf16_peak_tflops": 989.0,  # datasheet dense bf16, the MFU denominator
+    "bf16_matmul_tflops": 768.0,  # 8192^3 through jax.jit
+    "cudnn_causal_attention_tflops": 248.0,
+    "mjx_world_steps_per_s": 375e3,  # 12 primitive geoms, 8192 worlds
+    "render_frames_per_s": 486e3,  # 64x64, 13 geoms, 1024 worlds
+}
+
+
+def _fmt(x, digits: int = 0) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:,.{digits}f}"
+    return f"{x:,}" if isinstance(x, int) else str(x)
+
+
+def _ratio(x, ceiling) -> str:
+    return "-" if x is None else f"{x / ceiling:.2f}"
+
+
+def model_rows(name: str, d: dict) -> list[list[str]]:
+    rows = []
+    for r in d.get("runs", []):
+        if "error" in r:
+            rows.append([name, d["device"], r.get("preset", "?"), "error", *["-"] * 7])
+            continue
+        rows.append(
+            [
+                name,
+                d["device"],
+                r["preset"],
+                r["mode"],
+                f"{r['batch']} x {r['seq_len']}",
+                r.get("remat", "none")
+                + ("" if r.get("mask", "block") == "block" else f", mask={r['mask']}"),
+                _fmt(r["tokens_per_s"]),
+                _fmt(r["tflops"], 1),
+                "-" if r.get("mfu") is None else f"{100 * r['mfu']:.1f}%",
+                _fmt(r.get("peak_mem_gb"), 1),
+                _ratio(r["tflops"], CEILINGS["bf16_matmul_tflops"])
+                if "gpu" in d["device"]
+                else "-",
+            ]
+        )
+    return rows
+
+
+def latency_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            d["device"],
+            r.get("preset", "?"),
+            str(r.get("views", "-")),
+            _fmt(r.get("latency_ms"), 2),
+        ]
+        for r in d.get("latency", [])
+    ]
+
+
+def sim_rows(name: str, d: dict) -> list[list[str]]:
+    gpu = d.get("platform") == "gpu"
+    return [
+        [
+            name,
+            d["device"],
+            _fmt(r["worlds"]),
+            _fmt(r["world_steps_per_s"]),
+            _ratio(r["world_steps_per_s"], CEILINGS["mjx_world_steps_per_s"]) if gpu else "-",
+            _fmt(r["frames_per_s_per_camera"]),
+            _ratio(r["frames_per_s_per_camera"], CEILINGS["render_frames_per_s"]) if gpu else "-",
+            f"{d.get('resolution', '?')}",
+        ]
+        for r in d.get("runs", [])
+    ]
+
+
+def tokenizer_rows(name: str, d: dict) -> list[list[str]]:
+    if "encode_frames_per_s" not in d:
+        return []  # a training report (the quality table)
+    return [
+        [
+            name,
+            d["device"],
+            d.get("preset", "?"),
+            _fmt(d.get("batch")),
+            _fmt(d.get("encode_frames_per_s")),
+            _fmt(d.get("decode_frames_per_s")),
+        ]
+    ]
+
+
+def eval_rows(name: str, d: dict) -> list[list[str]]:
+    m, t, c = d["metrics"], d["timing"], d["config"]
+    rates = " / ".join(f"{m['success_rates'][str(k)]:.3f}" for k in range(1, 6))
+    return [
+        [
+            name,
+            c.get("device", "?"),
+            c["policy"],
+            _fmt(m["n"]),
+            rates,
+            f"{m['avg_len']:.2f}",
+            _fmt(t.get("compile_s"), 1),
+            _fmt(t.get("run_s"), 1),
+            _fmt(t.get("world_steps_per_s")),
+        ]
+    ]
+
+
+def eval_timing_rows(name: str, d: dict) -> list[list[str]]:
+    t = d["timing"]
+    return [
+        [
+            name,
+            d["device"],
+            d["preset"],
+            _fmt(d["n"]),
+            _fmt(t["compile_s"], 1),
+            f"{1e3 * d['s_per_control_step']:.1f}",
+            _fmt(d["projected_s_expert_steps"], 0),
+            _fmt(d["projected_s_worst_case"], 0),
+        ]
+    ]
+
+
+def experts_rows(name: str, d: dict) -> list[list[str]]:
+    per = d.get("per_task", {})  # {task: {variant: {"n", "success", "rate", ...}}}
+    rates = [cell["rate"] for task in per.values() for cell in task.values()]
+    return [
+        [
+            name,
+            d["device"],
+            ",".join(d.get("variants", [])),
+            _fmt(d.get("n_per_task_per_variant")),
+            "-" if not rates else f"{min(rates):.2f}",
+            "-" if not rates else f"{sum(rates) / len(rates):.3f}",
+            _fmt(d.get("wall_s"), 0),
+        ]
+    ]
+
+
+def tokenizer_report_rows(name: str, d: dict) -> list[list[str]]:
+    if "views" not in d:
+        return []  # a throughput file
+    return [
+        [
+            name,
+            d.get("device", "-"),
+            str(d["step"]),
+            view,
+            _fmt(v["frames"]),
+            f"{v['psnr_db']:.2f}",
+            f"{v['ssim']:.3f}",
+            f"{100 * v['usage']:.1f}% of {v['codebook_size']}",
+        ]
+        for view, v in d["views"].items()
+    ]
+
+
+TABLES: list[tuple[str, str, list[str], Callable]] = [
+    (
+        "Training throughput (GR-2)",
+        "model_",
+        [
+            "file",
+            "device",
+            "preset",
+            "mode",
+            "batch x L",
+            "remat",
+            "tokens/s",
+            "TFLOP/s",
+            "MFU",
+            "peak GB",
+            "vs matmul ceiling",
+        ],
+        model_rows,
+    ),
+    (
+        "predict_actions latency (batch 1)",
+        "model_",
+        ["file", "device", "preset", "views", "ms"],
+        latency_rows,
+    ),
+    (
+        "Simulation and rendering",
+        "sim_",
+        [
+            "file",
+            "device",
+            "worlds",
+            "world-steps/s",
+            "vs MJX ceiling",
+            "frames/s per camera",
+            "vs render ceiling",
+            "resolution",
+        ],
+        sim_rows,
+    ),
+    (
+        "Tokenizer",
+        "tokenizer_",
+        ["file", "device", "preset", "batch", "encode frames/s", "decode frames/s"],
+        tokenizer_rows,
+    ),
+    (
+        "Tokenizer quality (held-out frames)",
+        "tokenizer_",
+        ["file", "device", "step", "view", "frames", "PSNR dB", "SSIM", "codes used"],
+        tokenizer_report_rows,
+    ),
+    (
+        "CALVIN-protocol evaluation",
+        "eval_",
+        [
+            "file",
+            "device",
+            "policy",
+            "n",
+            "1/2/3/4/5 in a row",
+            "avg len",
+            "compile s",
+            "run s",
+            "world-steps/s",
+        ],
+        eval_rows,
+    ),
+    (
+        "GR-2 evaluation wall-clock (random weights, timing only)",
+        "eval_gr2_timing",
+        [
+            "file",
+            "device",
+            "preset",
+            "n",
+            "compile s",
+            "ms / control step",
+            "s at expert's 900 steps",
+            "s worst case (1800 steps)",
+        ],
+        eval_timing_rows,
+    ),
+    (
+        "Scripted experts, single-task starts",
+        "experts_",
+        ["file", "device", "variants", "starts per task", "worst task", "mean", "wall s"],
+        experts_rows,
+    ),
+]
+
+
+def load(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def result_files() -> list[tuple[str, dict]]:
+    """(name, content) of every results JSON (eval runs are folders with results.json)."""
+    out = []
+    for p in sorted(RESULTS.iterdir()):
+        for inner in ("results.json", "report.json"):  # eval runs, tokenizer reports
+            if p.is_dir() and (p / inner).exists():
+                out.append((p.name, load(p / inner)))
+        if p.suffix == ".json" and not p.name.startswith("SUMMARY"):
+            out.append((p.stem, load(p)))
+    return [(n, d) for n, d in out if isinstance(d, dict)]
+
+
+def markdown(files: list[tuple[str, dict]]) -> str:
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        "# Benchmark results",
+        "",
+        f"Collected {now} by `benchmarks/results_table.py` on {platform.node()} (Python "
+        f"{platform.python_version()}) from the files in `benchmarks/results/`; each row names "
+        "the device and the file it comes from (the file holds the versions). Ceilings: "
+        "`shared/reference/h100.md` (matmul 768 TFLOP/s, MJX 375k world-steps/s, render 486k "
+        "frames/s, cuDNN causal attention 248 TFLOP/s; MFU is against the 989 TFLOP/s datasheet).",
+        "",
+    ]
+    unknown = []
+    for title, prefix, header, rows_of in TABLES:
+        rows = []
+        for name, d in files:
+            if not name.startswith(prefix):
+                continue
+            if prefix == "eval_" and name.startswith("eval_gr2_timing"):
+                continue
+            try:
+                rows += rows_of(name, d)
+            except (KeyError, TypeError, ValueError):
+                unknown.append(name)
+        if not rows:
+            continue
+        lines += [f"## {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+        lines.append("")
+    if unknown:
+        lines += ["Files not tabulated (other layout): " + ", ".join(sorted(set(unknown))), ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    text = markdown(result_files())
+    out = ROOT / "benchmarks" / "RESULTS.md"
+    out.write_text(text)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
