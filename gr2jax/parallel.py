@@ -93,11 +93,16 @@ class DataParallel:
         donate = (0,) if donate_state else ()
         if backend == "shard_map":
             replicated, sharded = PartitionSpec(), PartitionSpec(DATA_AXIS)
+            # check_vma=False: with replication typing on, `jax.grad` of a replicated input
+            # inside shard_map already sums the per-device gradients (the transpose of the
+            # implicit pvary is a psum), so the step's own pmean would give n x the mean
+            # gradient. Off, the per-device code means what it means under pmap.
             mapped = jax.shard_map(
                 step_fn,
                 mesh=self.mesh,
                 in_specs=(replicated, sharded),
                 out_specs=(replicated, replicated),
+                check_vma=False,
             )
             self._step = jax.jit(mapped, donate_argnums=donate)
         else:

@@ -59,6 +59,36 @@ def test_data_parallel_step_equals_single_device_step(backend):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("backend", ["shard_map", "pmap"])
+def test_data_parallel_gradient_is_the_global_mean(backend):
+    """Plain SGD and the gradient itself: no optimiser whose scale invariance (Adam, clipping)
+    would hide a gradient that is n x too large."""
+    sgd = optim.sgd(0.1)
+    state, batch = _setup()
+    params = state["params"]
+
+    def step(axis_name):
+        def fn(state, batch):
+            grads = jax.grad(_loss)(state["params"], batch)
+            if axis_name is not None:
+                grads = jax.lax.pmean(grads, axis_name)
+            updates, opt = sgd.update(grads, state["opt"], state["params"])
+            new = {"params": optim.apply_updates(state["params"], updates), "opt": opt}
+            return new, {"grad_norm": optim.global_norm(grads)}
+
+        return fn
+
+    sgd_state = {"params": params, "opt": sgd.init(params)}
+    want_state, want = jax.jit(step(None))(sgd_state, batch)
+    dp = DataParallel(step(DATA_AXIS), mesh=make_mesh(2), backend=backend)
+    got_state, got = dp.step(dp.put_state(sgd_state), dp.put_batch(batch))
+    np.testing.assert_allclose(float(got["grad_norm"]), float(want["grad_norm"]), rtol=1e-5)
+    for a, b in zip(
+        jax.tree.leaves(dp.get_state(got_state)), jax.tree.leaves(want_state), strict=True
+    ):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
 def test_indivisible_batch_is_refused_clearly():
     with pytest.raises(ValueError, match="global batch 7 does not divide by the 2 devices"):
         check_divisible(7, 2)

@@ -15,9 +15,10 @@ Demonstrations (kind "demonstrations"): per variant, single-task rollouts and 5-
 success-filtered by the oracle (`tasks.success_all`); a chain keeps its successful prefix as
 one episode per subtask, each with its own training paraphrase. Video (kind "video"): chains
 from random resettable layouts with domain randomisation, action noise and random perturbation
-segments, cut into fixed-length clips, each captioned in hindsight with a training paraphrase of
-a task achieved during the clip relative to the clip's first state. docs/data_format.md
-("Generated datasets") documents every choice.
+segments, cut in hindsight at every step where the oracle reports a task newly achieved relative
+to the segment's first state (`hindsight.achievement_clips`, as CALVIN labels its play data; or
+into fixed-length clips with video.segment=fixed), each clip captioned with a training paraphrase
+of its achieved task. docs/data_format.md ("Generated datasets") documents every choice.
 
 Runs are resumable (a crash keeps every finished rollout) and skipped when a finalized dataset
 with the same config hash exists.
@@ -33,7 +34,7 @@ import json
 import shutil
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
@@ -42,12 +43,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax.config import apply_overrides, get_preset, register_preset, to_dict
+from gr2jax.data.hindsight import achievement_clips, achievement_cuts
 from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset
 from gr2jax.eval import sequences
 from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
 
-GENERATOR_VERSION = 1
+# Enters each dataset's config hash and meta["info"]: bump a kind's version whenever its data
+# changes for the same config. Video 2: achievement segmentation (VideoConfig.segment).
+GENERATOR_VERSIONS = {"demos": 1, "video": 2}
 PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a write is unfinished
 EXPERT_NAME = "sim.experts"
 GENERIC_CAPTION = "the robot arm moves above the desk"
@@ -87,12 +91,31 @@ class DemoConfig:
 
 @dataclasses.dataclass(frozen=True)
 class VideoConfig:
-    """The action-free captioned video corpus (domain randomisation on)."""
+    """The action-free captioned video corpus (domain randomisation on).
+
+    Clips (`segment`):
+    - "achievement" (default; CALVIN's hindsight labelling of play data): each rollout is cut at
+      the steps where the oracle reports a task newly achieved relative to the state at the
+      segment's start (the rollout's first step or the previous cut). Each achievement gives one
+      clip, from the previous cut to the achievement step plus `settle` steps (never past the
+      next cut), captioned with a training paraphrase of that task; at most `max_len` steps (the
+      last ones before the achievement) and dropped when the segment up to the achievement has
+      fewer than `min_len` steps. `gr2jax.data.hindsight.achievement_clips` does the cutting.
+    - "fixed" (generator version 1's clips): consecutive, non-overlapping clips of `clip_len`
+      steps, captioned with a task achieved anywhere inside, relative to the clip's first step.
+    `unachieved` is what happens to footage in which nothing was achieved: "fixed" clips
+    without an achievement, or ("achievement") the tail after the last achievement and the
+    start of segments longer than `max_len` (cut into pieces of `min_len`..`max_len` steps).
+    """
 
     rollouts: int = 12
     steps: int = 160  # control steps per rollout (fewer if its 5-task chain finishes earlier)
-    clip_len: int = 80  # consecutive, non-overlapping clips (a task takes the expert ~86 steps)
-    unachieved: Literal["drop", "generic"] = "drop"  # clips in which no task was achieved
+    segment: Literal["achievement", "fixed"] = "achievement"
+    min_len: int = 16  # achievement: shorter segments (to the achievement step) are dropped
+    max_len: int = 120  # achievement: clip length cap (settle steps included)
+    settle: int = 4  # achievement: steps kept after the achievement step (the outcome)
+    clip_len: int = 80  # fixed: clip length (a task takes the expert ~60-180 steps)
+    unachieved: Literal["drop", "generic"] = "drop"  # footage in which no task was achieved
     # Per-step action noise stalls sim.experts (its waypoints need the target to arrive within
     # 0.1 mm), so diversity comes from perturbation segments, which it recovers from.
     action_noise: float = 0.0
@@ -103,8 +126,12 @@ class VideoConfig:
     cam_rot_jitter: float = 0.03
 
     def __post_init__(self):
-        if self.rollouts < 0 or self.clip_len < 1 or self.steps < self.clip_len:
-            raise ValueError("VideoConfig: rollouts >= 0, clip_len >= 1 and steps >= clip_len")
+        if self.rollouts < 0 or self.clip_len < 1 or self.steps < 1:
+            raise ValueError("VideoConfig: rollouts >= 0, steps >= 1 and clip_len >= 1")
+        if self.segment == "fixed" and self.steps < self.clip_len:
+            raise ValueError("VideoConfig: segment=fixed needs steps >= clip_len")
+        if not 1 <= self.min_len <= self.max_len or not 0 <= self.settle < self.max_len:
+            raise ValueError("VideoConfig: 1 <= min_len <= max_len and 0 <= settle < max_len")
         if self.action_noise < 0 or not 0 <= self.perturb_prob <= 1:
             raise ValueError("VideoConfig: action_noise >= 0 and perturb_prob in [0, 1]")
 
@@ -163,7 +190,7 @@ def _hashed_config(cfg: DataConfig, what: str) -> dict:
 
 def config_hash(cfg: DataConfig, what: str, policy_name: str) -> str:
     """16 hex digits identifying what a dataset of `what` ("demos"/"video") will contain."""
-    blob = {"generator_version": GENERATOR_VERSION, "policy": policy_name}
+    blob = {"generator_version": GENERATOR_VERSIONS[what], "policy": policy_name}
     blob.update(_hashed_config(cfg, what))
     return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -329,7 +356,8 @@ class SlotParams(NamedTuple):
     perturb_prob: jax.Array  # float32
     max_total_steps: jax.Array  # int32
     stop_on_fail: jax.Array  # bool: a failed subtask ends the rollout (else: go to the next)
-    clip_len: jax.Array  # int32, 0 = no clips
+    clip_len: jax.Array  # int32, 0 = no fixed-length clips
+    cut_on_achievement: jax.Array  # bool: a video segment restarts after each achievement
     max_steps_per_task: jax.Array  # int32
     done_grace: jax.Array  # int32
     perturb_len: jax.Array  # int32
@@ -342,7 +370,8 @@ class Slot(NamedTuple):
     env: Any  # env.EnvState
     expert: Any  # the policy's state
     start: Any  # tasks.TaskState at the current subtask's start
-    clip_start: Any  # tasks.TaskState at the current clip's first step
+    clip_start: Any  # tasks.TaskState at the current clip's (or video segment's) first step
+    new_segment: jax.Array  # bool: a task was achieved at the previous step (segment restarts)
     j: jax.Array  # current subtask
     t: jax.Array  # control steps since reset
     t_task: jax.Array  # steps since the current subtask started
@@ -423,6 +452,7 @@ class Runner:
             expert=policy.init(env, state, params.tasks[0]),
             start=ts,
             clip_start=ts,
+            new_segment=jnp.bool_(False),
             j=z,
             t=z,
             t_task=z,
@@ -442,9 +472,11 @@ class Runner:
         obs = env.observe(s.env)
         now = tasks.task_state(env, s.env)
         clip_len = jnp.maximum(p.clip_len, 1)
-        new_clip = (p.clip_len > 0) & (s.t % clip_len == 0)
+        fixed_cut = (p.clip_len > 0) & (s.t % clip_len == 0)
+        new_clip = jnp.where(p.cut_on_achievement, s.new_segment | (s.t == 0), fixed_cut)
         clip_start = _where(new_clip, now, s.clip_start)
-        clip_ok = tasks.success_all(clip_start, now)
+        # Relative to the clip's (segment's) first step; that step itself achieves nothing.
+        clip_ok = tasks.success_all(clip_start, now) & ~new_clip
         last = p.tasks.shape[0] - 1
         task = p.tasks[jnp.minimum(s.j, last)]
         pending = live & (s.j < p.n_tasks)
@@ -480,6 +512,7 @@ class Runner:
             expert=expert,
             start=start,
             clip_start=clip_start,
+            new_segment=live & jnp.any(clip_ok),
             j=j,
             t=t,
             t_task=jnp.where(advance, 1, s.t_task + 1),
@@ -530,6 +563,7 @@ class Runner:
         noise, pprob = np.zeros(n, np.float32), np.zeros(n, np.float32)
         max_total, stop = np.ones(n, np.int32), np.ones(n, bool)
         clip_len, active = np.zeros(n, np.int32), np.zeros(n, bool)
+        cut_on_achievement = np.zeros(n, bool)
         dr = np.zeros((n, 5), np.float32)
         v = cfg.video
         for b, r in enumerate(rollouts):
@@ -547,7 +581,11 @@ class Runner:
             n_tasks[b], active[b] = len(ids), True
             if r.kind == "video":
                 noise[b], pprob[b] = v.action_noise, v.perturb_prob
-                max_total[b], stop[b], clip_len[b] = v.steps, False, v.clip_len
+                max_total[b], stop[b] = v.steps, False
+                if v.segment == "fixed":
+                    clip_len[b] = v.clip_len
+                else:
+                    cut_on_achievement[b] = True
                 dr[b] = (v.colour_jitter, v.light_jitter, v.cam_pos_jitter, v.cam_rot_jitter, 1)
             else:
                 noise[b], pprob[b] = cfg.demos.action_noise, cfg.demos.perturb_prob
@@ -569,6 +607,7 @@ class Runner:
             max_total_steps=max_total,
             stop_on_fail=stop,
             clip_len=clip_len,
+            cut_on_achievement=cut_on_achievement,
             max_steps_per_task=np.full(n, cfg.max_steps_per_task, np.int32),
             done_grace=np.full(n, cfg.expert_done_grace, np.int32),
             perturb_len=np.full(n, cfg.perturb_len, np.int32),
@@ -599,24 +638,59 @@ def _concat(parts: list[dict]) -> dict:
 class _Track:
     """The host-side record of one world's rollout: finished episodes and the open segment."""
 
-    def __init__(self, rollout: Rollout, clip_len: int):
+    def __init__(self, rollout: Rollout, video: VideoConfig):
         self.rollout = rollout
-        self.clip_len = clip_len
+        self.video = video
         self.segment: list[dict] = []
         self.episodes: list[dict] = []  # {"steps": concatenated arrays, "task"/"achieved": ...}
         self.outcomes: list[tuple[str, bool]] = []  # (subtask, success) in order
+        self.cuts = {"achievements": 0, "short": 0}  # video, segment=achievement
+        self.finished = False
+        self.steps = 0  # live steps recorded
 
     def add(self, rec: Mapping, b: int) -> bool:
         """Take world b's live steps of a chunk; True when the rollout has finished."""
         live = np.asarray(rec["live"][b])
         n = int(live.sum())  # live steps are a prefix: `done` only ever turns on
-        if n == 0:
-            return True
-        if self.rollout.kind == "video":
-            self._add_clips(rec, b, n)
-        else:
+        done = n == 0 or bool(rec["done"][b, n - 1])
+        self.steps += n
+        if n and self.rollout.kind != "video":
             self._add_subtasks(rec, b, n)
-        return bool(rec["done"][b, n - 1])
+        elif n and self.video.segment == "fixed":
+            self._add_clips(rec, b, n)
+        elif n:
+            self.segment.append(_take(rec, b, 0, n))
+        if done and self.rollout.kind == "video" and self.video.segment == "achievement":
+            self._cut_achievements()
+        return done
+
+    def _cut_achievements(self):
+        """The whole rollout is recorded: cut it at its achievements (hindsight.py)."""
+        if self.finished or not self.segment:
+            return
+        self.finished = True
+        steps, self.segment = _concat(self.segment), []
+        v, tasks = self.video, self.rollout.tasks
+        clips = achievement_clips(
+            steps["clip_ok"],
+            min_len=v.min_len,
+            max_len=v.max_len,
+            settle=v.settle,
+            unachieved=v.unachieved,
+        )
+        n_cuts = len(achievement_cuts(steps["clip_ok"]))
+        n_kept = sum(c.cut is not None for c in clips)
+        self.cuts = {"achievements": n_cuts, "short": n_cuts - n_kept}
+        for c in clips:
+            part = {k: x[c.lo : c.hi] for k, x in steps.items()}
+            upto = steps["j"][c.lo : (c.hi if c.cut is None else c.cut + 1)]
+            self.episodes.append(
+                {
+                    "steps": part,
+                    "achieved": [TASK_NAMES[i] for i in c.tasks],
+                    "executing": {tasks[min(int(i), len(tasks) - 1)] for i in upto},
+                }
+            )
 
     def _add_subtasks(self, rec, b, n):
         pos = 0
@@ -631,7 +705,7 @@ class _Track:
         self.segment.append(_take(rec, b, pos, n))
 
     def _add_clips(self, rec, b, n):
-        pos, clip_len = 0, self.clip_len
+        pos, clip_len = 0, self.video.clip_len
         t = rec["t"][b, :n]
         for k in np.nonzero((t + 1) % clip_len == 0)[0]:
             steps = _concat([*self.segment, _take(rec, b, pos, k + 1)])
@@ -661,7 +735,7 @@ def run_rollouts(
     """Roll out every plan entry on `cfg.batch` worlds; `on_done(track)` per rollout, in
     completion order. Finished worlds are refilled between chunks."""
     check_runner(runner, cfg)
-    batch, clip_len = cfg.batch, cfg.video.clip_len
+    batch = cfg.batch
     queue = deque(rollouts)
     tracks: list[_Track | None] = [None] * batch
     slots = None
@@ -669,7 +743,7 @@ def run_rollouts(
         fill = []
         for b in range(batch):
             if tracks[b] is None and queue:
-                tracks[b] = _Track(queue.popleft(), clip_len)
+                tracks[b] = _Track(queue.popleft(), cfg.video)
                 fill.append(b)
         if all(t is None for t in tracks):
             break
@@ -776,7 +850,7 @@ def _generate(
     template = dict(template)
     template["info"] = {
         "generator": "gr2jax.data.generate",
-        "generator_version": GENERATOR_VERSION,
+        "generator_version": GENERATOR_VERSIONS[what],
         "what": what,
         "config_hash": h,
         "policy": policy_name,
@@ -930,6 +1004,18 @@ def generate_demos(
     )
 
 
+def clip_caption(
+    achieved: Sequence[str], executing: Collection[str], rng: np.random.Generator
+) -> tuple[str, str]:
+    """(task, caption) of a clip: one of the achieved tasks (those the policy was executing
+    during the clip preferred, else any), drawn with `rng`, and a training paraphrase of it."""
+    if not achieved:
+        raise ValueError("clip_caption: no achieved task")
+    preferred = [t for t in achieved if t in executing] or list(achieved)
+    task = preferred[int(rng.integers(len(preferred)))]
+    return task, sample_train_instruction(task, rng)
+
+
 def generate_video(
     cfg: DataConfig,
     path: str | Path,
@@ -950,14 +1036,18 @@ def generate_video(
     def handle(track: _Track, writer: DatasetWriter, counters: dict) -> None:
         r = track.rollout
         _bump(counters, "rollouts", "video")
+        steps_count = counters.setdefault("steps", {"recorded": 0, "written": 0})
+        steps_count["recorded"] += track.steps
+        if cfg.video.segment == "achievement":
+            seg = counters.setdefault("segments", {"achievements": 0, "short": 0})
+            for key, value in track.cuts.items():
+                seg[key] += value
         for k, ep in enumerate(track.episodes):
             steps, achieved = ep["steps"], ep["achieved"]
             _bump(counters, "clips", "total")
             rng = _instruction_rng(cfg, "video", r.rid, k)
             if achieved:
-                preferred = [t for t in achieved if t in ep["executing"]] or achieved
-                task = preferred[int(rng.integers(len(preferred)))]
-                caption = sample_train_instruction(task, rng)
+                task, caption = clip_caption(achieved, ep["executing"], rng)
                 _bump(counters, "captioned", task)
                 _bump(counters, "clips", "kept")
             elif generic:
@@ -967,6 +1057,7 @@ def generate_video(
                 _bump(counters, "clips", "dropped")
                 continue
             t0 = int(steps["t"][0])
+            steps_count["written"] += len(steps["t"])
             writer.add_episode(
                 **_episode_arrays(steps, cameras),
                 caption=caption,
@@ -977,6 +1068,14 @@ def generate_video(
             )
 
     def empty(counters):
+        if cfg.video.segment == "achievement":
+            seg = counters.get("segments", {})
+            return (
+                f"no captioned clips: {seg.get('achievements', 0)} achievements in "
+                f"{counters.get('steps', {}).get('recorded', 0)} steps, {seg.get('short', 0)} "
+                f"of them after fewer than video.min_len={cfg.video.min_len} steps "
+                "(video.unachieved=drop); check the policy or use video.unachieved=generic"
+            )
         clips = counters.get("clips", {})
         return (
             f"no captioned clips: none of {clips.get('total', 0)} clips achieved a task "
@@ -991,9 +1090,19 @@ def generate_video(
         "tasks": list(TASK_NAMES),
         "instructions": instructions,
         "info": {
+            "segment": cfg.video.segment,
+            "clips": (
+                "cut at every step where tasks.success_all reports a task newly achieved "
+                "relative to the segment's first state (the rollout's start or the previous "
+                f"achievement step); one clip per achievement, min_len {cfg.video.min_len}, "
+                f"max_len {cfg.video.max_len} (the last steps), settle {cfg.video.settle}"
+                if cfg.video.segment == "achievement"
+                else f"consecutive, non-overlapping clips of {cfg.video.clip_len} steps"
+            ),
             "captions": "hindsight: a training paraphrase of a task that tasks.success_all "
-            "reports achieved during the clip relative to its first state (preferring the task "
-            "the expert was executing); source lists every achieved task",
+            "reports achieved (achievement: at the clip's achievement step, relative to the "
+            "segment's first state; fixed: during the clip, relative to its first state), "
+            "preferring the task the expert was executing; source lists every achieved task",
             "unachieved_clips": cfg.video.unachieved,
             "distractors": "none: the env has no distractor objects",
         },

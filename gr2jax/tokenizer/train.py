@@ -115,13 +115,20 @@ def _discriminator_loss(disc, lecam, aux, cfg: TokenizerTrainConfig):
     return total, (real_m, fake_m)
 
 
-def _ema_codebooks(params, aux, key, cfg: TokenizerConfig):
-    """EMA update of every VQ codebook from the latents of the views it served this step."""
+def _ema_codebooks(params, aux, key, cfg: TokenizerConfig, axis: str | None = None):
+    """EMA update of every VQ codebook from the latents of the views it served this step.
+
+    Data-parallel (`axis` set): the latents of all devices are gathered first, so every
+    device applies the same update (and the same dead-code restarts) as one device would on
+    the global batch."""
     new = dict(params)
     for i, g in enumerate(cfg.param_groups()):
         views = [v for v, gg in cfg.groups_of_views().items() if gg == g]
         z = jnp.concatenate([aux[v]["z"].reshape(-1, cfg.code_dim) for v in views])
         idx = jnp.concatenate([aux[v]["idx"].reshape(-1) for v in views])
+        if axis is not None:
+            z = jax.lax.all_gather(z, axis, tiled=True)
+            idx = jax.lax.all_gather(idx, axis, tiled=True)
         q = quantizers.vq_ema_update(
             params[g]["quantizer"],
             z,
@@ -134,31 +141,45 @@ def _ema_codebooks(params, aux, key, cfg: TokenizerConfig):
     return new
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "adversarial"))
-def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial: bool = False):
-    """One step on batch {view: uint8 [B, H, W, 3]} -> (state, metrics of scalars)."""
+def step_fn(
+    state: dict,
+    batch: dict,
+    cfg: TokenizerTrainConfig,
+    adversarial: bool = False,
+    axis: str | None = None,
+):
+    """One step on batch {view: uint8 [B, H, W, 3]} -> (state, metrics of scalars).
+
+    Per-device code: with `axis` (a mesh axis name, e.g. gr2jax.parallel.DATA_AXIS) gradients,
+    code histograms, metrics and the LeCam averages are averaged over it, so `DataParallel`
+    runs it over several devices with the result of one device on the global batch.
+    """
     mcfg = cfg.model
+    mean_all = (lambda x: x) if axis is None else (lambda x: jax.lax.pmean(x, axis))  # noqa: E731
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), state["step"])
     disc = state.get("disc")
     (loss, aux), grads = jax.value_and_grad(_generator_loss, has_aux=True)(
         state["params"], disc, batch, cfg, adversarial
     )
+    grads = mean_all(grads)
     opt = generator_optimizer(cfg, state["params"])
     updates, opt_state = opt.update(grads, state["opt"], state["params"])
     params = optim.apply_updates(state["params"], updates)
     if mcfg.quantizer == "vq":
-        params = _ema_codebooks(params, aux, key, mcfg)
+        params = _ema_codebooks(params, aux, key, mcfg, axis)
     new = {**state, "params": params, "opt": opt_state, "step": state["step"] + 1}
 
     views, k = mcfg.views, mcfg.codebook_size
-    mean = lambda name: sum(aux[v][name] for v in views) / len(views)  # noqa: E731
+    mean = lambda name: mean_all(sum(aux[v][name] for v in views) / len(views))  # noqa: E731
     hist = sum(_code_histogram(aux[v]["idx"], k) for v in views)
+    hist = hist if axis is None else jax.lax.psum(hist, axis)
     p = hist / hist.sum()
+    mse = mean("mse")
     metrics = {
-        "loss": loss,
+        "loss": mean_all(loss),
         "l1": mean("l1"),
-        "mse": mean("mse"),
-        "psnr": 10.0 * jnp.log10(4.0 / jnp.maximum(mean("mse"), 1e-10)),  # [-1, 1] range -> [0, 1]
+        "mse": mse,
+        "psnr": 10.0 * jnp.log10(4.0 / jnp.maximum(mse, 1e-10)),  # [-1, 1] range -> [0, 1]
         "commit": mean("commit"),
         "batch_usage": jnp.mean(hist > 0),
         "batch_perplexity": jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(p), 0.0))),
@@ -171,6 +192,7 @@ def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial:
         (d_loss, (real_m, fake_m)), d_grads = jax.value_and_grad(_discriminator_loss, has_aux=True)(
             disc, state["lecam"], aux, cfg
         )
+        d_grads, d_loss, real_m, fake_m = mean_all((d_grads, d_loss, real_m, fake_m))
         d_updates, d_opt = discriminator_optimizer(cfg).update(d_grads, state["disc_opt"], disc)
         dec = cfg.lecam_decay
         new["disc"] = optim.apply_updates(disc, d_updates)
@@ -181,6 +203,31 @@ def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial:
         }
         metrics.update(d_loss=d_loss, g_adv=mean("g_adv"), d_real=real_m, d_fake=fake_m)
     return new, metrics
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "adversarial"))
+def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial: bool = False):
+    """`step_fn` on one device, jitted."""
+    return step_fn(state, batch, cfg, adversarial)
+
+
+def data_parallel_steps(cfg: TokenizerTrainConfig, mesh=None) -> dict:
+    """{adversarial: DataParallel step} over `mesh` (default: all devices). The global batch
+    (cfg.batch_size frames per view) is split across the devices."""
+    from gr2jax.parallel import DATA_AXIS, DataParallel, check_divisible, make_mesh
+
+    mesh = make_mesh() if mesh is None else mesh
+    check_divisible(cfg.batch_size, mesh.devices.size)
+    return {
+        adv: DataParallel(
+            functools.partial(step_fn, cfg=cfg, adversarial=adv, axis=DATA_AXIS),
+            mesh=mesh,
+            # No donation: the VQ state holds one buffer under two leaves (XLA refuses to
+            # donate it twice), and the tokenizer state is small.
+            donate_state=False,
+        )
+        for adv in (False, True)
+    }
 
 
 def sample_batch(frames: dict[str, np.ndarray], step: int, cfg: TokenizerTrainConfig) -> dict:
@@ -323,11 +370,14 @@ def train(
     stop_at: int | None = None,
     progress: bool = True,
     report: bool = True,
+    mesh=None,
 ) -> dict:
     """Train (or resume) in cfg.run_dir; at cfg.steps write the report. Returns a summary dict.
 
     frames: {view: uint8 [N, H, W, 3]}; default: read cfg.data with `frames_from_dataset`.
     stop_at: stop after this step (as if interrupted) - for tests and time-sliced jobs.
+    mesh: data-parallel over these devices (gr2jax.parallel.make_mesh); default: one device
+    when only one is visible, else all of them (cfg.batch_size must divide by their count).
     """
     if frames is None:
         frames = frames_from_dataset(
@@ -360,9 +410,18 @@ def train(
     # Run-specific strings out of the static config, so runs that differ only there share the
     # compiled step (resumes, tests).
     step_cfg = dataclasses.replace(cfg, data="", run_dir="")
+    parallel = None
+    if mesh is not None or jax.device_count() > 1:
+        parallel = data_parallel_steps(step_cfg, mesh)
+        state = parallel[False].put_state(state)
     for step in range(start, end):
-        batch = {v: jnp.asarray(b) for v, b in sample_batch(train_frames, step, cfg).items()}
-        state, metrics = train_step(state, batch, step_cfg, cfg.adversarial_at(step))
+        host_batch = sample_batch(train_frames, step, cfg)
+        if parallel is None:
+            batch = {v: jnp.asarray(b) for v, b in host_batch.items()}
+            state, metrics = train_step(state, batch, step_cfg, cfg.adversarial_at(step))
+        else:
+            dp = parallel[cfg.adversarial_at(step)]
+            state, metrics = dp.step(state, dp.put_batch(host_batch))
         done = step + 1
         if done % cfg.log_every == 0 or done == end:
             last = {k: float(v) for k, v in jax.device_get(metrics).items()}

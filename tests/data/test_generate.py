@@ -6,6 +6,7 @@ so it succeeds at lift_*_table and fails at everything else, which exercises suc
 One Runner (16 x 16 cameras, 4 worlds, 16-step chunks) is compiled for the whole module.
 """
 
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
@@ -302,8 +303,13 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
 # ---- video --------------------------------------------------------------------------------------
 
 
-def test_video_clips_are_captioned_in_hindsight(runner, tmp_path):
-    cfg = tiny("video.unachieved=generic", "video.perturb_prob=0", "video.action_noise=0.05")
+def test_fixed_video_clips_are_captioned_in_hindsight(runner, tmp_path):
+    cfg = tiny(
+        "video.segment=fixed",
+        "video.unachieved=generic",
+        "video.perturb_prob=0",
+        "video.action_noise=0.05",
+    )
     plan = [
         _single(0, ("lift_blue_block_table", "open_drawer"), variant="A"),
         _single(1, ("turn_on_led",), variant="D"),  # the stand-in lifts red instead
@@ -333,6 +339,82 @@ def test_video_clips_are_captioned_in_hindsight(runner, tmp_path):
     assert "lift_blue_block_table" in next(s for s in captions if s.startswith("sim:r000000:t40"))
     assert "lift_red_block_table" in next(s for s in captions if s.startswith("sim:r000001:t40"))
     assert ds.meta["info"]["distractors"].startswith("none")
+    assert ds.meta["info"]["segment"] == "fixed"
+
+
+def test_video_is_cut_at_achievements(runner, tmp_path):
+    """segment=achievement: one clip per achievement, ending (before its settle steps) exactly
+    at the step where the oracle first holds, as a noiseless demonstration of that task ends."""
+    settle = 3
+    cfg = tiny(
+        "video.steps=100",
+        "video.perturb_prob=0",
+        f"video.settle={settle}",
+        "video.min_len=16",
+        "video.max_len=60",
+    )
+    assert cfg.video.segment == "achievement"  # the default
+    # The same world and actions as a demonstration: its success step is the achievement.
+    demo, _ = _run(cfg, tmp_path / "demo", runner, rollouts=[_single(0, "lift_blue_block_table")])
+    lift_step = open_dataset(demo.path).episode_lengths[0] - 1
+    plan = [
+        _single(0, ("lift_blue_block_table", "open_drawer"))._replace(kind="video"),
+        _single(1, ("turn_on_led",), variant="A")._replace(kind="video"),  # lifts red instead
+    ]
+    results = {}
+    for unachieved in ("drop", "generic"):
+        c = dataclasses.replace(cfg, video=dataclasses.replace(cfg.video, unachieved=unachieved))
+        r = gen.generate_video(
+            c, tmp_path / unachieved, runner=runner, rollouts=plan, progress=False, say=print
+        )
+        results[unachieved] = open_dataset(r.path)
+    ds = results["drop"]
+    ds.validate()
+    assert ds.meta["info"]["segment"] == "achievement"
+    sources = [ds.record(i)["source"] for i in range(len(ds))]
+    assert len(ds) >= 2
+    for i, src in enumerate(sources):
+        ep = ds.episode(i)
+        _, rid, span, achieved = src.split(":")
+        lo, hi = (int(x) for x in span[1:].split("-"))
+        assert ep["length"] == hi - lo + 1 and 16 <= ep["length"] <= 60
+        assert achieved != "none"  # drop: only achieved clips
+        task = next(t for t in achieved.split("+") if ep["caption"] in TRAIN_INSTRUCTIONS[t])
+        _check_instruction(task, ep["caption"])
+    first = {rid: src for rid, src in ((s.split(":")[1], s) for s in reversed(sources))}
+    # Rollout 0 lifts blue (the task it executes) at the demonstration's success step.
+    end = lift_step + settle
+    assert first["r000000"] == f"sim:r000000:t{end - 59}-{end}:lift_blue_block_table"
+    assert "lift_red_block_table" in first["r000001"].split(":")[-1].split("+")
+    i0 = sources.index(first["r000000"])
+    assert ds.episode(i0)["caption"] in TRAIN_INSTRUCTIONS["lift_blue_block_table"]
+    gen_info = ds.meta["info"]["generation"]
+    seg = gen_info["segments"]
+    assert seg["achievements"] - seg["short"] == len(ds) == gen_info["clips"]["kept"]
+    assert gen_info["steps"]["written"] == ds.meta["num_steps"]
+    # generic: the same achieved clips, plus the footage around them under the generic caption.
+    g = results["generic"]
+    g_sources = [g.record(i)["source"] for i in range(len(g))]
+    assert [s for s in g_sources if not s.endswith(":none")] == sources
+    for i, src in enumerate(g_sources):
+        if src.endswith(":none"):
+            assert g.episode(i)["caption"] == gen.GENERIC_CAPTION
+            assert 16 <= g.episode(i)["length"] <= 60
+    assert len(g) > len(ds)
+
+
+def test_clip_caption_prefers_the_executed_task():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        task, text = gen.clip_caption(["open_drawer", "lift_red_block_table"], {"open_drawer"}, rng)
+        assert task == "open_drawer"
+        _check_instruction(task, text)
+    seen = {
+        gen.clip_caption(["turn_on_led", "push_red_block_left"], set(), rng)[0] for _ in range(40)
+    }
+    assert seen == {"turn_on_led", "push_red_block_left"}
+    with pytest.raises(ValueError):
+        gen.clip_caption([], set(), rng)
 
 
 def test_video_worlds_are_domain_randomised(runner):

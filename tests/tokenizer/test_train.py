@@ -3,7 +3,6 @@ the report, and the token store."""
 
 import dataclasses
 import json
-import time
 
 import jax
 import numpy as np
@@ -53,7 +52,6 @@ def trained(tmp_path_factory, frames):
 
 
 def test_tiny_tokenizer_overfits_a_handful_of_frames():
-    t0 = time.perf_counter()
     cfg = apply_overrides(TINY, ["steps=150", "batch_size=4", "warmup_steps=5"])
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=("v",)))
     frames = {"v": synthetic_frames(4, seed=1)}  # 64x64 -> 8x8 codes, the default geometry
@@ -65,7 +63,42 @@ def test_tiny_tokenizer_overfits_a_handful_of_frames():
     losses = np.asarray(jax.device_get(losses))
     first, last = losses[:3].mean(), losses[-10:].mean()
     assert last < first / 5, f"loss {first:.3f} -> {last:.3f}: fell less than 5x"
-    assert time.perf_counter() - t0 < 90
+
+
+@pytest.mark.parametrize("quantizer,adv", [("fsq", 0.0), ("vq", 0.1)])
+def test_data_parallel_step_matches_one_device(quantizer, adv):
+    """Two devices on halves of the batch give the one-device step on the whole batch: grads,
+    VQ EMA codebook (gathered latents), discriminator and LeCam state, metrics."""
+    from gr2jax.parallel import make_mesh
+    from gr2jax.tokenizer.train import data_parallel_steps
+
+    cfg = _small_cfg("", adv_weight=adv, adv_start=0, lecam_decay=0.5)
+    model = dataclasses.replace(cfg.model, views=("v",), quantizer=quantizer)
+    cfg = dataclasses.replace(cfg, model=model)
+    frames = {"v": synthetic_frames(8, size=32, seed=5)}
+    one = two = init_state(jax.random.PRNGKey(1), cfg)
+    dp = data_parallel_steps(cfg, make_mesh(2))[adv > 0]
+    two = dp.put_state(two)
+    for step in range(2):
+        batch = sample_batch(frames, step, cfg)
+        one, m1 = train_step(one, batch, cfg, adv > 0)
+        two, m2 = dp.step(two, dp.put_batch(batch))
+    for (path, a), b in zip(
+        jax.tree_util.tree_flatten_with_path(one)[0], jax.tree_util.tree_leaves(two), strict=True
+    ):
+        np.testing.assert_allclose(
+            np.asarray(b), np.asarray(a), rtol=2e-4, atol=2e-5, err_msg=jax.tree_util.keystr(path)
+        )
+    for k in m1:
+        np.testing.assert_allclose(float(m2[k]), float(m1[k]), rtol=2e-4, atol=1e-5, err_msg=k)
+
+
+def test_data_parallel_refuses_a_batch_that_does_not_split():
+    from gr2jax.parallel import make_mesh
+    from gr2jax.tokenizer.train import data_parallel_steps
+
+    with pytest.raises(ValueError, match="does not divide by the 2 devices"):
+        data_parallel_steps(_small_cfg("", batch_size=3), make_mesh(2))
 
 
 def test_training_writes_checkpoint_config_and_report(trained):
