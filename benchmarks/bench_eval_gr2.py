@@ -34,6 +34,7 @@ from gr2jax.sim.task_catalog import TASK_NAMES
 from gr2jax.tokenizer import model as tok_model
 
 KEYS = {"preset": str, "tokenizer": str, "n": int, "chunk_steps": int, "exec": str, "out": str}
+KEYS["policy_batch"] = int  # worlds per transformer pass (0 = all at once)
 KEYS["steps"] = int  # stop after this many control steps (0 = the full protocol)
 EXPERT_STEPS_N1000 = 900  # control steps the scripted expert's n=1000 run took (H100)
 WORST_STEPS = 5 * 360
@@ -41,10 +42,14 @@ WORST_STEPS = 5 * 360
 
 def main(argv: list[str]) -> None:
     args = {"preset": "S", "tokenizer": "default", "n": 1000, "chunk_steps": 60}
-    args |= {"exec": "first", "out": "eval_gr2_timing.json", "steps": 0}
+    args |= {"exec": "first", "out": "eval_gr2_timing.json", "steps": 0, "policy_batch": 256}
     for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
         args[k] = parse_value(v, KEYS[k], where=k)
     cfg = get_preset("gr2", args["preset"])
+    if jax.default_backend() == "gpu":  # as trained and served on a GPU (README)
+        cfg = dataclasses.replace(
+            cfg, backbone=dataclasses.replace(cfg.backbone, dtype="bfloat16", attention="cudnn")
+        )
     tok_cfg = dataclasses.replace(get_preset("tokenizer", args["tokenizer"]), views=cfg.views)
     size = cfg.grid * tok_cfg.downsample
     key = jax.random.PRNGKey(0)
@@ -83,6 +88,8 @@ def main(argv: list[str]) -> None:
         "image_size": size,
         "views": list(cfg.views),
         "exec": args["exec"],
+        "backbone": {"dtype": cfg.backbone.dtype, "attention": cfg.backbone.attention},
+        "policy_batch": args["policy_batch"],
         "timing": timing,
         "total_s": round(time.perf_counter() - t0, 2),
         "s_per_control_step": per_step,

@@ -2,7 +2,8 @@
 
     python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune] [n=8]
         [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
-        [max_steps=360] [seed=0] [tokenizer=...] [progress=true]
+        [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...] [attention=...]
+        [policy_batch=256]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
         gr2 (a GR-2 fine-tuning checkpoint `ckpt=`; its tokenizer comes from the checkpoint's
@@ -11,6 +12,9 @@ n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark),
         parallel worlds.
 exec    first | chunk:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only matters).
 record  how many sequences (the first ones) to record into out/recording.rrd (rerun).
+dtype, attention   GR-2 inference overrides of the checkpoint's backbone (e.g. dtype=bfloat16
+        attention=cudnn on a GPU; parameters stay as saved). Default: as trained.
+policy_batch   worlds per GR-2 transformer pass (bounds memory at n=1000; 0 = all at once).
 
 Writes out/results.json and out/results.md and prints the results table.
 """
@@ -36,6 +40,9 @@ KEYS = {
     "max_steps": int,
     "seed": int,
     "progress": bool,
+    "dtype": str,
+    "attention": str,
+    "policy_batch": int,
 }
 POLICIES = ("expert", "random", "gr2")
 
@@ -56,9 +63,12 @@ def parse(argv: list[str]) -> dict:
         "max_steps": 360,
         "seed": 0,
         "progress": True,
+        "dtype": "",
+        "attention": "",
+        "policy_batch": 256,
     }
     for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
-        if text == "" and key in ("ckpt", "tokenizer", "out"):
+        if text == "" and key in ("ckpt", "tokenizer", "out", "dtype", "attention"):
             continue  # `make eval-sim CKPT=` passes an empty value: keep the default
         args[key] = parse_value(text, KEYS[key], where=key)
     if args["policy"] not in POLICIES:
@@ -67,6 +77,12 @@ def parse(argv: list[str]) -> dict:
         raise ConfigError("policy=gr2 needs ckpt=<GR-2 fine-tuning run or step directory>")
     if args["n"] < 1 or args["chunk_steps"] < 1 or args["max_steps"] < 1:
         raise ConfigError("n, chunk_steps and max_steps must be >= 1")
+    if args["policy_batch"] < 0:
+        raise ConfigError(f"policy_batch={args['policy_batch']} must be >= 0 (0 = all worlds)")
+    if args["dtype"] not in ("", "float32", "bfloat16", "float16"):
+        raise ConfigError(f"dtype={args['dtype']!r}; expected float32, bfloat16 or float16")
+    if args["attention"] not in ("", "xla", "cudnn"):
+        raise ConfigError(f"attention={args['attention']!r}; expected xla or cudnn")
     if not 0 <= args["record"] <= args["n"]:
         raise ConfigError(f"record={args['record']} must be in 0..n={args['n']}")
     if not args["out"]:
@@ -81,7 +97,13 @@ def build(args: dict):
     from gr2jax.sim import render
 
     if args["policy"] == "gr2":
-        policy, params, info = policies.load_gr2(args["ckpt"], args["tokenizer"] or None)
+        backbone = {k: args[k] for k in ("dtype", "attention") if args[k]}
+        policy, params, info = policies.load_gr2(
+            args["ckpt"],
+            args["tokenizer"] or None,
+            backbone=backbone,
+            max_batch=args["policy_batch"] or None,
+        )
         size = info["image_size"]
         cameras = tuple(render.CameraSpec(v, size, size) for v in info["views"])
         env = sim_env.make_env(sim_env.EnvConfig(cameras=cameras, render_images=True))

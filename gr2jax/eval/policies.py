@@ -16,10 +16,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -133,6 +134,26 @@ def clear_history(h: History, mask) -> History:
     return h._replace(step_mask=h.step_mask & ~mask[:, None])
 
 
+def map_in_chunks(fn: Callable, args, max_batch: int | None):
+    """fn(*args) over the leading (world) axis, at most `max_batch` worlds at a time.
+
+    Bounds peak memory (the XLA attention path holds [W, H, L, L] logits: 54 GB for GR-2 S at
+    1000 worlds) without changing the result: worlds are padded to a multiple of max_batch,
+    run one chunk after another with `lax.map`, and the padding is dropped."""
+    w = jax.tree_util.tree_leaves(args)[0].shape[0]
+    if max_batch is None or w <= max_batch:
+        return fn(*args)
+    chunks = -(-w // max_batch)
+    pad = chunks * max_batch - w
+
+    def split(x):
+        x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]) if pad else x
+        return x.reshape(chunks, max_batch, *x.shape[1:])
+
+    out = jax.lax.map(lambda a: fn(*a), jax.tree_util.tree_map(split, args))
+    return jax.tree_util.tree_map(lambda y: y.reshape(-1, *y.shape[2:])[:w], out)
+
+
 def _arm_stats(stats: Mapping[str, np.ndarray]):
     """(mean, std) of the 6 arm dims, std floored at 1e-2 as gr2jax.train.batches does."""
     mean = jnp.asarray(np.asarray(stats["mean"], np.float32)[:STATE_DIMS])
@@ -164,10 +185,12 @@ def gr2_policy(
     *,
     views: tuple[str, ...] | None = None,
     decode_fn: Callable | None = None,
+    max_batch: int | None = 256,
 ) -> Policy:
     """A GR-2 policy. cfg: GR2Config; stats: {"robot_obs": {mean, std}, "actions": {...}};
     views: the env camera feeding each model view (default: cfg.views, same names);
-    decode_fn(tokenizer_params, codes [R, h, w], view) -> uint8 frames enables `imagine`."""
+    decode_fn(tokenizer_params, codes [R, h, w], view) -> uint8 frames enables `imagine`;
+    max_batch: worlds per transformer pass (memory bound; None = all worlds at once)."""
     from gr2jax.model import gr2 as gr2_model
 
     views = tuple(cfg.views) if views is None else tuple(views)
@@ -205,7 +228,11 @@ def gr2_policy(
         state = policy_state(obs.robot_obs, stats["robot_obs"])
         h = push_history(carry, encode(params["tokenizer"], obs), state)
         batch = {"codes": h.codes, "state": h.state, "step_mask": h.step_mask}
-        chunk = gr2_model.predict_actions(params["model"], cfg, batch, emb)
+        chunk = map_in_chunks(
+            lambda b, e: gr2_model.predict_actions(params["model"], cfg, b, e),
+            (batch, emb),
+            max_batch,
+        )
         return denormalize_actions(chunk, stats["actions"]), h
 
     imagine = None
@@ -232,8 +259,17 @@ def gr2_policy(
     )
 
 
-def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
+def load_gr2(
+    ckpt: str | Path,
+    tokenizer: str | Path | None = None,
+    *,
+    backbone: Mapping[str, Any] | None = None,
+    max_batch: int | None = 256,
+):
     """(policy, params, info) from a GR-2 fine-tuning checkpoint (run dir or step dir).
+
+    backbone: inference overrides of the saved TransformerConfig, e.g. {"dtype": "bfloat16",
+    "attention": "cudnn"} on a GPU (parameters stay as saved); max_batch: see `gr2_policy`.
 
     info["views"] are the cameras the model reads (the env must render them, named alike) and
     info["image_size"] their square resolution (grid x the tokenizer's downsampling).
@@ -255,6 +291,8 @@ def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
     if not isinstance(model_cfg, dict):
         raise checkpoint.CheckpointError(f"{where}: config.model (the GR2Config) is missing")
     cfg = from_dict(GR2Config, model_cfg, where=f"{where} config.model")
+    if backbone:
+        cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, **backbone))
     metadata = meta.get("metadata", {})
     if "stats" not in metadata or not all(k in metadata["stats"] for k in ("robot_obs", "actions")):
         raise checkpoint.CheckpointError(
@@ -277,7 +315,7 @@ def load_gr2(ckpt: str | Path, tokenizer: str | Path | None = None):
         return tok_model.decode(p, codes, tok_cfg, view)
 
     params = state["params"] if isinstance(state, dict) and "params" in state else state
-    policy = gr2_policy(cfg, encode_fn, stats, decode_fn=decode_fn)
+    policy = gr2_policy(cfg, encode_fn, stats, decode_fn=decode_fn, max_batch=max_batch)
     info = {
         "ckpt": str(ckpt),
         "step": meta.get("step"),

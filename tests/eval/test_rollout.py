@@ -378,6 +378,46 @@ def test_gr2_policy_history_and_actions():
     assert not cleared.step_mask[0].any() and cleared.step_mask[1].all()
 
 
+def test_map_in_chunks_equals_one_pass_and_drops_padding():
+    calls = []
+
+    def fn(a, b):
+        calls.append(a["x"].shape[0])  # traced once per distinct chunk shape
+        return {"y": a["x"] * 2.0 + b, "n": jnp.sum(a["x"], -1)}
+
+    x = {"x": jnp.arange(21.0).reshape(7, 3)}
+    b = jnp.arange(7.0)[:, None]
+    want = fn(x, b)
+    got = policies.map_in_chunks(fn, (x, b), 3)  # 7 worlds -> chunks of 3 (2 padding worlds)
+    assert calls[-1] == 3
+    for k in want:
+        np.testing.assert_allclose(got[k], want[k])
+    assert policies.map_in_chunks(fn, (x, b), 8)["y"].shape == (7, 3)
+
+
+def test_gr2_policy_in_world_chunks_equals_all_at_once():
+    from gr2jax.config import get_preset
+    from gr2jax.model import gr2 as gr2_model
+
+    cfg = get_preset("gr2", "tiny")
+    unit = {"mean": np.zeros(15), "std": np.ones(15)}
+    stats = {"robot_obs": unit, "actions": {k: v[:7] for k, v in unit.items()}}
+
+    def encode_fn(p, frames, view):
+        return (frames[:, ::8, ::8, 0].astype(jnp.int32) * 7) % cfg.codebook_size
+
+    params = {"model": gr2_model.init_params(jax.random.PRNGKey(3), cfg), "tokenizer": None}
+    rng = np.random.default_rng(0)
+    img = jnp.asarray(rng.integers(0, 255, (5, 64, 64, 3)), jnp.uint8)
+    obs = ToyObs({"static": img, "wrist": img[::-1]}, jnp.asarray(rng.normal(size=(5, 15))))
+    task, emb = jnp.zeros(5, jnp.int32), jnp.asarray(rng.normal(size=(5, 384)), jnp.float32)
+    outs = []
+    for max_batch in (None, 2):
+        pol = policies.gr2_policy(cfg, encode_fn, stats, max_batch=max_batch)
+        outs.append(pol.act(params, pol.init(None, 5), None, obs, task, emb)[0])
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-6)
+
+
 # --------------------------------------------------------------------------------------------
 # MJX
 # --------------------------------------------------------------------------------------------
