@@ -1,0 +1,38 @@
+"""`make eval-sim`'s argument parsing: defaults, inference overrides, refusals."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from gr2jax.config import ConfigError
+
+_PATH = Path(__file__).resolve().parents[2] / "experiments" / "eval_sim.py"
+_spec = importlib.util.spec_from_file_location("eval_sim_cli", _PATH)
+eval_sim = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(eval_sim)
+
+
+def test_defaults_and_overrides():
+    args = eval_sim.parse(["policy=gr2", "ckpt=runs/ft", "dtype=bfloat16", "attention=cudnn"])
+    assert (args["dtype"], args["attention"], args["policy_batch"]) == ("bfloat16", "cudnn", 256)
+    assert args["out"] == "runs/eval/gr2_D_n8"
+    # `make eval-sim CKPT= ...` passes empty values: they keep the defaults
+    args = eval_sim.parse(["policy=random", "ckpt=", "dtype=", "attention="])
+    assert (args["ckpt"], args["dtype"], args["attention"]) == ("", "", "")
+
+
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["dtype=fp8"], "dtype='fp8'"),
+        (["attention=flash"], "attention='flash'"),
+        (["policy_batch=-1"], "policy_batch=-1"),
+        (["policy=gr2"], "needs ckpt="),
+        (["policy=sac"], "expected one of"),
+        (["n=0"], "must be >= 1"),
+    ],
+)
+def test_bad_values_are_refused_with_the_expected_ones(argv, match):
+    with pytest.raises(ConfigError, match=match):
+        eval_sim.parse(argv)
