@@ -5,7 +5,10 @@
 #   bash benchmarks/gpu_session.sh sim experts_B tokenizer eval_gr2_S ...
 # Steps: sim (1024 + 4096 worlds), sim4096, eval_expert (n=1000, D), experts_<V> (100 starts
 # per task, variant V), tokenizer (encode/decode frames/s), eval_gr2_<preset> (eval wall-clock),
-# model (S and B tokens/s, MFU, memory, latency). DEADLINE (s) bounds the whole call.
+# model (S and B tokens/s, MFU, memory, latency; MODEL_CONFIGS=preset:remat:mode:batch[:mask],..),
+# data (make_data large with DEMOS/CHAINS/VIDEO counts: demonstrations/s), tokenizer_train
+# (the default tokenizer on that video corpus, TOK_STEPS, then its report). DEADLINE (s) bounds
+# the whole call.
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -25,6 +28,11 @@ for s in "$@"; do case $s in
   experts_*) step $s 200 python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} out=$R/experts_gpu_${s#experts_}.json ;;
   tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
   eval_gr2_*) step $s 300 python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 out=$R/$s.json ;;
+  data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
+      demos.singles_per_variant=${DEMOS:-100} demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} ;;
+  tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
+      data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
+      checkpoint_every=1000 keep_checkpoints=1 ;;
   model) step model 300 python3 benchmarks/bench_model.py configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16} out=$R/model_gpu.json ;;
   *) echo "unknown step $s" ;;
 esac; done
