@@ -12,12 +12,21 @@ handle / button / lever positions, contacts) from the EnvState, never from image
 Design. Every task is a plan of up to P waypoints (TCP target position, yaw, gripper command,
 speed, dwell, tolerance). A task family (lax.switch on FAMILY[task_id]) builds the plan; a
 generic follower servoes the target toward the current waypoint with speed-limited actions and
-advances when the target has arrived, the measured TCP is within the waypoint's tolerance and
-the dwell (steps spent in the phase) has passed, or after a timeout. The first PRELUDE phases
-are the same for every task and are re-planned every step while they run: open the gripper (kept
-closed for the place / stack families, which start holding a block), back out from under the
-desk edge, rise to a safe height. The task's own waypoints are frozen from the scene as it is at
-the end of the prelude (so a block dropped by the prelude is picked up where it fell).
+advances when the target has arrived, the measured TCP is within the waypoint's tolerance (or
+has stopped moving) and the dwell (steps spent in the phase) has passed, or after a timeout.
+Yaw is servoed the way round that keeps wrist joint 7 inside its +-2 pi clamp.
+
+Chains. CALVIN does not reset the robot between subtasks, so every plan starts with PRELUDE
+shared phases (_prelude) that undo what the previous subtask left: open the gripper (kept closed
+for the place / stack families, which start holding a block); back out from under the desk
+edge; rise until the pads clear every nearby block (a place ends with open fingers around the
+block it just let go: closing them there picks it up again); set down a block that still hangs in
+the gripper (unstack_block succeeds the moment the top block is lifted); travel to above the
+task's first waypoint, around the door handle if the straight path passes it (the handle is the
+one fixture the pads hit at travel heights). The first N_FROZEN prelude phases are fixed at
+expert_init; the travel phases and the task's own waypoints are re-planned every step while the
+prelude runs and frozen when it ends (so a block dropped by the prelude is picked up where it
+fell). Grasp yaws are the block yaw + k pi nearest the current wrist yaw.
 
 Frames: the TCP points down with roll = pi, pitch = 0; at yaw = pi/2 (the ready pose) the
 fingers open along world x. The fingers close along a block's short (local y) axis when the TCP
@@ -25,9 +34,13 @@ yaw equals the block yaw modulo pi. CALVIN's x is our -y: push_*_right shrinks t
 rotate_*_right is a negative yaw; the switch lever tips toward -y when turned on.
 
 Strategies (what a demonstration looks like):
-- rotate: grasp the block on the table, turn the wrist 100 degrees, release, rise.
-- push: grasp the block at mid-height and slide it 0.13 m along y on the table, release, rise
-  (the block keeps its table contact throughout, which is what the push rule checks).
+- rotate: grasp the block on the table, turn 45 degrees, lift it 12 mm, turn on to 100 degrees,
+  lower it to 6 mm and let go, rise. The turn passes the 60 degrees the rule needs only in the
+  air and the rule needs the block resting on something, so the success fires when it lands,
+  with the pads off it: a following push_into_drawer needs the block untouched at its start.
+- push: grasp the block at mid-height, slide it 0.085 m along y on the table, lift it 12 mm,
+  carry it on to 0.13 m, lower to 6 mm and let go, rise (same reason; the block keeps its table
+  contact at start and end, which is what the push rule checks).
 - move_slider: closed fingers beside the door handle, push it 0.26 m along y.
 - open / close_drawer: open fingers straddling the handle bar (under the desk edge), pull with
   the inner face of the far pad / push with the inner face of the near pad.
@@ -115,6 +128,7 @@ TASK_FAMILY = _TABLE[:, 0].astype(np.int32)  # [34]
 TASK_BLOCK = _TABLE[:, 1].astype(np.int32)  # [34] block index, -1 when the task names none
 TASK_SIGN = _TABLE[:, 2].astype(np.float32)  # [34]
 _HOLDING = np.array([FAMILIES[f] in _HOLDING_FAMILIES for f in TASK_FAMILY])
+_NON_ROBOT = np.arange(scene.N_CATEGORIES) != scene.CAT_ROBOT
 
 # ------------------------------------------------------------------------------------------
 # Plan geometry (metres, radians).
@@ -152,6 +166,10 @@ NEAR_XY = 0.08  # "near the TCP" for RISE_CLEAR
 HANDLE_HALF_Z = 0.04  # door handle half height (scene.py)
 HANDLE_R = 0.07  # xy distance from the door handle within which a travel path must clear it
 HANDLE_MARGIN = 0.012
+STALL_SPEED = 5e-4  # m per step: the measured TCP has stopped
+STALL_STEPS = 3
+SET_DOWN_CLEAR = 0.12  # wanted distance from a set-down block to other blocks / fixtures
+WRIST_MARGIN = 0.4  # rad kept from joint 7's range limits (see _wrist_safe)
 FAST, MID, SLOW = 0.6, 0.4, 0.25  # fraction of the 0.02 m/step action limit
 
 
@@ -194,6 +212,7 @@ class ExpertState(NamedTuple):
     plan: Plan
     block: jax.Array  # int32 the block the plan is about (-1: none)
     was_closed: jax.Array  # bool, gripper closed when the subtask started
+    tcp_prev: jax.Array  # [3] measured TCP at the previous step (to tell when it has stopped)
 
 
 class _Ctx(NamedTuple):
@@ -201,6 +220,7 @@ class _Ctx(NamedTuple):
 
     tgt: jax.Array  # [3] current TCP target
     tgt_yaw: jax.Array
+    q7: jax.Array  # wrist joint target (joint 7)
     tcp: jax.Array  # [3] measured TCP
     bpos: jax.Array  # [3, 3]
     byaw: jax.Array  # [3]
@@ -227,6 +247,7 @@ def _ctx(env, s: sim_env.EnvState, task_id) -> _Ctx:
     return _Ctx(
         tgt=s.target_pos,
         tgt_yaw=s.target_euler[2],
+        q7=s.q_target[6],
         tcp=d.site_xpos[idx.tcp_site],
         bpos=pose[:, :3],
         byaw=byaw,
@@ -260,9 +281,28 @@ def _xyz(x, y, z):
     return jnp.stack([jnp.asarray(x, jnp.float32), jnp.asarray(y), jnp.asarray(z)])
 
 
-def _grasp_yaw(block_yaw, ref=READY_YAW):
-    """TCP yaw that closes the fingers across the block's short axis, nearest to `ref`."""
-    return block_yaw + jnp.pi * jnp.round((ref - block_yaw) / jnp.pi)
+def _grasp_yaw(c: _Ctx, block_yaw, then_turn=0.0):
+    """TCP yaw that closes the fingers across the block's short axis (block yaw + k pi): the one
+    the wrist reaches with the least turning (READY_YAW after a reset; in a chain the wrist can
+    be anywhere) without driving joint 7 into its range clamp (_wrist_safe), also after a
+    further turn by `then_turn` (rotate_*)."""
+    k0 = jnp.round((c.tgt_yaw - block_yaw) / jnp.pi)
+    cands = block_yaw + jnp.pi * (k0 + jnp.array([0.0, -1.0, 1.0]))
+    turn = sim_env.wrap_angle(cands - c.tgt_yaw)
+    lim = 2.0 * jnp.pi - WRIST_MARGIN
+    ok = (jnp.abs(c.q7 + turn) <= lim) & (jnp.abs(c.q7 + turn + then_turn) <= lim)
+    return cands[jnp.argmin(jnp.where(ok, jnp.abs(turn), jnp.abs(turn) + 10.0))]
+
+
+def _wrist_safe(dyaw, q7):
+    """The yaw error to servo, turned the long way round when the short way would drive joint 7
+    into its range clamp (robot.JOINT_RANGES, +-2 pi). With the TCP pointing down, joint 7 yaws
+    it nearly one for one (d yaw / d q7 ~ +0.95); a clamped wrist leaves the TCP 1-2 cm off its
+    target for the rest of the chain (every tolerance then times out)."""
+    lim = 2.0 * jnp.pi - WRIST_MARGIN
+    alt = dyaw - 2.0 * jnp.pi * jnp.sign(dyaw)
+    bad = jnp.abs(q7 + dyaw) > lim
+    return jnp.where(bad & (jnp.abs(q7 + alt) <= lim), alt, dyaw)
 
 
 def _held_block(c: _Ctx):
@@ -281,7 +321,7 @@ def _grasp_z(c: _Ctx, b):
 def _pick(c: _Ctx, b, lift=0.12):
     """Waypoints: above block b, down, close, lift."""
     p = c.bpos[b]
-    yaw = _grasp_yaw(c.byaw[b])
+    yaw = _grasp_yaw(c, c.byaw[b])
     zg = _grasp_z(c, b)
     above = jnp.maximum(p[2] + c.bhalf[b, 2] + 0.08, SAFE_Z)
     return [
@@ -299,22 +339,39 @@ def _seg_dist(p, a, b):
     return jnp.linalg.norm(a + t * ab - p)
 
 
-def _over_handle(c: _Ctx, a, b, z):
-    """TCP height for a straight move a -> b (xy) at height z that keeps the finger pads off the
-    door handle. The handle (z ~0.20..0.28, in front of the shelf) is the one fixture the pads
-    collide with at travel heights: a carried block catching it is knocked out of the fingers and
-    the door is dragged along. z itself when the path passes far from the handle or the pads
-    stay above / below it; else just over its top."""
+def _handle_in_way(c: _Ctx, a, b, z):
+    """bool: a straight move a -> b (xy) at TCP height z would bring the finger pads onto the
+    door handle, the one fixture the pads collide with at travel heights (z ~0.20..0.28, in
+    front of the shelf). A carried block catching it is knocked out of the fingers and the door
+    is dragged along."""
     h = c.door_handle
     near = _seg_dist(h[:2], a[:2], b[:2]) < HANDLE_R
     top = h[2] + HANDLE_HALF_Z + PAD_HALF_Z + HANDLE_MARGIN
     bottom = h[2] - HANDLE_HALF_Z - PAD_HALF_Z - HANDLE_MARGIN
-    return jnp.where(near & (z < top) & (z > bottom), top, z)
+    return near & (z < top) & (z > bottom)
+
+
+def _travel(c: _Ctx, a, b, z):
+    """Two waypoint positions for travelling from a to above b at height z.
+
+    Straight (up over a, then over b) unless that passes the door handle; then around it: back
+    along x from a to HANDLE_R in front of the handle, across, and in along x at b's y (shelf
+    spots and table spots lie well clear of the handle in y; going over it instead would put the
+    far shelf spots at the edge of the arm's reach). If even that meets the handle, the height
+    rises over it."""
+    x_front = c.door_handle[0] - HANDLE_R
+    cross = _handle_in_way(c, a, b, z)
+    v1 = jnp.where(cross, _xyz(jnp.minimum(a[0], x_front), a[1], z), _xyz(a[0], a[1], z))
+    v2 = jnp.where(cross, _xyz(jnp.minimum(b[0], x_front), b[1], z), _xyz(b[0], b[1], z))
+    legs = (_handle_in_way(c, a, v1, z), _handle_in_way(c, v1, v2, z), _handle_in_way(c, v2, b, z))
+    over = c.door_handle[2] + HANDLE_HALF_Z + PAD_HALF_Z + HANDLE_MARGIN
+    z2 = jnp.where(cross & (legs[0] | legs[1] | legs[2]), over, z)
+    return v1.at[2].set(z2), v2.at[2].set(z2)
 
 
 def _air_held(c: _Ctx):
     """(whether some block hangs in the gripper touching nothing else, which block)."""
-    non_robot = jnp.any(c.contacts & jnp.asarray(tasks._NON_ROBOT), axis=-1)
+    non_robot = jnp.any(c.contacts & jnp.asarray(_NON_ROBOT), axis=-1)
     held = c.contacts[:, scene.CAT_ROBOT] & ~non_robot
     dist = jnp.linalg.norm(c.bpos - c.tcp, axis=-1)
     b = jnp.argmin(jnp.where(held, dist, dist + 10.0)).astype(jnp.int32)
@@ -323,14 +380,17 @@ def _air_held(c: _Ctx):
 
 def _carry_release(c: _Ctx, start, b, goal_centre, yaw, travel_clear=0.10):
     """Waypoints that carry held block b (from TCP `start`) so its centre lands at goal_centre
-    [3]: rise, travel with the block's bottom `travel_clear` above the goal (or over the door
-    handle if the path passes it), lower, open, rise."""
+    [3]: rise, travel (around the door handle if the path passes it) with the block's bottom
+    `travel_clear` above the goal, lower, open, rise."""
     off = c.bpos[b] - c.tcp  # block centre relative to the TCP
     goal = goal_centre - off
     z_tr = jnp.maximum(goal[2] + travel_clear, start[2])
-    z_tr = _over_handle(c, start, goal, z_tr)
+    v1, v2 = _travel(c, start, goal, z_tr)
+    z_tr = v1[2]
     return [
         _wp(_xyz(start[0], start[1], z_tr), yaw, -1.0, MID),
+        _wp(v1, yaw, -1.0, MID),
+        _wp(v2, yaw, -1.0, MID),
         _wp(_xyz(goal[0], goal[1], z_tr), yaw, -1.0, MID),
         _wp(goal, yaw, -1.0, SLOW, tol=0.005),
         _wp(goal, yaw, 1.0, SLOW, dwell=10),
@@ -356,7 +416,7 @@ def _plan_rotate(c: _Ctx):
     the block resting on a non-robot surface) fires when it lands, untouched."""
     b = c.block
     p = c.bpos[b]
-    yaw = _grasp_yaw(c.byaw[b])
+    yaw = _grasp_yaw(c, c.byaw[b], c.sign * ROT_TURN)
     zg = _grasp_z(c, b)
     above = jnp.maximum(p[2] + c.bhalf[b, 2] + 0.08, SAFE_Z)
     half = sim_env.wrap_angle(yaw + c.sign * ROT_ON_TABLE)
@@ -380,7 +440,7 @@ def _plan_push(c: _Ctx):
     needs only in the air, so the success fires when it lands, untouched."""
     b = c.block
     p = c.bpos[b]
-    yaw = _grasp_yaw(c.byaw[b])
+    yaw = _grasp_yaw(c, c.byaw[b])
     zg = _grasp_z(c, b)
     above = jnp.maximum(p[2] + c.bhalf[b, 2] + 0.08, SAFE_Z)
     y_mid = p[1] + c.sign * PUSH_ON_TABLE
@@ -513,7 +573,7 @@ def _plan_unstack(c: _Ctx):
     # The carry offset is read at plan time (block on the stack, not yet grasped): assume the
     # block will sit centred in the fingers at the grasp height.
     zg = _grasp_z(c, t)
-    yaw = _grasp_yaw(c.byaw[t])
+    yaw = _grasp_yaw(c, c.byaw[t])
     tcp_goal = _xyz(xy[0], xy[1], goal[2] + (zg - p[2]))
     z_tr = zg + 0.08
     return pick + [
@@ -564,7 +624,7 @@ def _plan_push_into_drawer(c: _Ctx):
     pick = _pick(c, b, lift=0.10)
     p = c.bpos[b]
     zg = _grasp_z(c, b)
-    yaw = _grasp_yaw(c.byaw[b])
+    yaw = _grasp_yaw(c, c.byaw[b])
     xy = _drawer_goal_xy(c, b)
     goal_z = scene.DRAWER_BOTTOM_Z + c.bhalf[b, 2] + 0.01
     tcp_goal = _xyz(xy[0], xy[1], goal_z + (zg - p[2]))
@@ -597,14 +657,20 @@ _PLANNERS = {
 
 
 def _set_down_xy(c: _Ctx, b):
-    """A free table spot for block b (hanging in the gripper) about 0.11 m from where it is."""
+    """A free table spot for block b (hanging in the gripper) next to where it is: the first
+    candidate with SET_DOWN_CLEAR to every other block, the button and the switch (else the
+    clearest). Beside it in x first: push_* moves blocks along y, so blocks side by side in x
+    stay out of each other's way."""
     p = c.bpos[b, :2]
     offs = jnp.array(
-        [[0.0, 0.11], [0.0, -0.11], [0.11, 0.0], [-0.11, 0.0], [0.08, 0.08], [0.08, -0.08]]
+        [[-0.12, 0.0], [0.12, 0.0], [0.0, -0.15], [0.0, 0.15], [-0.1, -0.1], [-0.1, 0.1]]
     )
-    cands = jnp.clip(p[None] + offs, jnp.array([0.30, -0.35]), jnp.array([0.55, 0.35]))
-    fixtures = jnp.stack([c.button_pos[:2], c.switch_pivot[:2]])
-    return _free_spot(c, cands, b, fixtures)
+    cands = jnp.clip(p[None] + offs, jnp.array([0.30, -0.35]), jnp.array([0.52, 0.35]))
+    others = jnp.where((jnp.arange(3) == b)[:, None], 1e3, c.bpos[:, :2])
+    pts = jnp.concatenate([others, jnp.stack([c.button_pos[:2], c.switch_pivot[:2]])], 0)
+    dist = jnp.min(jnp.linalg.norm(cands[:, None] - pts[None], axis=-1), axis=1)
+    score = jnp.minimum(dist, SET_DOWN_CLEAR) - 1e-3 * jnp.arange(offs.shape[0])
+    return cands[jnp.argmax(score)]
 
 
 def _prelude(c: _Ctx, holding, was_closed, first):
@@ -619,9 +685,9 @@ def _prelude(c: _Ctx, holding, was_closed, first):
     3-6 set down a block that hangs in the gripper when the task does not hold one (unstack_block
       succeeds as soon as the top block is lifted, so the next subtask starts with it in the
       hand): carry it to a free table spot, lower it to DROP_GAP, open, rise. No-ops otherwise;
-    7-8 (re-planned every step) rise to the travel height, then travel over the first task
-      waypoint; the travel height clears the door handle if the path passes it. No-ops for the
-      tasks that hold a block (_carry_release plans their travel).
+    7-8 (re-planned every step) travel to above the first task waypoint, around the door
+      handle if the straight path passes it (_travel). No-ops for the tasks that hold a block
+      (_carry_release plans their travel).
     Phases 0-6 (N_FROZEN) are fixed at expert_init: they read the subtask's start."""
     t, yaw0 = c.tgt, c.tgt_yaw
     air, hb = _air_held(c)
@@ -632,8 +698,8 @@ def _prelude(c: _Ctx, holding, was_closed, first):
     dwell = jnp.where(~closed & was_closed, 10, 0)
     x_out = jnp.where((t[2] < 0.0) & (t[0] > 0.14), 0.14, t[0])
     near = (jnp.linalg.norm(c.bpos[:, :2] - t[:2], axis=-1) < NEAR_XY) & ~(
-        set_down & (jnp.arange(3) == hb)
-    )
+        air & (jnp.arange(3) == hb)
+    )  # the block in the hand moves with it
     top = jnp.max(jnp.where(near, c.bpos[:, 2] + c.bhalf[:, 2], -1.0))
     z_rise = jnp.maximum(jnp.maximum(t[2], SAFE_Z), top + PAD_HALF_Z + RISE_CLEAR)
     z_rise = jnp.where(set_down, jnp.maximum(t[2] + 0.04, SAFE_Z), z_rise)
@@ -641,26 +707,25 @@ def _prelude(c: _Ctx, holding, was_closed, first):
     # Set-down (the block's bottom DROP_GAP over the table when the gripper opens).
     xy = _set_down_xy(c, hb) - (c.bpos[hb, :2] - c.tcp[:2])
     z_low = c.bhalf[hb, 2] + DROP_GAP - (c.bpos[hb, 2] - c.tcp[2])
+    low = _xyz(xy[0], xy[1], z_low)
     sd_tol = jnp.where(set_down, 0.01, 1.0)
 
     def sd(pos):
         return jnp.where(set_down, pos, rise)
 
-    # Travel (re-planned): straight up first, so a raise for the door handle is not a diagonal
-    # that could clip it on the way up.
-    z_tr = jnp.maximum(t[2], first[0][2])
-    z_tr = _over_handle(c, t, first[0], z_tr)
-    up = jnp.where(holding, t, _xyz(t[0], t[1], z_tr))
-    over = jnp.where(holding, t, _xyz(first[0][0], first[0][1], z_tr))
+    # Travel (re-planned from where the target is now, so it stays consistent while it runs).
+    v1, v2 = _travel(c, t, first[0], jnp.maximum(t[2], first[0][2]))
+    up = jnp.where(holding, t, v1)
+    over = jnp.where(holding, t, v2)
     return [
         _wp(t, yaw0, grip, MID, dwell=dwell, tol=1.0),
         _wp(_xyz(x_out, t[1], t[2]), yaw0, grip, MID, tol=1.0),
         _wp(rise, yaw0, grip, MID, tol=0.01),
         _wp(sd(_xyz(xy[0], xy[1], z_rise)), yaw0, grip, MID, tol=sd_tol),
-        _wp(sd(_xyz(xy[0], xy[1], z_low)), yaw0, grip, SLOW, tol=jnp.where(set_down, 0.004, 1.0)),
-        _wp(sd(_xyz(xy[0], xy[1], z_low)), yaw0, grip_after, SLOW, dwell=jnp.where(set_down, 10, 0), tol=1.0),
+        _wp(sd(low), yaw0, grip, SLOW, tol=jnp.where(set_down, 0.004, 1.0)),
+        _wp(sd(low), yaw0, grip_after, SLOW, dwell=jnp.where(set_down, 10, 0), tol=1.0),
         _wp(sd(_xyz(xy[0], xy[1], jnp.maximum(z_rise, SAFE_Z))), yaw0, grip_after, MID, tol=sd_tol),
-        _wp(up, yaw0, grip_after, MID, tol=jnp.where(holding, 1.0, 0.02)),
+        _wp(up, yaw0, grip_after, MID, tol=1.0),
         _wp(over, first[1], grip_after, FAST, tol=1.0),
     ]
 
@@ -707,6 +772,7 @@ def expert_init(env, env_state: sim_env.EnvState, task_id) -> ExpertState:
         plan=plan,
         block=jnp.asarray(TASK_BLOCK)[task_id],
         was_closed=was_closed,
+        tcp_prev=env_state.data.site_xpos[env.index.tcp_site],
     )
 
 
@@ -734,13 +800,19 @@ def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     def errors(k):
         k = jnp.clip(k, 0, P - 1)
         dp = plan.pos[k] - tgt
-        dyaw = sim_env.wrap_angle(plan.yaw[k] - eul[2])
+        dyaw = _wrist_safe(sim_env.wrap_angle(plan.yaw[k] - eul[2]), env_state.q_target[6])
         return k, dp, dyaw
 
     # Has the current waypoint been reached (by the target, and by the measured TCP)?
     k, dp, dyaw = errors(es.phase)
     arrived = (jnp.linalg.norm(dp) < 1e-4) & (jnp.abs(dyaw) < 1e-3)
     settled = jnp.linalg.norm(plan.pos[k] - tcp) < plan.tol[k]
+    # Once the measured TCP has stopped it is as close as it gets (at some poses, e.g. over the
+    # base for the open drawer's handle, the arm stays ~1-2 cm off its target; against a fixture
+    # that has reached its stop, position servos push no harder by waiting), so waiting for
+    # TIMEOUT gains nothing. STALL_STEPS guards against the moment the TCP starts to move.
+    stalled = jnp.linalg.norm(tcp - es.tcp_prev) < STALL_SPEED
+    settled = settled | (stalled & (es.timer >= plan.dwell[k] + STALL_STEPS))
     ready = (
         arrived & (settled | (es.timer >= plan.dwell[k] + TIMEOUT)) & (es.timer >= plan.dwell[k])
     )
@@ -763,7 +835,7 @@ def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     idle = jnp.zeros(7).at[6].set(last_grip)
     action = jnp.where(done, idle, action).astype(jnp.float32)
     # Keep the gripper's sign exact (the env thresholds at 0).
-    return action, es._replace(phase=phase, timer=timer, plan=plan)
+    return action, es._replace(phase=phase, timer=timer, plan=plan, tcp_prev=tcp)
 
 
 def expert_done(es: ExpertState) -> jax.Array:

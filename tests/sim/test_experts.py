@@ -20,11 +20,32 @@ SINGLE = (
     "push_blue_block_right",
 )
 CHAIN = ("turn_on_led", "lift_red_block_table", "stack_block")
+# Chains that failed before the experts handled what the previous subtask leaves behind, with
+# the start (spec keywords) each needs:
+CHAINS_AFTER = (
+    # place_in_slider ends with the open fingers around the placed block: the next expert must
+    # rise clear before it closes them (it used to pick the block up again and miss the lever).
+    (
+        ("lift_red_block_table", "place_in_slider", "turn_on_lightbulb"),
+        dict(pink="slider_right"),
+    ),
+    # push_into_drawer needs the block untouched at its start: rotate must end released.
+    (
+        ("rotate_red_block_left", "push_into_drawer"),
+        dict(blue="slider_right", pink="slider_left", drawer="open"),
+    ),
+    # unstack_block succeeds with the top block in the hand: the next expert sets it down on
+    # the table instead of dropping it back onto the stack.
+    (
+        ("lift_red_block_table", "stack_block", "unstack_block", "push_blue_block_left"),
+        dict(pink="slider_right"),
+    ),
+)
+L_MAX = 4
 
 
-def _spec(seed=3):
-    return sim_env.make_spec(
-        "D",
+def _spec(seed=3, **kw):
+    layout = dict(
         led=0,
         lightbulb=0,
         slider="right",
@@ -32,8 +53,12 @@ def _spec(seed=3):
         red="table",
         blue="table",
         pink="slider_left",
-        seed=seed,
     )
+    return sim_env.make_spec("D", seed=seed, **{**layout, **kw})
+
+
+def _row(names):
+    return [TASK_INDEX[n] for n in names] + [-1] * (L_MAX - len(names))
 
 
 def _stack(trees):
@@ -71,19 +96,23 @@ def test_expert_act_jits_and_vmaps_over_mixed_tasks(env):
     assert not np.asarray(experts.expert_done(es2)).any()
 
 
-def test_single_tasks_and_a_chain_succeed(env):
-    """One jitted, vmapped run_chain (lax.scan): six single tasks + one 3-task chain."""
-    rows = [[TASK_INDEX[n], -1, -1] for n in SINGLE] + [[TASK_INDEX[n] for n in CHAIN]]
+def test_single_tasks_and_chains_succeed(env):
+    """One jitted, vmapped run_chain (lax.scan): six single tasks, one 3-task chain and the
+    CHAINS_AFTER chains (the robot is not reset between subtasks)."""
+    rows = [_row([n]) for n in SINGLE] + [_row(CHAIN)] + [_row(c) for c, _ in CHAINS_AFTER]
     ids = jnp.asarray(rows, jnp.int32)
-    specs = _stack([_spec()] * len(rows))
+    specs = _stack([_spec()] * (len(SINGLE) + 1) + [_spec(**kw) for _, kw in CHAINS_AFTER])
     keys = jax.random.split(jax.random.PRNGKey(1), len(rows))
     run = jax.jit(
-        jax.vmap(lambda k, s, t: experts.run_chain(env, k, s, t, max_steps=240, total_steps=420))
+        jax.vmap(lambda k, s, t: experts.run_chain(env, k, s, t, max_steps=240, total_steps=480))
     )
     ok = np.asarray(run(keys, specs, ids))
     for i, name in enumerate(SINGLE):
         assert ok[i, 0], f"{name} failed"
-    assert ok[-1].all(), f"chain {CHAIN}: {ok[-1]}"
+    assert ok[len(SINGLE)].all(), f"chain {CHAIN}: {ok[len(SINGLE)]}"
+    for j, (chain, kw) in enumerate(CHAINS_AFTER):
+        got = ok[len(SINGLE) + 1 + j]
+        assert got.all(), f"chain {chain} from {kw}: {got}"
 
 
 @pytest.mark.slow
