@@ -91,7 +91,9 @@ def bench(worlds: list[int], steps: int, resolution: int) -> dict:
             "control_steps": steps,
             "world_steps_per_s": n * steps * cfg.substeps / t_step,
             "control_steps_per_s": n * steps / t_step,
+            # one observe renders every camera of every world: n images per camera in t_obs
             "frames_per_s_per_camera": n / t_obs,
+            "frames_per_s_all_cameras": n * len(cfg.cameras) / t_obs,
             "observe_s": t_obs,
             "compile_step_s": c_step,
             "compile_observe_s": c_obs,
