@@ -38,7 +38,9 @@ def device_tag() -> str:
 
 def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
     gpu = dev != "cpu"
-    out = lambda name: str(RESULTS / f"{name}_{dev}.json")  # noqa: E731
+    # quick (smoke) runs never overwrite the full-size results of the same device
+    tag = f"{dev}_quick" if quick else dev
+    out = lambda name: str(RESULTS / f"{name}_{tag}.json")  # noqa: E731
     worlds = ["1", "64"] if not gpu else ["1024", "4096"]
     return {
         "model": [
@@ -68,14 +70,14 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             f"preset={'S' if gpu else 'tiny'}",
             f"n={1000 if gpu else 2}",
             *([] if gpu else ["tokenizer=tiny", "steps=4", "chunk_steps=2"]),
-            f"out={RESULTS / f'eval_gr2_timing_{dev}.json'}",
+            f"out={RESULTS / f'eval_gr2_timing_{tag}.json'}",
         ],
         "experts": [
             sys.executable,
             "-m",
             "gr2jax.sim.expert_report",
-            f"n={100 if gpu else 1}",
-            f"variants={'A,B,C,D' if gpu else 'D'}",
+            f"n={100 if gpu else 1 if quick else 3}",
+            f"variants={'D' if quick and not gpu else 'A,B,C,D'}",
             f"out={out('experts')}",
         ],
         "eval": [
@@ -83,7 +85,7 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             "experiments/eval_sim.py",
             "policy=expert",
             f"n={8 if not gpu else 1000}",
-            f"out={RESULTS / f'eval_expert_{dev}'}",
+            f"out={RESULTS / f'eval_expert_{tag}'}",
         ],
     }
 
