@@ -45,16 +45,9 @@ L_MAX = 4
 
 
 def _spec(seed=3, **kw):
-    layout = dict(
-        led=0,
-        lightbulb=0,
-        slider="right",
-        drawer="closed",
-        red="table",
-        blue="table",
-        pink="slider_left",
-    )
-    return sim_env.make_spec("D", seed=seed, **{**layout, **kw})
+    """make_spec's default layout (LED and bulb off, door right, drawer closed, red and blue on
+    the table, pink on the shelf's left spot) in variant D, with `kw` changed."""
+    return sim_env.make_spec("D", seed=seed, **kw)
 
 
 def _row(names):
