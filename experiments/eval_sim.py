@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import sys
 import time
+import typing
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, key_value_pairs, parse_value
+from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
 
 KEYS = {
     "policy": str,
@@ -45,6 +46,7 @@ KEYS = {
     "policy_batch": int,
 }
 POLICIES = ("expert", "random", "gr2")
+BACKBONE_KEYS = ("dtype", "attention")  # GR-2 inference overrides of TransformerConfig fields
 
 
 def parse(argv: list[str]) -> dict:
@@ -68,7 +70,7 @@ def parse(argv: list[str]) -> dict:
         "policy_batch": 256,
     }
     for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
-        if text == "" and key in ("ckpt", "tokenizer", "out", "dtype", "attention"):
+        if text == "" and key in ("ckpt", "tokenizer", "out", *BACKBONE_KEYS):
             continue  # `make eval-sim CKPT=` passes an empty value: keep the default
         args[key] = parse_value(text, KEYS[key], where=key)
     if args["policy"] not in POLICIES:
@@ -79,10 +81,10 @@ def parse(argv: list[str]) -> dict:
         raise ConfigError("n, chunk_steps and max_steps must be >= 1")
     if args["policy_batch"] < 0:
         raise ConfigError(f"policy_batch={args['policy_batch']} must be >= 0 (0 = all worlds)")
-    if args["dtype"] not in ("", "float32", "bfloat16", "float16"):
-        raise ConfigError(f"dtype={args['dtype']!r}; expected float32, bfloat16 or float16")
-    if args["attention"] not in ("", "xla", "cudnn"):
-        raise ConfigError(f"attention={args['attention']!r}; expected xla or cudnn")
+    for key in BACKBONE_KEYS:  # the choices are TransformerConfig's own (one source)
+        choices = typing.get_args(typing.get_type_hints(TransformerConfig)[key])
+        if args[key] not in ("", *choices):
+            raise ConfigError(f"{key}={args[key]!r}; expected one of {', '.join(choices)}")
     if not 0 <= args["record"] <= args["n"]:
         raise ConfigError(f"record={args['record']} must be in 0..n={args['n']}")
     if not args["out"]:
@@ -97,7 +99,7 @@ def build(args: dict):
     from gr2jax.sim import render
 
     if args["policy"] == "gr2":
-        backbone = {k: args[k] for k in ("dtype", "attention") if args[k]}
+        backbone = {k: args[k] for k in BACKBONE_KEYS if args[k]}
         policy, params, info = policies.load_gr2(
             args["ckpt"],
             args["tokenizer"] or None,
