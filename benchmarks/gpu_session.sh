@@ -25,7 +25,7 @@ for s in "$@"; do case $s in
   sim) step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
   sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 --out $R/sim_gpu_4096.json ;;
   eval_expert) step eval_expert 240 python3 experiments/eval_sim.py policy=expert n=1000 variant=D progress=false out=$R/eval_expert ;;
-  experts_*) step $s 200 python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} out=$R/experts_gpu_${s#experts_}.json ;;
+  experts_*) step $s ${EXPERT_LIMIT:-260} python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} out=$R/experts_gpu_${s#experts_}.json ;;
   tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
   eval_gr2_*) step $s 300 python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 out=$R/$s.json ;;
   data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
