@@ -36,8 +36,9 @@ from gr2jax.tokenizer import model as tok_model
 KEYS = {"preset": str, "tokenizer": str, "n": int, "chunk_steps": int, "exec": str, "out": str}
 KEYS["policy_batch"] = int  # worlds per transformer pass (0 = all at once)
 KEYS["steps"] = int  # stop after this many control steps (0 = the full protocol)
-EXPERT_STEPS_N1000 = 900  # control steps of the expert's n=1000 run before the chain fixes (H100); the
-# fixed experts took 780 (H200), so 900 stays a conservative projection
+# Control steps of the expert's n=1000 run before the chain fixes (H100); the fixed experts
+# took 780 (H200), so 900 stays a conservative projection.
+EXPERT_STEPS_N1000 = 900
 WORST_STEPS = 5 * 360
 
 

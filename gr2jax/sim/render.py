@@ -1,4 +1,5 @@
-"""A ray-cast camera in pure JAX: one `mjx.ray` per pixel, vmapped over pixels (and worlds).
+"""A ray-cast camera in pure JAX: one ray per pixel against every rendered geom (`raycast.py`,
+which matches `mjx.ray` but fuses on the GPU), vmapped over worlds.
 
 Outputs per camera: RGB uint8 [H, W, 3], depth float32 [H, W] (distance along the camera's
 optical axis, metres; `FAR` where a ray hits nothing) and segmentation int32 [H, W] (the hit
@@ -27,6 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
+
+from gr2jax.sim import raycast
 
 FAR = 10.0
 RENDER_GROUPS = (False, True, False, False, False, False)
@@ -120,7 +123,26 @@ def camera_rays(m: mjx.Model, d: mjx.Data, cam_id: int, spec: CameraSpec, params
     rot = d.cam_xmat[cam_id] @ _rodrigues(params.cam_rot_offset[cam_id])
     origin = d.cam_xpos[cam_id] + params.cam_pos_offset[cam_id]
     local = pixel_directions(spec.width, spec.height, m.cam_fovy[cam_id])
-    return origin, local @ rot.T, local
+    return origin, _rotate(rot, local), local
+
+
+def _rotate(rot, v):
+    """rot [..., 3, 3] applied to v [..., 3], written out elementwise: under vmap a matmul with
+    a contraction of 3 becomes a batched GEMM that the GPU runs far below its peak."""
+    return jnp.stack([jnp.sum(rot[..., i, :] * v, -1) for i in range(3)], -1)
+
+
+def _rotate_transposed(rot, v):
+    """rot^T v for rot [..., 3, 3] and v [..., 3] (world to local)."""
+    return jnp.stack([jnp.sum(rot[..., :, i] * v, -1) for i in range(3)], -1)
+
+
+def geom_visible(m: mjx.Model) -> jax.Array:
+    """[G] bool: geoms with a non-transparent colour (the rule `mjx.ray` applies)."""
+    matid = np.asarray(m.geom_matid)
+    rgba_alpha = jnp.asarray(m.geom_rgba)[:, 3]
+    mat_alpha = jnp.asarray(m.mat_rgba)[np.maximum(matid, 0), 3]
+    return jnp.where(matid >= 0, mat_alpha != 0, rgba_alpha != 0)
 
 
 def geom_albedo(m: mjx.Model) -> jax.Array:
@@ -171,15 +193,18 @@ def render_camera(
     """
     origin, dirs, local = camera_rays(m, d, cam_id, spec, params)
     flat = dirs.reshape(-1, 3)
-    dist, gid = jax.vmap(lambda v: mjx.ray(m, d, origin, v, geomgroup=RENDER_GROUPS))(flat)
+    by_type = raycast.select_geoms(m.geom_type, m.geom_group, RENDER_GROUPS)
+    dist, gid = raycast.cast(
+        by_type, m.geom_size, d.geom_xpos, d.geom_xmat, geom_visible(m), origin, flat
+    )
     hit = gid >= 0
     g = jnp.maximum(gid, 0)
     dist = jnp.where(hit, dist, FAR)
     point = origin + dist[:, None] * flat
     xmat, xpos = d.geom_xmat[g], d.geom_xpos[g]
-    p_local = jnp.einsum("nji,nj->ni", xmat, point - xpos)
+    p_local = _rotate_transposed(xmat, point - xpos)
     n_local = _local_normals(jnp.asarray(m.geom_type)[g], jnp.asarray(m.geom_size)[g], p_local)
-    normal = jnp.einsum("nij,nj->ni", xmat, n_local)
+    normal = _rotate(xmat, n_local)
     normal = jnp.where(jnp.sum(normal * flat, -1, keepdims=True) > 0, -normal, normal)
 
     base = geom_albedo(m) if albedo is None else albedo
