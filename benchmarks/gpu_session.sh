@@ -6,7 +6,8 @@
 # Steps: sim (1024 + 4096 worlds), sim4096, eval_expert (n=1000, D), experts_<V> (100 starts
 # per task, variant V), tokenizer (encode/decode frames/s), eval_gr2_<preset> (eval wall-clock),
 # model (S and B tokens/s, MFU, memory, latency; MODEL_CONFIGS=preset:remat:mode:batch[:mask],..),
-# data (make_data large with DEMOS/CHAINS/VIDEO counts: demonstrations/s), tokenizer_train
+# data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
+# singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS, then its report). DEADLINE (s) bounds
 # the whole call.
 set -u
@@ -33,6 +34,8 @@ for s in "$@"; do case $s in
   tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
       data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
       checkpoint_every=1000 keep_checkpoints=1 ;;
+  bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
+      singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;
   model) step model 300 python3 benchmarks/bench_model.py configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16} out=$R/model_gpu.json ;;
   *) echo "unknown step $s" ;;
 esac; done

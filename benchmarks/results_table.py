@@ -164,6 +164,23 @@ def experts_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+def data_rows(name: str, d: dict) -> list[list[str]]:
+    c = d["config"]
+    return [
+        [
+            name,
+            d["device"],
+            f"run {i}",
+            f"{c['singles']} singles + {c['chains']} chains per variant ({c['variants']})",
+            _fmt(r["episodes"]),
+            _fmt(r["seconds"], 1),
+            _fmt(r["demos_per_s"], 2),
+            _fmt(r["frames_per_s_all_cameras"], 0),
+        ]
+        for i, r in enumerate(d["runs"])
+    ]
+
+
 def tokenizer_report_rows(name: str, d: dict) -> list[list[str]]:
     if "views" not in d:
         return []  # a throughput file
@@ -265,6 +282,12 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
             "s worst case (1800 steps)",
         ],
         eval_timing_rows,
+    ),
+    (
+        "Demonstration generation (experts, both cameras rendered, written to disk)",
+        "data_",
+        ["file", "device", "run", "asked", "episodes kept", "wall s", "demos/s", "frames/s"],
+        data_rows,
     ),
     (
         "Scripted experts, single-task starts",
