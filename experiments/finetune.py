@@ -4,6 +4,7 @@
     python experiments/finetune.py init= run_dir=runs/scratch_tiny  # from scratch (ablation)
     python experiments/finetune.py freeze_backbone=true data_fraction=0.1
 
+Exit status 75 means max_seconds stopped the run with a checkpoint (run it again to resume).
 Every option is a key=value override of gr2jax.train.pipeline.FinetuneConfig.
 """
 
@@ -13,12 +14,21 @@ import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.config import apply_overrides
 from gr2jax.train.pipeline import FinetuneConfig, run_finetune
 
+PAUSED = 75  # exit status of a run stopped by max_seconds (EX_TEMPFAIL: try again)
 
-def main(argv: list[str]) -> None:
+
+def main(argv: list[str]) -> int:
     cfg = apply_overrides(FinetuneConfig(), argv)
     out = run_finetune(cfg)
+    if not out["complete"]:
+        print(
+            f"fine-tuning paused at step {out['step']} of {cfg.steps} (max_seconds="
+            f"{cfg.max_seconds:g}): {out['run_dir']}; run the same command again to resume"
+        )
+        return PAUSED
     print(f"fine-tuning done: {out['run_dir']}  summary: {out['summary']}")
+    return 0
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(main(sys.argv[1:]))

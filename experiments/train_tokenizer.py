@@ -7,7 +7,8 @@
     python experiments/train_tokenizer.py data=frames.npz model.quantizer=vq model.dtype=float32
 
 Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for the
-TokenizerConfig); presets: tiny, default, default_gan. Extra keys: stop_at=N (stop after step N).
+TokenizerConfig); presets: tiny, default, default_gan. Extra keys: stop_at=N (stop after step N),
+max_seconds=S (stop with a checkpoint after S seconds; exit status 75, run again to resume).
 """
 
 import json
@@ -20,7 +21,7 @@ from gr2jax.tokenizer.train import train
 
 
 def parse(argv: list[str]):
-    preset, stop_at, overrides = "default", None, []
+    preset, stop_at, max_seconds, overrides = "default", None, None, []
     for arg in argv:
         if arg in ("-h", "--help"):
             print(__doc__)
@@ -29,19 +30,23 @@ def parse(argv: list[str]):
             preset = arg.split("=", 1)[1]
         elif arg.startswith("stop_at="):
             stop_at = int(arg.split("=", 1)[1])
+        elif arg.startswith("max_seconds="):
+            max_seconds = float(arg.split("=", 1)[1])
+            if max_seconds <= 0:
+                raise ConfigError(f"max_seconds must be > 0, got {max_seconds}")
         else:
             overrides.append(arg)
     if preset not in preset_names("tokenizer_train"):
         raise ConfigError(
             f"unknown preset {preset!r}; choose one of {', '.join(preset_names('tokenizer_train'))}"
         )
-    return apply_overrides(get_preset("tokenizer_train", preset), overrides), stop_at
+    return apply_overrides(get_preset("tokenizer_train", preset), overrides), stop_at, max_seconds
 
 
 def main(argv: list[str]) -> int:
     try:
-        cfg, stop_at = parse(argv)
-        summary = train(cfg, stop_at=stop_at)
+        cfg, stop_at, max_seconds = parse(argv)
+        summary = train(cfg, stop_at=stop_at, max_seconds=max_seconds)
     except (ConfigError, DataError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -62,6 +67,8 @@ def main(argv: list[str]) -> int:
         )
     else:
         print(f"stopped at step {summary['step']} of {cfg.steps}; rerun to resume")
+        if not summary["complete"] and stop_at is None:
+            return 75  # paused by max_seconds (EX_TEMPFAIL: run again)
     return 0
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import time
 from pathlib import Path
 
 import jax
@@ -368,6 +369,7 @@ def train(
     frames: dict[str, np.ndarray] | None = None,
     *,
     stop_at: int | None = None,
+    max_seconds: float | None = None,
     progress: bool = True,
     report: bool = True,
     mesh=None,
@@ -376,6 +378,8 @@ def train(
 
     frames: {view: uint8 [N, H, W, 3]}; default: read cfg.data with `frames_from_dataset`.
     stop_at: stop after this step (as if interrupted) - for tests and time-sliced jobs.
+    max_seconds: stop (with a checkpoint) once this much wall-clock has passed in this call;
+    the summary's "complete" says whether cfg.steps was reached.
     mesh: data-parallel over these devices (gr2jax.parallel.make_mesh); default: one device
     when only one is visible, else all of them (cfg.batch_size must divide by their count).
     """
@@ -414,6 +418,7 @@ def train(
     if mesh is not None or jax.device_count() > 1:
         parallel = data_parallel_steps(step_cfg, mesh)
         state = parallel[False].put_state(state)
+    t_start, done = time.perf_counter(), start
     for step in range(start, end):
         host_batch = sample_batch(train_frames, step, cfg)
         if parallel is None:
@@ -428,11 +433,18 @@ def train(
             bar.set_postfix(loss=f"{last['loss']:.4f}", psnr=f"{last['psnr']:.1f}")
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, **last}) + "\n")
-        if done % cfg.checkpoint_every == 0 or done == end:
+        saved = done % cfg.checkpoint_every == 0 or done == end
+        if saved:
             save(done)
         bar.update(1)
+        if max_seconds is not None and time.perf_counter() - t_start >= max_seconds:
+            if not saved:
+                save(done)
+            break
     bar.close()
+    end = done
     summary = {"run_dir": str(run_dir), "start_step": start, "step": end, "last_metrics": last}
+    summary["complete"] = end >= cfg.steps
     if report and end == cfg.steps:
         from gr2jax.tokenizer.report import write_report
 

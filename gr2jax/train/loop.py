@@ -42,6 +42,9 @@ class LoopConfig:
     keep_checkpoints: int = 3
     backend: str = "shard_map"  # or "pmap"
     num_devices: int | None = None  # None: all visible devices
+    # Wall-clock budget of this call (s, compile included; None = none): past it the loop saves
+    # a checkpoint and returns, and the next call resumes. Keeps GPU jobs inside a time slot.
+    max_seconds: float | None = None
 
 
 def _jsonable(metrics: dict) -> dict:
@@ -72,7 +75,8 @@ def restore_or_init(run_dir: Path, init_state: dict, config: dict) -> tuple[dict
         return init_state, 0
     meta = checkpoint.read_meta(checkpoint.step_dir(run_dir, step))
     saved_model = meta.get("config", {}).get("model")
-    if saved_model != config.get("model"):
+    # Compare as JSON sees them: the saved config has lists where the live one has tuples.
+    if saved_model != json.loads(json.dumps(config.get("model"))):
         raise checkpoint.CheckpointError(
             f"{run_dir} holds a checkpoint of another model config: {saved_model}; this run is "
             f"configured with {config.get('model')}. Use another run_dir or the same config."
@@ -95,7 +99,8 @@ def train(
     tokens_per_batch: int | None = None,
     desc: str = "train",
 ) -> dict:
-    """Run (or resume) training to `loop.total_steps`. Returns {"state", "history", "resumed_from"}.
+    """Run (or resume) training to `loop.total_steps`, or until `loop.max_seconds` have passed.
+    Returns {"state", "history", "resumed_from", "step", "complete"}.
 
     `train_step`/`eval_step` are per-device functions (see steps.py) built with the data axis.
     """
@@ -125,7 +130,8 @@ def train(
             )
 
     bar = tqdm(total=loop.total_steps, initial=start, desc=desc, dynamic_ncols=True)
-    t_last, steps_since = time.perf_counter(), 0
+    t_start = t_last = time.perf_counter()
+    steps_since, done = 0, start
     all_finite = 1.0  # a device scalar, multiplied every step, read only at log/save points
     for step in range(start, loop.total_steps):
         state, metrics = dp.step(state, dp.put_batch(batch_fn(step)))
@@ -156,9 +162,21 @@ def train(
             }
             history.append(record)
             _append_jsonl(log_path, record)
-        if done % loop.ckpt_every == 0 or done == loop.total_steps:
+        saved = done % loop.ckpt_every == 0 or done == loop.total_steps
+        if saved:
             check_finite(done, _jsonable(metrics))
             save(done)
         bar.update(1)
+        if loop.max_seconds is not None and time.perf_counter() - t_start >= loop.max_seconds:
+            if not saved:
+                check_finite(done, _jsonable(metrics))
+                save(done)
+            break
     bar.close()
-    return {"state": jax.device_get(dp.get_state(state)), "history": history, "resumed_from": start}
+    return {
+        "state": jax.device_get(dp.get_state(state)),
+        "history": history,
+        "resumed_from": start,
+        "step": done,
+        "complete": done >= loop.total_steps,
+    }

@@ -55,6 +55,13 @@ class JobConfig:
     backend: str = "shard_map"
     num_devices: int = 0  # 0: all visible devices
     record: bool = True  # rerun recording + PNG of predicted vs real next frames
+    # Stop with a checkpoint after this many seconds of training (0 = no limit); the same
+    # command resumes. For GPU time slots (experiments/recipes/).
+    max_seconds: float = 0.0
+
+    def __post_init__(self):
+        if self.max_seconds < 0:
+            raise ConfigError(f"max_seconds must be >= 0 (0 = no limit), got {self.max_seconds}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,6 +261,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         val_every=cfg.val_every,
         backend=cfg.backend,
         num_devices=cfg.num_devices or None,
+        max_seconds=cfg.max_seconds or None,
     )
     config = {
         "model": to_dict(model_cfg),
@@ -286,11 +294,25 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         desc=config["kind"],
     )
     summary = plots.write_summary(run_dir, config)
+    if not out["complete"]:  # paused by max_seconds: the recording waits for the final step
+        return {
+            "run_dir": str(run_dir),
+            "summary": summary,
+            "model": model_cfg,
+            "complete": False,
+            "step": out["step"],
+        }
     if cfg.record:
         plots.record_predictions(
             run_dir, out["state"]["params"], model_cfg, val_fn(0), tokenizer, finetune=finetune
         )
-    return {"run_dir": str(run_dir), "summary": summary, "model": model_cfg}
+    return {
+        "run_dir": str(run_dir),
+        "summary": summary,
+        "model": model_cfg,
+        "complete": True,
+        "step": out["step"],
+    }
 
 
 def run_pretrain(cfg: PretrainConfig) -> dict:

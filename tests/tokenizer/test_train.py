@@ -133,6 +133,19 @@ def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
 
 
+def test_time_budget_stops_with_a_checkpoint_then_resumes(tmp_path, frames, trained):
+    run_dir, _ = trained
+    cfg = _small_cfg(tmp_path / "sliced")
+    first = train(cfg, frames, max_seconds=0.0, progress=False, report=False)
+    assert not first["complete"] and first["step"] == 1
+    assert checkpoint.latest_step(cfg.run_dir) == 1
+    second = train(cfg, frames, progress=False, report=False)
+    assert second["complete"] and second["start_step"] == 1 and second["step"] == 6
+    a, b = load_tokenizer(cfg.run_dir).params, load_tokenizer(run_dir).params
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
 def test_incompatible_checkpoint_is_refused_naming_the_parameter(trained, frames):
     run_dir, _ = trained
     other = _small_cfg(run_dir)

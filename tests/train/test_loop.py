@@ -52,7 +52,7 @@ def _batch_fn(step, b=4):
     }
 
 
-def _run(run_dir, total, loss_fn=finetune_loss, batch_fn=_batch_fn, model=None):
+def _run(run_dir, total, loss_fn=finetune_loss, batch_fn=_batch_fn, model=None, max_seconds=None):
     params = init_params(jax.random.key(0), CFG, finetune=loss_fn is finetune_loss)
     step = make_train_step(loss_fn, CFG, OPT, seed=1, axis_name=DATA_AXIS)
     return train(
@@ -61,7 +61,13 @@ def _run(run_dir, total, loss_fn=finetune_loss, batch_fn=_batch_fn, model=None):
         train_step=step,
         batch_fn=batch_fn,
         loop=LoopConfig(
-            total_steps=total, log_every=2, ckpt_every=4, val_every=4, val_batches=1, num_devices=1
+            total_steps=total,
+            log_every=2,
+            ckpt_every=4,
+            val_every=4,
+            val_batches=1,
+            num_devices=1,
+            max_seconds=max_seconds,
         ),
         config={"model": model or "tiny-test"},
         eval_step=make_eval_step(loss_fn, CFG, axis_name=DATA_AXIS),
@@ -79,6 +85,17 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tmp_path):
     log = (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()
     steps = [(r["step"], r["split"]) for r in map(__import__("json").loads, log)]
     assert len(steps) == len(set(steps)), "resume must not duplicate log lines"
+
+
+def test_time_budget_pauses_with_a_checkpoint_and_the_rerun_finishes_identically(tmp_path):
+    full = _run(tmp_path / "full", 12)
+    paused = _run(tmp_path / "sliced", 12, max_seconds=0.0)  # the budget is spent after step 1
+    assert not paused["complete"] and paused["step"] == 1
+    assert checkpoint.latest_step(tmp_path / "sliced") == 1  # saved off the ckpt_every grid
+    done = _run(tmp_path / "sliced", 12)
+    assert done["complete"] and done["step"] == 12 and done["resumed_from"] == 1
+    for a, b in zip(jax.tree.leaves(full["state"]), jax.tree.leaves(done["state"]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_pretrain_loss_falls_in_the_loop(tmp_path):

@@ -117,3 +117,29 @@ def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
         run_pretrain(PretrainConfig(data=str(tmp_path / "nothing"), run_dir=str(tmp_path / "r")))
     with pytest.raises(ValueError, match="does not divide"):
         run_pretrain(PretrainConfig(batch_size=3, num_devices=2, data=str(root / "video")))
+
+
+def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs, tmp_path):
+    root, _, _ = tiny_runs
+    common = dict(
+        preset="pipeline-test",
+        data=str(root / "video"),
+        tokenizer=str(root / "tok"),
+        run_dir=str(tmp_path / "sliced"),
+        steps=4,
+        batch_size=2,
+        log_every=2,
+        ckpt_every=4,
+        val_every=4,
+        val_episodes=1,
+        num_devices=1,
+        warmup_steps=1,
+        record=False,
+    )
+    paused = run_pretrain(PretrainConfig(max_seconds=1e-9, **common))
+    assert not paused["complete"] and paused["step"] == 1
+    assert checkpoint.latest_step(tmp_path / "sliced") == 1
+    done = run_pretrain(PretrainConfig(**common))
+    assert done["complete"] and checkpoint.latest_step(tmp_path / "sliced") == 4
+    with pytest.raises(ConfigError, match="max_seconds must be >= 0"):
+        PretrainConfig(max_seconds=-1)
