@@ -6,7 +6,8 @@
 Every measurement runs in its own process (peak memory is per configuration).
 
 Counts model FLOPs as 6 * (backbone + head params) * tokens plus attention
-(12 * layers * width * L^2 per sequence, the full L x L block mask, fwd + bwd) and reports MFU
+(12 * layers * width * L^2 per sequence, the full L x L square, fwd + bwd: the usual convention,
+whatever part of it the kernel skips) and reports MFU
 against the H100's dense bf16 peak (989 TFLOP/s). Timings are medians over timed steps after
 warm-up, synchronised with block_until_ready.
 """
@@ -146,23 +147,28 @@ def run_isolated(argv: list[str]) -> dict:
 
 
 def use_diagnostic_mask(kind: str) -> None:
-    """Swap the timestep-block mask for a plain causal one or none (diagnosis only: what the
-    block mask costs the fused attention kernel). Runs inside the isolated process."""
-    if kind == "block":
+    """Swap the backbone's attention pattern (diagnosis only). step: the StepCausal prefix calls
+    the model uses; dense: the same pattern as a [B, 1, L, L] mask (a bias in cuDNN, the path
+    before StepCausal); causal: a plain causal mask; none: no mask. Runs inside the isolated
+    process."""
+    if kind in ("step", "block"):  # "block": the name results files before StepCausal used
         return
-    if kind not in ("causal", "none"):
-        raise SystemExit(f"mask={kind!r}; expected block, causal or none")
+    if kind not in ("dense", "causal", "none"):
+        raise SystemExit(f"mask={kind!r}; expected step, dense, causal or none")
     import functools
 
     from gr2jax.model import gr2 as gr2_model
 
-    gr2_model.attention_mask = lambda layout, step_mask: None
+    if kind == "dense":
+        gr2_model.attention_pattern = gr2_model.attention_mask
+        return
+    gr2_model.attention_pattern = lambda layout, step_mask: None
     if kind == "causal":
         gr2_model.nn.stack = functools.partial(gr2_model.nn.stack, causal=True)
 
 
 def single(opts):
-    use_diagnostic_mask(opts.get("mask", "block"))
+    use_diagnostic_mask(opts.get("mask", "step"))
     base = get_preset("gr2", opts["preset"])
     cfg = dataclasses.replace(
         base,
@@ -190,7 +196,7 @@ def main(argv):
     dtype = opts.get("dtype", "bfloat16" if jax.default_backend() == "gpu" else "float32")
     attention = opts.get("attention", "cudnn" if jax.default_backend() == "gpu" else "xla")
     remats = opts.get("remat", "none").split(",")
-    masks = opts.get("mask", "block").split(",")
+    masks = opts.get("mask", "step").split(",")
     modes = opts.get("modes", "pretrain,finetune").split(",")
     results = {
         "device": device_name(),
@@ -212,7 +218,7 @@ def main(argv):
     ]
     if "configs" in opts:  # explicit list: preset:remat:mode:batch[:mask] separated by ","
         grid = [
-            tuple(c.split(":")) + ("block",) * (c.count(":") == 3)
+            tuple(c.split(":")) + ("step",) * (c.count(":") == 3)
             for c in opts["configs"].split(",")
         ]
     for name, remat, mode, b, mask in grid:

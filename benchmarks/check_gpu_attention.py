@@ -1,4 +1,5 @@
-"""GPU check: cuDNN fused attention equals our XLA path (bf16) on the GR-2 block mask."""
+"""GPU check: cuDNN fused attention equals our XLA path (bf16) on the GR-2 block mask, and the
+backbone's StepCausal pattern on cuDNN equals the dense mask on XLA."""
 
 import json
 import sys
@@ -48,6 +49,36 @@ def main(out):
             "grad_max_rel_err": g_err,
             "ok": err < 0.05 * scale + 1e-2 and g_err < 0.05,
         }
+    # The StepCausal pattern the backbone uses (T prefix calls, per-sample key lengths in cuDNN)
+    # against the dense padded mask on the XLA path, on real rows only (padded rows differ).
+    key_slots = np.nonzero(~layout.token_is_query()[: layout.step_len])[0]
+    pattern = nn.StepCausal.from_step_mask(
+        layout.history, layout.step_len, key_slots, jnp.asarray(step_mask)
+    )
+    real = jnp.asarray(tok)[..., None]
+
+    def total_real(p, impl, m):
+        y = nn.attention(p, x, heads=heads, implementation=impl, dtype=jnp.bfloat16, mask=m)
+        return jnp.where(real, y.astype(jnp.float32), 0.0).sum()
+
+    ref = nn.attention(params, x, heads=heads, implementation="xla", dtype=jnp.bfloat16, mask=full)
+    got = nn.attention(
+        params, x, heads=heads, implementation="cudnn", dtype=jnp.bfloat16, mask=pattern
+    )
+    diff = jnp.where(real, ref.astype(jnp.float32) - got.astype(jnp.float32), 0.0)
+    err, scale = float(jnp.max(jnp.abs(diff))), float(jnp.max(jnp.abs(ref.astype(jnp.float32))))
+    g_ref = jax.grad(total_real)(params, "xla", full)
+    g_got = jax.grad(total_real)(params, "cudnn", pattern)
+    g_err = max(
+        float(jnp.max(jnp.abs(a - c)) / (jnp.max(jnp.abs(a)) + 1e-9))
+        for a, c in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_got), strict=True)
+    )
+    results["step_causal_cudnn_vs_dense_xla"] = {
+        "max_abs_err": err,
+        "max_abs_ref": scale,
+        "grad_max_rel_err": g_err,
+        "ok": err < 0.05 * scale + 1e-2 and g_err < 0.05,
+    }
     results["device"] = str(jax.devices()[0].device_kind)
     print(json.dumps(results, indent=1))
     with open(out, "w") as f:

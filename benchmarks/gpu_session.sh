@@ -8,7 +8,8 @@
 # model (S and B tokens/s, MFU, memory, latency; MODEL_CONFIGS=preset:remat:mode:batch[:mask],..),
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
-# (the default tokenizer on that video corpus, TOK_STEPS, then its report). DEADLINE (s) bounds
+# (the default tokenizer on that video corpus, TOK_STEPS, then its report), attention_check
+# (cuDNN vs XLA attention, incl. the StepCausal pattern). DEADLINE (s) bounds
 # the whole call.
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
@@ -36,6 +37,7 @@ for s in "$@"; do case $s in
       checkpoint_every=1000 keep_checkpoints=1 ;;
   bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
       singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;
+  attention_check) step attention_check 120 python3 benchmarks/check_gpu_attention.py $R/attention_check_gpu.json ;;
   model) step model 300 python3 benchmarks/bench_model.py configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16} out=$R/model_gpu.json ;;
   *) echo "unknown step $s" ;;
 esac; done

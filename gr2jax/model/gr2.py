@@ -167,10 +167,18 @@ def attention_mask(layout: Layout, step_mask):
     return (base[None] & keep)[:, None]
 
 
+def attention_pattern(layout: Layout, step_mask) -> nn.StepCausal:
+    """The layout's mask for the backbone, as a StepCausal (no [B, 1, L, L] tensor; see
+    nn/attention.py). Equal to `attention_mask` on every row of a real step, provided the real
+    steps of each sample are one contiguous run (right- or left-aligned windows, histories)."""
+    key_slots = np.nonzero(~layout.token_is_query()[: layout.step_len])[0]
+    return nn.StepCausal.from_step_mask(layout.history, layout.step_len, key_slots, step_mask)
+
+
 def forward(params, cfg: GR2Config, batch, layout: Layout):
     """Backbone outputs [B, T, S, D] (after the final LayerNorm)."""
     x = embed_window(params, cfg, batch, layout)
-    mask = attention_mask(layout, batch["step_mask"])
+    mask = attention_pattern(layout, batch["step_mask"])
     bb = cfg.backbone
     h = nn.stack(
         params["backbone"],

@@ -2,6 +2,7 @@
 
 from gr2jax.nn.attention import (
     IMPLEMENTATIONS,
+    StepCausal,
     attention,
     causal_mask,
     dot_product_attention_xla,
@@ -45,6 +46,7 @@ from gr2jax.nn.transformer import (
 __all__ = [
     "IMPLEMENTATIONS",
     "REMAT_POLICIES",
+    "StepCausal",
     "attention",
     "block",
     "causal_mask",

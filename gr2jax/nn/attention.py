@@ -7,12 +7,21 @@ is accepted and broadcast over heads). Softmax runs in fp32 whatever the compute
 `implementation="xla"` is our own einsum path (runs everywhere, fp32 logits); `"cudnn"` calls
 `jax.nn.dot_product_attention(implementation="cudnn")`, the fused kernel that is the largest
 single win on an H100 (see shared/reference/h100.md); it needs bf16/fp16 and Dh % 8 == 0.
+
+`StepCausal` describes a step-causal ("block-causal") pattern without a mask tensor: the tokens
+come in T steps of S, a query sees the key slots of its own and earlier valid steps. It runs as
+T attention calls, one per query step, each over a key prefix with per-sample lengths: no
+[B, H, L, L] bias (cuDNN would otherwise read, and XLA materialise, one per layer), and no work
+on the masked half of the L x L square.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from gr2jax.nn.core import Array, Params, dense, init_dense, stats_dtype
 
@@ -33,6 +42,72 @@ def init_kv_cache(batch: int, max_len: int, heads: int, head_dim: int, dtype=jnp
     """An empty decoding cache: keys/values [B, S_max, H, Dh] and the number of filled slots."""
     zeros = jnp.zeros((batch, max_len, heads, head_dim), dtype)
     return {"k": zeros, "v": zeros, "length": jnp.zeros((), jnp.int32)}
+
+
+@dataclasses.dataclass(frozen=True)
+class StepCausal:
+    """Step-causal attention over `steps` x `step_len` tokens.
+
+    Query token i (step t_i) may attend key token j (step t_j, slot s_j within its step) iff
+    t_j <= t_i, s_j is in `key_slots`, and t_j >= first_valid[b]. first_valid [B] int32 is the
+    first real step of each sample when the real steps form one contiguous run (right-aligned
+    histories: padding first; left-aligned: padding last, which no real query can see); None =
+    all steps real. Query rows of padded steps get finite values that no real row depends on.
+    """
+
+    steps: int
+    step_len: int
+    key_slots: tuple[int, ...]
+    first_valid: Array | None = None
+
+    @staticmethod
+    def from_step_mask(steps, step_len, key_slots, step_mask: Array) -> StepCausal:
+        """step_mask [B, T] bool, True on one contiguous run of real steps."""
+        first = jnp.argmax(step_mask.astype(jnp.int32), axis=1).astype(jnp.int32)
+        return StepCausal(steps, step_len, tuple(int(s) for s in key_slots), first)
+
+    def dense(self) -> Array:
+        """The same pattern as a boolean mask [B|1, 1, L, L] (for tests and references)."""
+        t = np.repeat(np.arange(self.steps), self.step_len)
+        is_key = np.isin(np.tile(np.arange(self.step_len), self.steps), self.key_slots)
+        base = jnp.asarray((t[None, :] <= t[:, None]) & is_key[None, :])[None, None]
+        if self.first_valid is None:
+            return base
+        real_key = jnp.asarray(t)[None, :] >= self.first_valid[:, None]  # [B, L]
+        return base & real_key[:, None, None, :]
+
+
+def _step_causal_attention(q: Array, k: Array, v: Array, m: StepCausal, implementation: str):
+    """q/k/v [B, L, H, Dh] with L = steps * step_len -> [B, L, H, Dh]."""
+    b, length, h, dh = q.shape
+    if length != m.steps * m.step_len:
+        raise ValueError(f"StepCausal: {m.steps} x {m.step_len} tokens, got a sequence of {length}")
+    slots = np.asarray(m.key_slots)
+    n = len(slots)
+    q = q.reshape(b, m.steps, m.step_len, h, dh)
+    k = k.reshape(b, m.steps, m.step_len, h, dh)[:, :, slots]  # [B, T, n, H, Dh]
+    v = v.reshape(b, m.steps, m.step_len, h, dh)[:, :, slots]
+    outs = []
+    for t in range(m.steps):
+        # Steps t, t-1, ..., 0: the keys a step-t query may see are then a prefix, so padding
+        # (steps before first_valid) is cut by a per-sample length, which cuDNN takes natively.
+        kt = k[:, t::-1].reshape(b, (t + 1) * n, h, dh)
+        vt = v[:, t::-1].reshape(b, (t + 1) * n, h, dh)
+        if m.first_valid is None:
+            lengths = None
+        else:
+            lengths = jnp.clip((t + 1 - m.first_valid) * n, n, (t + 1) * n).astype(jnp.int32)
+        if implementation == "cudnn":
+            y = jax.nn.dot_product_attention(
+                q[:, t], kt, vt, key_value_seq_lengths=lengths, implementation="cudnn"
+            )
+        else:
+            mask = None
+            if lengths is not None:
+                mask = (jnp.arange((t + 1) * n)[None, :] < lengths[:, None])[:, None, None, :]
+            y = dot_product_attention_xla(q[:, t], kt, vt, mask)
+        outs.append(y)
+    return jnp.stack(outs, axis=1).reshape(b, length, h, dh)
 
 
 def _as_4d_mask(mask: Array | None) -> Array | None:
@@ -113,6 +188,11 @@ def attention(
     dtype = x.dtype if dtype is None else dtype
     qkv = dense(params["qkv"], x, dtype=dtype).reshape(b, t, 3, heads, d // heads)
     q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]
+    if isinstance(mask, StepCausal):
+        if cache is not None or causal:
+            raise ValueError("a StepCausal mask takes no KV cache and no causal flag")
+        y = _step_causal_attention(q, k, v, mask, implementation)
+        return dense(params["out"], y.reshape(b, t, d), dtype=dtype)
     mask = _as_4d_mask(mask)
 
     new_cache = None

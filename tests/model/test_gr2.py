@@ -205,3 +205,28 @@ def test_transfer_keeps_every_pretrained_weight():
     )
     with pytest.raises(ValueError, match="backbone"):
         transfer_pretrained(init_params(jax.random.key(8), other), pre)
+
+
+@pytest.mark.parametrize("align", ["right", "left"])
+def test_backbone_pattern_equals_the_dense_layout_mask(monkeypatch, align):
+    """forward's StepCausal gives the outputs (and loss gradients) of the dense [B, 1, L, L]
+    mask on every real step, for right-aligned (padding first) and left-aligned windows."""
+    import gr2jax.model.gr2 as gr2
+
+    params = init_params(jax.random.key(5), CFG, finetune=True)
+    batch = _batch(b=3)
+    if align == "right":
+        batch["step_mask"][0, :2] = False
+        batch["step_mask"][1, :1] = False
+    else:
+        batch["step_mask"][0, 1:] = False
+    layout = make_layout(CFG, finetune=True)
+    fast = forward(params, CFG, batch, layout)
+    g_fast = jax.grad(lambda p: finetune_loss(p, CFG, batch, jax.random.key(0))[0])(params)
+    monkeypatch.setattr(gr2, "attention_pattern", gr2.attention_mask)
+    dense = forward(params, CFG, batch, layout)
+    g_dense = jax.grad(lambda p: finetune_loss(p, CFG, batch, jax.random.key(0))[0])(params)
+    real = batch["step_mask"]
+    np.testing.assert_allclose(np.asarray(fast)[real], np.asarray(dense)[real], atol=2e-5)
+    for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_dense), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6)

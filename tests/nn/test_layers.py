@@ -253,3 +253,61 @@ def test_gradients_attention_and_resblock():
             atol=1e-4,
             rtol=1e-4,
         )
+
+
+def _step_causal_case(first_valid, steps=4, step_len=5, key_slots=(0, 1, 3), b=3, heads=2):
+    rng = np.random.default_rng(3)
+    width = 8
+    params = nn.init_attention(jax.random.key(4), width)
+    x = jnp.asarray(rng.normal(size=(b, steps * step_len, width)).astype(np.float32))
+    fv = None if first_valid is None else jnp.asarray(first_valid, jnp.int32)
+    pattern = nn.StepCausal(steps, step_len, key_slots, fv)
+    return params, x, pattern, heads
+
+
+@pytest.mark.parametrize("first_valid", [None, [0, 2, 3]])
+def test_step_causal_attention_equals_its_dense_mask_on_real_rows(first_valid):
+    params, x, pattern, heads = _step_causal_case(first_valid)
+    got = nn.attention(params, x, heads=heads, mask=pattern)
+    want = nn.attention(params, x, heads=heads, mask=pattern.dense())
+    # NumPy check of the dense pattern itself: step(j) <= step(i), j a key slot, j real.
+    t = np.repeat(np.arange(4), 5)
+    slot = np.tile(np.arange(5), 4)
+    fv = np.zeros(3, int) if first_valid is None else np.asarray(first_valid)
+    ref = (t[None, :] <= t[:, None]) & np.isin(slot, (0, 1, 3))[None, :]
+    ref = ref[None] & (t[None, None, :] >= fv[:, None, None])
+    np.testing.assert_array_equal(
+        np.broadcast_to(np.asarray(pattern.dense())[:, 0], (3, 20, 20)), ref
+    )
+    real_rows = t[None, :] >= fv[:, None]  # [B, L]
+    np.testing.assert_allclose(np.asarray(got)[real_rows], np.asarray(want)[real_rows], atol=1e-5)
+    assert np.isfinite(np.asarray(got)).all()  # padded rows too
+
+
+def test_step_causal_from_step_mask_finds_the_first_real_step():
+    step_mask = jnp.asarray([[False, False, True, True], [True, True, True, False], [True] * 4])
+    pattern = nn.StepCausal.from_step_mask(4, 2, [0], step_mask)
+    assert pattern.first_valid.tolist() == [2, 0, 0]
+
+
+def test_step_causal_gradients_equal_the_dense_mask():
+    params, x, pattern, heads = _step_causal_case([1, 0, 2])
+    real = jnp.asarray(np.repeat(np.arange(4), 5)[None, :] >= np.array([1, 0, 2])[:, None])
+
+    def loss(p, mask):
+        y = nn.attention(p, x, heads=heads, mask=mask)
+        return jnp.sum(jnp.where(real[..., None], y, 0.0) ** 2)
+
+    g1 = jax.grad(loss)(params, pattern)
+    g2 = jax.grad(loss)(params, pattern.dense())
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+
+
+def test_step_causal_refuses_a_cache_and_a_wrong_length():
+    params, x, pattern, heads = _step_causal_case(None)
+    cache = nn.init_kv_cache(3, 20, heads, 4)
+    with pytest.raises(ValueError, match="no KV cache"):
+        nn.attention(params, x, heads=heads, mask=pattern, cache=cache)
+    with pytest.raises(ValueError, match="4 x 5 tokens"):
+        nn.attention(params, x[:, :15], heads=heads, mask=pattern)
