@@ -42,7 +42,7 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
     tag = f"{dev}_quick" if quick else dev
     out = lambda name: str(RESULTS / f"{name}_{tag}.json")  # noqa: E731
     worlds = ["1", "64"] if not gpu else ["1024", "4096"]
-    return {
+    todo = {
         "model": [
             sys.executable,
             "benchmarks/bench_model.py",
@@ -87,7 +87,22 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             f"n={8 if not gpu else 1000}",
             f"out={RESULTS / f'eval_expert_{tag}'}",
         ],
+        "data": [
+            sys.executable,
+            "benchmarks/bench_data.py",
+            f"singles={100 if gpu else 1}",
+            f"variants={'ABCD' if gpu else 'D'}",
+            f"repeat={2 if gpu else 1}",
+            f"out={out('data')}",
+        ],
     }
+    if gpu:  # cuDNN against our XLA attention, the StepCausal pattern included
+        todo["attention_check"] = [
+            sys.executable,
+            "benchmarks/check_gpu_attention.py",
+            out("attention_check"),
+        ]
+    return todo
 
 
 def main(argv: list[str]) -> None:
