@@ -55,7 +55,7 @@ def main(argv: list[str]) -> None:
         "large",
         [
             f"batch={args['batch']}",
-            f"variants={','.join(args['variants'])}",
+            f"variants={','.join(args['variants'].replace(',', ''))}",
             f"demos.singles_per_variant={args['singles']}",
             f"demos.chains_per_variant={args['chains']}",
         ],
@@ -78,7 +78,8 @@ def main(argv: list[str]) -> None:
         "image_size": cfg.image_size,
         "runs": runs,
         "note": "run 0 includes compiling the batched runner; later runs load it from a "
-        "persistent compile cache",
+        "persistent compile cache. Steps and frames count the kept (successful) episodes only, "
+        "so they are below what the simulator stepped.",
     }
     Path(args["out"]).write_text(json.dumps(report, indent=1))
     print(f"wrote {args['out']}")

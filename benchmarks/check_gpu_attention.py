@@ -83,7 +83,8 @@ def main(out):
     print(json.dumps(results, indent=1))
     with open(out, "w") as f:
         json.dump(results, f, indent=1)
+    return all(r["ok"] for r in results.values() if isinstance(r, dict))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "attention_check.json")
+    sys.exit(0 if main(sys.argv[1] if len(sys.argv) > 1 else "attention_check.json") else 1)

@@ -67,7 +67,7 @@ def main(argv: list[str]) -> int:
         )
     else:
         print(f"stopped at step {summary['step']} of {cfg.steps}; rerun to resume")
-        if not summary["complete"] and stop_at is None:
+        if summary["paused"]:
             return 75  # paused by max_seconds (EX_TEMPFAIL: run again)
     return 0
 

@@ -60,6 +60,13 @@ class StepCausal:
     key_slots: tuple[int, ...]
     first_valid: Array | None = None
 
+    def __post_init__(self):
+        if not self.key_slots or not all(0 <= s < self.step_len for s in self.key_slots):
+            raise ValueError(
+                f"StepCausal.key_slots={self.key_slots}: need at least one slot in "
+                f"[0, {self.step_len})"
+            )
+
     @staticmethod
     def from_step_mask(steps, step_len, key_slots, step_mask: Array) -> StepCausal:
         """step_mask [B, T] bool, True on one contiguous run of real steps."""
@@ -77,6 +84,12 @@ class StepCausal:
         return base & real_key[:, None, None, :]
 
 
+# A pytree (first_valid is the only array), so a StepCausal can cross jit / scan boundaries.
+jax.tree_util.register_dataclass(
+    StepCausal, data_fields=["first_valid"], meta_fields=["steps", "step_len", "key_slots"]
+)
+
+
 def _step_causal_attention(q: Array, k: Array, v: Array, m: StepCausal, implementation: str):
     """q/k/v [B, L, H, Dh] with L = steps * step_len -> [B, L, H, Dh]."""
     b, length, h, dh = q.shape
@@ -84,9 +97,12 @@ def _step_causal_attention(q: Array, k: Array, v: Array, m: StepCausal, implemen
         raise ValueError(f"StepCausal: {m.steps} x {m.step_len} tokens, got a sequence of {length}")
     slots = np.asarray(m.key_slots)
     n = len(slots)
+    # A run of consecutive slots (GR-2: the observation tokens lead each step) is a slice;
+    # anything else a gather (whose gradient is a scatter-add).
+    pick = slice(slots[0], slots[0] + n) if (np.diff(slots) == 1).all() else slots
     q = q.reshape(b, m.steps, m.step_len, h, dh)
-    k = k.reshape(b, m.steps, m.step_len, h, dh)[:, :, slots]  # [B, T, n, H, Dh]
-    v = v.reshape(b, m.steps, m.step_len, h, dh)[:, :, slots]
+    k = k.reshape(b, m.steps, m.step_len, h, dh)[:, :, pick]  # [B, T, n, H, Dh]
+    v = v.reshape(b, m.steps, m.step_len, h, dh)[:, :, pick]
     outs = []
     for t in range(m.steps):
         # Steps t, t-1, ..., 0: the keys a step-t query may see are then a prefix, so padding

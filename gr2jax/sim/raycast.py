@@ -10,8 +10,10 @@ component by component, and the per-type tests use only where/min/max, so XLA ca
 test-and-reduce into one kernel. Results match `mjx.ray` (tests compare both, and the primitive
 tests against MuJoCo's own C `mj_ray`).
 
-Supported geom types: plane, sphere, capsule, ellipsoid, cylinder, box. Meshes and height fields
-in the rendered groups raise at trace time (the scene uses primitives only).
+Supported geom types: plane, sphere, capsule, ellipsoid, cylinder, box. Two differences from
+`mjx.ray`: meshes and height fields in the rendered groups raise at trace time (`mjx.ray` casts
+against meshes; our scene uses primitives only), and an empty `groups` shows nothing (`mjx.ray`
+reads an empty geomgroup as "all groups").
 """
 
 from __future__ import annotations
@@ -74,7 +76,8 @@ def _side(size, o, d):
     b = d[0] * o[0] + d[1] * o[1]
     c = o[0] * o[0] + o[1] * o[1] - size[0] * size[0]
     x = _quadratic(a, b, c)
-    return jnp.where(jnp.abs(o[2] + x * d[2]) <= size[1], x, jnp.inf)
+    finite = jnp.where(jnp.isinf(x), 0.0, x)  # no inf * 0 = NaN where the ray misses
+    return jnp.where(jnp.isinf(x) | (jnp.abs(o[2] + finite * d[2]) > size[1]), jnp.inf, x)
 
 
 def ray_capsule(size, o, d):

@@ -139,9 +139,9 @@ def _rotate_transposed(rot, v):
 
 def geom_visible(m: mjx.Model) -> jax.Array:
     """[G] bool: geoms with a non-transparent colour (the rule `mjx.ray` applies)."""
-    matid = np.asarray(m.geom_matid)
+    matid = jnp.asarray(m.geom_matid)  # may be traced if variants ever differ in materials
     rgba_alpha = jnp.asarray(m.geom_rgba)[:, 3]
-    mat_alpha = jnp.asarray(m.mat_rgba)[np.maximum(matid, 0), 3]
+    mat_alpha = jnp.asarray(m.mat_rgba)[jnp.maximum(matid, 0), 3]
     return jnp.where(matid >= 0, mat_alpha != 0, rgba_alpha != 0)
 
 

@@ -379,7 +379,8 @@ def train(
     frames: {view: uint8 [N, H, W, 3]}; default: read cfg.data with `frames_from_dataset`.
     stop_at: stop after this step (as if interrupted) - for tests and time-sliced jobs.
     max_seconds: stop (with a checkpoint) once this much wall-clock has passed in this call;
-    the summary's "complete" says whether cfg.steps was reached.
+    the summary's "complete" says whether cfg.steps was reached, "paused" whether max_seconds
+    stopped it early.
     mesh: data-parallel over these devices (gr2jax.parallel.make_mesh); default: one device
     when only one is visible, else all of them (cfg.batch_size must divide by their count).
     """
@@ -418,7 +419,7 @@ def train(
     if mesh is not None or jax.device_count() > 1:
         parallel = data_parallel_steps(step_cfg, mesh)
         state = parallel[False].put_state(state)
-    t_start, done = time.perf_counter(), start
+    t_start, done, paused = time.perf_counter(), start, False
     for step in range(start, end):
         host_batch = sample_batch(train_frames, step, cfg)
         if parallel is None:
@@ -440,11 +441,13 @@ def train(
         if max_seconds is not None and time.perf_counter() - t_start >= max_seconds:
             if not saved:
                 save(done)
+            paused = done < end
             break
     bar.close()
     end = done
     summary = {"run_dir": str(run_dir), "start_step": start, "step": end, "last_metrics": last}
     summary["complete"] = end >= cfg.steps
+    summary["paused"] = paused  # stopped by max_seconds before stop_at / cfg.steps
     if report and end == cfg.steps:
         from gr2jax.tokenizer.report import write_report
 

@@ -42,8 +42,10 @@ class LoopConfig:
     keep_checkpoints: int = 3
     backend: str = "shard_map"  # or "pmap"
     num_devices: int | None = None  # None: all visible devices
-    # Wall-clock budget of this call (s, compile included; None = none): past it the loop saves
-    # a checkpoint and returns, and the next call resumes. Keeps GPU jobs inside a time slot.
+    # Training-loop wall-clock budget (s, from the first step, compile included; None = none):
+    # past it the loop saves a checkpoint and returns, and the next call resumes. Setup before
+    # the loop (data, restore) and the one step + save that overshoot are not counted: leave a
+    # margin when the slot is a hard limit.
     max_seconds: float | None = None
 
 

@@ -55,8 +55,8 @@ class JobConfig:
     backend: str = "shard_map"
     num_devices: int = 0  # 0: all visible devices
     record: bool = True  # rerun recording + PNG of predicted vs real next frames
-    # Stop with a checkpoint after this many seconds of training (0 = no limit); the same
-    # command resumes. For GPU time slots (experiments/recipes/).
+    # Stop with a checkpoint after this many seconds of the training loop (0 = no limit; see
+    # LoopConfig.max_seconds); the same command resumes. For time-limited GPU slots.
     max_seconds: float = 0.0
 
     def __post_init__(self):

@@ -304,6 +304,19 @@ def test_step_causal_gradients_equal_the_dense_mask():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
 
 
+def test_step_causal_crosses_jit_as_a_pytree_and_refuses_bad_slots():
+    params, x, pattern, heads = _step_causal_case([1, 0, 2])
+    run = jax.jit(lambda p, x, m: nn.attention(p, x, heads=heads, mask=m))
+    np.testing.assert_allclose(
+        np.asarray(run(params, x, pattern)),
+        np.asarray(nn.attention(params, x, heads=heads, mask=pattern)),
+        atol=1e-6,
+    )
+    for bad in ((), (5,), (-1, 0)):
+        with pytest.raises(ValueError, match="key_slots"):
+            nn.StepCausal(4, 5, bad)
+
+
 def test_step_causal_refuses_a_cache_and_a_wrong_length():
     params, x, pattern, heads = _step_causal_case(None)
     cache = nn.init_kv_cache(3, 20, heads, 4)

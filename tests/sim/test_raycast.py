@@ -94,10 +94,10 @@ def test_each_primitive_matches_mj_ray(name):
     assert hits >= 20, f"{name}: only {hits} of 256 rays hit; the test would prove little"
 
 
-def test_rays_from_inside_a_box_and_a_sphere_report_the_exit(primitives):
+def test_rays_from_inside_a_closed_geom_report_the_exit(primitives):
     model, data = primitives
     fn = _cast_one(model, data)
-    for name in ("box", "sphere"):
+    for name in ("box", "sphere", "capsule", "cylinder", "ellipsoid"):
         gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
         centre = data.geom_xpos[gid].copy()
         d = np.array([0.3, -0.5, 0.81])

@@ -137,7 +137,7 @@ def test_time_budget_stops_with_a_checkpoint_then_resumes(tmp_path, frames, trai
     run_dir, _ = trained
     cfg = _small_cfg(tmp_path / "sliced")
     first = train(cfg, frames, max_seconds=0.0, progress=False, report=False)
-    assert not first["complete"] and first["step"] == 1
+    assert not first["complete"] and first["paused"] and first["step"] == 1
     assert checkpoint.latest_step(cfg.run_dir) == 1
     second = train(cfg, frames, progress=False, report=False)
     assert second["complete"] and second["start_step"] == 1 and second["step"] == 6
