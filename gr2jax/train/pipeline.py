@@ -78,6 +78,17 @@ class FinetuneConfig(JobConfig):
     lr: float = 1e-3  # GR-MG CALVIN fine-tuning
     steps: int = 150
     data_fraction: float = 1.0  # use only the first fraction of training episodes (ablation)
+    # Keep only episodes of these desk variants, e.g. "ABC" for CALVIN's ABC -> D split ("" = all;
+    # the action normalisation statistics stay those of the whole dataset).
+    variants: str = ""
+
+    def __post_init__(self):
+        super().__post_init__()
+        bad = sorted(set(self.variants) - set("ABCD"))
+        if bad:
+            raise ConfigError(f"variants={self.variants!r}: letters A-D only, got {bad}")
+        if not 0 < self.data_fraction <= 1:
+            raise ConfigError(f"data_fraction must be in (0, 1], got {self.data_fraction}")
 
 
 # --- stages ---------------------------------------------------------------------------------
@@ -182,15 +193,18 @@ def _text_table(ds, run_dir: Path) -> np.ndarray:
 
 
 def _samplers(ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction: float = 1.0):
-    n = len(ds)
+    variants = getattr(cfg, "variants", "")
+    keep = [i for i in range(len(ds)) if not variants or ds.record(i).get("variant") in variants]
+    n = len(keep)
     n_val = min(cfg.val_episodes, max(n - 1, 0))
     if n - n_val < 1:
-        raise ConfigError(f"{ds.path} has {n} episodes; need at least one for training")
-    per_episode = [{v: codes[v][i] for v in model_cfg.views} for i in range(n)]
+        which = f" of variants {variants}" if variants else ""
+        raise ConfigError(f"{ds.path} has {n} episodes{which}; need at least one for training")
+    per_episode = [{v: codes[v][i] for v in model_cfg.views} for i in range(len(ds))]
     episodes = dataset_episodes(ds, views=per_episode)
-    train_idx = list(range(n - n_val))
+    train_idx = keep[: n - n_val]
     train_idx = train_idx[: max(1, int(round(len(train_idx) * data_fraction)))]
-    val_idx = list(range(n - n_val, n)) or train_idx[:1]
+    val_idx = keep[n - n_val :] or train_idx[:1]
     wcfg = WindowConfig(history=model_cfg.history, delta_t=cfg.delta_t, chunk=model_cfg.chunk)
     subset = lambda idx: [episodes[i] for i in idx]  # noqa: E731
     lengths = ds.episode_lengths

@@ -41,6 +41,7 @@ def _write_dataset(path, kind, episodes=4, length=12):
                     instruction=f"open the drawer {e % 2}",
                     task="open_drawer",
                     success=True,
+                    variant="ABCD"[e % 4],
                 )
 
 
@@ -143,3 +144,27 @@ def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs,
     assert done["complete"] and checkpoint.latest_step(tmp_path / "sliced") == 4
     with pytest.raises(ConfigError, match="max_seconds must be >= 0"):
         PretrainConfig(max_seconds=-1)
+
+
+def test_finetune_variants_and_fraction_select_episodes(tiny_runs, tmp_path):
+    from gr2jax.data.store import open_dataset
+    from gr2jax.train.pipeline import _samplers
+
+    root, _, fine = tiny_runs
+    ds = open_dataset(root / "demos")
+    model_cfg = fine["model"]
+    codes = {v: [np.zeros((12, 2, 2), np.int32)] * len(ds) for v in model_cfg.views}
+    base = FinetuneConfig(val_episodes=1, batch_size=2)
+    # 4 episodes of variants A, B, C, D: "ABC" trains on A and B, validates on C, never sees D.
+    _, _, n_train = _samplers(ds, codes, model_cfg, dataclasses.replace(base, variants="ABC"))
+    assert n_train == 2
+    _, _, n_all = _samplers(ds, codes, model_cfg, base)
+    assert n_all == 3
+    _, _, n_frac = _samplers(ds, codes, model_cfg, base, data_fraction=0.34)
+    assert n_frac == 1
+    _, _, n_d = _samplers(ds, codes, model_cfg, dataclasses.replace(base, variants="D"))
+    assert n_d == 1  # a single episode trains (and stands in for validation)
+    with pytest.raises(ConfigError, match="letters A-D"):
+        FinetuneConfig(variants="ABX")
+    with pytest.raises(ConfigError, match="data_fraction"):
+        FinetuneConfig(data_fraction=0.0)
