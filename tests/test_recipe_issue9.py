@@ -1,0 +1,46 @@
+"""The issue-9 recipe driver: its stage commands, argument errors, and the results table."""
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments" / "recipes"))
+import issue9  # noqa: E402
+
+
+def test_every_scale_builds_every_stage_with_its_ablation_settings(tmp_path):
+    for scale in issue9.SCALES.values():
+        todo = issue9.stages(scale, tmp_path)
+        assert list(todo)[:3] == ["data", "tokenizer", "pretrain"]
+        assert {f"eval_{n}" for n in issue9.FINETUNES} <= set(todo)
+        assert f"init={tmp_path / 'pretrain'}" in todo["ft_abcd"]
+        assert "init=" in todo["ft_abcd_scratch"]
+        assert "data_fraction=0.1" in todo["ft_10"] and "variants=ABC" in todo["ft_abc"]
+        assert "variant=D" in todo["eval_ft_abc"] and "policy=random" in todo["eval_random"]
+
+
+def test_bad_arguments_are_refused(capsys):
+    assert issue9.main(["scale=M"]) == 2
+    assert issue9.main(["bogus"]) == 2
+    assert issue9.main(["only=nothing", "root=/tmp/issue9_args_test"]) == 2
+    assert "unknown stages" in capsys.readouterr().out
+
+
+def test_results_table_reads_eval_and_training_summaries(tmp_path):
+    for name, avg in (("ft_abcd", 2.5), ("random", 0.0)):
+        d = tmp_path / "eval" / name
+        d.mkdir(parents=True)
+        metrics = {"n": 4, "avg_len": avg, "success_rates": {str(i): 0.5 for i in range(1, 6)}}
+        d.joinpath("results.json").write_text(
+            json.dumps({"metrics": metrics, "config": {"policy": "gr2", "device": "cpu"}})
+        )
+    (tmp_path / "ft_abcd").mkdir()
+    (tmp_path / "ft_abcd" / "summary.json").write_text(
+        json.dumps({"steps": 7, "final_val_loss": 1.5})
+    )
+    (tmp_path / "stages.jsonl").write_text(json.dumps({"stage": "ft_abcd", "rc": 0, "seconds": 12}))
+    report = issue9.results_table(tmp_path, "tiny")
+    assert [r["run"] for r in report["runs"]] == ["ft_abcd", "random"]
+    assert report["runs"][0]["steps"] == 7 and report["runs"][0]["train_s"] == 12
+    md = (tmp_path / "results.md").read_text()
+    assert "| ft_abcd | yes | 100% of ABCD | 7 | 1.500 | 4 |" in md and "GR-1 (paper)" in md
