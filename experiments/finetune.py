@@ -12,9 +12,8 @@ import sys
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.config import apply_overrides
+from gr2jax.train.loop import PAUSED_EXIT_STATUS
 from gr2jax.train.pipeline import FinetuneConfig, run_finetune
-
-PAUSED = 75  # exit status of a run stopped by max_seconds (EX_TEMPFAIL: try again)
 
 
 def main(argv: list[str]) -> int:
@@ -25,7 +24,7 @@ def main(argv: list[str]) -> int:
             f"fine-tuning paused at step {out['step']} of {cfg.steps} (max_seconds="
             f"{cfg.max_seconds:g}): {out['run_dir']}; run the same command again to resume"
         )
-        return PAUSED
+        return PAUSED_EXIT_STATUS
     print(f"fine-tuning done: {out['run_dir']}  summary: {out['summary']}")
     return 0
 

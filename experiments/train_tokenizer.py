@@ -18,6 +18,7 @@ import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, apply_overrides, get_preset, preset_names
 from gr2jax.tokenizer.data import DataError
 from gr2jax.tokenizer.train import train
+from gr2jax.train.loop import PAUSED_EXIT_STATUS
 
 
 def parse(argv: list[str]):
@@ -68,7 +69,7 @@ def main(argv: list[str]) -> int:
     else:
         print(f"stopped at step {summary['step']} of {cfg.steps}; rerun to resume")
         if summary["paused"]:
-            return 75  # paused by max_seconds (EX_TEMPFAIL: run again)
+            return PAUSED_EXIT_STATUS
     return 0
 
 

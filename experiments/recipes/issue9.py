@@ -33,7 +33,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-PAUSED = 75
+sys.path.insert(0, str(ROOT))  # run as a script from anywhere
+from gr2jax.train.loop import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
+
 PY = sys.executable
 
 # Published CALVIN figures (shared/reference/gr_models.md); PyBullet CALVIN, not our MJX desk.

@@ -434,13 +434,11 @@ def train(
             bar.set_postfix(loss=f"{last['loss']:.4f}", psnr=f"{last['psnr']:.1f}")
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, **last}) + "\n")
-        saved = done % cfg.checkpoint_every == 0 or done == end
-        if saved:
+        out_of_time = max_seconds is not None and time.perf_counter() - t_start >= max_seconds
+        if done % cfg.checkpoint_every == 0 or done == end or out_of_time:
             save(done)
         bar.update(1)
-        if max_seconds is not None and time.perf_counter() - t_start >= max_seconds:
-            if not saved:
-                save(done)
+        if out_of_time:
             paused = done < end
             break
     bar.close()

@@ -27,6 +27,9 @@ from tqdm.auto import tqdm
 from gr2jax import checkpoint
 from gr2jax.parallel import DataParallel, make_mesh
 
+# Exit status of a job that max_seconds stopped with a checkpoint (EX_TEMPFAIL: run it again).
+PAUSED_EXIT_STATUS = 75
+
 
 class TrainingDiverged(RuntimeError):
     """The loss went NaN/inf; the last good checkpoint is kept."""
@@ -164,15 +167,14 @@ def train(
             }
             history.append(record)
             _append_jsonl(log_path, record)
-        saved = done % loop.ckpt_every == 0 or done == loop.total_steps
-        if saved:
+        out_of_time = (
+            loop.max_seconds is not None and time.perf_counter() - t_start >= loop.max_seconds
+        )
+        if done % loop.ckpt_every == 0 or done == loop.total_steps or out_of_time:
             check_finite(done, _jsonable(metrics))
             save(done)
         bar.update(1)
-        if loop.max_seconds is not None and time.perf_counter() - t_start >= loop.max_seconds:
-            if not saved:
-                check_finite(done, _jsonable(metrics))
-                save(done)
+        if out_of_time:
             break
     bar.close()
     return {

@@ -308,15 +308,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         desc=config["kind"],
     )
     summary = plots.write_summary(run_dir, config)
-    if not out["complete"]:  # paused by max_seconds: the recording waits for the final step
-        return {
-            "run_dir": str(run_dir),
-            "summary": summary,
-            "model": model_cfg,
-            "complete": False,
-            "step": out["step"],
-        }
-    if cfg.record:
+    if cfg.record and out["complete"]:  # a run paused by max_seconds records at its last step
         plots.record_predictions(
             run_dir, out["state"]["params"], model_cfg, val_fn(0), tokenizer, finetune=finetune
         )
@@ -324,7 +316,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         "run_dir": str(run_dir),
         "summary": summary,
         "model": model_cfg,
-        "complete": True,
+        "complete": out["complete"],
         "step": out["step"],
     }
 
