@@ -45,13 +45,10 @@ def _write_dataset(path, kind, episodes=4, length=12):
                 )
 
 
-@pytest.fixture(scope="module")
-def tiny_runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pipeline")
-    _write_dataset(root / "video", "video")
-    _write_dataset(root / "demos", "demonstrations")
-    common = dict(
-        preset="tiny",
+def _job_settings(root, **overrides):
+    """Four tiny steps on the `pipeline-test` preset, with the tokenizer trained in root/tok."""
+    return dict(
+        preset="pipeline-test",
         tokenizer=str(root / "tok"),
         tokenizer_preset="tiny",
         tokenizer_steps=4,
@@ -63,12 +60,20 @@ def tiny_runs(tmp_path_factory):
         val_episodes=1,
         num_devices=1,
         warmup_steps=1,
+        **overrides,
     )
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    _write_dataset(root / "video", "video")
+    _write_dataset(root / "demos", "demonstrations")
     # 16x16 frames through the tiny tokenizer (8x downsampling) give 2x2 codes: shrink the grid.
     register_preset(
         "gr2", "pipeline-test", dataclasses.replace(get_preset("gr2", "tiny"), grid=2, history=3)
     )
-    common["preset"] = "pipeline-test"
+    common = _job_settings(root)
     pre = run_pretrain(
         PretrainConfig(data=str(root / "video"), run_dir=str(root / "pre"), **common)
     )
@@ -122,20 +127,8 @@ def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
 
 def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs, tmp_path):
     root, _, _ = tiny_runs
-    common = dict(
-        preset="pipeline-test",
-        data=str(root / "video"),
-        tokenizer=str(root / "tok"),
-        run_dir=str(tmp_path / "sliced"),
-        steps=4,
-        batch_size=2,
-        log_every=2,
-        ckpt_every=4,
-        val_every=4,
-        val_episodes=1,
-        num_devices=1,
-        warmup_steps=1,
-        record=False,
+    common = _job_settings(
+        root, data=str(root / "video"), run_dir=str(tmp_path / "sliced"), record=False
     )
     paused = run_pretrain(PretrainConfig(max_seconds=1e-9, **common))
     assert not paused["complete"] and paused["step"] == 1
