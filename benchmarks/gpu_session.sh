@@ -8,7 +8,7 @@
 # model (S and B tokens/s, MFU, memory, latency; MODEL_CONFIGS=preset:remat:mode:batch[:mask],..),
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
-# (the default tokenizer on that video corpus, TOK_STEPS, then its report), attention_check
+# (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, then its report), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern). DEADLINE (s) bounds
 # the whole call.
 set -u
@@ -29,12 +29,14 @@ for s in "$@"; do case $s in
   eval_expert) step eval_expert 240 python3 experiments/eval_sim.py policy=expert n=1000 variant=D progress=false out=$R/eval_expert ;;
   experts_*) step $s ${EXPERT_LIMIT:-260} python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} out=$R/experts_gpu_${s#experts_}.json ;;
   tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
-  eval_gr2_*) step $s 300 python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 out=$R/$s.json ;;
+  eval_gr2_*) step $s ${EVAL_LIMIT:-300} python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 \
+      steps=${EVAL_STEPS:-0} out=$R/$s.json ;;
   data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
-      demos.singles_per_variant=${DEMOS:-100} demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} ;;
+      what=${WHAT:-demos,video} demos.singles_per_variant=${DEMOS:-100} \
+      demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} ;;
   tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
       data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
-      checkpoint_every=1000 keep_checkpoints=1 ;;
+      checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 ;;
   bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
       singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;
   attention_check) step attention_check 120 python3 benchmarks/check_gpu_attention.py $R/attention_check_gpu.json ;;

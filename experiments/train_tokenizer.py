@@ -8,14 +8,15 @@
 
 Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for the
 TokenizerConfig); presets: tiny, default, default_gan. Extra keys: stop_at=N (stop after step N),
-max_seconds=S (stop with a checkpoint after S seconds; exit status 75, run again to resume).
+max_seconds=S (stop with a checkpoint after S seconds; exit status 75, run again to resume),
+report_on_pause=1 (a paused run still writes its report at the step it reached).
 """
 
 import json
 import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, apply_overrides, get_preset, preset_names
+from gr2jax.config import ConfigError, apply_overrides, get_preset, parse_value, preset_names
 from gr2jax.tokenizer.data import DataError
 from gr2jax.tokenizer.train import train
 from gr2jax.train.loop import PAUSED_EXIT_STATUS
@@ -23,6 +24,7 @@ from gr2jax.train.loop import PAUSED_EXIT_STATUS
 
 def parse(argv: list[str]):
     preset, stop_at, max_seconds, overrides = "default", None, None, []
+    report_on_pause = False
     for arg in argv:
         if arg in ("-h", "--help"):
             print(__doc__)
@@ -31,6 +33,8 @@ def parse(argv: list[str]):
             preset = arg.split("=", 1)[1]
         elif arg.startswith("stop_at="):
             stop_at = int(arg.split("=", 1)[1])
+        elif arg.startswith("report_on_pause="):
+            report_on_pause = parse_value(arg.split("=", 1)[1], bool, where="report_on_pause")
         elif arg.startswith("max_seconds="):
             max_seconds = float(arg.split("=", 1)[1])
             if max_seconds <= 0:
@@ -41,13 +45,14 @@ def parse(argv: list[str]):
         raise ConfigError(
             f"unknown preset {preset!r}; choose one of {', '.join(preset_names('tokenizer_train'))}"
         )
-    return apply_overrides(get_preset("tokenizer_train", preset), overrides), stop_at, max_seconds
+    cfg = apply_overrides(get_preset("tokenizer_train", preset), overrides)
+    return cfg, {"stop_at": stop_at, "max_seconds": max_seconds, "report_on_pause": report_on_pause}
 
 
 def main(argv: list[str]) -> int:
     try:
-        cfg, stop_at, max_seconds = parse(argv)
-        summary = train(cfg, stop_at=stop_at, max_seconds=max_seconds)
+        cfg, options = parse(argv)
+        summary = train(cfg, **options)
     except (ConfigError, DataError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -66,11 +71,9 @@ def main(argv: list[str]) -> int:
                 indent=1,
             )
         )
-    else:
+    if not summary["complete"]:
         print(f"stopped at step {summary['step']} of {cfg.steps}; rerun to resume")
-        if summary["paused"]:
-            return PAUSED_EXIT_STATUS
-    return 0
+    return PAUSED_EXIT_STATUS if summary["paused"] else 0
 
 
 if __name__ == "__main__":

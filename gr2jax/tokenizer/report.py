@@ -115,7 +115,7 @@ def _markdown(report: dict) -> str:
     lines = [
         f"# Tokenizer report: {report['run_dir']}",
         "",
-        f"step {report['step']}, quantizer {report['quantizer']}, "
+        f"step {report['step']} of {report['steps_planned']}, quantizer {report['quantizer']}, "
         f"codebook {report['codebook_size']}, data `{report['data']}`",
         "",
         "| view | frames | image | codes | PSNR (dB) | SSIM | usage | perplexity |",
@@ -171,6 +171,7 @@ def write_report(
     report = {
         "run_dir": str(run_dir),
         "step": step,
+        "steps_planned": cfg.steps,  # step < steps_planned: a paused run's interim report
         "data": cfg.data,
         "quantizer": mcfg.quantizer,
         "codebook_size": mcfg.codebook_size,

@@ -372,6 +372,7 @@ def train(
     max_seconds: float | None = None,
     progress: bool = True,
     report: bool = True,
+    report_on_pause: bool = False,
     mesh=None,
 ) -> dict:
     """Train (or resume) in cfg.run_dir; at cfg.steps write the report. Returns a summary dict.
@@ -381,6 +382,8 @@ def train(
     max_seconds: stop (with a checkpoint) once this much wall-clock has passed in this call;
     the summary's "complete" says whether cfg.steps was reached, "paused" whether max_seconds
     stopped it early.
+    report_on_pause: also write the report when max_seconds paused the run (a time-boxed job
+    that must leave a measurement; the report records the step and cfg.steps).
     mesh: data-parallel over these devices (gr2jax.parallel.make_mesh); default: one device
     when only one is visible, else all of them (cfg.batch_size must divide by their count).
     """
@@ -446,7 +449,7 @@ def train(
     summary = {"run_dir": str(run_dir), "start_step": start, "step": end, "last_metrics": last}
     summary["complete"] = end >= cfg.steps
     summary["paused"] = paused  # stopped by max_seconds before stop_at / cfg.steps
-    if report and end == cfg.steps:
+    if report and (end == cfg.steps or (paused and report_on_pause)):
         from gr2jax.tokenizer.report import write_report
 
         summary["report"] = write_report(run_dir, cfg, state["params"], holdout, step=end)

@@ -146,6 +146,16 @@ def test_time_budget_stops_with_a_checkpoint_then_resumes(tmp_path, frames, trai
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
 
 
+def test_a_paused_run_reports_when_asked(tmp_path, frames):
+    cfg = _small_cfg(tmp_path / "paused")
+    quiet = train(cfg, frames, max_seconds=0.0, progress=False)
+    assert quiet["paused"] and "report" not in quiet  # by default only a finished run reports
+    out = train(cfg, frames, max_seconds=0.0, progress=False, report_on_pause=True)
+    assert out["paused"] and out["step"] == 2
+    assert (out["report"]["step"], out["report"]["steps_planned"]) == (2, cfg.steps)
+    assert "step 2 of 6" in (tmp_path / "paused" / "report.md").read_text()
+
+
 def test_incompatible_checkpoint_is_refused_naming_the_parameter(trained, frames):
     run_dir, _ = trained
     other = _small_cfg(run_dir)
