@@ -68,6 +68,12 @@ def matmul_params(params) -> int:
     return int(sum(np.prod(x.shape) for path, x in leaves if getattr(path[-1], "key", "") == "w"))
 
 
+def train_flops(cfg, params, batch: int, seq: int) -> float:
+    """Model FLOPs of one training step (fwd + bwd) on [batch, seq] tokens (module docstring)."""
+    n_matmul = matmul_params(params)  # embedding lookups cost no FLOPs
+    return 6 * n_matmul * batch * seq + 12 * cfg.backbone.depth * cfg.width * seq**2 * batch
+
+
 def time_fn(fn, *args, warmup=2, iters=10):
     for _ in range(warmup):
         out = fn(*args)
@@ -104,8 +110,7 @@ def bench_train(cfg, mode, batch, iters):
     tokens = batch * seq
     n_params = count_params(params)
     n_backbone = count_params(params["backbone"])
-    n_matmul = matmul_params(params)  # embedding lookups cost no FLOPs
-    flops = 6 * n_matmul * tokens + 12 * cfg.backbone.depth * cfg.width * seq**2 * batch
+    flops = train_flops(cfg, params, batch, seq)
     peak = peak_flops()
     mem = jax.devices()[0].memory_stats() or {}
     return {
@@ -167,18 +172,16 @@ def use_diagnostic_mask(kind: str) -> None:
         gr2_model.nn.stack = functools.partial(gr2_model.nn.stack, causal=True)
 
 
+def preset_config(preset: str, dtype: str, attention: str, remat: str = "none"):
+    """The GR-2 preset with the backbone's compute dtype, attention kernel and remat set."""
+    base = get_preset("gr2", preset)
+    backbone = dataclasses.replace(base.backbone, dtype=dtype, attention=attention, remat=remat)
+    return dataclasses.replace(base, backbone=backbone)
+
+
 def single(opts):
     use_diagnostic_mask(opts.get("mask", "step"))
-    base = get_preset("gr2", opts["preset"])
-    cfg = dataclasses.replace(
-        base,
-        backbone=dataclasses.replace(
-            base.backbone,
-            dtype=opts["dtype"],
-            attention=opts["attention"],
-            remat=opts.get("remat", "none"),
-        ),
-    )
+    cfg = preset_config(opts["preset"], opts["dtype"], opts["attention"], opts.get("remat", "none"))
     if opts["mode"] == "latency":
         r = bench_latency(cfg)
     else:

@@ -9,7 +9,8 @@
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, then its report), attention_check
-# (cuDNN vs XLA attention, incl. the StepCausal pattern). DEADLINE (s) bounds
+# (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
+# visible GPU: the data-parallel steps, loss agreement and the split evaluation). DEADLINE (s) bounds
 # the whole call.
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
@@ -40,6 +41,8 @@ for s in "$@"; do case $s in
   bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
       singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;
   attention_check) step attention_check 120 python3 benchmarks/check_gpu_attention.py $R/attention_check_gpu.json ;;
+  scaling) step scaling ${SCALING_LIMIT:-300} python3 benchmarks/bench_scaling.py \
+      presets=${SCALING_PRESETS:-S,B} eval=1 out=$R/scaling_gpu.json ;;
   model) step model 300 python3 benchmarks/bench_model.py configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16} out=$R/model_gpu.json ;;
   *) echo "unknown step $s" ;;
 esac; done

@@ -199,6 +199,73 @@ def tokenizer_report_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+def _machine(d: dict) -> str:
+    return f"{d['device']} x {d.get('device_count', '?')}"
+
+
+def scaling_rows(name: str, d: dict) -> list[list[str]]:
+    rows = []
+    for r in d["runs"]:
+        if "error" in r:
+            rows.append([name, _machine(d), r["preset"], r["mode"], str(r["devices"]), "error"])
+            rows[-1] += ["-"] * 5
+            continue
+        eff = r.get("scaling_efficiency")
+        rows.append(
+            [
+                name,
+                _machine(d),
+                r["preset"],
+                r["mode"],
+                str(r["devices"]),
+                f"{r['global_batch']} x {r['seq_len']}",
+                _fmt(r["tokens_per_s"]),
+                _fmt(r["tokens_per_s_per_device"]),
+                "-" if eff is None else f"{eff:.3f}",
+                "-" if r.get("mfu") is None else f"{100 * r['mfu']:.1f}%",
+                _fmt(r.get("compile_s"), 1),
+            ]
+        )
+    return rows
+
+
+def scaling_agreement_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            _machine(d),
+            a["preset"],
+            a["mode"],
+            f"1 vs {a['devices']}",
+            str(a["global_batch"]),
+            str(a["steps"]),
+            f"{a['max_abs_loss_diff']:.2e}",
+            f"{a['loss_tolerance']:.2e} ({d['dtype']})",
+            "yes" if a["pass"] else "NO",
+        ]
+        for a in d.get("agreement", [])
+        if "error" not in a
+    ]
+
+
+def scaling_eval_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            _machine(d),
+            str(e["devices"]),
+            _fmt(e["worlds"]),
+            str(e["control_steps"]),
+            _fmt(e["compile_s"], 1),
+            _fmt(e["world_steps_per_s"]),
+            "-" if e.get("scaling_efficiency") is None else f"{e['scaling_efficiency']:.3f}",
+            "yes" if e["same_as_1_device"] else "NO",
+        ]
+        for e in d.get("eval", [])
+        if "error" not in e
+    ]
+
+
 TABLES: list[tuple[str, str, list[str], Callable]] = [
     (
         "Training throughput (GR-2)",
@@ -223,6 +290,57 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         "model_",
         ["file", "device", "preset", "views", "ms"],
         latency_rows,
+    ),
+    (
+        "Data-parallel training scaling (per-device batch fixed)",
+        "scaling_",
+        [
+            "file",
+            "device",
+            "preset",
+            "mode",
+            "n",
+            "global batch x L",
+            "tokens/s",
+            "tokens/s per device",
+            "efficiency vs 1",
+            "MFU",
+            "compile s",
+        ],
+        scaling_rows,
+    ),
+    (
+        "Data-parallel loss agreement (same global batch and initial state)",
+        "scaling_",
+        [
+            "file",
+            "device",
+            "preset",
+            "mode",
+            "devices compared",
+            "global batch",
+            "steps",
+            "max loss diff",
+            "tolerance",
+            "pass",
+        ],
+        scaling_agreement_rows,
+    ),
+    (
+        "Batched evaluation split across devices (expert policy)",
+        "scaling_",
+        [
+            "file",
+            "device",
+            "n",
+            "worlds",
+            "control steps",
+            "compile s",
+            "world-steps/s",
+            "efficiency vs 1",
+            "same as 1 device",
+        ],
+        scaling_eval_rows,
     ),
     (
         "Simulation and rendering",

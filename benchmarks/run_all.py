@@ -96,6 +96,18 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             f"out={out('data')}",
         ],
     }
+    # Data-parallel scaling over the host's devices (issue 10); on the CPU, 2 simulated
+    # devices (the flag must reach jax before it starts, hence the environment) and no eval.
+    todo["scaling"] = [
+        *([] if gpu else ["env", "XLA_FLAGS=--xla_force_host_platform_device_count=2"]),
+        sys.executable,
+        "benchmarks/bench_scaling.py",
+        f"presets={'S,B' if gpu else 'tiny'}",
+        f"per_device_batch={16 if gpu else 2}",
+        f"iters={10 if gpu else 2}",
+        f"eval={1 if gpu else 0}",
+        f"out={out('scaling')}",
+    ]
     if gpu:  # cuDNN against our XLA attention, the StepCausal pattern included
         todo["attention_check"] = [
             sys.executable,

@@ -8,13 +8,22 @@ multiple with `pad_to`, padding worlds start finished and are dropped from the m
 Worlds are reset once, from each sequence's symbolic initial state (gr2jax/eval/layout.py),
 with the robot at the ready pose; render domain randomisation, if the env has any, is drawn
 from `seed`.
+
+With `mesh` (a 1-D mesh, `gr2jax.parallel.make_mesh(n)`), the worlds are split across its
+devices: the rollout's per-world arrays have their world axis sharded over the mesh and jit
+partitions the rollout (policy parameters and the instruction table are replicated; see
+`rollout.run_rollout`). The worlds are padded to a multiple of the mesh size. Worlds never
+interact, so the results equal a one-device run's.
 """
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from gr2jax.eval import layout, metrics, rollout
 from gr2jax.eval.sequences import evaluation_sequences
@@ -58,17 +67,21 @@ def evaluate(
     embed: bool | None = None,
     max_total_steps: int | None = None,
     table: np.ndarray | None = None,
+    mesh: Mesh | None = None,
 ) -> dict:
     """Run the benchmark; returns {"metrics", "timing", "sequences", "result"}.
 
     `sequences`: (state, tasks) pairs (default: the first n of CALVIN's 1000-list for n).
     `table`: [34, D] instruction embeddings per task id (default: `instruction_table`).
+    `mesh`: split the worlds across its devices (module docstring); None: the default device.
     """
     seqs = evaluation_sequences(n) if sequences is None else list(sequences)
     if not seqs:
         raise ValueError("evaluate: no sequences (n must be >= 1)")
     states = [s for s, _ in seqs]
     num = len(seqs)
+    if mesh is not None:
+        pad_to = math.lcm(pad_to, mesh.size)
     width = -(-num // pad_to) * pad_to
     padded_states = states + [states[-1]] * (width - num)
     specs = layout.layout_specs(padded_states, variant)
@@ -95,6 +108,7 @@ def evaluate(
         done=done,
         progress=progress,
         max_total_steps=max_total_steps,
+        mesh=mesh,
     )
     scores = result.scores[:num]
     steps = result.subtask_steps[:num]

@@ -23,6 +23,10 @@ The whole rollout is a jitted `lax.scan`, run `chunk_steps` steps per call so th
 can show progress, stop as soon as every sequence is over, and keep any recording small.
 The scan does not depend on where chunks begin, so chunked and unchunked rollouts agree.
 
+With a `mesh` (1-D, `gr2jax.parallel.make_mesh`), the carry's per-world leaves are split over
+its devices along the world axis (`world_shardings`) and kept so by the scan; jit partitions the
+step, and since worlds never interact the results equal a one-device run's.
+
 The world is abstracted as `World` (step / observe / task_state / success / render, all
 batched), so the bookkeeping and the policy plumbing are tested on a toy world; `mjx_world`
 builds the real one from an `env.Env`.
@@ -39,6 +43,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from gr2jax.parallel import DATA_AXIS
 
 SEQUENCE_LENGTH = 5
 MAX_STEPS = 360  # CALVIN's EP_LEN: control steps allowed per subtask
@@ -384,14 +391,30 @@ def make_step(
     return step
 
 
-def make_chunk_fn(step, chunk_steps: int, donate: bool = False):
-    """jit(params, rs, task_ids, instruction_table) -> (rs, frames), `chunk_steps` steps."""
+def world_shardings(tree, mesh: Mesh, num_worlds: int):
+    """Per leaf: split over the mesh's data axis if its leading axis is the world axis [W, ...],
+    else replicated: the step counters, and empty leaves (MJX's [W, 0] fields), which XLA
+    returns replicated whatever they went in as."""
+    split = NamedSharding(mesh, PartitionSpec(DATA_AXIS))
+    whole = NamedSharding(mesh, PartitionSpec())
+    per_world = lambda x: jnp.ndim(x) > 0 and jnp.shape(x)[0] == num_worlds and jnp.size(x) > 0  # noqa: E731
+    return jax.tree_util.tree_map(lambda x: split if per_world(x) else whole, tree)
+
+
+def make_chunk_fn(step, chunk_steps: int, donate: bool = False, carry_sharding=None):
+    """jit(params, rs, task_ids, instruction_table) -> (rs, frames), `chunk_steps` steps.
+
+    `carry_sharding`: the shardings of rs, kept on the output so that the next call gets its
+    carry placed as the compiled chunk expects it (multi-device rollouts)."""
 
     def run(params, rs, task_ids, instruction_table):
         def body(carry, _):
             return step(params, carry, task_ids, instruction_table)
 
-        return jax.lax.scan(body, rs, None, length=chunk_steps)
+        rs, frames = jax.lax.scan(body, rs, None, length=chunk_steps)
+        if carry_sharding is not None:
+            rs = jax.lax.with_sharding_constraint(rs, carry_sharding)
+        return rs, frames
 
     return jax.jit(run, donate_argnums=(1,) if donate else ())
 
@@ -449,11 +472,13 @@ def run_rollout(
     done=None,
     progress: bool = True,
     max_total_steps: int | None = None,
+    mesh: Mesh | None = None,
 ) -> RolloutResult:
     """Roll every world through its sequence; stops when all are over (or after L x max_steps).
 
     task_ids int [W, L]; instruction_table [num_tasks, D] (row = task id); env_state: the
-    reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks).
+    reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks). `mesh`:
+    split the worlds over its devices (W must divide by its size).
     """
     rule = ExecRule() if rule is None else rule
     task_ids = jnp.asarray(task_ids, jnp.int32)
@@ -461,10 +486,20 @@ def run_rollout(
     num_worlds, length = task_ids.shape
     key = jax.random.PRNGKey(0) if key is None else key
     t0 = time.perf_counter()
+    if mesh is not None:  # per-world inputs split by world (jit partitions the init too)
+        split = NamedSharding(mesh, PartitionSpec(DATA_AXIS))
+        env_state, task_ids = jax.device_put((env_state, task_ids), split)
+        # Parameters and the table on every device of the mesh, wherever they were committed.
+        whole = NamedSharding(mesh, PartitionSpec())
+        params, instruction_table = jax.device_put((params, instruction_table), whole)
     rs = jax.jit(lambda e, k: rollout_init(world, policy, e, k, done))(env_state, key)
+    carry_sharding = None
+    if mesh is not None:
+        carry_sharding = world_shardings(rs, mesh, num_worlds)
+        rs = jax.device_put(rs, carry_sharding)
     donate = jax.default_backend() != "cpu"
     step = make_step(world, policy, rule, max_steps=max_steps, record=record)
-    chunk_fn = make_chunk_fn(step, chunk_steps, donate=donate)
+    chunk_fn = make_chunk_fn(step, chunk_steps, donate=donate, carry_sharding=carry_sharding)
     compiled = chunk_fn.lower(params, rs, task_ids, instruction_table).compile()
     compile_s = time.perf_counter() - t0
 

@@ -220,15 +220,28 @@ def video_loss(logits, target_codes, target_mask):
     return per_view, acc
 
 
+def per_sample_keys(key, batch_size: int):
+    """[B] typed PRNG keys: a scalar key is split by sample index, [B] keys pass through."""
+    if key.ndim == 0:
+        return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(batch_size))
+    if key.shape != (batch_size,):
+        raise ValueError(f"expected a scalar key or {batch_size} per-sample keys, got {key.shape}")
+    return key
+
+
 def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key):
-    """cVAE losses for every step's action query. action_out [B, T, D], actions [B, T, k, 7]."""
+    """cVAE losses for every step's action query. action_out [B, T, D], actions [B, T, k, 7];
+    key: a scalar key or [B] per-sample keys (the training step passes those, so that a
+    sample's noise does not depend on how the batch is split across devices)."""
     b, t = action_out.shape[:2]
     ctx = action_out.reshape(b * t, -1)
     acts = actions.reshape(b * t, cfg.chunk, -1).astype(jnp.float32)
     mask = action_mask.reshape(b * t, cfg.chunk)
     dtype = compute_dtype(cfg)
     mu, logvar = cvae.encode_posterior(params["action_head"], cfg, ctx, acts, dtype=dtype)
-    z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape)
+    draw = lambda k: jax.random.normal(k, (t, cfg.latent_dim))  # noqa: E731
+    eps = jax.vmap(draw)(per_sample_keys(key, b)).reshape(mu.shape)  # [B * T, latent]
+    z = mu + jnp.exp(0.5 * logvar) * eps
     arm, grip_logit = cvae.decode_actions(params["action_head"], cfg, ctx, z, dtype=dtype)
     arm_l = _masked_mean(jnp.mean(cvae.smooth_l1(arm - acts[..., : cfg.arm_dim]), -1), mask)
     grip_target = (acts[..., -1] > 0).astype(jnp.float32)
@@ -257,7 +270,9 @@ def pretrain_loss(params, cfg: GR2Config, batch, key=None):
 
 
 def finetune_loss(params, cfg: GR2Config, batch, key):
-    """Video + action: smooth-L1 arm + w_g BCE gripper + beta KL + w_v CE per view."""
+    """Video + action: smooth-L1 arm + w_g BCE gripper + beta KL + w_v CE per view.
+
+    key: a scalar key or [B] per-sample keys for the cVAE's posterior sample (`action_loss`)."""
     layout = make_layout(cfg, finetune=True)
     hidden = forward(params, cfg, batch, layout)
     per_view, acc = video_loss(

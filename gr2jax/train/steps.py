@@ -2,8 +2,15 @@
 
 A step is written as per-device code for `gr2jax.parallel.DataParallel`: it averages gradients
 and metrics with `lax.pmean` over the data axis (or not at all on one device, `axis_name=None`).
-The state is a plain dict {"params", "opt", "step"}; the step's PRNG key is derived from the
-run's seed, the step number and the device index, so a resumed run draws the same noise.
+The state is a plain dict {"params", "opt", "step"}. The loss gets one PRNG key per sample,
+`fold_in(fold_in(key(seed), step), global sample index)` (`sample_keys`): a resumed run draws the
+same noise, and so does a run on another number of devices, because a sample's key depends on
+where it sits in the global batch, not on which device holds it. (Folding in the device index
+instead gave each device its own stream, so 1 and n devices drew different cVAE noise for the
+same global batch and their losses could not match.) The losses themselves are per-device
+masked means averaged by `pmean`: the global mean when every shard holds as many real
+(unmasked) targets, as with full windows; otherwise every shard weighs the same whatever its
+count, so padded windows make 1 and n devices differ slightly.
 
 A non-finite loss leaves parameters and optimizer state untouched and reports `finite = 0`;
 the loop then stops with the last good checkpoint kept.
@@ -23,6 +30,22 @@ def init_train_state(params, optimizer: optim.Optimizer) -> dict:
     return {"params": params, "opt": optimizer.init(params), "step": jnp.zeros((), jnp.int32)}
 
 
+def _leading_size(batch) -> int:
+    return jax.tree_util.tree_leaves(batch)[0].shape[0]
+
+
+def sample_keys(key, batch, axis_name: str | None = None):
+    """[B] keys for this device's [B, ...] shard, one per sample, from its global index.
+
+    DataParallel splits the global batch into equal contiguous shards in device order, so the
+    shard of device d holds global samples d * B ... d * B + B - 1.
+    """
+    b = _leading_size(batch)
+    offset = 0 if axis_name is None else jax.lax.axis_index(axis_name) * b
+    index = offset + jnp.arange(b)  # [B] global sample indices
+    return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, index)
+
+
 def make_train_step(
     loss_fn: Callable,
     cfg,
@@ -32,14 +55,17 @@ def make_train_step(
     axis_name: str | None = None,
     max_grad_norm: float | None = 1.0,
 ):
-    """loss_fn(params, cfg, batch, key) -> (loss, metrics). Returns step(state, batch)."""
+    """loss_fn(params, cfg, batch, keys [B]) -> (loss, metrics). Returns step(state, batch).
+
+    `keys` holds one key per sample of the device's shard (`sample_keys`).
+    """
 
     def step(state, batch):
-        key = jax.random.fold_in(jax.random.key(seed), state["step"])
-        if axis_name is not None:
-            key = jax.random.fold_in(key, jax.lax.axis_index(axis_name))
+        keys = sample_keys(
+            jax.random.fold_in(jax.random.key(seed), state["step"]), batch, axis_name
+        )
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state["params"], cfg, batch, key
+            state["params"], cfg, batch, keys
         )
         if axis_name is not None:
             grads = jax.lax.pmean(grads, axis_name)
@@ -68,10 +94,11 @@ def make_train_step(
 
 
 def make_eval_step(loss_fn: Callable, cfg, *, axis_name: str | None = None):
-    """Validation: the loss and metrics with a fixed key, averaged over devices."""
+    """Validation: the loss and metrics with fixed per-sample keys, averaged over devices."""
 
     def evaluate(state, batch):
-        _, metrics = loss_fn(state["params"], cfg, batch, jax.random.key(0))
+        keys = sample_keys(jax.random.key(0), batch, axis_name)
+        _, metrics = loss_fn(state["params"], cfg, batch, keys)
         if axis_name is not None:
             metrics = jax.lax.pmean(metrics, axis_name)
         return state, metrics

@@ -1,0 +1,117 @@
+"""A training step does not depend on the number of devices it is split over: 1 vs 2 simulated
+CPU devices (conftest) give the same fine-tuning loss and parameters within fp32 rounding.
+
+Fine-tuning samples the cVAE posterior, so this holds only because the step hands the loss one
+PRNG key per sample derived from the global sample index (`steps.sample_keys`), not one key per
+device."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gr2jax import optim
+from gr2jax.config import TransformerConfig
+from gr2jax.model import GR2Config, finetune_loss, init_params
+from gr2jax.model.gr2 import per_sample_keys
+from gr2jax.parallel import DATA_AXIS, DataParallel, make_mesh
+from gr2jax.train.steps import init_train_state, make_train_step, sample_keys
+
+pytestmark = pytest.mark.skipif(jax.device_count() < 2, reason="needs 2 (simulated) devices")
+
+CFG = GR2Config(
+    backbone=TransformerConfig(depth=1, width=16, heads=2),
+    grid=2,
+    codebook_size=8,
+    history=2,
+    chunk=2,
+    latent_dim=2,
+    cvae_width=8,
+    cvae_depth=1,
+    cvae_heads=2,
+    text_dim=4,
+)
+# Plain SGD: Adam's first steps move every weight by about lr x sign(gradient), which turns
+# the rounding of near-zero gradients into lr-sized parameter differences; SGD keeps them at
+# rounding size, so the comparison can be tight (and a wrong gradient scale cannot hide).
+OPT = optim.sgd(0.5)
+
+
+def _batch(step, b=4):
+    rng = np.random.default_rng(step)
+    t, v, n, k = CFG.history, len(CFG.views), CFG.tokens_per_view, CFG.chunk
+    codes = rng.integers(0, CFG.codebook_size, (b, t, v, n)).astype(np.int32)
+    return {
+        "text": rng.normal(size=(b, CFG.text_dim)).astype(np.float32),
+        "codes": codes,
+        "step_mask": np.ones((b, t), bool),
+        "target_codes": (codes + 1) % CFG.codebook_size,
+        "target_mask": np.ones((b, t), bool),
+        "state": rng.normal(size=(b, t, 7)).astype(np.float32),
+        "actions": rng.normal(size=(b, t, k, 7)).astype(np.float32),
+        "action_mask": np.ones((b, t, k), bool),
+    }
+
+
+@functools.cache
+def _initial_state():
+    return jax.device_get(init_train_state(init_params(jax.random.key(0), CFG), OPT))
+
+
+def _run(num_devices, backend="shard_map", steps=2):
+    """Per-step losses and final parameters of `steps` fine-tuning steps on num_devices."""
+    state = _initial_state()
+    step = make_train_step(finetune_loss, CFG, OPT, axis_name=DATA_AXIS)
+    dp = DataParallel(step, mesh=make_mesh(num_devices), backend=backend)
+    state, losses = dp.put_state(state), []
+    for s in range(steps):
+        state, m = dp.step(state, dp.put_batch(_batch(s)))
+        losses.append(float(m["loss"]))
+    return np.array(losses), jax.device_get(dp.get_state(state)["params"])
+
+
+@pytest.mark.parametrize("backend", ["shard_map", "pmap"])
+def test_finetune_step_is_the_same_on_one_and_two_devices(backend):
+    losses_1, params_1 = _run(1, backend)
+    losses_2, params_2 = _run(2, backend)
+    np.testing.assert_allclose(losses_2, losses_1, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(params_2), jax.tree.leaves(params_1), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_the_noise_is_live():
+    """Other keys draw another z and give another loss: the equality above is not that of a
+    loss without noise."""
+    params, batch = _initial_state()["params"], _batch(0)
+    loss = jax.jit(lambda k: finetune_loss(params, CFG, batch, k)[0])
+    assert abs(float(loss(jax.random.key(0))) - float(loss(jax.random.key(1)))) > 1e-4
+
+
+def test_sample_keys_follow_the_global_index_on_every_device():
+    batch = {"x": jnp.zeros((4, 3))}
+    key = jax.random.key(7)
+    want = jax.random.key_data(sample_keys(key, batch))  # one device: indices 0..3
+    mesh = make_mesh(2)
+    spec = jax.sharding.PartitionSpec(DATA_AXIS)
+    per_device = jax.shard_map(
+        lambda b: jax.random.key_data(sample_keys(key, b, DATA_AXIS)),
+        mesh=mesh,
+        in_specs=(spec,),
+        out_specs=spec,
+        check_vma=False,
+    )
+    np.testing.assert_array_equal(np.asarray(per_device(batch)), np.asarray(want))
+
+
+def test_per_sample_keys_of_a_scalar_key_and_refusal_of_a_wrong_count():
+    key = jax.random.key(3)
+    keys = per_sample_keys(key, 3)
+    assert keys.shape == (3,)
+    np.testing.assert_array_equal(
+        jax.random.key_data(keys[1]), jax.random.key_data(jax.random.fold_in(key, 1))
+    )
+    assert per_sample_keys(keys, 3) is keys
+    with pytest.raises(ValueError, match="scalar key or 4 per-sample keys"):
+        per_sample_keys(keys, 4)
