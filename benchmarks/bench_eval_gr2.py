@@ -61,7 +61,10 @@ def main(argv: list[str]) -> None:
     }
     unit = {"mean": np.zeros(15, np.float32), "std": np.ones(15, np.float32)}
     stats = {"robot_obs": unit, "actions": {k: v[:7] for k, v in unit.items()}}
-    policy = policies.gr2_policy(cfg, lambda p, f, v: tok_model.encode(p, f, tok_cfg, v), stats)
+    if args["policy_batch"] < 0:
+        raise SystemExit(f"policy_batch={args['policy_batch']} must be >= 0 (0 = all worlds)")
+    encode = lambda p, f, v: tok_model.encode(p, f, tok_cfg, v)  # noqa: E731
+    policy = policies.gr2_policy(cfg, encode, stats, max_batch=args["policy_batch"] or None)
     cameras = tuple(render.CameraSpec(v, size, size) for v in cfg.views)
     env = sim_env.make_env(sim_env.EnvConfig(cameras=cameras, render_images=True))
     table = np.random.default_rng(0).normal(size=(len(TASK_NAMES), cfg.text_dim))
