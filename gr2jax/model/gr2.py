@@ -203,20 +203,33 @@ def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
 
 
 # --- losses --------------------------------------------------------------------------------------
-def _masked_mean(x, mask):
+def _denominator(count, axis_name: str | None):
+    """The count a masked sum is divided by. In per-device code of a data-parallel step
+    (`axis_name` set) it is the mean count over the devices, so that the step's `pmean` of the
+    per-device results is the mean over the real entries of the whole global batch, however
+    they are spread over the devices (a plain per-device mean would weigh a shard with few real
+    targets as much as a full one). No real entry anywhere: 1 (the sum is 0 then)."""
+    count = count.astype(jnp.float32)
+    if axis_name is not None:
+        count = jax.lax.pmean(count, axis_name)
+    return jnp.where(count > 0, count, 1.0)
+
+
+def _masked_mean(x, mask, axis_name: str | None = None):
     mask = mask.astype(jnp.float32)
-    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+    return jnp.sum(x * mask) / _denominator(jnp.sum(mask), axis_name)
 
 
-def video_loss(logits, target_codes, target_mask):
+def video_loss(logits, target_codes, target_mask, axis_name: str | None = None):
     """Cross-entropy per view, averaged over real targets: -> [V] and token accuracy [V]."""
     logp = jax.nn.log_softmax(logits, axis=-1)
     target = target_codes.astype(jnp.int32)
     nll = -jnp.take_along_axis(logp, target[..., None], axis=-1)[..., 0]  # [B, T, V, N]
     mask = target_mask[:, :, None, None] & jnp.ones(nll.shape, bool)
-    per_view = jnp.sum(nll * mask, axis=(0, 1, 3)) / jnp.maximum(jnp.sum(mask, axis=(0, 1, 3)), 1)
+    count = _denominator(jnp.sum(mask, axis=(0, 1, 3)), axis_name)  # [V]
+    per_view = jnp.sum(nll * mask, axis=(0, 1, 3)) / count
     correct = (jnp.argmax(logits, -1) == target) & mask
-    acc = jnp.sum(correct, axis=(0, 1, 3)) / jnp.maximum(jnp.sum(mask, axis=(0, 1, 3)), 1)
+    acc = jnp.sum(correct, axis=(0, 1, 3)) / count
     return per_view, acc
 
 
@@ -229,10 +242,11 @@ def per_sample_keys(key, batch_size: int):
     return key
 
 
-def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key):
+def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key, axis_name=None):
     """cVAE losses for every step's action query. action_out [B, T, D], actions [B, T, k, 7];
     key: a scalar key or [B] per-sample keys (the training step passes those, so that a
-    sample's noise does not depend on how the batch is split across devices)."""
+    sample's noise does not depend on how the batch is split across devices); axis_name: see
+    `_denominator`."""
     b, t = action_out.shape[:2]
     ctx = action_out.reshape(b * t, -1)
     acts = actions.reshape(b * t, cfg.chunk, -1).astype(jnp.float32)
@@ -243,20 +257,24 @@ def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key):
     eps = jax.vmap(draw)(per_sample_keys(key, b)).reshape(mu.shape)  # [B * T, latent]
     z = mu + jnp.exp(0.5 * logvar) * eps
     arm, grip_logit = cvae.decode_actions(params["action_head"], cfg, ctx, z, dtype=dtype)
-    arm_l = _masked_mean(jnp.mean(cvae.smooth_l1(arm - acts[..., : cfg.arm_dim]), -1), mask)
+    arm_err = jnp.mean(cvae.smooth_l1(arm - acts[..., : cfg.arm_dim]), -1)
+    arm_l = _masked_mean(arm_err, mask, axis_name)
     grip_target = (acts[..., -1] > 0).astype(jnp.float32)
     bce = (
         jnp.maximum(grip_logit, 0)
         - grip_logit * grip_target
         + jnp.log1p(jnp.exp(-jnp.abs(grip_logit)))
     )
-    grip_l = _masked_mean(bce, mask)
-    kl = _masked_mean(cvae.kl_to_standard_normal(mu, logvar), jnp.any(mask, -1))
+    grip_l = _masked_mean(bce, mask, axis_name)
+    kl = _masked_mean(cvae.kl_to_standard_normal(mu, logvar), jnp.any(mask, -1), axis_name)
     return arm_l, grip_l, kl
 
 
-def pretrain_loss(params, cfg: GR2Config, batch, key=None):
-    """Language-conditioned video prediction: mean cross-entropy over views."""
+def pretrain_loss(params, cfg: GR2Config, batch, key=None, *, axis_name=None):
+    """Language-conditioned video prediction: mean cross-entropy over views.
+
+    axis_name: set by a data-parallel step, so that the means are over the global batch's real
+    targets (`_denominator`)."""
     del key
     layout = make_layout(cfg, finetune=False)
     hidden = forward(params, cfg, batch, layout)
@@ -264,25 +282,30 @@ def pretrain_loss(params, cfg: GR2Config, batch, key=None):
         video_logits(params, cfg, hidden, layout),
         batch["target_codes"],
         batch["target_mask"] & batch["step_mask"],
+        axis_name,
     )
     loss = jnp.mean(per_view)
     return loss, {"loss": loss, "video_ce": loss, "video_acc": jnp.mean(acc)}
 
 
-def finetune_loss(params, cfg: GR2Config, batch, key):
+def finetune_loss(params, cfg: GR2Config, batch, key, *, axis_name=None):
     """Video + action: smooth-L1 arm + w_g BCE gripper + beta KL + w_v CE per view.
 
-    key: a scalar key or [B] per-sample keys for the cVAE's posterior sample (`action_loss`)."""
+    key: a scalar key or [B] per-sample keys for the cVAE's posterior sample (`action_loss`);
+    axis_name: as in `pretrain_loss`."""
     layout = make_layout(cfg, finetune=True)
     hidden = forward(params, cfg, batch, layout)
     per_view, acc = video_loss(
         video_logits(params, cfg, hidden, layout),
         batch["target_codes"],
         batch["target_mask"] & batch["step_mask"],
+        axis_name,
     )
     action_out = hidden[:, :, layout.slot(ACTION_QUERY)[0]]
     action_mask = batch["action_mask"] & batch["step_mask"][..., None]
-    arm_l, grip_l, kl = action_loss(params, cfg, action_out, batch["actions"], action_mask, key)
+    arm_l, grip_l, kl = action_loss(
+        params, cfg, action_out, batch["actions"], action_mask, key, axis_name
+    )
     loss = (
         arm_l
         + cfg.gripper_weight * grip_l

@@ -7,10 +7,11 @@ The state is a plain dict {"params", "opt", "step"}. The loss gets one PRNG key 
 same noise, and so does a run on another number of devices, because a sample's key depends on
 where it sits in the global batch, not on which device holds it. (Folding in the device index
 instead gave each device its own stream, so 1 and n devices drew different cVAE noise for the
-same global batch and their losses could not match.) The losses themselves are per-device
-masked means averaged by `pmean`: the global mean when every shard holds as many real
-(unmasked) targets, as with full windows; otherwise every shard weighs the same whatever its
-count, so padded windows make 1 and n devices differ slightly.
+same global batch and their losses could not match.) On several devices the loss is also
+called with `axis_name=`, so that its masked means divide by the mean count of real targets
+over the devices: `pmean` of the per-device losses (and gradients) is then the mean over the
+real targets of the whole global batch, also when padded windows spread them unevenly. A
+`loss_fn` used data-parallel must take that keyword (the GR-2 losses do).
 
 A non-finite loss leaves parameters and optimizer state untouched and reports `finite = 0`;
 the loop then stops with the last good checkpoint kept.
@@ -55,17 +56,20 @@ def make_train_step(
     axis_name: str | None = None,
     max_grad_norm: float | None = 1.0,
 ):
-    """loss_fn(params, cfg, batch, keys [B]) -> (loss, metrics). Returns step(state, batch).
+    """loss_fn(params, cfg, batch, keys [B][, axis_name=]) -> (loss, metrics); returns
+    step(state, batch).
 
-    `keys` holds one key per sample of the device's shard (`sample_keys`).
+    `keys` holds one key per sample of the device's shard (`sample_keys`); `axis_name` is
+    passed only when set (module docstring).
     """
+    axis = {} if axis_name is None else {"axis_name": axis_name}
 
     def step(state, batch):
         keys = sample_keys(
             jax.random.fold_in(jax.random.key(seed), state["step"]), batch, axis_name
         )
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state["params"], cfg, batch, keys
+            state["params"], cfg, batch, keys, **axis
         )
         if axis_name is not None:
             grads = jax.lax.pmean(grads, axis_name)
@@ -96,9 +100,11 @@ def make_train_step(
 def make_eval_step(loss_fn: Callable, cfg, *, axis_name: str | None = None):
     """Validation: the loss and metrics with fixed per-sample keys, averaged over devices."""
 
+    axis = {} if axis_name is None else {"axis_name": axis_name}
+
     def evaluate(state, batch):
         keys = sample_keys(jax.random.key(0), batch, axis_name)
-        _, metrics = loss_fn(state["params"], cfg, batch, keys)
+        _, metrics = loss_fn(state["params"], cfg, batch, keys, **axis)
         if axis_name is not None:
             metrics = jax.lax.pmean(metrics, axis_name)
         return state, metrics

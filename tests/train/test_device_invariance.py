@@ -39,19 +39,27 @@ CFG = GR2Config(
 OPT = optim.sgd(0.5)
 
 
-def _batch(step, b=4):
+def _batch(step, b=4, padded=False):
+    """padded: the second half of the batch (device 1's shard on 2 devices) are right-aligned
+    windows whose first step is padding, and one sample's action chunk is cut short, so the
+    shards hold different numbers of real targets."""
     rng = np.random.default_rng(step)
     t, v, n, k = CFG.history, len(CFG.views), CFG.tokens_per_view, CFG.chunk
     codes = rng.integers(0, CFG.codebook_size, (b, t, v, n)).astype(np.int32)
+    step_mask = np.ones((b, t), bool)
+    action_mask = np.ones((b, t, k), bool)
+    if padded:
+        step_mask[b // 2 :, 0] = False
+        action_mask[-1, -1, 1:] = False
     return {
         "text": rng.normal(size=(b, CFG.text_dim)).astype(np.float32),
         "codes": codes,
-        "step_mask": np.ones((b, t), bool),
+        "step_mask": step_mask,
         "target_codes": (codes + 1) % CFG.codebook_size,
         "target_mask": np.ones((b, t), bool),
         "state": rng.normal(size=(b, t, 7)).astype(np.float32),
         "actions": rng.normal(size=(b, t, k, 7)).astype(np.float32),
-        "action_mask": np.ones((b, t, k), bool),
+        "action_mask": action_mask,
     }
 
 
@@ -60,25 +68,38 @@ def _initial_state():
     return jax.device_get(init_train_state(init_params(jax.random.key(0), CFG), OPT))
 
 
-def _run(num_devices, backend="shard_map", steps=2):
+def _run(num_devices, backend="shard_map", steps=2, padded=False):
     """Per-step losses and final parameters of `steps` fine-tuning steps on num_devices."""
     state = _initial_state()
     step = make_train_step(finetune_loss, CFG, OPT, axis_name=DATA_AXIS)
     dp = DataParallel(step, mesh=make_mesh(num_devices), backend=backend)
     state, losses = dp.put_state(state), []
     for s in range(steps):
-        state, m = dp.step(state, dp.put_batch(_batch(s)))
+        state, m = dp.step(state, dp.put_batch(_batch(s, padded=padded)))
         losses.append(float(m["loss"]))
     return np.array(losses), jax.device_get(dp.get_state(state)["params"])
 
 
-@pytest.mark.parametrize("backend", ["shard_map", "pmap"])
-def test_finetune_step_is_the_same_on_one_and_two_devices(backend):
-    losses_1, params_1 = _run(1, backend)
-    losses_2, params_2 = _run(2, backend)
+@pytest.mark.parametrize(
+    "backend, padded", [("shard_map", False), ("pmap", False), ("shard_map", True)]
+)
+def test_finetune_step_is_the_same_on_one_and_two_devices(backend, padded):
+    losses_1, params_1 = _run(1, backend, padded=padded)
+    losses_2, params_2 = _run(2, backend, padded=padded)
     np.testing.assert_allclose(losses_2, losses_1, rtol=1e-5)
     for a, b in zip(jax.tree.leaves(params_2), jax.tree.leaves(params_1), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_per_shard_means_would_differ_on_the_padded_batch():
+    """The padded case has teeth: the mean of the two shards' own masked means (what the step
+    computed before its losses took axis_name) is not the global batch's loss."""
+    params, batch = _initial_state()["params"], _batch(0, padded=True)
+    keys = sample_keys(jax.random.key(5), batch)
+    loss = jax.jit(lambda b, k: finetune_loss(params, CFG, b, k)[0])
+    halves = [jax.tree.map(lambda x, i=i: x[2 * i : 2 * i + 2], batch) for i in range(2)]
+    per_shard = np.mean([float(loss(h, keys[2 * i : 2 * i + 2])) for i, h in enumerate(halves)])
+    assert abs(per_shard - float(loss(batch, keys))) > 1e-3
 
 
 def test_the_noise_is_live():
