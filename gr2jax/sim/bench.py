@@ -57,12 +57,13 @@ def _timed(fn, *args, repeats: int):
     return out, compile_s, (time.perf_counter() - t0) / repeats
 
 
-def bench(worlds: list[int], steps: int, resolution: int) -> dict:
+def bench(worlds: list[int], steps: int, resolution: int, wall_contacts: bool = False) -> dict:
     cfg = sim_env.EnvConfig(
         cameras=(
             render.CameraSpec("static", resolution, resolution),
             render.CameraSpec("wrist", resolution, resolution),
-        )
+        ),
+        wall_contacts=wall_contacts,
     )
     env = sim_env.make_env(cfg)
 
@@ -77,6 +78,7 @@ def bench(worlds: list[int], steps: int, resolution: int) -> dict:
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
         "substeps": cfg.substeps,
+        "wall_contacts": cfg.wall_contacts,
         "control_hz": cfg.control_hz,
         "resolution": resolution,
         "runs": [],
@@ -109,10 +111,13 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=5, help="control steps per timed rollout")
     p.add_argument("--resolution", type=int, default=64)
     p.add_argument("--out", default="bench_sim.json")
+    p.add_argument(
+        "--wall-contacts", action="store_true", help="blocks also collide with drawer walls, door"
+    )
     args = p.parse_args(argv)
     if any(n < 1 for n in args.worlds) or args.steps < 1 or args.resolution < 8:
         p.error("--worlds and --steps must be >= 1 and --resolution >= 8")
-    results = bench(args.worlds, args.steps, args.resolution)
+    results = bench(args.worlds, args.steps, args.resolution, args.wall_contacts)
     folder = os.path.dirname(os.path.abspath(args.out))
     with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
         json.dump(results, f, indent=2)

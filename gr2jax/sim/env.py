@@ -68,6 +68,7 @@ class EnvConfig:
     workspace_hi: tuple[float, float, float] = (0.80, 0.60, 0.60)
     solver_iterations: int = 6
     max_contact_points: int = 32
+    wall_contacts: bool = False  # blocks vs drawer walls and door (scene.WALL_GEOMS); slower
     # Domain randomisation at reset (0 = off).
     colour_jitter: float = 0.0
     light_jitter: float = 0.0
@@ -464,6 +465,7 @@ def make_env(config: EnvConfig | None = None) -> Env:
         timestep=config.timestep,
         solver_iterations=config.solver_iterations,
         max_contact_points=config.max_contact_points,
+        wall_contacts=config.wall_contacts,
     )
     models = [scene.build_model(v, **kw) for v in scene.VARIANTS]
     mxs = [mjx.put_model(m) for m in models]

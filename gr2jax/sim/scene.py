@@ -27,7 +27,10 @@ Physics choices (sim.md measured levers; what they trade):
   handle, door handle, button cap, switch lever and desk top. The arm links, palm, drawer and
   cabinet walls and the door panel collide with nothing: a block can pass through a drawer wall
   or the door, and the palm through a block. That buys 5-10x world-steps/s on CPU; the scripted
-  experts and the task workspace keep the robot out of those cases.
+  experts and the task workspace keep the robot out of those cases. `wall_contacts=True`
+  (EnvConfig.wall_contacts) adds the blocks vs drawer front/side walls and door pairs, for
+  learned policies that might push a block through them; the experts' measured success and
+  the 1000-sequence figures were made without it.
 - max_contact_points 32 caps the contact rows the solver sees (the deepest are kept); 28 box-box
   pairs emit 112 candidates, and a busy moment (a stack in the gripper) needs ~20.
 - Newton solver, 6 iterations, 8 line-search iterations, implicitfast, eulerdamp off: stable at
@@ -324,8 +327,13 @@ def _blocks_xml(v: Variant) -> str:
     return "".join(rows)
 
 
-def _pairs_xml() -> str:
+# Walls a block can be pushed through unless `wall_contacts` pairs them with the blocks.
+WALL_GEOMS = ("drawer_front", "drawer_side_l", "drawer_side_r", "door")
+
+
+def _pairs_xml(wall_contacts: bool = False) -> str:
     fixtures_for_blocks = ("desk_top", "shelf", "drawer_bottom")
+    fixtures_for_blocks += WALL_GEOMS if wall_contacts else ()
     pairs = [(f"{c}_block", f) for c in BLOCKS for f in fixtures_for_blocks]
     pairs += [(f"{a}_block", f"{b}_block") for i, a in enumerate(BLOCKS) for b in BLOCKS[i + 1 :]]
     pairs += [(p, f"{c}_block") for p in _PAD_GEOMS for c in BLOCKS]
@@ -337,11 +345,11 @@ def _pairs_xml() -> str:
     )
 
 
-def contact_pairs() -> tuple[tuple[str, str], ...]:
+def contact_pairs(wall_contacts: bool = False) -> tuple[tuple[str, str], ...]:
     """The explicit collision pairs, as (geom1, geom2) names."""
     import re
 
-    return tuple(re.findall(r'geom1="([^"]+)" geom2="([^"]+)"', _pairs_xml()))
+    return tuple(re.findall(r'geom1="([^"]+)" geom2="([^"]+)"', _pairs_xml(wall_contacts)))
 
 
 def scene_xml(
@@ -349,8 +357,11 @@ def scene_xml(
     timestep: float = 1 / 210,
     solver_iterations: int = 6,
     max_contact_points: int = 32,
+    wall_contacts: bool = False,
 ) -> str:
-    """The full MJCF (robot + desk) of one variant as a string."""
+    """The full MJCF (robot + desk) of one variant as a string. wall_contacts: the blocks also
+    collide with the drawer's front and side walls and the sliding door (`WALL_GEOMS`; 12 more
+    box-box pairs, off by default: module docstring)."""
     v = VARIANT_SPECS[variant]
     cam = STATIC_CAMERA
     return (
@@ -374,7 +385,7 @@ def scene_xml(
         + _blocks_xml(v)
         + "</worldbody>"
         + robot.coupling_xml()
-        + _pairs_xml()
+        + _pairs_xml(wall_contacts)
         + robot.actuator_xml()
         + "</mujoco>"
     )

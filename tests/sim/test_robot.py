@@ -30,6 +30,35 @@ def test_scene_compiles_in_mujoco_and_mjx(variant):
     assert mx.nq == m.nq
 
 
+def _block_in_open_drawer_pushed_sideways(wall_contacts: bool) -> float:
+    """Plain MuJoCo: the red block on the floor of the open drawer, sliding at 1.5 m/s toward
+    the left side wall. Returns how far past the wall's inner face its far side ends after 1 s
+    (metres; < 0: inside)."""
+    m = scene.build_model("D", wall_contacts=wall_contacts)
+    d = mujoco.MjData(m)
+    d.qpos[m.jnt_qposadr[m.joint("drawer_joint").id]] = 0.22  # open
+    mujoco.mj_forward(m, d)
+    floor, wall = d.geom("drawer_bottom"), d.geom("drawer_side_l")
+    half = m.geom_size[m.geom("red_block").id]
+    floor_top = floor.xpos[2] + m.geom_size[floor.id][2]
+    adr = m.jnt_qposadr[m.joint("red_block_joint").id]
+    d.qpos[adr : adr + 3] = (floor.xpos[0], floor.xpos[1], floor_top + half[2] - 2e-4)
+    d.qpos[adr + 3 : adr + 7] = (1, 0, 0, 0)
+    # +y, toward drawer_side_l: friction alone would stop it ~11 cm on, past the wall (7.5 cm)
+    d.qvel[m.jnt_dofadr[m.joint("red_block_joint").id] + 1] = 1.5
+    for _ in range(210):  # 1 s
+        mujoco.mj_step(m, d)
+    inner_face = wall.xpos[1] - m.geom_size[wall.id][1]
+    return float(d.geom("red_block").xpos[1] + half[1] - inner_face)
+
+
+def test_wall_contacts_keep_a_block_inside_the_drawer():
+    m = scene.build_model("D", wall_contacts=True)
+    assert m.npair == len(scene.contact_pairs(wall_contacts=True)) == 28 + 3 * len(scene.WALL_GEOMS)
+    assert _block_in_open_drawer_pushed_sideways(True) < 2e-3  # stopped at the wall
+    assert _block_in_open_drawer_pushed_sideways(False) > 0.02  # the default: through it
+
+
 def test_fk_anchor_heights_at_zero(arm):
     m, d = arm
     mujoco.mj_forward(m, d)
