@@ -4,7 +4,8 @@
     python -m gr2jax.sim.expert_report n=8 variants=D tasks=open_drawer,turn_on_led
 
 Arguments are key=value: n (starts per task per variant), variants, tasks (default all 34),
-max_steps (per subtask, 360), batch (worlds per jitted call, default all), seed, out (JSON;
+max_steps (per subtask, 360), batch (worlds per jitted call, default all), seed, wall_contacts
+(1: blocks also collide with the drawer walls and door, EnvConfig.wall_contacts), out (JSON;
 a Markdown table is written next to it with the .md suffix).
 
 Starts are drawn from CALVIN's symbolic initial states (calvin.md: 1-2 blocks on the table, at
@@ -216,7 +217,8 @@ def main(argv=None):
     batch = args.get("batch")
     seed = int(args.get("seed", 0))
     out = args.get("out")
-    cfg = sim_env.EnvConfig(render_images=False)
+    wall_contacts = args.get("wall_contacts", "0").lower() in ("1", "true", "yes")
+    cfg = sim_env.EnvConfig(render_images=False, wall_contacts=wall_contacts)
     env = sim_env.make_env(cfg)
     device = _device_name()
     print(f"device: {device}; {len(task_names)} tasks x {len(variants)} variants x {n} starts")
@@ -233,6 +235,7 @@ def main(argv=None):
             "n_per_task_per_variant": n,
             "variants": variants,
             "max_steps": max_steps,
+            "wall_contacts": wall_contacts,
             "wall_s": wall,
             "per_task": per,
         }
