@@ -3,7 +3,7 @@
     python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune] [n=8]
         [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
         [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...] [attention=...]
-        [policy_batch=256]
+        [policy_batch=256] [wall_contacts=false]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
         gr2 (a GR-2 fine-tuning checkpoint `ckpt=`; its tokenizer comes from the checkpoint's
@@ -15,6 +15,7 @@ record  how many sequences (the first ones) to record into out/recording.rrd (re
 dtype, attention   GR-2 inference overrides of the checkpoint's backbone (e.g. dtype=bfloat16
         attention=cudnn on a GPU; parameters stay as saved). Default: as trained.
 policy_batch   worlds per GR-2 transformer pass (bounds memory at n=1000; 0 = all at once).
+wall_contacts  blocks also collide with the drawer walls and door (EnvConfig.wall_contacts).
 
 Writes out/results.json and out/results.md and prints the results table.
 """
@@ -44,6 +45,7 @@ KEYS = {
     "dtype": str,
     "attention": str,
     "policy_batch": int,
+    "wall_contacts": bool,
 }
 POLICIES = ("expert", "random", "gr2")
 BACKBONE_KEYS = ("dtype", "attention")  # GR-2 inference overrides of TransformerConfig fields
@@ -68,6 +70,7 @@ def parse(argv: list[str]) -> dict:
         "dtype": "",
         "attention": "",
         "policy_batch": 256,
+        "wall_contacts": False,
     }
     for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
         if text == "" and key in ("ckpt", "tokenizer", "out", *BACKBONE_KEYS):
@@ -108,10 +111,16 @@ def build(args: dict):
         )
         size = info["image_size"]
         cameras = tuple(render.CameraSpec(v, size, size) for v in info["views"])
-        env = sim_env.make_env(sim_env.EnvConfig(cameras=cameras, render_images=True))
+        env = sim_env.make_env(
+            sim_env.EnvConfig(
+                cameras=cameras, render_images=True, wall_contacts=args["wall_contacts"]
+            )
+        )
         return env, policy, params, info
     # Images are rendered only for recordings (the expert and random policy ignore them).
-    env = sim_env.make_env(sim_env.EnvConfig(render_images=False))
+    env = sim_env.make_env(
+        sim_env.EnvConfig(render_images=False, wall_contacts=args["wall_contacts"])
+    )
     if args["policy"] == "expert":
         if not policies.experts_available():
             raise ConfigError("policy=expert: gr2jax/sim/experts.py does not exist in this tree")
@@ -163,6 +172,7 @@ def main(argv: list[str]) -> int:
         "chunk_steps": args["chunk_steps"],
         "seed": args["seed"],
         "ckpt": args["ckpt"] or None,
+        "wall_contacts": args["wall_contacts"],
         "device": f"{devices[0].platform}:{devices[0].device_kind}",
     }
     results = {
