@@ -11,7 +11,7 @@
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, then its report), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation). DEADLINE (s) bounds
-# the whole call.
+# the whole call. WALLS=true: sim4096, eval_expert and experts_* with EnvConfig.wall_contacts.
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -26,9 +26,12 @@ step() { local name=$1 limit=$2; shift 2; local left=$((DEADLINE - SECONDS))
   tar czf "$OUT/results.tgz" -C $R .; }
 for s in "$@"; do case $s in
   sim) step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
-  sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 --out $R/sim_gpu_4096.json ;;
-  eval_expert) step eval_expert 240 python3 experiments/eval_sim.py policy=expert n=1000 variant=D progress=false out=$R/eval_expert ;;
-  experts_*) step $s ${EXPERT_LIMIT:-260} python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} out=$R/experts_gpu_${s#experts_}.json ;;
+  sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 \
+      $([ "${WALLS:-false}" = true ] && echo --wall-contacts) --out $R/sim_gpu_4096.json ;;
+  eval_expert) step eval_expert 240 python3 experiments/eval_sim.py policy=expert n=1000 variant=D \
+      progress=false wall_contacts=${WALLS:-false} out=$R/eval_expert ;;
+  experts_*) step $s ${EXPERT_LIMIT:-260} python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} \
+      wall_contacts=${WALLS:-false} out=$R/experts_gpu_${s#experts_}.json ;;
   tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
   eval_gr2_*) step $s ${EVAL_LIMIT:-300} python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 \
       steps=${EVAL_STEPS:-0} policy_batch=${POLICY_BATCH:-256} out=$R/$s.json ;;

@@ -20,6 +20,8 @@ def test_defaults_and_overrides():
     # `make eval-sim CKPT= ...` passes empty values: they keep the defaults
     args = eval_sim.parse(["policy=random", "ckpt=", "dtype=", "attention="])
     assert (args["ckpt"], args["dtype"], args["attention"]) == ("", "", "")
+    assert eval_sim.parse([])["wall_contacts"] is False
+    assert eval_sim.parse(["wall_contacts=true"])["wall_contacts"] is True
 
 
 @pytest.mark.parametrize(
@@ -31,6 +33,7 @@ def test_defaults_and_overrides():
         (["policy=gr2"], "needs ckpt="),
         (["policy=sac"], "expected one of"),
         (["n=0"], "must be >= 1"),
+        (["wall_contacts=maybe"], "wall_contacts"),
     ],
 )
 def test_bad_values_are_refused_with_the_expected_ones(argv, match):
