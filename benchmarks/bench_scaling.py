@@ -55,6 +55,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_model, run from anywhere
 
 import bench_model  # noqa: E402  (imports gr2jax first: XLA flags before jax's backend)
+import results_table  # noqa: E402
 
 from gr2jax import optim  # noqa: E402
 from gr2jax.config import (  # noqa: E402
@@ -372,11 +373,8 @@ def eval_runs(env, devices, worlds: int, steps: int) -> list[dict]:
 # --------------------------------------------------------------------------------------------
 
 
-def _f(x, digits=0) -> str:
-    return "-" if x is None else f"{x:,.{digits}f}"
-
-
-def markdown(results: dict) -> str:
+def markdown(results: dict, name: str) -> str:
+    """The run's description, then results_table's scaling tables of this one file."""
     head = (
         f"# Data-parallel scaling on {results['device']} x {results['device_count']}\n\n"
         f"jax {results['jax']}, {results['dtype']}, attention {results['attention']}, "
@@ -388,50 +386,12 @@ def markdown(results: dict) -> str:
             f"\nSimulated CPU devices sharing {results['host_cpus']} cores: these runs check the "
             "code path and the loss agreement; their timings say nothing about GPU scaling.\n"
         )
-    lines = [head, "| preset | mode | devices | global batch x L | step ms | tokens/s |"]
-    lines[-1] += " tokens/s per device | MFU | efficiency | compile s |"
-    lines.append("|" + "---|" * 10)
-    for r in results["runs"]:
-        if "error" in r:
-            lines.append(f"| {r['preset']} | {r['mode']} | {r['devices']} | error |" + " |" * 6)
-            continue
-        mfu = "-" if r["mfu"] is None else f"{100 * r['mfu']:.1f}%"
-        eff = "-" if r["scaling_efficiency"] is None else f"{r['scaling_efficiency']:.3f}"
-        lines.append(
-            f"| {r['preset']} | {r['mode']} | {r['devices']} | {r['global_batch']} x "
-            f"{r['seq_len']} | {1e3 * r['step_s']:.1f} | {_f(r['tokens_per_s'])} | "
-            f"{_f(r['tokens_per_s_per_device'])} | {mfu} | {eff} | {r['compile_s']:.1f} |"
-        )
-    if results["agreement"]:
-        lines += ["", "Loss agreement, 1 device vs n, same global batch and initial state:", ""]
-        lines += ["| preset | mode | n | global batch | steps | max loss diff | tolerance |"]
-        lines[-1] += " max param diff | pass |"
-        lines.append("|" + "---|" * 9)
-        for a in results["agreement"]:
-            if "error" in a:
-                lines.append(f"| {a['preset']} | {a['mode']} | error |" + " |" * 6)
-                continue
-            lines.append(
-                f"| {a['preset']} | {a['mode']} | {a['devices']} | {a['global_batch']} | "
-                f"{a['steps']} | {a['max_abs_loss_diff']:.2e} | {a['loss_tolerance']:.2e} | "
-                f"{a['max_abs_param_diff']:.2e} | {'yes' if a['pass'] else 'NO'} |"
-            )
-    if results["eval"]:
-        lines += ["", "Batched evaluation (expert policy), worlds split across devices:", ""]
-        lines += ["| devices | worlds | control steps | compile s | run s | world-steps/s |"]
-        lines[-1] += " efficiency | same as 1 device |"
-        lines.append("|" + "---|" * 8)
-        for e in results["eval"]:
-            if "error" in e:
-                lines.append(f"| error: {e['error'][:120]} |" + " |" * 7)
-                continue
-            eff = "-" if e["scaling_efficiency"] is None else f"{e['scaling_efficiency']:.3f}"
-            lines.append(
-                f"| {e['devices']} | {e['worlds']} | {e['control_steps']} | {e['compile_s']:.1f} "
-                f"| {e['run_s']:.2f} | {_f(e['world_steps_per_s'])} | {eff} | "
-                f"{'yes' if e['same_as_1_device'] else 'NO'} |"
-            )
-    return "\n".join(lines) + "\n"
+    lines = [head]
+    for title, _, header, rows_of in results_table.SCALING_TABLES:
+        rows = rows_of(name, results)
+        if rows:
+            lines += [f"## {title}", "", *results_table.table_lines(header, rows), ""]
+    return "\n".join(lines)
 
 
 def _guarded(fn, *args, **kw) -> dict:
@@ -495,7 +455,7 @@ def write(results: dict, out: Path) -> None:
     results = dict(results, runs=add_efficiency(results["runs"]))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=1))
-    out.with_suffix(".md").write_text(markdown(results))
+    out.with_suffix(".md").write_text(markdown(results, out.stem))
 
 
 if __name__ == "__main__":

@@ -203,25 +203,30 @@ def _machine(d: dict) -> str:
     return f"{d['device']} x {d.get('device_count', '?')}"
 
 
+def _efficiency(r: dict) -> str:
+    return "-" if r.get("scaling_efficiency") is None else f"{r['scaling_efficiency']:.3f}"
+
+
+def _error_row(lead: list[str], width: int, error: str) -> list[str]:
+    """A failed measurement's row: its identifying cells, the error, dashes to the width."""
+    return [*lead, f"error: {error[:120]}", *["-"] * (width - len(lead) - 1)]
+
+
 def scaling_rows(name: str, d: dict) -> list[list[str]]:
     rows = []
     for r in d["runs"]:
+        lead = [name, _machine(d), r["preset"], r["mode"], str(r["devices"])]
         if "error" in r:
-            rows.append([name, _machine(d), r["preset"], r["mode"], str(r["devices"]), "error"])
-            rows[-1] += ["-"] * 5
+            rows.append(_error_row(lead, 12, r["error"]))
             continue
-        eff = r.get("scaling_efficiency")
         rows.append(
             [
-                name,
-                _machine(d),
-                r["preset"],
-                r["mode"],
-                str(r["devices"]),
+                *lead,
                 f"{r['global_batch']} x {r['seq_len']}",
+                f"{1e3 * r['step_s']:.1f}",
                 _fmt(r["tokens_per_s"]),
                 _fmt(r["tokens_per_s_per_device"]),
-                "-" if eff is None else f"{eff:.3f}",
+                _efficiency(r),
                 "-" if r.get("mfu") is None else f"{100 * r['mfu']:.1f}%",
                 _fmt(r.get("compile_s"), 1),
             ]
@@ -230,41 +235,107 @@ def scaling_rows(name: str, d: dict) -> list[list[str]]:
 
 
 def scaling_agreement_rows(name: str, d: dict) -> list[list[str]]:
-    return [
-        [
-            name,
-            _machine(d),
-            a["preset"],
-            a["mode"],
-            f"1 vs {a['devices']}",
-            str(a["global_batch"]),
-            str(a["steps"]),
-            f"{a['max_abs_loss_diff']:.2e}",
-            f"{a['loss_tolerance']:.2e} ({d['dtype']})",
-            "yes" if a["pass"] else "NO",
-        ]
-        for a in d.get("agreement", [])
-        if "error" not in a
-    ]
+    rows = []
+    for a in d.get("agreement", []):
+        lead = [name, _machine(d), a["preset"], a["mode"]]
+        if "error" in a:
+            rows.append(_error_row(lead, 11, a["error"]))
+            continue
+        rows.append(
+            [
+                *lead,
+                f"1 vs {a['devices']}",
+                str(a["global_batch"]),
+                str(a["steps"]),
+                f"{a['max_abs_loss_diff']:.2e}",
+                f"{a['loss_tolerance']:.2e} ({d['dtype']})",
+                f"{a['max_abs_param_diff']:.2e}",
+                "yes" if a["pass"] else "NO",
+            ]
+        )
+    return rows
 
 
 def scaling_eval_rows(name: str, d: dict) -> list[list[str]]:
-    return [
-        [
-            name,
-            _machine(d),
-            str(e["devices"]),
-            _fmt(e["worlds"]),
-            str(e["control_steps"]),
-            _fmt(e["compile_s"], 1),
-            _fmt(e["world_steps_per_s"]),
-            "-" if e.get("scaling_efficiency") is None else f"{e['scaling_efficiency']:.3f}",
-            "yes" if e["same_as_1_device"] else "NO",
-        ]
-        for e in d.get("eval", [])
-        if "error" not in e
-    ]
+    rows = []
+    for e in d.get("eval", []):
+        if "error" in e:
+            rows.append(_error_row([name, _machine(d)], 10, e["error"]))
+            continue
+        rows.append(
+            [
+                name,
+                _machine(d),
+                str(e["devices"]),
+                _fmt(e["worlds"]),
+                str(e["control_steps"]),
+                _fmt(e["compile_s"], 1),
+                f"{e['run_s']:.2f}",
+                _fmt(e["world_steps_per_s"]),
+                _efficiency(e),
+                "yes" if e["same_as_1_device"] else "NO",
+            ]
+        )
+    return rows
 
+
+# bench_scaling.py writes these same tables into the .md beside its JSON.
+SCALING_TABLES: list[tuple[str, str, list[str], Callable]] = [
+    (
+        "Data-parallel training scaling (per-device batch fixed)",
+        "scaling_",
+        [
+            "file",
+            "device",
+            "preset",
+            "mode",
+            "n",
+            "global batch x L",
+            "step ms",
+            "tokens/s",
+            "tokens/s per device",
+            "efficiency vs 1",
+            "MFU",
+            "compile s",
+        ],
+        scaling_rows,
+    ),
+    (
+        "Data-parallel loss agreement (same global batch and initial state)",
+        "scaling_",
+        [
+            "file",
+            "device",
+            "preset",
+            "mode",
+            "devices compared",
+            "global batch",
+            "steps",
+            "max loss diff",
+            "tolerance",
+            "max param diff",
+            "pass",
+        ],
+        scaling_agreement_rows,
+    ),
+    (
+        "Batched evaluation split across devices (expert policy)",
+        "scaling_",
+        [
+            "file",
+            "device",
+            "n",
+            "worlds",
+            "control steps",
+            "compile s",
+            "run s",
+            "world-steps/s",
+            "efficiency vs 1",
+            "same as 1 device",
+        ],
+        scaling_eval_rows,
+    ),
+]
 
 TABLES: list[tuple[str, str, list[str], Callable]] = [
     (
@@ -291,57 +362,7 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         ["file", "device", "preset", "views", "ms"],
         latency_rows,
     ),
-    (
-        "Data-parallel training scaling (per-device batch fixed)",
-        "scaling_",
-        [
-            "file",
-            "device",
-            "preset",
-            "mode",
-            "n",
-            "global batch x L",
-            "tokens/s",
-            "tokens/s per device",
-            "efficiency vs 1",
-            "MFU",
-            "compile s",
-        ],
-        scaling_rows,
-    ),
-    (
-        "Data-parallel loss agreement (same global batch and initial state)",
-        "scaling_",
-        [
-            "file",
-            "device",
-            "preset",
-            "mode",
-            "devices compared",
-            "global batch",
-            "steps",
-            "max loss diff",
-            "tolerance",
-            "pass",
-        ],
-        scaling_agreement_rows,
-    ),
-    (
-        "Batched evaluation split across devices (expert policy)",
-        "scaling_",
-        [
-            "file",
-            "device",
-            "n",
-            "worlds",
-            "control steps",
-            "compile s",
-            "world-steps/s",
-            "efficiency vs 1",
-            "same as 1 device",
-        ],
-        scaling_eval_rows,
-    ),
+    *SCALING_TABLES,
     (
         "Simulation and rendering",
         "sim_",
@@ -435,6 +456,12 @@ def result_files() -> list[tuple[str, dict]]:
     return [(n, d) for n, d in out if isinstance(d, dict)]
 
 
+def table_lines(header: list[str], rows: list[list[str]]) -> list[str]:
+    """A Markdown table: the header, its rule, one line per row."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+
+
 def markdown(files: list[tuple[str, dict]]) -> str:
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
@@ -461,9 +488,7 @@ def markdown(files: list[tuple[str, dict]]) -> str:
                 unknown.append(name)
         if not rows:
             continue
-        lines += [f"## {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-        lines.append("")
+        lines += [f"## {title}", "", *table_lines(header, rows), ""]
     if unknown:
         lines += ["Files not tabulated (other layout): " + ", ".join(sorted(set(unknown))), ""]
     return "\n".join(lines)
