@@ -11,56 +11,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_gr2 import CFG, window_batch
 
 from gr2jax import optim
-from gr2jax.config import TransformerConfig
-from gr2jax.model import GR2Config, finetune_loss, init_params
+from gr2jax.model import finetune_loss, init_params
 from gr2jax.model.gr2 import per_sample_keys
 from gr2jax.parallel import DATA_AXIS, DataParallel, make_mesh
 from gr2jax.train.steps import init_train_state, make_train_step, sample_keys
 
 pytestmark = pytest.mark.skipif(jax.device_count() < 2, reason="needs 2 (simulated) devices")
 
-CFG = GR2Config(
-    backbone=TransformerConfig(depth=1, width=16, heads=2),
-    grid=2,
-    codebook_size=8,
-    history=2,
-    chunk=2,
-    latent_dim=2,
-    cvae_width=8,
-    cvae_depth=1,
-    cvae_heads=2,
-    text_dim=4,
-)
 # Plain SGD: Adam's first steps move every weight by about lr x sign(gradient), which turns
 # the rounding of near-zero gradients into lr-sized parameter differences; SGD keeps them at
 # rounding size, so the comparison can be tight (and a wrong gradient scale cannot hide).
 OPT = optim.sgd(0.5)
-
-
-def _batch(step, b=4, padded=False):
-    """padded: the second half of the batch (device 1's shard on 2 devices) are right-aligned
-    windows whose first step is padding, and one sample's action chunk is cut short, so the
-    shards hold different numbers of real targets."""
-    rng = np.random.default_rng(step)
-    t, v, n, k = CFG.history, len(CFG.views), CFG.tokens_per_view, CFG.chunk
-    codes = rng.integers(0, CFG.codebook_size, (b, t, v, n)).astype(np.int32)
-    step_mask = np.ones((b, t), bool)
-    action_mask = np.ones((b, t, k), bool)
-    if padded:
-        step_mask[b // 2 :, 0] = False
-        action_mask[-1, -1, 1:] = False
-    return {
-        "text": rng.normal(size=(b, CFG.text_dim)).astype(np.float32),
-        "codes": codes,
-        "step_mask": step_mask,
-        "target_codes": (codes + 1) % CFG.codebook_size,
-        "target_mask": np.ones((b, t), bool),
-        "state": rng.normal(size=(b, t, 7)).astype(np.float32),
-        "actions": rng.normal(size=(b, t, k, 7)).astype(np.float32),
-        "action_mask": action_mask,
-    }
 
 
 @functools.cache
@@ -75,7 +39,7 @@ def _run(num_devices, backend="shard_map", steps=2, padded=False):
     dp = DataParallel(step, mesh=make_mesh(num_devices), backend=backend)
     state, losses = dp.put_state(state), []
     for s in range(steps):
-        state, m = dp.step(state, dp.put_batch(_batch(s, padded=padded)))
+        state, m = dp.step(state, dp.put_batch(window_batch(s, padded=padded)))
         losses.append(float(m["loss"]))
     return np.array(losses), jax.device_get(dp.get_state(state)["params"])
 
@@ -94,7 +58,7 @@ def test_finetune_step_is_the_same_on_one_and_two_devices(backend, padded):
 def test_per_shard_means_would_differ_on_the_padded_batch():
     """The padded case has teeth: the mean of the two shards' own masked means (what the step
     computed before its losses took axis_name) is not the global batch's loss."""
-    params, batch = _initial_state()["params"], _batch(0, padded=True)
+    params, batch = _initial_state()["params"], window_batch(0, padded=True)
     keys = sample_keys(jax.random.key(5), batch)
     loss = jax.jit(lambda b, k: finetune_loss(params, CFG, b, k)[0])
     halves = [jax.tree.map(lambda x, i=i: x[2 * i : 2 * i + 2], batch) for i in range(2)]
@@ -105,7 +69,7 @@ def test_per_shard_means_would_differ_on_the_padded_batch():
 def test_the_noise_is_live():
     """Other keys draw another z and give another loss: the equality above is not that of a
     loss without noise."""
-    params, batch = _initial_state()["params"], _batch(0)
+    params, batch = _initial_state()["params"], window_batch(0)
     loss = jax.jit(lambda k: finetune_loss(params, CFG, batch, k)[0])
     assert abs(float(loss(jax.random.key(0))) - float(loss(jax.random.key(1)))) > 1e-4
 

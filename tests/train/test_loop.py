@@ -3,10 +3,10 @@
 import jax
 import numpy as np
 import pytest
+from tiny_gr2 import CFG, window_batch
 
 from gr2jax import checkpoint, optim
-from gr2jax.config import TransformerConfig
-from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss
+from gr2jax.model import finetune_loss, init_params, pretrain_loss
 from gr2jax.parallel import DATA_AXIS
 from gr2jax.train import (
     LoopConfig,
@@ -17,42 +17,12 @@ from gr2jax.train import (
     train,
 )
 
-CFG = GR2Config(
-    backbone=TransformerConfig(depth=1, width=16, heads=2),
-    grid=2,
-    codebook_size=8,
-    history=2,
-    chunk=2,
-    latent_dim=2,
-    cvae_width=8,
-    cvae_depth=1,
-    cvae_heads=2,
-    text_dim=4,
-)
 OPT = optim.adamw(optim.warmup_cosine(3e-3, 2, 12))
 
 
-def _batch_fn(step, b=4):
-    rng = np.random.default_rng(step)
-    t, v, n, k = CFG.history, len(CFG.views), CFG.tokens_per_view, CFG.chunk
-    codes = rng.integers(0, CFG.codebook_size, (b, t, v, n))
-    return {
-        "text": rng.normal(size=(b, CFG.text_dim)).astype(np.float32),
-        "codes": codes,
-        "step_mask": np.ones((b, t), bool),
-        "target_codes": (codes + 1) % CFG.codebook_size,
-        "target_mask": np.ones((b, t), bool),
-        "state": np.concatenate([rng.normal(size=(b, t, 6)), np.ones((b, t, 1))], -1).astype(
-            np.float32
-        ),
-        "actions": np.concatenate(
-            [rng.normal(size=(b, t, k, 6)), np.ones((b, t, k, 1))], -1
-        ).astype(np.float32),
-        "action_mask": np.ones((b, t, k), bool),
-    }
-
-
-def _run(run_dir, total, loss_fn=finetune_loss, batch_fn=_batch_fn, model=None, max_seconds=None):
+def _run(
+    run_dir, total, loss_fn=finetune_loss, batch_fn=window_batch, model=None, max_seconds=None
+):
     params = init_params(jax.random.key(0), CFG, finetune=loss_fn is finetune_loss)
     step = make_train_step(loss_fn, CFG, OPT, seed=1, axis_name=DATA_AXIS)
     return train(
@@ -71,7 +41,7 @@ def _run(run_dir, total, loss_fn=finetune_loss, batch_fn=_batch_fn, model=None, 
         ),
         config={"model": model or "tiny-test"},
         eval_step=make_eval_step(loss_fn, CFG, axis_name=DATA_AXIS),
-        val_batch_fn=lambda i: _batch_fn(10_000 + i),
+        val_batch_fn=lambda i: window_batch(10_000 + i),
     )
 
 
@@ -99,14 +69,14 @@ def test_time_budget_pauses_with_a_checkpoint_and_the_rerun_finishes_identically
 
 
 def test_pretrain_loss_falls_in_the_loop(tmp_path):
-    out = _run(tmp_path, 12, loss_fn=pretrain_loss, batch_fn=lambda s: _batch_fn(0))
+    out = _run(tmp_path, 12, loss_fn=pretrain_loss, batch_fn=lambda s: window_batch(0))
     train_losses = [r["loss"] for r in out["history"] if r["split"] == "train"]
     assert train_losses[-1] < train_losses[0]
 
 
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     def poisoned(step):
-        batch = _batch_fn(step)
+        batch = window_batch(step)
         if step >= 5:
             batch["text"] = batch["text"] * np.nan
         return batch
