@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
+from gr2jax.config import parse_value
 from gr2jax.sim import env as sim_env
 from gr2jax.sim import experts, scene
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
@@ -217,7 +218,7 @@ def main(argv=None):
     batch = args.get("batch")
     seed = int(args.get("seed", 0))
     out = args.get("out")
-    wall_contacts = args.get("wall_contacts", "0").lower() in ("1", "true", "yes")
+    wall_contacts = parse_value(args.get("wall_contacts", "false"), bool, where="wall_contacts")
     cfg = sim_env.EnvConfig(render_images=False, wall_contacts=wall_contacts)
     env = sim_env.make_env(cfg)
     device = _device_name()
