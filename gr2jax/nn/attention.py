@@ -114,9 +114,7 @@ def _step_causal_attention(q: Array, k: Array, v: Array, m: StepCausal, implemen
         else:
             lengths = jnp.clip((t + 1 - m.first_valid) * n, n, (t + 1) * n).astype(jnp.int32)
         if implementation == "cudnn":
-            y = jax.nn.dot_product_attention(
-                q[:, t], kt, vt, key_value_seq_lengths=lengths, implementation="cudnn"
-            )
+            y = _cudnn_attention(q[:, t], kt, vt, lengths=lengths)
         else:
             mask = None
             if lengths is not None:
@@ -167,14 +165,52 @@ def dot_product_attention_xla(q: Array, k: Array, v: Array, mask: Array | None) 
     return jnp.einsum("bhts,bshd->bthd", probs.astype(v.dtype), v)
 
 
+def pad_to_even(q: Array, k: Array, v: Array, lengths: Array | None, bias: Array | None):
+    """Pads an odd query length T and an odd key length S to even ones, exactly.
+
+    cuDNN's fused kernel has no backward pass for an odd T or S under a padding mask or bias
+    (jax raises "Unsupported sequence length Q .., KV .." at the first training step; GR-2's
+    steps are odd: 67 tokens for S, 257 for B). A zero query row is added (its output is
+    sliced off by the caller) and a zero key that `lengths` (the real key count per sample,
+    [B] int32) and a masked bias column hide, so every real query sees exactly its own keys.
+    Returns (q, k, v, lengths, bias) with T and S even; lengths is None only when nothing was
+    padded and none was given.
+    """
+    b, t, _, _ = q.shape
+    s = k.shape[1]
+    if t % 2:
+        q = jnp.pad(q, ((0, 0), (0, 1), (0, 0), (0, 0)))
+        if bias is not None and bias.shape[2] != 1:
+            bias = jnp.pad(bias, ((0, 0), (0, 0), (0, 1), (0, 0)))
+    if s % 2:
+        k = jnp.pad(k, ((0, 0), (0, 1), (0, 0), (0, 0)))
+        v = jnp.pad(v, ((0, 0), (0, 1), (0, 0), (0, 0)))
+        if lengths is None:
+            lengths = jnp.full((b,), s, jnp.int32)
+        if bias is not None:
+            bias = jnp.pad(bias, ((0, 0), (0, 0), (0, 0), (0, 1)), constant_values=_MASKED)
+    return q, k, v, lengths, bias
+
+
+def _cudnn_attention(
+    q: Array, k: Array, v: Array, *, lengths=None, bias=None, causal: bool = False
+) -> Array:
+    """jax's fused cuDNN kernel at any T and S (see pad_to_even) -> [B, T, H, Dh]."""
+    t = q.shape[1]
+    q, k, v, lengths, bias = pad_to_even(q, k, v, lengths, bias)
+    y = jax.nn.dot_product_attention(
+        q, k, v, bias=bias, key_value_seq_lengths=lengths, is_causal=causal,
+        implementation="cudnn",
+    )
+    return y[:, :t]
+
+
 def _dot_product_attention_cudnn(
     q: Array, k: Array, v: Array, mask: Array | None, causal: bool
 ) -> Array:
     # A boolean mask goes in as an additive bias so that any broadcastable block pattern works.
     bias = None if mask is None else jnp.where(mask, 0.0, _MASKED).astype(q.dtype)
-    return jax.nn.dot_product_attention(
-        q, k, v, bias=bias, is_causal=causal, implementation="cudnn"
-    )
+    return _cudnn_attention(q, k, v, bias=bias, causal=causal)
 
 
 def attention(

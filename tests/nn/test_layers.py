@@ -7,6 +7,7 @@ import pytest
 from jax.test_util import check_grads
 
 from gr2jax import nn
+from gr2jax.nn.attention import pad_to_even
 
 RTOL = 1e-5
 ATOL = 1e-5
@@ -324,3 +325,51 @@ def test_step_causal_refuses_a_cache_and_a_wrong_length():
         nn.attention(params, x, heads=heads, mask=pattern, cache=cache)
     with pytest.raises(ValueError, match="4 x 5 tokens"):
         nn.attention(params, x[:, :15], heads=heads, mask=pattern)
+
+
+def _xla_with_lengths(q, k, v, lengths, bias):
+    """The XLA kernel given what cuDNN is given: a per-sample key count and an additive bias."""
+    s = k.shape[1]
+    mask = None
+    if lengths is not None:
+        mask = (jnp.arange(s)[None, :] < lengths[:, None])[:, None, None, :]
+    scale = q.shape[-1] ** -0.5
+    logits = jnp.einsum("bthd,bshd->bhts", q, k) * scale
+    if bias is not None:
+        logits = logits + bias
+    if mask is not None:
+        logits = jnp.where(mask, logits, -1e30)
+    return jnp.einsum("bhts,bshd->bthd", jax.nn.softmax(logits, -1), v)
+
+
+@pytest.mark.parametrize("t,s,with_lengths,with_bias", [
+    (67, 34, True, False),  # GR-2 S: a 67-token step over the first step's 34 keys
+    (257, 129, False, False),  # GR-2 B at full history: both odd, no lengths given
+    (9, 7, True, True),
+    (8, 6, False, True),  # already even: untouched
+])
+def test_pad_to_even_is_exact_for_the_real_rows(t, s, with_lengths, with_bias):
+    """cuDNN trains only even lengths; the padded call must equal the unpadded one, grads too."""
+    rng = _rng(3)
+    q, k, v = (jnp.asarray(rng.normal(size=(2, n, 2, 8)), jnp.float32) for n in (t, s, s))
+    lengths = jnp.asarray([s, max(1, s // 2)], jnp.int32) if with_lengths else None
+    bias = jnp.asarray(rng.normal(size=(2, 1, t, s)), jnp.float32) if with_bias else None
+
+    def padded(q, k, v):
+        qp, kp, vp, lp, bp = pad_to_even(q, k, v, lengths, bias)
+        assert qp.shape[1] % 2 == 0 and kp.shape[1] % 2 == 0
+        assert bp is None or bp.shape[-2:] == (qp.shape[1], kp.shape[1])
+        return _xla_with_lengths(qp, kp, vp, lp, bp)[:, :t]
+
+    def plain(q, k, v):
+        return _xla_with_lengths(q, k, v, lengths, bias)
+
+    np.testing.assert_allclose(padded(q, k, v), plain(q, k, v), rtol=1e-5, atol=1e-6)
+    w = jnp.asarray(rng.normal(size=(2, t, 2, 8)), jnp.float32)  # a generic cotangent
+    g_pad = jax.grad(lambda *a: (padded(*a) * w).sum(), argnums=(0, 1, 2))(q, k, v)
+    g_ref = jax.grad(lambda *a: (plain(*a) * w).sum(), argnums=(0, 1, 2))(q, k, v)
+    for a, b in zip(g_pad, g_ref):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    if t % 2 == 0 and s % 2 == 0:
+        qp, kp, _, lp, _ = pad_to_even(q, k, v, lengths, bias)
+        assert qp is q and kp is k and lp is lengths
