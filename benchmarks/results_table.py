@@ -141,6 +141,8 @@ def eval_timing_rows(name: str, d: dict) -> list[list[str]]:
             d["preset"],
             _fmt(d["n"]),
             _fmt(t["compile_s"], 1),
+            _fmt(t["control_steps"]),
+            _fmt(t["wall_s"], 1),
             f"{1e3 * d['s_per_control_step']:.1f}",
             _fmt(d["projected_s_expert_steps"], 0),
             _fmt(d["projected_s_worst_case"], 0),
@@ -187,7 +189,7 @@ def tokenizer_report_rows(name: str, d: dict) -> list[list[str]]:
     return [
         [
             name,
-            d.get("device", "-"),
+            d.get("device") or d.get("throughput", {}).get("device", "-"),
             str(d["step"]),
             view,
             _fmt(v["frames"]),
@@ -416,6 +418,8 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
             "preset",
             "n",
             "compile s",
+            "control steps run",
+            "wall s (compile + run)",
             "ms / control step",
             "s at expert's 900 steps",
             "s worst case (1800 steps)",
