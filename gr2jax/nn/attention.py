@@ -199,7 +199,12 @@ def _cudnn_attention(
     t = q.shape[1]
     q, k, v, lengths, bias = pad_to_even(q, k, v, lengths, bias)
     y = jax.nn.dot_product_attention(
-        q, k, v, bias=bias, key_value_seq_lengths=lengths, is_causal=causal,
+        q,
+        k,
+        v,
+        bias=bias,
+        key_value_seq_lengths=lengths,
+        is_causal=causal,
         implementation="cudnn",
     )
     return y[:, :t]

@@ -105,8 +105,11 @@ class TokenizerTrainConfig:
     data: str = ""  # episode-store dir, a .npz of uint8 frames, or "synthetic:N"
     run_dir: str = "runs/tokenizer"
     max_frames: int = 20000  # per view, loaded into host memory
-    frame_stride: int = 1  # take every k-th frame of an episode (neighbours are near-duplicates)
-    holdout_frames: int = 256  # per view, from the end of the dataset (last episodes)
+    # Every k-th frame of each episode; 0 = the smallest k whose frames of all episodes fit in
+    # max_frames (neighbours are near-duplicates, and a tokenizer must see every scene).
+    frame_stride: int = 0
+    holdout_frames: int = 256  # per view, picked evenly from the held-out episodes
+    holdout_every: int = 20  # every k-th episode is held out (the last one if fewer)
     batch_size: int = 32  # frames per view per step
     steps: int = 20000
     lr: float = 2e-4
@@ -141,9 +144,16 @@ class TokenizerTrainConfig:
             raise ConfigError(
                 f"TokenizerTrainConfig.warmup_steps must be >= 0, got {self.warmup_steps}"
             )
-        if self.holdout_frames < 1 or self.frame_stride < 1 or self.max_frames < 2:
+        if self.holdout_frames < 1 or self.frame_stride < 0 or self.max_frames < 2:
             raise ConfigError(
-                "TokenizerTrainConfig: holdout_frames, frame_stride must be >= 1, max_frames >= 2"
+                "TokenizerTrainConfig: holdout_frames must be >= 1, frame_stride >= 0 "
+                f"(0 = span the dataset), max_frames >= 2; got {self.holdout_frames}, "
+                f"{self.frame_stride}, {self.max_frames}"
+            )
+        if self.holdout_every < 2:
+            raise ConfigError(
+                f"TokenizerTrainConfig.holdout_every must be >= 2 (every k-th episode held out), "
+                f"got {self.holdout_every}"
             )
 
     def lr_schedule(self):

@@ -135,38 +135,140 @@ def iter_episodes(
         )
 
 
-def frames_from_dataset(
-    path: str, views: tuple[str, ...] | list[str] = (), max_frames: int = 20000, *, stride: int = 1
-) -> dict[str, np.ndarray]:
-    """{view: uint8 [N, H, W, 3]}: every `stride`-th frame of each episode, in episode order,
-    at most `max_frames` per view (so the tail of the result comes from the last episodes)."""
+def _episode_lengths(source: str, views) -> list[int]:
+    """Frames per episode, without reading the frames of an episode store."""
+    if source.startswith("synthetic:") or Path(source).suffix == ".npz":
+        return [min(len(f) for f in ep.values()) for _, ep in iter_episodes(source, views)]
+    return [int(n) for n in _open_store(Path(source)).episode_lengths]
+
+
+def _scene_ids(source: str) -> dict[int, int]:
+    """{episode index: scene id}. The episodes cut from one simulated rollout share its
+    randomised colours, lights and camera pose (same variant and seed in meta.json), so they are
+    one scene; an episode without a seed (an imported video) is its own scene."""
+    if source.startswith("synthetic:") or Path(source).suffix == ".npz":
+        return {0: 0}
+    ds = _open_store(Path(source))
+    keys: dict[object, int] = {}
+    out = {}
+    for i in range(len(ds)):
+        r = ds.record(i)
+        seed = r.get("seed")
+        key = ("episode", i) if seed is None else (r.get("variant"), seed)
+        out[i] = keys.setdefault(key, len(keys))
+    return out
+
+
+def spanning_stride(lengths: list[int], max_frames: int) -> int:
+    """The smallest stride whose every-k-th frames of all episodes fit in max_frames.
+
+    Frames are taken in episode order until max_frames, so with stride 1 a large corpus fills
+    the budget from its first episodes alone: few scenes to learn from, and held-out episodes
+    whose randomised colours, lights and camera poses training never saw.
+    """
+    stride = max(1, -(-sum(lengths) // max_frames))
+    while sum(-(-n // stride) for n in lengths) > max_frames:
+        stride += 1
+    return stride
+
+
+def load_frames(
+    source: str,
+    views: tuple[str, ...] | list[str] = (),
+    max_frames: int = 20000,
+    *,
+    stride: int = 0,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """({view: uint8 [N, H, W, 3]}, scene [N] int): every `stride`-th frame of each episode,
+    in episode order, at most `max_frames` per view; stride 0 = `spanning_stride`, so the frames
+    cover the whole dataset. `scene` names the scene (see `_scene_ids`) of each frame."""
+    if stride < 0:
+        raise DataError(f"frame stride must be >= 0 (0 = span the dataset), got {stride}")
+    if stride == 0:
+        stride = spanning_stride(_episode_lengths(source, views), max_frames)
+    scene_of = _scene_ids(source)
     chunks: dict[str, list[np.ndarray]] = {}
+    scene: list[np.ndarray] = []
     total = 0
-    for _, episode in iter_episodes(path, views):
+    for index, frames_of in iter_episodes(source, views):
         take = None
-        for v, frames in episode.items():
+        for v, frames in frames_of.items():
             sel = np.asarray(frames[::stride])
             take = min(len(sel), max_frames - total) if take is None else take
             chunks.setdefault(v, []).append(sel[:take])
+        scene.append(np.full(take or 0, scene_of.get(index, index), np.int64))
         total += take or 0
         if total >= max_frames:
             break
     if not chunks or total == 0:
-        raise DataError(f"{path}: no frames found")
+        raise DataError(f"{source}: no frames found")
     out = {v: np.concatenate(c) for v, c in chunks.items()}
     for v, arr in out.items():
-        _check_frames(arr, f"{path} view {v!r}")
-    return out
+        _check_frames(arr, f"{source} view {v!r}")
+    return out, np.concatenate(scene)
+
+
+def frames_from_dataset(
+    source: str,
+    views: tuple[str, ...] | list[str] = (),
+    max_frames: int = 20000,
+    *,
+    stride: int = 0,
+) -> dict[str, np.ndarray]:
+    """{view: uint8 [N, H, W, 3]}: `load_frames` without the episode of each frame."""
+    return load_frames(source, views, max_frames, stride=stride)[0]
+
+
+def holdout_scenes(scene: np.ndarray, holdout: int, every: int = 20) -> list[int]:
+    """The scenes held out of training: every `every`-th (spread over the corpus, so all
+    variants and randomisations are judged; the last one when there are fewer), plus more
+    from the end until they hold `holdout` frames; at least one scene stays for training."""
+    ids = [int(i) for i in np.unique(scene)]
+    if len(ids) < 2:
+        raise DataError(f"holding out whole scenes needs at least 2 scenes, have {len(ids)}")
+    held = ids[every - 1 :: every] or [ids[-1]]
+    counts = dict(zip(*np.unique(scene, return_counts=True), strict=True))
+    for extra in reversed(ids):
+        if sum(counts[i] for i in held) >= holdout or len(held) >= len(ids) - 1:
+            break
+        if extra not in held:
+            held.append(extra)
+    if sum(counts[i] for i in held) < holdout:
+        raise DataError(
+            f"holdout_frames={holdout}: the held-out scenes {sorted(held)} have only "
+            f"{sum(counts[i] for i in held)} frames (at least one scene must stay for "
+            "training); lower holdout_frames or use more episodes"
+        )
+    return sorted(held)
 
 
 def split_holdout(
-    frames: dict[str, np.ndarray], holdout: int
+    frames: dict[str, np.ndarray],
+    holdout: int,
+    scene: np.ndarray | None = None,
+    *,
+    every: int = 20,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """(train, held-out): the last `holdout` frames of each view are held out (last episodes)."""
+    """(train, held-out {view: [holdout, H, W, 3]}).
+
+    With `scene` (the scene of each frame, from `load_frames`) the held-out frames are
+    `holdout` frames picked evenly from the `holdout_scenes`, whole scenes training never sees.
+    Without it (or with a single scene) the last `holdout` frames are held out.
+    """
     n = min(len(f) for f in frames.values())
     if n < holdout + 1:
         raise DataError(f"need more than holdout_frames={holdout} frames per view, have {n}")
+    frames = {v: f[:n] for v, f in frames.items()}
+    if scene is None or len(np.unique(scene[:n])) < 2:
+        return (
+            {v: f[: n - holdout] for v, f in frames.items()},
+            {v: f[n - holdout :] for v, f in frames.items()},
+        )
+    scene = np.asarray(scene[:n])
+    held = np.isin(scene, holdout_scenes(scene, holdout, every))
+    rows = np.flatnonzero(held)
+    pick = rows[np.round(np.linspace(0, len(rows) - 1, holdout)).astype(np.int64)]
     return (
-        {v: f[: n - holdout] for v, f in frames.items()},
-        {v: f[n - holdout : n] for v, f in frames.items()},
+        {v: f[~held] for v, f in frames.items()},
+        {v: f[pick] for v, f in frames.items()},
     )

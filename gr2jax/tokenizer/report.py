@@ -129,6 +129,16 @@ def _markdown(report: dict) -> str:
             f"{r['perplexity']:.1f} |"
         )
     t = report["throughput"]
+    sp = report.get("split")
+    if sp:
+        eps = ""
+        if "scenes" in sp:
+            eps = f" from {len(sp['holdout_scenes'])} of {sp['scenes']} scenes"
+        lines += [
+            "",
+            f"Held out: {sp['holdout_frames']} frames per view{eps} ({sp['holdout_rule']}); "
+            f"trained on the other {sp['train_frames']} frames per view.",
+        ]
     lines += [
         "",
         f"Encode throughput: {t['frames_per_s']:.0f} frames/s on {t['device']} "
@@ -152,8 +162,12 @@ def write_report(
     holdout: dict[str, np.ndarray],
     *,
     step: int,
+    split: dict | None = None,
 ) -> dict:
-    """Evaluate on `holdout` {view: uint8 [N, H, W, 3]}; write report.{json,md}, recon_grid.png."""
+    """Evaluate on `holdout` {view: uint8 [N, H, W, 3]}; write report.{json,md}, recon_grid.png.
+
+    split: how the held-out frames were chosen (frames/episodes on each side), recorded as is.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     mcfg = cfg.model
@@ -175,6 +189,7 @@ def write_report(
         "data": cfg.data,
         "quantizer": mcfg.quantizer,
         "codebook_size": mcfg.codebook_size,
+        "split": split,
         "views": views,
         "psnr_db": mean_psnr,
         "ssim": float(np.mean([r["ssim"] for r in views.values()])),

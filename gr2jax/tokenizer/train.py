@@ -26,7 +26,7 @@ from gr2jax import checkpoint, optim
 from gr2jax.config import from_dict, to_dict
 from gr2jax.tokenizer import losses, quantizers
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
-from gr2jax.tokenizer.data import frames_from_dataset, split_holdout
+from gr2jax.tokenizer.data import holdout_scenes, load_frames, split_holdout
 from gr2jax.tokenizer.model import (
     autoencode,
     decode,
@@ -351,6 +351,21 @@ def resolve_views(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> T
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=tuple(views)))
 
 
+def _split_summary(frames, train_frames, holdout, scene, cfg: TokenizerTrainConfig) -> dict:
+    """What the report was measured on: frames and scenes on each side of the split."""
+    count = lambda d: len(next(iter(d.values())))  # noqa: E731 - same N for every view
+    out = {"frames": count(frames), "train_frames": count(train_frames)}
+    out["holdout_frames"] = count(holdout)
+    if scene is not None and len(np.unique(scene)) > 1:
+        held = holdout_scenes(scene[: count(frames)], cfg.holdout_frames, cfg.holdout_every)
+        out["scenes"] = int(len(np.unique(scene)))
+        out["holdout_scenes"] = held
+        out["holdout_rule"] = f"whole scenes: every {cfg.holdout_every}th, frames picked evenly"
+    else:
+        out["holdout_rule"] = "the last frames (no scene boundaries)"
+    return out
+
+
 def _metadata(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> dict:
     ds = cfg.model.downsample
     return {
@@ -387,13 +402,17 @@ def train(
     mesh: data-parallel over these devices (gr2jax.parallel.make_mesh); default: one device
     when only one is visible, else all of them (cfg.batch_size must divide by their count).
     """
+    scene = None  # frames passed in directly: held out from their end
     if frames is None:
-        frames = frames_from_dataset(
+        frames, scene = load_frames(
             cfg.data, cfg.model.views, cfg.max_frames, stride=cfg.frame_stride
         )
     cfg = resolve_views(cfg, frames)
     frames = {v: frames[v] for v in cfg.model.views}
-    train_frames, holdout = split_holdout(frames, cfg.holdout_frames)
+    train_frames, holdout = split_holdout(
+        frames, cfg.holdout_frames, scene, every=cfg.holdout_every
+    )
+    split = _split_summary(frames, train_frames, holdout, scene, cfg)
     run_dir = Path(cfg.run_dir)
     metadata = _metadata(cfg, frames)
 
@@ -452,5 +471,7 @@ def train(
     if report and (end == cfg.steps or (paused and report_on_pause)):
         from gr2jax.tokenizer.report import write_report
 
-        summary["report"] = write_report(run_dir, cfg, state["params"], holdout, step=end)
+        summary["report"] = write_report(
+            run_dir, cfg, state["params"], holdout, step=end, split=split
+        )
     return summary

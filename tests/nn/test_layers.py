@@ -342,12 +342,15 @@ def _xla_with_lengths(q, k, v, lengths, bias):
     return jnp.einsum("bhts,bshd->bthd", jax.nn.softmax(logits, -1), v)
 
 
-@pytest.mark.parametrize("t,s,with_lengths,with_bias", [
-    (67, 34, True, False),  # GR-2 S: a 67-token step over the first step's 34 keys
-    (257, 129, False, False),  # GR-2 B at full history: both odd, no lengths given
-    (9, 7, True, True),
-    (8, 6, False, True),  # already even: untouched
-])
+@pytest.mark.parametrize(
+    "t,s,with_lengths,with_bias",
+    [
+        (67, 34, True, False),  # GR-2 S: a 67-token step over the first step's 34 keys
+        (257, 129, False, False),  # GR-2 B at full history: both odd, no lengths given
+        (9, 7, True, True),
+        (8, 6, False, True),  # already even: untouched
+    ],
+)
 def test_pad_to_even_is_exact_for_the_real_rows(t, s, with_lengths, with_bias):
     """cuDNN trains only even lengths; the padded call must equal the unpadded one, grads too."""
     rng = _rng(3)
@@ -368,7 +371,7 @@ def test_pad_to_even_is_exact_for_the_real_rows(t, s, with_lengths, with_bias):
     w = jnp.asarray(rng.normal(size=(2, t, 2, 8)), jnp.float32)  # a generic cotangent
     g_pad = jax.grad(lambda *a: (padded(*a) * w).sum(), argnums=(0, 1, 2))(q, k, v)
     g_ref = jax.grad(lambda *a: (plain(*a) * w).sum(), argnums=(0, 1, 2))(q, k, v)
-    for a, b in zip(g_pad, g_ref):
+    for a, b in zip(g_pad, g_ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     if t % 2 == 0 and s % 2 == 0:
         qp, kp, _, lp, _ = pad_to_even(q, k, v, lengths, bias)

@@ -12,6 +12,7 @@ from gr2jax import checkpoint
 from gr2jax.config import apply_overrides, get_preset
 from gr2jax.tokenizer import (
     frames_from_dataset,
+    load_frames,
     load_token_store,
     load_tokenizer,
     synthetic_frames,
@@ -182,8 +183,10 @@ def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, t
     assert tok.step == 6 and tok.cfg.views == ("synthetic",)
     npz = tmp_path / "frames.npz"
     np.savez(npz, frames=frames["synthetic"][:10])
-    loaded = frames_from_dataset(str(npz), max_frames=8)
+    loaded = frames_from_dataset(str(npz), max_frames=8, stride=1)
     assert loaded["frames"].shape == (8, 32, 32, 3)
+    spread = frames_from_dataset(str(npz), max_frames=8)  # stride 0 -> 2: all ten frames spanned
+    np.testing.assert_array_equal(spread["frames"], frames["synthetic"][:10:2])
     out = tokenize_dataset(str(npz), run_dir, tmp_path / "tokens", batch=4, progress=False)
     meta, codes = load_token_store(out)
     assert meta["tokenizer"]["step"] == 6 and meta["tokenizer"]["checkpoint"].endswith(
@@ -211,8 +214,15 @@ def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, t
             w.add_episode(frames={"static": f, "gripper": f[::-1].copy()}, caption=f"clip {e}")
     frames = frames_from_dataset(str(path), ("static",), max_frames=12, stride=2)
     assert frames["static"].shape == (9, 32, 32, 3)  # 3 + 3 + 3 of 5 frames each, stride 2
-    both = frames_from_dataset(str(path), (), max_frames=7)
-    assert set(both) == {"static", "gripper"} and len(both["gripper"]) == 7
+    both = frames_from_dataset(str(path), (), max_frames=7, stride=1)
+    assert set(both) == {"static", "gripper"} and len(both["gripper"]) == 7  # episodes 0, 1
+    spread, scene = load_frames(str(path), (), max_frames=7)  # stride 0: span all episodes
+    assert len(spread["gripper"]) == 6 and scene.tolist() == [0, 0, 1, 1, 2, 2]  # no seeds
+    # Trained from the store, the report is measured on a whole scene training never saw.
+    cfg = _small_cfg(tmp_path / "from_store", data=str(path), steps=2, holdout_frames=3)
+    split = train(cfg, progress=False)["report"]["split"]
+    assert split["holdout_scenes"] == [2] and split["scenes"] == 3
+    assert (split["train_frames"], split["holdout_frames"]) == (10, 3)
     out = tokenize_dataset(str(path), run_dir, tmp_path / "tok", batch=4, progress=False)
     meta, codes = load_token_store(out)
     assert meta["episodes"] == 3 and meta["lengths"] == [5, 5, 5]

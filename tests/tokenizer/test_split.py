@@ -1,0 +1,84 @@
+"""Which frames the tokenizer trains on and which it is judged on: a spanning stride over all
+episodes, and held-out frames from whole scenes (rollouts) spread over the corpus."""
+
+import numpy as np
+import pytest
+
+from gr2jax.config import ConfigError
+from gr2jax.tokenizer import DataError, TokenizerTrainConfig
+from gr2jax.tokenizer.data import holdout_scenes, spanning_stride, split_holdout
+
+
+def _scenes(lengths):
+    """Frames whose pixel value is their scene id (so a frame names its source), + the ids."""
+    episode = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)])
+    frames = np.broadcast_to(episode[:, None, None, None], (len(episode), 2, 2, 3))
+    return {"static": frames.astype(np.uint8), "wrist": frames.astype(np.uint8) + 100}, episode
+
+
+@pytest.mark.parametrize(
+    "lengths,budget", [([100] * 1260, 20000), ([5, 5, 5], 7), ([3], 2), ([7, 1, 9, 2], 5)]
+)
+def test_spanning_stride_is_the_smallest_that_fits(lengths, budget):
+    def taken(k):
+        return sum(-(-n // k) for n in lengths)
+
+    k = spanning_stride(lengths, budget)
+    assert taken(k) <= budget and (k == 1 or taken(k - 1) > budget)
+
+
+def test_held_out_scenes_are_spread_whole_and_never_trained_on():
+    frames, scene = _scenes([10] * 100)
+    train, held = split_holdout(frames, 30, scene, every=20)
+    held_ids = set(np.unique(held["static"][:, 0, 0, 0]))
+    assert held_ids == {19, 39, 59, 79, 99}  # every 20th episode, across the whole corpus
+    assert not held_ids & set(np.unique(train["static"][:, 0, 0, 0]))
+    assert len(train["static"]) == 950 and len(held["static"]) == 30
+    # frames picked evenly: all five held-out episodes contribute, views stay aligned
+    assert np.bincount(held["static"][:, 0, 0, 0] // 20).min() >= 5
+    np.testing.assert_array_equal(held["wrist"], held["static"] + 100)
+
+
+def test_too_few_held_out_frames_take_scenes_from_the_end_but_leave_one_to_train():
+    frames, scene = _scenes([4] * 5)  # fewer than `every` episodes: the last one, then more
+    assert holdout_scenes(scene, 4, every=20) == [4]
+    assert holdout_scenes(scene, 9, every=20) == [2, 3, 4]
+    train, held = split_holdout(frames, 9, scene, every=20)
+    assert set(np.unique(train["static"][:, 0, 0, 0])) == {0, 1} and len(held["static"]) == 9
+    with pytest.raises(DataError, match="at least one scene must stay for"):
+        split_holdout(frames, 17, scene, every=20)
+
+
+def test_without_episode_ids_the_last_frames_are_held_out():
+    frames, _ = _scenes([6, 6])
+    train, held = split_holdout(frames, 4, None)
+    assert len(train["static"]) == 8 and (held["static"][:, 0, 0, 0] == 1).all()
+    with pytest.raises(DataError, match="need more than holdout_frames=12"):
+        split_holdout(frames, 12, None)
+
+
+def test_config_refuses_bad_split_values():
+    with pytest.raises(ConfigError, match="frame_stride >= 0"):
+        TokenizerTrainConfig(frame_stride=-1)
+    with pytest.raises(ConfigError, match="holdout_every must be >= 2"):
+        TokenizerTrainConfig(holdout_every=1)
+
+
+def test_clips_of_one_rollout_are_one_scene(tmp_path):
+    """Episodes cut from one rollout (same variant and seed) share its randomised look, so they
+    must land on the same side of the split; an episode without a seed is its own scene."""
+    from gr2jax.data.store import DatasetWriter
+    from gr2jax.tokenizer.data import load_frames
+
+    cams = {"static": [8, 8]}
+    looks = [("A", 3), ("A", 3), ("B", 3), (None, None), (None, None)]
+    with DatasetWriter(
+        tmp_path / "v", {"kind": "video", "cameras": cams, "control_rate_hz": 30}
+    ) as w:
+        for i, (variant, seed) in enumerate(looks):
+            f = np.full((4, 8, 8, 3), i, np.uint8)
+            w.add_episode(frames={"static": f}, caption=f"clip {i}", variant=variant, seed=seed)
+    frames, scene = load_frames(str(tmp_path / "v"), max_frames=100)
+    assert scene.tolist() == [0] * 8 + [1] * 4 + [2] * 4 + [3] * 4  # unseeded: one each
+    train, held = split_holdout(frames, 4, scene, every=2)  # scenes 1 and 3: episodes 2 and 4
+    assert set(np.unique(held["static"])) <= {2, 4} and set(np.unique(train["static"])) == {0, 1, 3}
