@@ -8,7 +8,7 @@
 # model (S and B tokens/s, MFU, memory, latency; MODEL_CONFIGS=preset:remat:mode:batch[:mask],..),
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
-# (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, then its report), attention_check
+# (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view, then its report), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation). DEADLINE (s) bounds
 # the whole call. WALLS=true: sim4096, eval_expert and experts_* with EnvConfig.wall_contacts.
@@ -23,7 +23,7 @@ step() { local name=$1 limit=$2; shift 2; local left=$((DEADLINE - SECONDS))
   echo "== $name (limit $limit s)"; local t0=$SECONDS
   timeout "$limit" "$@" > "$R/$name.log" 2>&1; echo "rc=$? ($((SECONDS - t0)) s)"
   grep -v "import warp\|import mujoco_warp" "$R/$name.log" | tail -${TAIL:-4}
-  tar czf "$OUT/results.tgz" -C $R .; }
+  tar czf "$OUT/results.tgz" --exclude='step_*' -C $R .; }  # checkpoints would be too big to return
 for s in "$@"; do case $s in
   sim) step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
   sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 \
@@ -40,6 +40,7 @@ for s in "$@"; do case $s in
       demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} ;;
   tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
       data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
+      max_frames=${TOK_FRAMES:-60000} \
       checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 ;;
   bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
       singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;

@@ -1,0 +1,150 @@
+"""Does the tokenizer generalise better when its training frames span the corpus?
+
+    python benchmarks/ablate_tokenizer_split.py data=data/video_default frames=1200 steps=800 \
+        [preset=default] [batch=16] [holdout=128] [every=10] [dtype=float32] \
+        out=benchmarks/results/tokenizer_split_cpu.json
+
+Two runs with the same model, steps, batch and number of training frames, judged on the same
+held-out scenes (`split_holdout`'s: whole rollouts spread over the corpus, never trained on):
+- `prefix`: the first `frames` frames of the remaining episodes in episode order, what the loader
+  took at frame_stride=1 from a corpus bigger than max_frames (few scenes);
+- `spread`: `frames` frames picked evenly from all remaining scenes (frame_stride=0).
+Each is also scored on frames of its own training set, so the table shows the gap.
+Writes the JSON and a Markdown table beside it (.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import gr2jax  # noqa: F401  (XLA flags before jax)
+import gr2jax.tokenizer.config  # noqa: F401  (registers presets)
+from gr2jax.config import get_preset
+from gr2jax.tokenizer.data import holdout_scenes, load_frames, split_holdout
+from gr2jax.tokenizer.report import evaluate
+from gr2jax.tokenizer.train import load_tokenizer, train
+
+DEFAULTS = {
+    "data": "data/video_default",
+    "frames": "1200",
+    "steps": "800",
+    "preset": "default",
+    "batch": "16",
+    "holdout": "128",
+    "every": "10",
+    "dtype": "float32",
+    "run_dir": "runs/ablate_tokenizer_split",
+    "out": "benchmarks/results/tokenizer_split_cpu.json",
+}
+
+
+def training_sets(train_frames: dict, train_scene: np.ndarray, n: int) -> dict:
+    """{"prefix": the first n frames, "spread": n frames evenly over all} (+ their scenes)."""
+    total = len(train_scene)
+    if n > total:
+        raise SystemExit(f"frames={n}: only {total} training frames in the corpus")
+    spread = np.round(np.linspace(0, total - 1, n)).astype(np.int64)
+    picks = {"prefix": np.arange(n), "spread": spread}
+    return {
+        name: ({v: f[idx] for v, f in train_frames.items()}, train_scene[idx])
+        for name, idx in picks.items()
+    }
+
+
+def main(argv: list[str]) -> None:
+    opts = {**DEFAULTS, **dict(a.split("=", 1) for a in argv)}
+    n, every, holdout = int(opts["frames"]), int(opts["every"]), int(opts["holdout"])
+    frames, scene = load_frames(opts["data"], max_frames=10**9, stride=1)
+    held_ids = holdout_scenes(scene, holdout, every)
+    train_all, held = split_holdout(frames, holdout, scene, every=every)
+    train_scene = scene[~np.isin(scene, held_ids)]
+    base = get_preset("tokenizer_train", opts["preset"])
+    base = dataclasses.replace(
+        base,
+        model=dataclasses.replace(base.model, dtype=opts["dtype"]),
+        steps=int(opts["steps"]),
+        batch_size=int(opts["batch"]),
+        warmup_steps=min(base.warmup_steps, int(opts["steps"]) // 10),
+        holdout_frames=1,  # train()'s own split; judged below on the shared held-out scenes
+        checkpoint_every=10**6,
+        keep_checkpoints=1,
+    )
+    runs = {}
+    for name, (train_frames, ts) in training_sets(train_all, train_scene, n).items():
+        cfg = dataclasses.replace(base, data=opts["data"], run_dir=f"{opts['run_dir']}/{name}")
+        t0 = time.perf_counter()
+        train(cfg, train_frames, progress=True, report=False)
+        seconds = time.perf_counter() - t0
+        tok = load_tokenizer(cfg.run_dir)
+        own = {v: f[np.round(np.linspace(0, len(f) - 2, holdout)).astype(int)]
+               for v, f in train_frames.items()}
+        on_held, _ = evaluate(tok.params, tok.cfg, held, batch=cfg.eval_batch)
+        on_train, _ = evaluate(tok.params, tok.cfg, own, batch=cfg.eval_batch)
+        runs[name] = {
+            "train_frames": n,
+            "train_scenes": int(len(np.unique(ts))),
+            "seconds": seconds,
+            "step": tok.step,
+            "views": {
+                v: {
+                    "train_psnr_db": on_train[v]["psnr_db"],
+                    "holdout_psnr_db": on_held[v]["psnr_db"],
+                    "holdout_ssim": on_held[v]["ssim"],
+                    "holdout_usage": on_held[v]["usage"],
+                }
+                for v in on_held
+            },
+        }
+        print(name, json.dumps(runs[name]), flush=True)
+    device = jax.devices()[0]
+    result = {
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '?')}",
+        "jax": jax.__version__,
+        "data": opts["data"],
+        "corpus_frames": int(len(scene)),
+        "corpus_scenes": int(len(np.unique(scene))),
+        "holdout_scenes": held_ids,
+        "holdout_frames": holdout,
+        "config": {k: opts[k] for k in ("preset", "steps", "batch", "frames", "dtype")},
+        "runs": runs,
+    }
+    out = Path(opts["out"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    out.with_suffix(".md").write_text(markdown(result))
+    print(f"wrote {out} and {out.with_suffix('.md')}")
+
+
+def markdown(r: dict) -> str:
+    c = r["config"]
+    lines = [
+        f"# Tokenizer: training frames from a prefix of the corpus vs spread over it ({r['device']})",
+        "",
+        f"`{r['data']}`: {r['corpus_frames']} frames per view in {r['corpus_scenes']} scenes; "
+        f"held out: {r['holdout_frames']} frames from scenes {r['holdout_scenes']} (never "
+        f"trained on). Preset {c['preset']} ({c['dtype']}), {c['steps']} steps x {c['batch']} "
+        f"frames, {c['frames']} training frames per view in both runs.",
+        "",
+        "| run | training scenes | view | PSNR on own training frames | held-out PSNR | gap | "
+        "held-out SSIM | held-out usage | train s |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, run in r["runs"].items():
+        for v, m in run["views"].items():
+            lines.append(
+                f"| {name} | {run['train_scenes']} | {v} | {m['train_psnr_db']:.2f} | "
+                f"{m['holdout_psnr_db']:.2f} | {m['train_psnr_db'] - m['holdout_psnr_db']:.2f} | "
+                f"{m['holdout_ssim']:.3f} | {100 * m['holdout_usage']:.1f}% | {run['seconds']:.0f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
