@@ -83,8 +83,10 @@ def main(argv: list[str]) -> None:
         train(cfg, train_frames, progress=True, report=False)
         seconds = time.perf_counter() - t0
         tok = load_tokenizer(cfg.run_dir)
-        own = {v: f[np.round(np.linspace(0, len(f) - 2, holdout)).astype(int)]
-               for v, f in train_frames.items()}
+        own = {
+            v: f[np.round(np.linspace(0, len(f) - 2, holdout)).astype(int)]
+            for v, f in train_frames.items()
+        }
         on_held, _ = evaluate(tok.params, tok.cfg, held, batch=cfg.eval_batch)
         on_train, _ = evaluate(tok.params, tok.cfg, own, batch=cfg.eval_batch)
         runs[name] = {
@@ -125,7 +127,8 @@ def main(argv: list[str]) -> None:
 def markdown(r: dict) -> str:
     c = r["config"]
     lines = [
-        f"# Tokenizer: training frames from a prefix of the corpus vs spread over it ({r['device']})",
+        "# Tokenizer: training frames from a prefix of the corpus vs spread over it "
+        f"({r['device']})",
         "",
         f"`{r['data']}`: {r['corpus_frames']} frames per view in {r['corpus_scenes']} scenes; "
         f"held out: {r['holdout_frames']} frames from scenes {r['holdout_scenes']} (never "
@@ -141,7 +144,8 @@ def markdown(r: dict) -> str:
             lines.append(
                 f"| {name} | {run['train_scenes']} | {v} | {m['train_psnr_db']:.2f} | "
                 f"{m['holdout_psnr_db']:.2f} | {m['train_psnr_db'] - m['holdout_psnr_db']:.2f} | "
-                f"{m['holdout_ssim']:.3f} | {100 * m['holdout_usage']:.1f}% | {run['seconds']:.0f} |"
+                f"{m['holdout_ssim']:.3f} | {100 * m['holdout_usage']:.1f}% | "
+                f"{run['seconds']:.0f} |"
             )
     return "\n".join(lines) + "\n"
 

@@ -187,7 +187,7 @@ def pad_to_even(q: Array, k: Array, v: Array, lengths: Array | None, bias: Array
         v = jnp.pad(v, ((0, 0), (0, 1), (0, 0), (0, 0)))
         if lengths is None:
             lengths = jnp.full((b,), s, jnp.int32)
-        if bias is not None:
+        if bias is not None and bias.shape[3] != 1:  # (a key-broadcast bias: lengths hide it)
             bias = jnp.pad(bias, ((0, 0), (0, 0), (0, 0), (0, 1)), constant_values=_MASKED)
     return q, k, v, lengths, bias
 
@@ -213,8 +213,12 @@ def _cudnn_attention(
 def _dot_product_attention_cudnn(
     q: Array, k: Array, v: Array, mask: Array | None, causal: bool
 ) -> Array:
-    # A boolean mask goes in as an additive bias so that any broadcastable block pattern works.
-    bias = None if mask is None else jnp.where(mask, 0.0, _MASKED).astype(q.dtype)
+    # A boolean mask goes in as an additive bias so that any broadcastable block pattern works;
+    # cuDNN wants its last two dims whole ([T, S]), batch and heads may stay broadcast.
+    bias = None
+    if mask is not None:
+        bias = jnp.where(mask, 0.0, _MASKED).astype(q.dtype)
+        bias = jnp.broadcast_to(bias, bias.shape[:2] + (q.shape[1], k.shape[1]))
     return _cudnn_attention(q, k, v, bias=bias, causal=causal)
 
 

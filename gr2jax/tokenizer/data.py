@@ -166,8 +166,11 @@ def spanning_stride(lengths: list[int], max_frames: int) -> int:
     the budget from its first episodes alone: few scenes to learn from, and held-out episodes
     whose randomised colours, lights and camera poses training never saw.
     """
-    stride = max(1, -(-sum(lengths) // max_frames))
-    while sum(-(-n // stride) for n in lengths) > max_frames:
+    longest = max(lengths, default=1)
+    stride = min(max(1, -(-sum(lengths) // max_frames)), longest)
+    # Every episode gives at least its first frame, so with more episodes than max_frames no
+    # stride fits: the longest episode's length (one frame each) is the most a stride can do.
+    while stride < longest and sum(-(-n // stride) for n in lengths) > max_frames:
         stride += 1
     return stride
 
@@ -223,6 +226,8 @@ def holdout_scenes(scene: np.ndarray, holdout: int, every: int = 20) -> list[int
     """The scenes held out of training: every `every`-th (spread over the corpus, so all
     variants and randomisations are judged; the last one when there are fewer), plus more
     from the end until they hold `holdout` frames; at least one scene stays for training."""
+    if every < 2:
+        raise DataError(f"holdout every={every}: must be >= 2 (every k-th scene held out)")
     ids = [int(i) for i in np.unique(scene)]
     if len(ids) < 2:
         raise DataError(f"holding out whole scenes needs at least 2 scenes, have {len(ids)}")
@@ -265,6 +270,7 @@ def split_holdout(
             {v: f[n - holdout :] for v, f in frames.items()},
         )
     scene = np.asarray(scene[:n])
+    # The held-out scenes' frames that are not picked are used by neither side.
     held = np.isin(scene, holdout_scenes(scene, holdout, every))
     rows = np.flatnonzero(held)
     pick = rows[np.round(np.linspace(0, len(rows) - 1, holdout)).astype(np.int64)]

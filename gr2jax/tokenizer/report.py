@@ -137,7 +137,8 @@ def _markdown(report: dict) -> str:
         lines += [
             "",
             f"Held out: {sp['holdout_frames']} frames per view{eps} ({sp['holdout_rule']}); "
-            f"trained on the other {sp['train_frames']} frames per view.",
+            f"trained on {sp['train_frames']} frames per view"
+            + (" of the other scenes." if eps else "."),
         ]
     lines += [
         "",

@@ -353,14 +353,17 @@ def resolve_views(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> T
 
 def _split_summary(frames, train_frames, holdout, scene, cfg: TokenizerTrainConfig) -> dict:
     """What the report was measured on: frames and scenes on each side of the split."""
-    count = lambda d: len(next(iter(d.values())))  # noqa: E731 - same N for every view
-    out = {"frames": count(frames), "train_frames": count(train_frames)}
-    out["holdout_frames"] = count(holdout)
-    if scene is not None and len(np.unique(scene)) > 1:
-        held = holdout_scenes(scene[: count(frames)], cfg.holdout_frames, cfg.holdout_every)
-        out["scenes"] = int(len(np.unique(scene)))
+    n = min(len(f) for f in frames.values())  # as split_holdout counts
+    out = {"frames": n, "train_frames": len(next(iter(train_frames.values())))}
+    out["holdout_frames"] = len(next(iter(holdout.values())))
+    if scene is not None and len(np.unique(scene[:n])) > 1:
+        held = holdout_scenes(scene[:n], cfg.holdout_frames, cfg.holdout_every)
+        out["scenes"] = int(len(np.unique(scene[:n])))
         out["holdout_scenes"] = held
-        out["holdout_rule"] = f"whole scenes: every {cfg.holdout_every}th, frames picked evenly"
+        out["holdout_rule"] = (
+            f"whole scenes: every {cfg.holdout_every}-th (more from the end if too few frames), "
+            "frames picked evenly; their other frames are unused"
+        )
     else:
         out["holdout_rule"] = "the last frames (no scene boundaries)"
     return out

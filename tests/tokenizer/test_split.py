@@ -27,6 +27,11 @@ def test_spanning_stride_is_the_smallest_that_fits(lengths, budget):
     assert taken(k) <= budget and (k == 1 or taken(k - 1) > budget)
 
 
+def test_spanning_stride_ends_when_episodes_outnumber_the_budget():
+    """Each episode gives at least one frame: no stride fits, the longest length is the most."""
+    assert spanning_stride([5] * 10, 5) == 5 and spanning_stride([100] * 3000, 2000) == 100
+
+
 def test_held_out_scenes_are_spread_whole_and_never_trained_on():
     frames, scene = _scenes([10] * 100)
     train, held = split_holdout(frames, 30, scene, every=20)
@@ -62,6 +67,9 @@ def test_config_refuses_bad_split_values():
         TokenizerTrainConfig(frame_stride=-1)
     with pytest.raises(ConfigError, match="holdout_every must be >= 2"):
         TokenizerTrainConfig(holdout_every=1)
+    frames, scene = _scenes([4] * 5)
+    with pytest.raises(DataError, match="every=1: must be >= 2"):
+        split_holdout(frames, 4, scene, every=1)
 
 
 def test_clips_of_one_rollout_are_one_scene(tmp_path):
