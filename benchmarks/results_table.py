@@ -132,6 +132,24 @@ def eval_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+def tokenizer_split_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            d["device"],
+            run_name,
+            str(run["train_scenes"]),
+            view,
+            f"{m['train_psnr_db']:.2f}",
+            f"{m['holdout_psnr_db']:.2f}",
+            f"{100 * m['holdout_usage']:.1f}%",
+            str(run["step"]),
+        ]
+        for run_name, run in d["runs"].items()
+        for view, m in run["views"].items()
+    ]
+
+
 def eval_timing_rows(name: str, d: dict) -> list[list[str]]:
     t = d["timing"]
     return [
@@ -394,6 +412,22 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         tokenizer_report_rows,
     ),
     (
+        "Tokenizer training frames: a corpus prefix vs spread over it (same held-out scenes)",
+        "tokenizer_split",
+        [
+            "file",
+            "device",
+            "run",
+            "training scenes",
+            "view",
+            "PSNR on own training frames",
+            "held-out PSNR",
+            "held-out codes used",
+            "steps",
+        ],
+        tokenizer_split_rows,
+    ),
+    (
         "CALVIN-protocol evaluation",
         "eval_",
         [
@@ -485,6 +519,8 @@ def markdown(files: list[tuple[str, dict]]) -> str:
             if not name.startswith(prefix):
                 continue
             if prefix == "eval_" and name.startswith("eval_gr2_timing"):
+                continue
+            if prefix == "tokenizer_" and name.startswith("tokenizer_split"):
                 continue
             try:
                 rows += rows_of(name, d)
