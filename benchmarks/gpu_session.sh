@@ -47,6 +47,8 @@ for s in "$@"; do case $s in
   attention_check) step attention_check 120 python3 benchmarks/check_gpu_attention.py $R/attention_check_gpu.json ;;
   scaling) step scaling ${SCALING_LIMIT:-300} python3 benchmarks/bench_scaling.py \
       presets=${SCALING_PRESETS:-S,B} eval=1 out=$R/scaling_gpu.json ;;
-  model) step model 300 python3 benchmarks/bench_model.py configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16} out=$R/model_gpu.json ;;
+  model) step model 300 python3 benchmarks/bench_model.py \
+      configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16,B:full:pretrain:32,B:full:pretrain:64} \
+      out=$R/model_gpu.json ;;
   *) echo "unknown step $s" ;;
 esac; done
