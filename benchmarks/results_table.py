@@ -132,6 +132,22 @@ def eval_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+def attention_check_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            d["device"],
+            case,
+            f"{c['max_abs_err']:.4f}",
+            f"{c['max_abs_ref']:.3f}",
+            f"{100 * c['grad_max_rel_err']:.2f}%",
+            "yes" if c["ok"] else "NO",
+        ]
+        for case, c in d.items()
+        if isinstance(c, dict)
+    ]
+
+
 def tokenizer_split_rows(name: str, d: dict) -> list[list[str]]:
     return [
         [
@@ -382,6 +398,20 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         ["file", "device", "preset", "views", "ms"],
         latency_rows,
     ),
+    (
+        "cuDNN vs XLA attention (bf16, outputs and gradients)",
+        "attention_check",
+        [
+            "file",
+            "device",
+            "case",
+            "max abs error",
+            "max abs output",
+            "max gradient rel. error",
+            "ok",
+        ],
+        attention_check_rows,
+    ),
     *SCALING_TABLES,
     (
         "Simulation and rendering",
@@ -475,6 +505,14 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
 ]
 
 
+# Results whose layout is their own, each with a Markdown report beside it or described in the
+# README: listed under the tables rather than tabulated.
+OWN_REPORT = {
+    "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
+    "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
+}
+
+
 def load(path: Path):
     try:
         return json.loads(path.read_text())
@@ -529,6 +567,9 @@ def markdown(files: list[tuple[str, dict]]) -> str:
         if not rows:
             continue
         lines += [f"## {title}", "", *table_lines(header, rows), ""]
+    own = [f"`{n}`: {OWN_REPORT[n]}" for n, _ in files if n in OWN_REPORT]
+    if own:
+        lines += ["Files with a layout of their own: " + "; ".join(own) + ".", ""]
     if unknown:
         lines += ["Files not tabulated (other layout): " + ", ".join(sorted(set(unknown))), ""]
     return "\n".join(lines)
