@@ -173,21 +173,22 @@ def pad_to_even(q: Array, k: Array, v: Array, lengths: Array | None, bias: Array
     steps are odd: 67 tokens for S, 257 for B). A zero query row is added (its output is
     sliced off by the caller) and a zero key that `lengths` (the real key count per sample,
     [B] int32) and a masked bias column hide, so every real query sees exactly its own keys.
-    Returns (q, k, v, lengths, bias) with T and S even; lengths is None only when nothing was
-    padded and none was given.
+    bias: [B|1, H|1, T, S], whole in its last two dims as cuDNN requires (T = 1 is a real
+    length there, not a broadcast). Returns (q, k, v, lengths, bias) with T and S even;
+    lengths is None only when nothing was padded and none was given.
     """
     b, t, _, _ = q.shape
     s = k.shape[1]
     if t % 2:
         q = jnp.pad(q, ((0, 0), (0, 1), (0, 0), (0, 0)))
-        if bias is not None and bias.shape[2] != 1:
+        if bias is not None:
             bias = jnp.pad(bias, ((0, 0), (0, 0), (0, 1), (0, 0)))
     if s % 2:
         k = jnp.pad(k, ((0, 0), (0, 1), (0, 0), (0, 0)))
         v = jnp.pad(v, ((0, 0), (0, 1), (0, 0), (0, 0)))
         if lengths is None:
             lengths = jnp.full((b,), s, jnp.int32)
-        if bias is not None and bias.shape[3] != 1:  # (a key-broadcast bias: lengths hide it)
+        if bias is not None:
             bias = jnp.pad(bias, ((0, 0), (0, 0), (0, 0), (0, 1)), constant_values=_MASKED)
     return q, k, v, lengths, bias
 

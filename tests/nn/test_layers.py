@@ -349,6 +349,7 @@ def _xla_with_lengths(q, k, v, lengths, bias):
         (257, 129, False, False),  # GR-2 B at full history: both odd, no lengths given
         (9, 7, True, True),
         (8, 6, False, True),  # already even: untouched
+        (1, 5, True, True),  # one query (a decoding step): its bias row is real, not broadcast
     ],
 )
 def test_pad_to_even_is_exact_for_the_real_rows(t, s, with_lengths, with_bias):
