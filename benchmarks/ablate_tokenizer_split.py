@@ -27,7 +27,7 @@ import numpy as np
 import gr2jax  # noqa: F401  (XLA flags before jax)
 import gr2jax.tokenizer.config  # noqa: F401  (registers presets)
 from gr2jax.config import get_preset
-from gr2jax.tokenizer.data import holdout_scenes, load_frames, split_holdout
+from gr2jax.tokenizer.data import load_frames, split_holdout
 from gr2jax.tokenizer.report import evaluate
 from gr2jax.tokenizer.train import load_tokenizer, train
 
@@ -62,8 +62,7 @@ def main(argv: list[str]) -> None:
     opts = {**DEFAULTS, **dict(a.split("=", 1) for a in argv)}
     n, every, holdout = int(opts["frames"]), int(opts["every"]), int(opts["holdout"])
     frames, scene = load_frames(opts["data"], max_frames=10**9, stride=1)
-    held_ids = holdout_scenes(scene, holdout, every)
-    train_all, held = split_holdout(frames, holdout, scene, every=every)
+    train_all, held, held_ids = split_holdout(frames, holdout, scene, every=every)
     train_scene = scene[~np.isin(scene, held_ids)]
     base = get_preset("tokenizer_train", opts["preset"])
     base = dataclasses.replace(

@@ -11,6 +11,7 @@ Everything downstream sees `{view: uint8 [N, H, W, 3]}` (frames) or, per episode
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -135,20 +136,15 @@ def iter_episodes(
         )
 
 
-def _episode_lengths(source: str, views) -> list[int]:
-    """Frames per episode, without reading the frames of an episode store."""
-    if source.startswith("synthetic:") or Path(source).suffix == ".npz":
-        return [min(len(f) for f in ep.values()) for _, ep in iter_episodes(source, views)]
-    return [int(n) for n in _open_store(Path(source)).episode_lengths]
+def _single_episode(source: str) -> bool:
+    return source.startswith("synthetic:") or Path(source).suffix == ".npz"
 
 
-def _scene_ids(source: str) -> dict[int, int]:
-    """{episode index: scene id}. The episodes cut from one simulated rollout share its
-    randomised colours, lights and camera pose (same variant and seed in meta.json), so they are
-    one scene; an episode without a seed (an imported video) is its own scene."""
-    if source.startswith("synthetic:") or Path(source).suffix == ".npz":
-        return {0: 0}
-    ds = _open_store(Path(source))
+def _scene_ids(ds) -> dict[int, int]:
+    """{episode index: scene id} of an episode store. The episodes cut from one simulated
+    rollout share its randomised colours, lights and camera pose (same variant and seed in
+    meta.json), so they are one scene; an episode without a seed (an imported video) is its
+    own scene."""
     keys: dict[object, int] = {}
     out = {}
     for i in range(len(ds)):
@@ -187,13 +183,20 @@ def load_frames(
     cover the whole dataset. `scene` names the scene (see `_scene_ids`) of each frame."""
     if stride < 0:
         raise DataError(f"frame stride must be >= 0 (0 = span the dataset), got {stride}")
+    episodes = iter_episodes(source, views)
+    first = next(episodes, None)  # iter_episodes checks the source and the views first
+    if _single_episode(source):  # its one episode is in memory: its length is at hand
+        lengths = [] if first is None else [min(len(f) for f in first[1].values())]
+        scene_of = {0: 0}
+    else:  # a store: lengths and scenes from its meta.json, no frames read
+        ds = _open_store(Path(source))
+        lengths, scene_of = [int(n) for n in ds.episode_lengths], _scene_ids(ds)
     if stride == 0:
-        stride = spanning_stride(_episode_lengths(source, views), max_frames)
-    scene_of = _scene_ids(source)
+        stride = spanning_stride(lengths, max_frames)
     chunks: dict[str, list[np.ndarray]] = {}
     scene: list[np.ndarray] = []
     total = 0
-    for index, frames_of in iter_episodes(source, views):
+    for index, frames_of in itertools.chain([first] if first else [], episodes):
         take = None
         for v, frames in frames_of.items():
             sel = np.asarray(frames[::stride])
@@ -218,7 +221,7 @@ def frames_from_dataset(
     *,
     stride: int = 0,
 ) -> dict[str, np.ndarray]:
-    """{view: uint8 [N, H, W, 3]}: `load_frames` without the episode of each frame."""
+    """{view: uint8 [N, H, W, 3]}: `load_frames` without the scene of each frame."""
     return load_frames(source, views, max_frames, stride=stride)[0]
 
 
@@ -253,12 +256,12 @@ def split_holdout(
     scene: np.ndarray | None = None,
     *,
     every: int = 20,
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """(train, held-out {view: [holdout, H, W, 3]}).
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], list[int] | None]:
+    """(train, held-out {view: [holdout, H, W, 3]}, held-out scene ids or None).
 
     With `scene` (the scene of each frame, from `load_frames`) the held-out frames are
     `holdout` frames picked evenly from the `holdout_scenes`, whole scenes training never sees.
-    Without it (or with a single scene) the last `holdout` frames are held out.
+    Without it (or with a single scene) the last `holdout` frames are held out (ids: None).
     """
     n = min(len(f) for f in frames.values())
     if n < holdout + 1:
@@ -268,13 +271,16 @@ def split_holdout(
         return (
             {v: f[: n - holdout] for v, f in frames.items()},
             {v: f[n - holdout :] for v, f in frames.items()},
+            None,
         )
     scene = np.asarray(scene[:n])
+    held_ids = holdout_scenes(scene, holdout, every)
     # The held-out scenes' frames that are not picked are used by neither side.
-    held = np.isin(scene, holdout_scenes(scene, holdout, every))
+    held = np.isin(scene, held_ids)
     rows = np.flatnonzero(held)
     pick = rows[np.round(np.linspace(0, len(rows) - 1, holdout)).astype(np.int64)]
     return (
         {v: f[~held] for v, f in frames.items()},
         {v: f[pick] for v, f in frames.items()},
+        held_ids,
     )

@@ -26,7 +26,7 @@ from gr2jax import checkpoint, optim
 from gr2jax.config import from_dict, to_dict
 from gr2jax.tokenizer import losses, quantizers
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
-from gr2jax.tokenizer.data import holdout_scenes, load_frames, split_holdout
+from gr2jax.tokenizer.data import load_frames, split_holdout
 from gr2jax.tokenizer.model import (
     autoencode,
     decode,
@@ -351,21 +351,23 @@ def resolve_views(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> T
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=tuple(views)))
 
 
-def _split_summary(frames, train_frames, holdout, scene, cfg: TokenizerTrainConfig) -> dict:
-    """What the report was measured on: frames and scenes on each side of the split."""
+def _split_summary(frames, scene, train_frames, holdout, held_scenes, every: int) -> dict:
+    """What the report was measured on: frames and scenes on each side of `split_holdout`."""
     n = min(len(f) for f in frames.values())  # as split_holdout counts
-    out = {"frames": n, "train_frames": len(next(iter(train_frames.values())))}
-    out["holdout_frames"] = len(next(iter(holdout.values())))
-    if scene is not None and len(np.unique(scene[:n])) > 1:
-        held = holdout_scenes(scene[:n], cfg.holdout_frames, cfg.holdout_every)
-        out["scenes"] = int(len(np.unique(scene[:n])))
-        out["holdout_scenes"] = held
-        out["holdout_rule"] = (
-            f"whole scenes: every {cfg.holdout_every}-th (more from the end if too few frames), "
-            "frames picked evenly; their other frames are unused"
-        )
-    else:
+    out = {
+        "frames": n,
+        "train_frames": len(next(iter(train_frames.values()))),
+        "holdout_frames": len(next(iter(holdout.values()))),
+    }
+    if held_scenes is None:
         out["holdout_rule"] = "the last frames (no scene boundaries)"
+        return out
+    out["scenes"] = int(len(np.unique(scene[:n])))
+    out["holdout_scenes"] = held_scenes
+    out["holdout_rule"] = (
+        f"whole scenes: every {every}-th (more from the end if too few frames), "
+        "frames picked evenly; their other frames are unused"
+    )
     return out
 
 
@@ -395,7 +397,8 @@ def train(
 ) -> dict:
     """Train (or resume) in cfg.run_dir; at cfg.steps write the report. Returns a summary dict.
 
-    frames: {view: uint8 [N, H, W, 3]}; default: read cfg.data with `frames_from_dataset`.
+    frames: {view: uint8 [N, H, W, 3]}; default: read cfg.data with `load_frames` (whose scenes
+    then pick the held-out frames; frames passed in are held out from their end).
     stop_at: stop after this step (as if interrupted) - for tests and time-sliced jobs.
     max_seconds: stop (with a checkpoint) once this much wall-clock has passed in this call;
     the summary's "complete" says whether cfg.steps was reached, "paused" whether max_seconds
@@ -412,10 +415,10 @@ def train(
         )
     cfg = resolve_views(cfg, frames)
     frames = {v: frames[v] for v in cfg.model.views}
-    train_frames, holdout = split_holdout(
+    train_frames, holdout, held_scenes = split_holdout(
         frames, cfg.holdout_frames, scene, every=cfg.holdout_every
     )
-    split = _split_summary(frames, train_frames, holdout, scene, cfg)
+    split = _split_summary(frames, scene, train_frames, holdout, held_scenes, cfg.holdout_every)
     run_dir = Path(cfg.run_dir)
     metadata = _metadata(cfg, frames)
 

@@ -34,9 +34,9 @@ def test_spanning_stride_ends_when_episodes_outnumber_the_budget():
 
 def test_held_out_scenes_are_spread_whole_and_never_trained_on():
     frames, scene = _scenes([10] * 100)
-    train, held = split_holdout(frames, 30, scene, every=20)
+    train, held, held_scenes = split_holdout(frames, 30, scene, every=20)
     held_ids = set(np.unique(held["static"][:, 0, 0, 0]))
-    assert held_ids == {19, 39, 59, 79, 99}  # every 20th episode, across the whole corpus
+    assert held_ids == {19, 39, 59, 79, 99} == set(held_scenes)  # every 20th, across the corpus
     assert not held_ids & set(np.unique(train["static"][:, 0, 0, 0]))
     assert len(train["static"]) == 950 and len(held["static"]) == 30
     # frames picked evenly: all five held-out episodes contribute, views stay aligned
@@ -48,15 +48,26 @@ def test_too_few_held_out_frames_take_scenes_from_the_end_but_leave_one_to_train
     frames, scene = _scenes([4] * 5)  # fewer than `every` episodes: the last one, then more
     assert holdout_scenes(scene, 4, every=20) == [4]
     assert holdout_scenes(scene, 9, every=20) == [2, 3, 4]
-    train, held = split_holdout(frames, 9, scene, every=20)
+    train, held, held_scenes = split_holdout(frames, 9, scene, every=20)
+    assert held_scenes == [2, 3, 4]
     assert set(np.unique(train["static"][:, 0, 0, 0])) == {0, 1} and len(held["static"]) == 9
     with pytest.raises(DataError, match="at least one scene must stay for"):
         split_holdout(frames, 17, scene, every=20)
 
 
+def test_a_missing_or_empty_source_is_named():
+    from gr2jax.tokenizer.data import load_frames
+
+    with pytest.raises(DataError, match="no frame source given"):
+        load_frames("")
+    with pytest.raises(DataError, match="does not exist"):
+        load_frames("/nonexistent/corpus")
+
+
 def test_without_episode_ids_the_last_frames_are_held_out():
     frames, _ = _scenes([6, 6])
-    train, held = split_holdout(frames, 4, None)
+    train, held, held_scenes = split_holdout(frames, 4, None)
+    assert held_scenes is None
     assert len(train["static"]) == 8 and (held["static"][:, 0, 0, 0] == 1).all()
     with pytest.raises(DataError, match="need more than holdout_frames=12"):
         split_holdout(frames, 12, None)
@@ -88,5 +99,5 @@ def test_clips_of_one_rollout_are_one_scene(tmp_path):
             w.add_episode(frames={"static": f}, caption=f"clip {i}", variant=variant, seed=seed)
     frames, scene = load_frames(str(tmp_path / "v"), max_frames=100)
     assert scene.tolist() == [0] * 8 + [1] * 4 + [2] * 4 + [3] * 4  # unseeded: one each
-    train, held = split_holdout(frames, 4, scene, every=2)  # scenes 1 and 3: episodes 2 and 4
+    train, held, _ = split_holdout(frames, 4, scene, every=2)  # scenes 1 and 3: episodes 2 and 4
     assert set(np.unique(held["static"])) <= {2, 4} and set(np.unique(train["static"])) == {0, 1, 3}
