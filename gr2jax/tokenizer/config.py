@@ -108,8 +108,8 @@ class TokenizerTrainConfig:
     # Every k-th frame of each episode; 0 = the smallest k whose frames of all episodes fit in
     # max_frames (neighbours are near-duplicates, and a tokenizer must see every scene).
     frame_stride: int = 0
-    holdout_frames: int = 256  # per view, picked evenly from the held-out episodes
-    holdout_every: int = 20  # every k-th episode is held out (the last one if fewer)
+    holdout_frames: int = 256  # per view, picked evenly from the held-out scenes (rollouts)
+    holdout_every: int = 20  # every k-th scene is held out (the last one if fewer)
     batch_size: int = 32  # frames per view per step
     steps: int = 20000
     lr: float = 2e-4
@@ -152,7 +152,7 @@ class TokenizerTrainConfig:
             )
         if self.holdout_every < 2:
             raise ConfigError(
-                f"TokenizerTrainConfig.holdout_every must be >= 2 (every k-th episode held out), "
+                f"TokenizerTrainConfig.holdout_every must be >= 2 (every k-th scene held out), "
                 f"got {self.holdout_every}"
             )
 
