@@ -158,11 +158,15 @@ def use_diagnostic_mask(kind: str) -> None:
     process."""
     if kind in ("step", "block"):  # "block": the name results files before StepCausal used
         return
-    if kind not in ("dense", "causal", "none"):
-        raise SystemExit(f"mask={kind!r}; expected step, dense, causal or none")
+    if kind not in ("dense", "obs_bias", "causal", "none"):
+        raise SystemExit(f"mask={kind!r}; expected step, dense, obs_bias, causal or none")
     import functools
 
     from gr2jax.model import gr2 as gr2_model
+
+    if kind == "obs_bias":
+        sys.modules["gr2jax.nn.attention"]._step_causal_attention = obs_bias_step_causal
+        return
 
     if kind == "dense":
         gr2_model.attention_pattern = gr2_model.attention_mask
@@ -170,6 +174,28 @@ def use_diagnostic_mask(kind: str) -> None:
     gr2_model.attention_pattern = lambda layout, step_mask: None
     if kind == "causal":
         gr2_model.nn.stack = functools.partial(gr2_model.nn.stack, causal=True)
+
+
+def obs_bias_step_causal(q, k, v, m, implementation):
+    """StepCausal as one kernel call (diagnosis): every query against the observation keys of all
+    steps ([L, T * n], half the dense square) under a block-causal mask, instead of one call per
+    step over its reversed key prefix."""
+    att = sys.modules["gr2jax.nn.attention"]  # the module (gr2jax.nn.attention is the function)
+    b, length, h, dh = q.shape
+    slots = np.asarray(m.key_slots)
+    n = len(slots)
+    pick = lambda x: x.reshape(b, m.steps, m.step_len, h, dh)[:, :, slots].reshape(  # noqa: E731
+        b, m.steps * n, h, dh
+    )
+    t_query = np.repeat(np.arange(m.steps), m.step_len)
+    t_key = np.repeat(np.arange(m.steps), n)
+    mask = jax.numpy.asarray(t_key[None, :] <= t_query[:, None])[None, None]  # [1, 1, L, T n]
+    if m.first_valid is not None:
+        real = jax.numpy.asarray(t_key)[None, :] >= m.first_valid[:, None]  # [B, T n]
+        mask = mask & real[:, None, None, :]
+    if implementation == "cudnn":
+        return att._dot_product_attention_cudnn(q, pick(k), pick(v), mask, False)
+    return att.dot_product_attention_xla(q, pick(k), pick(v), mask)
 
 
 def preset_config(preset: str, dtype: str, attention: str, remat: str = "none"):

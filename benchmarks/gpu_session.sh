@@ -10,7 +10,9 @@
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view, then its report), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
-# visible GPU: the data-parallel steps, loss agreement and the split evaluation). DEADLINE (s) bounds
+# visible GPU: the data-parallel steps, loss agreement and the split evaluation), profile (kernel
+# time per kind and XLA's memory analysis of a training step; PROFILE_CONFIGS="preset:remat:batch
+# ..."). DEADLINE (s) bounds
 # the whole call. WALLS=true: sim4096, eval_expert and experts_* with EnvConfig.wall_contacts.
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
@@ -37,7 +39,7 @@ for s in "$@"; do case $s in
       steps=${EVAL_STEPS:-0} policy_batch=${POLICY_BATCH:-256} out=$R/$s.json ;;
   data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
       what=${WHAT:-demos,video} demos.singles_per_variant=${DEMOS:-100} \
-      demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} ;;
+      demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} video.steps=${VIDEO_STEPS:-240} ;;
   tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
       data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
       max_frames=${TOK_FRAMES:-60000} \
@@ -50,5 +52,8 @@ for s in "$@"; do case $s in
   model) step model 300 python3 benchmarks/bench_model.py \
       configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16,B:full:pretrain:32,B:full:pretrain:64} \
       out=$R/model_gpu.json ;;
+  profile) for c in ${PROFILE_CONFIGS:-B:none:16}; do IFS=: read -r p rm b <<< "$c"
+      step profile_${p}_${rm}_$b 120 python3 benchmarks/profile_model.py preset=$p remat=$rm batch=$b \
+        out=$R/profile_gpu_${p}_${rm}_b$b.json; done ;;
   *) echo "unknown step $s" ;;
 esac; done

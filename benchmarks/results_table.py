@@ -67,6 +67,24 @@ def model_rows(name: str, d: dict) -> list[list[str]]:
     return rows
 
 
+def profile_rows(name: str, d: dict) -> list[list[str]]:
+    kinds = d["trace"].get("kind_s_per_step", {})
+    ms = lambda s: "-" if s is None else f"{1e3 * s:.1f}"  # noqa: E731
+    return [
+        [
+            name,
+            d["device"],
+            d["preset"],
+            f"{d['batch']} x {d['seq_len']}",
+            d["remat"],
+            ms(d["step_s"]),
+            ms(d["trace"].get("busy_s_per_step")),
+            *[ms(kinds.get(k, 0.0)) for k in ("matmul", "attention", "fusion", "copy", "other")],
+            _fmt(d["memory_gb"]["temp"], 1),
+        ]
+    ]
+
+
 def latency_rows(name: str, d: dict) -> list[list[str]]:
     return [
         [
@@ -391,6 +409,26 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
             "vs matmul ceiling",
         ],
         model_rows,
+    ),
+    (
+        "Where a training step's time goes (profiler trace, kernel ms per step)",
+        "profile_",
+        [
+            "file",
+            "device",
+            "preset",
+            "batch x L",
+            "remat",
+            "step ms",
+            "GPU busy ms",
+            "matmul",
+            "attention",
+            "fusion",
+            "copy",
+            "other",
+            "XLA temp GB",
+        ],
+        profile_rows,
     ),
     (
         "predict_actions latency (batch 1)",

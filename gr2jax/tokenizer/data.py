@@ -250,6 +250,16 @@ def holdout_scenes(scene: np.ndarray, holdout: int, every: int = 20) -> list[int
     return sorted(held)
 
 
+def even_indices(total: int, n: int) -> np.ndarray:
+    """n indices spread evenly over range(total), first and last included (n <= total)."""
+    return np.round(np.linspace(0, total - 1, n)).astype(np.int64)
+
+
+def evenly_picked(frames: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """n frames per view spread evenly over each view's frames (a sample across the corpus)."""
+    return {v: f[even_indices(len(f), min(n, len(f)))] for v, f in frames.items()}
+
+
 def split_holdout(
     frames: dict[str, np.ndarray],
     holdout: int,
@@ -278,7 +288,7 @@ def split_holdout(
     # The held-out scenes' frames that are not picked are used by neither side.
     held = np.isin(scene, held_ids)
     rows = np.flatnonzero(held)
-    pick = rows[np.round(np.linspace(0, len(rows) - 1, holdout)).astype(np.int64)]
+    pick = rows[even_indices(len(rows), holdout)]
     return (
         {v: f[~held] for v, f in frames.items()},
         {v: f[pick] for v, f in frames.items()},

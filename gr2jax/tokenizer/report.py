@@ -118,15 +118,19 @@ def _markdown(report: dict) -> str:
         f"step {report['step']} of {report['steps_planned']}, quantizer {report['quantizer']}, "
         f"codebook {report['codebook_size']}, data `{report['data']}`",
         "",
-        "| view | frames | image | codes | PSNR (dB) | SSIM | usage | perplexity |",
-        "|---|---|---|---|---|---|---|---|",
+        "Held-out frames, except the last column: PSNR on as many of the frames trained on.",
+        "",
+        "| view | frames | image | codes | PSNR (dB) | SSIM | usage | perplexity "
+        "| PSNR, trained-on |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for v, r in report["views"].items():
+        seen = f"{r['train_psnr_db']:.2f}" if "train_psnr_db" in r else "-"
         lines.append(
             f"| {v} | {r['frames']} | {r['image'][0]}x{r['image'][1]} | "
             f"{r['codes'][0]}x{r['codes'][1]} | {r['psnr_db']:.2f} | {r['ssim']:.4f} | "
             f"{100 * r['usage']:.1f}% ({r['used_codes']}/{r['codebook_size']}) | "
-            f"{r['perplexity']:.1f} |"
+            f"{r['perplexity']:.1f} | {seen} |"
         )
     t = report["throughput"]
     sp = report.get("split")
@@ -164,15 +168,22 @@ def write_report(
     *,
     step: int,
     split: dict | None = None,
+    train_sample: dict[str, np.ndarray] | None = None,
 ) -> dict:
     """Evaluate on `holdout` {view: uint8 [N, H, W, 3]}; write report.{json,md}, recon_grid.png.
 
     split: how the held-out frames were chosen (frames/episodes on each side), recorded as is.
+    train_sample: frames the tokenizer trained on, {view: [M, H, W, 3]}; their PSNR goes beside
+    the held-out one, so the gap between the two (memorised scenes) shows in the report.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     mcfg = cfg.model
     views, recons = evaluate(params, mcfg, holdout, batch=cfg.eval_batch)
+    if train_sample is not None:
+        seen, _ = evaluate(params, mcfg, train_sample, batch=cfg.eval_batch)
+        for v, r in seen.items():
+            views[v]["train_psnr_db"] = r["psnr_db"]
     first = next(iter(holdout))
     throughput = encode_throughput(params, holdout[first], mcfg, first, cfg.eval_batch)
     n = cfg.grid_frames

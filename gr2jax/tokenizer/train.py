@@ -26,7 +26,7 @@ from gr2jax import checkpoint, optim
 from gr2jax.config import from_dict, to_dict
 from gr2jax.tokenizer import losses, quantizers
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
-from gr2jax.tokenizer.data import load_frames, split_holdout
+from gr2jax.tokenizer.data import evenly_picked, load_frames, split_holdout
 from gr2jax.tokenizer.model import (
     autoencode,
     decode,
@@ -478,6 +478,12 @@ def train(
         from gr2jax.tokenizer.report import write_report
 
         summary["report"] = write_report(
-            run_dir, cfg, state["params"], holdout, step=end, split=split
+            run_dir,
+            cfg,
+            state["params"],
+            holdout,
+            step=end,
+            split=split,
+            train_sample=evenly_picked(train_frames, len(next(iter(holdout.values())))),
         )
     return summary

@@ -101,3 +101,13 @@ def test_clips_of_one_rollout_are_one_scene(tmp_path):
     assert scene.tolist() == [0] * 8 + [1] * 4 + [2] * 4 + [3] * 4  # unseeded: one each
     train, held, _ = split_holdout(frames, 4, scene, every=2)  # scenes 1 and 3: episodes 2 and 4
     assert set(np.unique(held["static"])) <= {2, 4} and set(np.unique(train["static"])) == {0, 1, 3}
+
+
+def test_evenly_picked_spans_each_view_first_to_last():
+    from gr2jax.tokenizer.data import even_indices, evenly_picked
+
+    assert even_indices(10, 4).tolist() == [0, 3, 6, 9]
+    frames = {"a": np.arange(10)[:, None], "b": np.arange(5)[:, None]}
+    picked = evenly_picked(frames, 3)
+    assert picked["a"][:, 0].tolist() == [0, 4, 9] and picked["b"][:, 0].tolist() == [0, 2, 4]
+    assert len(evenly_picked(frames, 8)["b"]) == 5  # never more than a view has

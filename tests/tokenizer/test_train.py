@@ -111,6 +111,7 @@ def test_training_writes_checkpoint_config_and_report(trained):
     report = json.loads((run_dir / "report.json").read_text())
     view = report["views"]["synthetic"]
     assert view["frames"] == 4 and 0 < view["ssim"] <= 1 and view["psnr_db"] > 5
+    assert view["train_psnr_db"] > 5  # the same measure on frames it trained on
     assert 0 < view["usage"] <= 1 and view["perplexity"] >= 1
     assert report["throughput"]["frames_per_s"] > 0 and "cpu" in report["throughput"]["device"]
     assert (run_dir / "recon_grid.png").read_bytes()[:4] == b"\x89PNG"

@@ -1,0 +1,195 @@
+"""Where a GR-2 training step's time and memory go: XLA's memory analysis of the compiled step,
+then a profiler trace of a few steps, summed per GPU kernel and per kind of kernel.
+
+    python benchmarks/profile_model.py preset=B batch=16 remat=none out=profile_B.json
+
+Kinds: matmul (cuBLAS / cuBLASLt / CUTLASS gemms), attention (cuDNN fused attention), fusion
+(XLA's elementwise / reduction kernels: norms, GELU, casts, the optimizer), copy (memcpy and
+memset), other. `busy_s` is the union of kernel time on the device; `step_s - busy_s` per step
+is time the GPU sat idle (launch gaps, host work). Runs on the CPU too (no kernel names there,
+only the memory analysis and timings).
+"""
+
+from __future__ import annotations
+
+import collections
+import gzip
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_model, run from anywhere
+from bench_model import device_name, preset_config, synthetic_batch, train_flops  # noqa: E402
+
+from gr2jax import optim  # noqa: E402
+from gr2jax.model import finetune_loss, init_params, pretrain_loss  # noqa: E402
+from gr2jax.model.gr2 import make_layout  # noqa: E402
+from gr2jax.train.steps import init_train_state, make_train_step  # noqa: E402
+
+KINDS = (  # first match wins; names as cuBLAS / cuDNN / XLA emit them
+    ("attention", ("cudnn", "fmha", "flash", "sdpa")),
+    ("matmul", ("gemm", "cutlass", "xmma", "nvjet", "cublas", "sm90_", "sm80_")),
+    ("copy", ("memcpy", "memset", "copy")),
+    ("fusion", ("fusion", "reduce", "loop_", "input_", "transpose", "convert", "scatter")),
+)
+
+
+def kernel_kind(name: str) -> str:
+    low = name.lower()
+    for kind, keys in KINDS:
+        if any(k in low for k in keys):
+            return kind
+    return "other"
+
+
+def union_length(intervals: list[tuple[float, float]]) -> float:
+    """Total length covered by [start, end) intervals (overlapping streams count once)."""
+    total, end = 0.0, -np.inf
+    for s, e in sorted(intervals):
+        if s > end:
+            total += e - s
+            end = e
+        elif e > end:
+            total += e - end
+            end = e
+    return total
+
+
+def device_events(trace: dict) -> list[dict]:
+    """Kernel events ('X') of jax's trace: on the GPU processes, only the "Stream #n" threads
+    (the "XLA Modules" / "XLA Ops" lines of the same process repeat those spans per op)."""
+    meta = [e for e in trace.get("traceEvents", []) if e.get("ph") == "M"]
+    procs = {
+        e["pid"]: e.get("args", {}).get("name", "") for e in meta if e["name"] == "process_name"
+    }
+    gpu = {pid for pid, n in procs.items() if "gpu" in n.lower()}
+    threads = {
+        (e["pid"], e.get("tid")): e.get("args", {}).get("name", "")
+        for e in meta
+        if e["name"] == "thread_name" and e["pid"] in gpu
+    }
+    streams = {key for key, n in threads.items() if n.lower().startswith("stream")}
+    return [
+        e
+        for e in trace.get("traceEvents", [])
+        if e.get("ph") == "X"
+        and e.get("pid") in gpu
+        and "dur" in e
+        and (not streams or (e["pid"], e.get("tid")) in streams)
+    ]
+
+
+def summarize_trace(trace: dict, steps: int, top: int = 25) -> dict:
+    events = device_events(trace)
+    if not events:
+        return {"kernels": 0}
+    per_name = collections.Counter()
+    per_kind = collections.Counter()
+    for e in events:
+        per_name[e["name"]] += e["dur"]
+        per_kind[kernel_kind(e["name"])] += e["dur"]
+    busy = union_length([(e["ts"], e["ts"] + e["dur"]) for e in events])
+    total = sum(per_kind.values())
+    return {
+        "kernels": len(events),
+        "kernels_per_step": len(events) / steps,
+        "busy_s_per_step": busy / 1e6 / steps,
+        "kind_s_per_step": {k: v / 1e6 / steps for k, v in per_kind.most_common()},
+        "kind_share": {k: v / total for k, v in per_kind.most_common()},
+        "top_kernels": [
+            {"name": n[:160], "kind": kernel_kind(n), "s_per_step": v / 1e6 / steps}
+            for n, v in per_name.most_common(top)
+        ],
+    }
+
+
+def read_perfetto(trace_dir: Path) -> dict:
+    files = sorted(trace_dir.rglob("*.trace.json.gz"))
+    if not files:
+        return {}
+    with gzip.open(files[-1], "rt") as f:
+        return json.load(f)
+
+
+def profile(preset: str, batch: int, remat: str, mode: str, steps: int) -> dict:
+    dtype = "bfloat16" if jax.default_backend() == "gpu" else "float32"
+    attention = "cudnn" if jax.default_backend() == "gpu" else "xla"
+    cfg = preset_config(preset, dtype, attention, remat)
+    finetune = mode == "finetune"
+    params = init_params(jax.random.key(0), cfg, finetune=finetune)
+    opt = optim.adamw(1e-4, weight_decay=0.01)
+    state = init_train_state(params, opt)
+    step = jax.jit(
+        make_train_step(finetune_loss if finetune else pretrain_loss, cfg, opt),
+        donate_argnums=(0,),
+    )
+    data = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
+    compiled = step.lower(state, data).compile()
+    mem = compiled.memory_analysis()
+    memory = {
+        k: getattr(mem, f"{k}_size_in_bytes", 0) / 1e9
+        for k in ("argument", "output", "temp", "alias", "generated_code")
+    }
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    for _ in range(2):  # warm-up
+        state, m = compiled(state, data)
+    jax.block_until_ready(m)
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        state, m = compiled(state, data)
+        jax.block_until_ready(m)
+        times.append(time.perf_counter() - t0)
+    with tempfile.TemporaryDirectory() as tmp:
+        with jax.profiler.trace(tmp, create_perfetto_trace=True):
+            for _ in range(steps):
+                state, m = compiled(state, data)
+            jax.block_until_ready(m)
+        kernels = summarize_trace(read_perfetto(Path(tmp)), steps)
+    seq = make_layout(cfg, finetune=finetune).length
+    dt = float(np.median(times))
+    return {
+        "device": device_name(),
+        "jax": jax.__version__,
+        "preset": preset,
+        "batch": batch,
+        "remat": remat,
+        "mode": mode,
+        "seq_len": seq,
+        "step_s": dt,
+        "model_tflops_per_s": train_flops(cfg, params, batch, seq) / dt / 1e12,
+        "xla_flops_per_step": float((cost or {}).get("flops", 0.0)),
+        "memory_gb": memory,
+        "trace": kernels,
+    }
+
+
+def main(argv):
+    opts = dict(a.split("=", 1) for a in argv)
+    r = profile(
+        opts.get("preset", "B"),
+        int(opts.get("batch", 16)),
+        opts.get("remat", "none"),
+        opts.get("mode", "pretrain"),
+        int(opts.get("steps", 5)),
+    )
+    out = Path(opts.get("out", "benchmarks/results/profile.json"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(r, indent=1))
+    print(json.dumps({k: r[k] for k in ("step_s", "memory_gb")}))
+    t = r["trace"]
+    for k, v in t.get("kind_s_per_step", {}).items():
+        print(f"{k:10s} {v * 1e3:8.2f} ms/step")
+    for k in t.get("top_kernels", [])[:12]:
+        print(f"{k['s_per_step'] * 1e3:8.2f} ms  {k['kind']:9s} {k['name'][:90]}")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
