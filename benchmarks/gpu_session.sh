@@ -36,7 +36,8 @@ for s in "$@"; do case $s in
       wall_contacts=${WALLS:-false} out=$R/experts_gpu_${s#experts_}.json ;;
   tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
   eval_gr2_*) step $s ${EVAL_LIMIT:-300} python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 \
-      steps=${EVAL_STEPS:-0} policy_batch=${POLICY_BATCH:-256} out=$R/$s.json ;;
+      steps=${EVAL_STEPS:-0} policy_batch=${POLICY_BATCH:-256} exec=${EVAL_EXEC:-first} \
+      out=$R/$s${EVAL_EXEC:+_${EVAL_EXEC/:/}}.json ;;
   data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
       what=${WHAT:-demos,video} demos.singles_per_variant=${DEMOS:-100} \
       demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} video.steps=${VIDEO_STEPS:-240} ;;

@@ -235,6 +235,12 @@ def gr2_policy(
         )
         return denormalize_actions(chunk, stats["actions"]), h
 
+    def observe(params, carry, env_state, obs, task_id, emb):
+        """The frame and state into the history, as `act` does, without the transformer."""
+        del env_state, task_id, emb
+        state = policy_state(obs.robot_obs, stats["robot_obs"])
+        return push_history(carry, encode(params["tokenizer"], obs), state)
+
     imagine = None
     if decode_fn is not None:
 
@@ -256,6 +262,7 @@ def gr2_policy(
         needs_images=True,
         imagine=imagine,
         name="gr2",
+        observe=observe,
     )
 
 

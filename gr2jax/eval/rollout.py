@@ -13,7 +13,9 @@ compares against it), and whether the sequence is over (failed or all done). At 
    their execution buffer emptied and their start TaskState taken from the current state;
 2. the policy returns an action chunk [W, k, 7]; the execution rule (`ExecRule`) picks the
    action: the chunk's first action, the first m of every m-th chunk, or ACT's temporal
-   ensemble;
+   ensemble; under "stride:m" the policy predicts only every m-th step and otherwise just
+   takes in the observation, and a world whose subtask ended between predictions waits
+   (frozen, uncounted) for the next one;
 3. the world steps; worlds whose sequence is over are frozen (their state is kept as is);
 4. the current subtask's oracle is checked against (start, now); `advance` does the
    bookkeeping (a success moves on to the next subtask, `max_steps` without one ends the
@@ -141,7 +143,14 @@ class ExecRule:
     mode "ensemble": ACT's temporal ensemble: every chunk predicted in the last k steps (since
     the subtask began) has one action for now; they are averaged with weights exp(-coef i),
     i = 0 for the oldest prediction (ACT's convention: older predictions weigh more).
-    The policy is called every step in every mode (its history must see every frame).
+    In these modes the policy predicts every step (`Policy.act`), even where the action comes
+    from an older chunk: its history must see every frame.
+    mode "stride": the first `m` actions of every m-th chunk, as "chunk", but the policy
+    predicts only every m-th control step, for all worlds at once, and in between only takes
+    in the observation (`Policy.observe`: the history still sees every frame), which saves
+    m - 1 of every m predictions. A world whose subtask ends between two predictions waits,
+    frozen and with no step counted against any subtask, until the next prediction step
+    begins its next subtask (at most m - 1 steps of wall-clock per subtask, none of budget).
     """
 
     mode: str = "first"
@@ -149,29 +158,33 @@ class ExecRule:
     coef: float = ACT_ENSEMBLE_COEF
 
     def __post_init__(self):
-        if self.mode not in ("first", "chunk", "ensemble"):
-            raise ValueError(f"ExecRule.mode={self.mode!r}; expected first, chunk or ensemble")
+        if self.mode not in ("first", "chunk", "stride", "ensemble"):
+            raise ValueError(
+                f"ExecRule.mode={self.mode!r}; expected first, chunk, stride or ensemble"
+            )
         if self.m < 1:
             raise ValueError(f"ExecRule.m must be >= 1, got {self.m}")
 
     @classmethod
     def parse(cls, text: str) -> ExecRule:
-        """'first', 'chunk:M' (or 'chunkM'), 'ensemble' or 'ensemble:COEF'."""
+        """'first', 'chunk:M' (or 'chunkM'), 'stride:M', 'ensemble' or 'ensemble:COEF'."""
         name, _, arg = text.partition(":")
         if name.startswith("chunk") and not arg and name != "chunk":
             name, arg = "chunk", name[5:]
         if name == "first" and not arg:
             return cls("first")
-        if name == "chunk":
-            return cls("chunk", m=int(arg) if arg else 1)
+        if name in ("chunk", "stride"):
+            return cls(name, m=int(arg) if arg else 1)
         if name == "ensemble":
             return cls("ensemble", coef=float(arg) if arg else ACT_ENSEMBLE_COEF)
-        raise ValueError(f"execution rule {text!r}; expected first, chunk:M or ensemble[:COEF]")
+        raise ValueError(
+            f"execution rule {text!r}; expected first, chunk:M, stride:M or ensemble[:COEF]"
+        )
 
     def describe(self) -> str:
-        return {"first": "first", "chunk": f"chunk:{self.m}", "ensemble": f"ensemble:{self.coef}"}[
-            self.mode
-        ]
+        if self.mode in ("chunk", "stride"):
+            return f"{self.mode}:{self.m}"
+        return {"first": "first", "ensemble": f"ensemble:{self.coef}"}[self.mode]
 
 
 class ExecState(NamedTuple):
@@ -222,9 +235,11 @@ def execute(rule: ExecRule, state: ExecState, chunk) -> tuple[jax.Array, ExecSta
     w_idx = jnp.arange(chunk.shape[0])
     if rule.mode == "first":
         action = chunk[:, 0]
-    elif rule.mode == "chunk":
+    elif rule.mode in ("chunk", "stride"):
         if rule.m > k:
-            raise ValueError(f"ExecRule chunk:{rule.m} needs chunks of >= {rule.m}, got {k}")
+            raise ValueError(
+                f"ExecRule {rule.describe()} needs chunks of >= {rule.m} actions, got {k}"
+            )
         r = state.since % rule.m  # the chunk predicted r steps ago (at a multiple of m)
         action = buf[w_idx, r, r]
     else:
@@ -246,6 +261,8 @@ class Policy(NamedTuple):
     reset(carry, world_mask [W]) -> carry            clear the history of worlds in the mask
     act(params, carry, env_state, obs, task_id [W], instruction_embedding [W, D])
         -> (chunk [W, k, 7] in CALVIN's action units, carry)
+    observe: optional, the same arguments -> carry: take in this step's observation as `act`
+        would, without predicting (the "stride" execution rule calls it between predictions).
     chunk: k, the actions per chunk.
     needs_images: whether `obs` must carry rendered images.
     imagine: optional (params, carry, instruction_embedding [R, D], index [R]) ->
@@ -259,6 +276,7 @@ class Policy(NamedTuple):
     needs_images: bool = False
     imagine: Callable[..., Any] | None = None
     name: str = "policy"
+    observe: Callable[..., Any] | None = None
 
 
 class World(NamedTuple):
@@ -337,11 +355,39 @@ def make_step(
     `frame` is None without `record`; with it, per-step data of the recorded worlds.
     """
     record = tuple(int(i) for i in record)
+    stride = rule.mode == "stride"
+    if stride and policy.observe is None:
+        raise ValueError(
+            f"execution rule {rule.describe()}: policy {policy.name!r} has no observe function "
+            "(needed between predictions); use chunk:M"
+        )
+    if stride and rule.m > policy.chunk:
+        raise ValueError(
+            f"execution rule {rule.describe()} needs chunks of >= {rule.m} actions; policy "
+            f"{policy.name!r} predicts {policy.chunk}"
+        )
+
+    def predict_or_observe(predict, params, carry, env, obs, task, emb):
+        """(chunk, carry): act on prediction steps; on the others only observe (the chunk is
+        then never read: the rule takes the action from the last prediction)."""
+
+        def observe_only():
+            carry_out = policy.observe(params, carry, env, obs, task, emb)
+            return jnp.zeros((task.shape[0], policy.chunk, ACTION_DIM), jnp.float32), carry_out
+
+        def act():
+            chunk, carry_out = policy.act(params, carry, env, obs, task, emb)
+            return chunk.astype(jnp.float32), carry_out
+
+        return jax.lax.cond(predict, act, observe_only)
 
     def step(params, rs: RolloutState, task_ids, instruction_table):
         book = rs.book
         length = task_ids.shape[1]
-        begin = book.begin & ~book.done
+        predict = (rs.t % rule.m == 0) if stride else jnp.bool_(True)
+        # "stride": subtasks begin only on prediction steps; a world due earlier waits.
+        wait = book.begin & ~book.done & ~predict
+        begin = book.begin & ~book.done & predict
         carry = policy.reset(rs.policy, begin)
         ex = exec_reset(rs.exec, begin)
         start = tree_where(begin, rs.now, rs.start)
@@ -349,13 +395,16 @@ def make_step(
         task = task[:, 0]
         emb = instruction_table[task]
         obs = world.observe(rs.env)
-        chunk, carry = policy.act(params, carry, rs.env, obs, task, emb)
+        if stride:
+            chunk, carry = predict_or_observe(predict, params, carry, rs.env, obs, task, emb)
+        else:
+            chunk, carry = policy.act(params, carry, rs.env, obs, task, emb)
         action, ex = execute(rule, ex, chunk)
-        active = ~book.done
+        active = ~book.done & ~wait
         env_state = tree_where(active, world.step(rs.env, action), rs.env)
         now = world.task_state(env_state)
         ok = world.success(task, start, now) & active
-        new_book = advance(book, ok, max_steps)
+        new_book = tree_where(wait, book, advance(book, ok, max_steps))
         out = RolloutState(
             env=env_state,
             book=new_book,

@@ -266,6 +266,66 @@ def test_first_and_chunk_rules():
         ExecRule.parse("sometimes")
 
 
+def stride_policy(chunk_actions=(1.0, 1.0, 1.0)):
+    """Every chunk holds `chunk_actions` (component 0); carry counts (predictions,
+    observations) per world, never reset."""
+    k = len(chunk_actions)
+    row = jnp.asarray(chunk_actions, jnp.float32)
+
+    def act(p, c, s, o, task, emb):
+        chunk = jnp.zeros((task.shape[0], k, 7)).at[:, :, 0].set(row)
+        return chunk, (c[0] + 1, c[1])
+
+    return Policy(
+        init=lambda key, w: (jnp.zeros(w, jnp.int32), jnp.zeros(w, jnp.int32)),
+        reset=lambda c, m: c,
+        act=act,
+        observe=lambda p, c, s, o, task, emb: (c[0], c[1] + 1),
+        chunk=k,
+        name="stride",
+    )
+
+
+def test_stride_predicts_every_mth_step_and_waits_for_the_next_prediction():
+    # Each subtask takes one step (action 1); under stride:2 the next can only begin on the
+    # next even step, so each subtask spans two scan steps but counts one.
+    res = run_toy(stride_policy(), rule=ExecRule("stride", m=2))
+    np.testing.assert_array_equal(res.scores, [5] * W)
+    np.testing.assert_array_equal(res.subtask_steps, np.ones((W, L)))
+    np.testing.assert_array_equal(res.final.env.n, [5] * W)  # the waits did not move the world
+    assert res.active_control_steps == 5 * W
+    predictions, observations = (np.asarray(x) for x in res.final.policy)
+    assert res.steps == 14  # two scan chunks of 7; the last subtask ended at step 8
+    np.testing.assert_array_equal(predictions, [7] * W)  # steps 0, 2, ..., 12
+    np.testing.assert_array_equal(observations, [7] * W)
+
+
+def test_stride_executes_the_predicted_chunk_between_predictions():
+    # 0.25 + 0.5 + 0.75: only the three actions of one chunk, taken in order, reach the goal
+    # (x grown by 1) on the third step; the observe steps' placeholder chunks are never used.
+    res = run_toy(stride_policy((0.25, 0.5, 0.75)), rule=ExecRule("stride", m=3))
+    np.testing.assert_array_equal(res.scores, [5] * W)
+    np.testing.assert_array_equal(res.subtask_steps, np.full((W, L), 3))
+    np.testing.assert_array_equal(res.final.policy[0], [7] * W)  # steps 0, 3, ..., 18 of 21
+
+
+def test_stride_one_is_first():
+    a = run_toy(stride_policy((0.5, 0.5)), rule=ExecRule("stride", m=1))
+    b = run_toy(stride_policy((0.5, 0.5)), rule=ExecRule("first"))
+    np.testing.assert_array_equal(a.subtask_steps, b.subtask_steps)
+    np.testing.assert_array_equal(a.final.env.x, b.final.env.x)
+    np.testing.assert_array_equal(a.final.policy[1], [0] * W)  # never only observed
+
+
+def test_stride_refuses_a_policy_without_observe_or_with_short_chunks():
+    with pytest.raises(ValueError, match="no observe function"):
+        run_toy(fn_policy(lambda t: jnp.ones(t.shape), chunk=3), rule=ExecRule("stride", m=2))
+    with pytest.raises(ValueError, match="needs chunks of >= 4 actions"):
+        run_toy(stride_policy(), rule=ExecRule("stride", m=4))
+    assert ExecRule.parse("stride:5") == ExecRule("stride", m=5)
+    assert ExecRule("stride", m=5).describe() == "stride:5"
+
+
 # --------------------------------------------------------------------------------------------
 # Layout
 # --------------------------------------------------------------------------------------------
@@ -376,6 +436,13 @@ def test_gr2_policy_history_and_actions():
     np.testing.assert_array_equal(chunk[..., 6], raw[..., 6])
     cleared = pol.reset(carry, jnp.array([True, False]))
     assert not cleared.step_mask[0].any() and cleared.step_mask[1].all()
+    # observe takes a frame into the history exactly as act does, without predicting
+    img = jnp.full((2, 64, 64, 3), 77, jnp.uint8)
+    obs = ToyObs({"static": img, "wrist": img}, robot_obs)
+    _, acted = pol.act(params, cleared, None, obs, task, emb)
+    observed = pol.observe(params, cleared, None, obs, task, emb)
+    for a, o in zip(acted, observed, strict=True):
+        np.testing.assert_array_equal(a, o)
 
 
 def test_map_in_chunks_equals_one_pass_and_drops_padding():
