@@ -85,6 +85,23 @@ def profile_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+def memory_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            d["device"],
+            r["variant"],
+            r["preset"],
+            str(r["batch"]),
+            r["remat"],
+            r["attention"],
+            _fmt(r["temp_gb"], 2),
+            _fmt(r.get("residual_mb_per_sample_outside_attention"), 0),
+        ]
+        for r in d["runs"]
+    ]
+
+
 def latency_rows(name: str, d: dict) -> list[list[str]]:
     return [
         [
@@ -430,6 +447,22 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
             "XLA temp GB",
         ],
         profile_rows,
+    ),
+    (
+        "Training-step memory (XLA memory analysis of the compiled step)",
+        "memory_",
+        [
+            "file",
+            "device",
+            "variant",
+            "preset",
+            "batch",
+            "remat",
+            "attention",
+            "temp GB",
+            "residual MB / sample outside attention",
+        ],
+        memory_rows,
     ),
     (
         "predict_actions latency (batch 1)",

@@ -8,6 +8,7 @@ Weight leaves that AdamW should decay are named "w"; norms use "scale"/"bias", e
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -67,14 +68,52 @@ def init_layernorm(width: int, *, bias: bool = True) -> Params:
 
 
 def layernorm(params: Params, x: Array, *, eps: float = 1e-5) -> Array:
-    """LayerNorm over the last axis; statistics in fp32, output in x's dtype."""
+    """LayerNorm over the last axis; statistics in fp32, output in x's dtype.
+
+    Its backward pass keeps only x (in x's dtype) and the per-row mean and 1/std for the
+    backward pass (a custom VJP): plain autodiff would keep three fp32 copies of x's size per
+    call, which in a deep transformer's scan are stacked over layers and dominate its memory.
+    """
+    return _layernorm(params, x, eps)
+
+
+def _layernorm_parts(params, x, eps):
     xf = x.astype(stats_dtype(x))
     mean = jnp.mean(xf, axis=-1, keepdims=True)
-    var = jnp.mean(jnp.square(xf - mean), axis=-1, keepdims=True)
-    y = (xf - mean) * jax.lax.rsqrt(var + eps) * params["scale"]
+    rstd = jax.lax.rsqrt(jnp.mean(jnp.square(xf - mean), axis=-1, keepdims=True) + eps)
+    xhat = (xf - mean) * rstd
+    y = xhat * params["scale"]
     if "bias" in params:
         y = y + params["bias"]
-    return y.astype(x.dtype)
+    return y.astype(x.dtype), (mean, rstd)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _layernorm(params, x, eps):
+    return _layernorm_parts(params, x, eps)[0]
+
+
+def _layernorm_fwd(params, x, eps):
+    y, (mean, rstd) = _layernorm_parts(params, x, eps)
+    return y, (params, x, mean, rstd)
+
+
+def _layernorm_bwd(eps, res, dy):
+    params, x, mean, rstd = res
+    xhat = (x.astype(mean.dtype) - mean) * rstd
+    dy = dy.astype(mean.dtype)
+    lead = tuple(range(x.ndim - 1))
+    grads = {"scale": jnp.sum(dy * xhat, axis=lead).astype(params["scale"].dtype)}
+    if "bias" in params:
+        grads["bias"] = jnp.sum(dy, axis=lead).astype(params["bias"].dtype)
+    g = dy * params["scale"]
+    dx = rstd * (
+        g - jnp.mean(g, axis=-1, keepdims=True) - xhat * jnp.mean(g * xhat, axis=-1, keepdims=True)
+    )
+    return grads, dx.astype(x.dtype)
+
+
+_layernorm.defvjp(_layernorm_fwd, _layernorm_bwd)
 
 
 def init_rmsnorm(width: int) -> Params:
@@ -90,7 +129,33 @@ def rmsnorm(params: Params, x: Array, *, eps: float = 1e-6) -> Array:
 
 # --- MLP -----------------------------------------------------------------------------------------
 def gelu(x: Array, *, approximate: bool = True) -> Array:
+    """GELU (tanh approximation by default). Its backward pass keeps only x (a custom VJP;
+    autodiff of the tanh form would keep about five intermediates of x's size)."""
+    return _gelu(x, approximate)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _gelu(x, approximate):
     return jax.nn.gelu(x, approximate=approximate)
+
+
+def _gelu_fwd(x, approximate):
+    return jax.nn.gelu(x, approximate=approximate), x
+
+
+def _gelu_bwd(approximate, x, dy):
+    xf = x.astype(stats_dtype(x))
+    if approximate:  # d/dx of 0.5 x (1 + tanh(c (x + a x^3)))
+        c, a = math.sqrt(2.0 / math.pi), 0.044715
+        t = jnp.tanh(c * (xf + a * xf**3))
+        d = 0.5 * (1.0 + t) + 0.5 * xf * (1.0 - t * t) * c * (1.0 + 3.0 * a * xf * xf)
+    else:  # d/dx of x Phi(x) = Phi(x) + x phi(x)
+        d = 0.5 * (1.0 + jax.lax.erf(xf / math.sqrt(2.0)))
+        d = d + xf * jnp.exp(-0.5 * xf * xf) / math.sqrt(2.0 * math.pi)
+    return ((dy.astype(xf.dtype) * d).astype(x.dtype),)
+
+
+_gelu.defvjp(_gelu_fwd, _gelu_bwd)
 
 
 def init_mlp(key: Array, width: int, hidden: int, *, out_std: float | None = None) -> Params:

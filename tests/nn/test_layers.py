@@ -228,6 +228,55 @@ def test_gradients_layernorm_rmsnorm_groupnorm():
         check_grads(lambda p, x: nn.groupnorm(p, x, groups=2), (ln, x), order=1, modes=["rev"])
 
 
+def _plain_layernorm(params, x, eps=1e-5):  # autodiff's reference for the custom VJP
+    xf = x.astype(jnp.promote_types(x.dtype, jnp.float32))
+    mean = xf.mean(-1, keepdims=True)
+    y = (xf - mean) * jax.lax.rsqrt(((xf - mean) ** 2).mean(-1, keepdims=True) + eps)
+    y = y * params["scale"]
+    return (y + params["bias"] if "bias" in params else y).astype(x.dtype)
+
+
+@pytest.mark.parametrize("bias", [True, False])
+def test_layernorm_custom_vjp_equals_autodiff(bias):
+    x = jnp.asarray(_rng(30).normal(size=(3, 5, 8)) * 2 + 0.5, jnp.float32)
+    params = {"scale": jnp.asarray(_rng(31).normal(size=8), jnp.float32)}
+    if bias:
+        params["bias"] = jnp.asarray(_rng(32).normal(size=8), jnp.float32)
+    w = jnp.asarray(_rng(33).normal(size=x.shape), jnp.float32)  # a non-trivial cotangent
+    got = jax.grad(lambda p, x: jnp.sum(nn.layernorm(p, x) * w), argnums=(0, 1))(params, x)
+    want = jax.grad(lambda p, x: jnp.sum(_plain_layernorm(p, x) * w), argnums=(0, 1))(params, x)
+    for g, r in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("approximate", [True, False])
+def test_gelu_custom_vjp_equals_autodiff(approximate):
+    x = jnp.linspace(-6.0, 6.0, 241)
+    got = jax.grad(lambda x: jnp.sum(nn.gelu(x, approximate=approximate) * x))(x)
+    want = jax.grad(lambda x: jnp.sum(jax.nn.gelu(x, approximate=approximate) * x))(x)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)  # fp32 rounding near 0
+    with jax.enable_x64():
+        x64 = jnp.linspace(-3.0, 3.0, 13, dtype=jnp.float64)
+        check_grads(lambda x: nn.gelu(x, approximate=approximate), (x64,), 1, modes=["rev"])
+    xb = x.astype(jnp.bfloat16)
+    assert jax.grad(lambda x: jnp.sum(nn.gelu(x).astype(jnp.float32)))(xb).dtype == jnp.bfloat16
+
+
+def test_norm_and_gelu_backward_keep_only_their_input():
+    from jax._src.ad_checkpoint import saved_residuals
+
+    x = jnp.zeros((4, 16, 32), jnp.bfloat16)
+    params = nn.init_layernorm(32)
+
+    def big(residuals):  # residuals of x's size or larger (not the [.., 1] row statistics)
+        return [(a.dtype, a.shape) for a, _ in residuals if a.size >= x.size]
+
+    ln = saved_residuals(lambda x: jnp.sum(nn.layernorm(params, x).astype(jnp.float32)), x)
+    assert big(ln) == [(jnp.bfloat16, x.shape)]  # x itself, no fp32 copies
+    ge = saved_residuals(lambda x: jnp.sum(nn.gelu(x).astype(jnp.float32)), x)
+    assert big(ge) == [(jnp.bfloat16, x.shape)]
+
+
 def test_gradients_attention_and_resblock():
     with jax.enable_x64():
         params = jax.tree.map(
