@@ -10,7 +10,8 @@ policy  expert (default; the scripted experts, the world's upper bound), random 
         metadata unless `tokenizer=` is given).
 n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), all run as
         parallel worlds.
-exec    first | chunk:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only matters).
+exec    first | chunk:M | stride:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only
+        matters; stride:M predicts every M-th step only, docs/eval.md).
 record  how many sequences (the first ones) to record into out/recording.rrd (rerun).
 dtype, attention   GR-2 inference overrides of the checkpoint's backbone (e.g. dtype=bfloat16
         attention=cudnn on a GPU; parameters stay as saved). Default: as trained.
