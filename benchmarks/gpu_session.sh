@@ -51,7 +51,7 @@ for s in "$@"; do case $s in
   scaling) step scaling ${SCALING_LIMIT:-300} python3 benchmarks/bench_scaling.py \
       presets=${SCALING_PRESETS:-S,B} eval=1 out=$R/scaling_gpu.json ;;
   model) step model 300 python3 benchmarks/bench_model.py \
-      configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16,B:full:pretrain:32,B:full:pretrain:64} \
+      configs=${MODEL_CONFIGS:-S:none:pretrain:16,B:none:pretrain:16,B:none:pretrain:32,B:dots:pretrain:64,B:full:pretrain:64} \
       out=$R/model_gpu.json ;;
   profile) for c in ${PROFILE_CONFIGS:-B:none:16}; do IFS=: read -r p rm b <<< "$c"
       step profile_${p}_${rm}_$b 120 python3 benchmarks/profile_model.py preset=$p remat=$rm batch=$b \
