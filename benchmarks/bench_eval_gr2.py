@@ -7,7 +7,8 @@ weights and a random instruction table: the compute per control step (render bot
 tokenise, one transformer pass, step the world) is exactly a trained policy's, only the
 outcomes differ. Random weights fail every first subtask, so the run is 360 control steps;
 the JSON projects the seconds for a trained policy's steps (the expert used 900 control
-steps for n=1000) and for the worst case (5 x 360 steps), from the measured s/step.
+steps for n=1000) and for the worst case (5 x 360 steps, plus the waits of exec=stride:M),
+from the measured s/step.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import gr2jax.model.config  # noqa: F401  (registers presets)
 import gr2jax.tokenizer.config  # noqa: F401
 from gr2jax.config import get_preset, key_value_pairs, parse_value
 from gr2jax.eval import benchmark, policies
-from gr2jax.eval.rollout import ExecRule
+from gr2jax.eval.rollout import ExecRule, scan_budget
 from gr2jax.model import gr2 as gr2_model
 from gr2jax.sim import env as sim_env
 from gr2jax.sim import render
@@ -39,7 +40,6 @@ KEYS["steps"] = int  # stop after this many control steps (0 = the full protocol
 # Control steps of the expert's n=1000 run before the chain fixes (H100); the fixed experts
 # took 780 (H200), so 900 stays a conservative projection.
 EXPERT_STEPS_N1000 = 900
-WORST_STEPS = 5 * 360
 
 
 def main(argv: list[str]) -> None:
@@ -83,6 +83,7 @@ def main(argv: list[str]) -> None:
     )
     timing = out["timing"]
     per_step = timing["run_s"] / timing["control_steps"]
+    worst_steps = scan_budget(5, 360, ExecRule.parse(args["exec"]))
     dev = jax.devices()[0]
     result = {
         "device": f"{dev.platform}:{dev.device_kind}",
@@ -99,7 +100,8 @@ def main(argv: list[str]) -> None:
         "total_s": round(time.perf_counter() - t0, 2),
         "s_per_control_step": per_step,
         "projected_s_expert_steps": timing["compile_s"] + per_step * EXPERT_STEPS_N1000,
-        "projected_s_worst_case": timing["compile_s"] + per_step * WORST_STEPS,
+        # Every subtask at its full 360 steps (plus the waits of exec=stride:M).
+        "projected_s_worst_case": timing["compile_s"] + per_step * worst_steps,
     }
     print(json.dumps(result, indent=1))
     Path(args["out"]).parent.mkdir(parents=True, exist_ok=True)

@@ -74,13 +74,16 @@ def device_events(trace: dict) -> list[dict]:
         if e["name"] == "thread_name" and e["pid"] in gpu
     }
     streams = {key for key, n in threads.items() if n.lower().startswith("stream")}
+    # Without "Stream" names, keep every line but the derived per-module / per-op ones.
+    derived = {key for key, n in threads.items() if n.lower().startswith(("xla", "launch"))}
+    keep = (lambda key: key in streams) if streams else (lambda key: key not in derived)
     return [
         e
         for e in trace.get("traceEvents", [])
         if e.get("ph") == "X"
         and e.get("pid") in gpu
         and "dur" in e
-        and (not streams or (e["pid"], e.get("tid")) in streams)
+        and keep((e["pid"], e.get("tid")))
     ]
 
 

@@ -559,7 +559,7 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
             "wall s (compile + run)",
             "ms / control step",
             "s at expert's 900 steps",
-            "s worst case (1800 steps)",
+            "s worst case (5 x 360 steps)",
         ],
         eval_timing_rows,
     ),

@@ -60,3 +60,13 @@ def test_summary_keeps_stream_kernels_of_gpu_processes_only():
     )
     assert s["top_kernels"][0] == {"name": "gemm_a", "kind": "matmul", "s_per_step": 20e-6}
     assert prof.summarize_trace({"traceEvents": events[3:4]}, steps=1) == {"kernels": 0}
+
+
+def test_summary_without_stream_names_drops_the_derived_op_lines():
+    events = [
+        _meta("process_name", 1, "/device:GPU:0"),
+        _meta("thread_name", 1, "XLA Ops", tid=2),
+        {"ph": "X", "pid": 1, "tid": 5, "name": "gemm_a", "ts": 0, "dur": 10},
+        {"ph": "X", "pid": 1, "tid": 2, "name": "gemm_a", "ts": 0, "dur": 10},
+    ]
+    assert prof.summarize_trace({"traceEvents": events}, steps=1)["kernels"] == 1

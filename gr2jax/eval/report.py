@@ -93,6 +93,20 @@ def _jsonable(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
+def steps_to_show(recording: dict, r: int) -> list[int]:
+    """The recorded steps of world r while its sequence ran: up to its first inactive step,
+    skipping the steps it waited between subtasks (exec=stride:M: frozen, nothing new)."""
+    wait = recording.get("wait", np.zeros_like(recording["active"]))[:, r]
+    shown = []
+    for s in range(len(recording["t"])):
+        if wait[s]:
+            continue
+        if not recording["active"][s, r]:
+            break
+        shown.append(s)
+    return shown
+
+
 def write_recording(
     path: str | Path,
     recording: Mapping,
@@ -104,7 +118,7 @@ def write_recording(
     """Write the rollout's per-step recording (RolloutResult.recording) as an .rrd file.
 
     recording: leaves [steps, R, ...] (rgb {camera: uint8 [steps, R, H, W, 3]}, task, subtask,
-    begin, active, ok, steps, done_after, t, optionally imagined {camera: ...}).
+    begin, active, wait, ok, steps, done_after, t, optionally imagined {camera: ...}).
     """
     import rerun as rr
 
@@ -112,13 +126,10 @@ def write_recording(
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(app_id)
     rec.save(str(path))
-    n_steps = len(recording["t"])
     for r, seq in enumerate(record):
         root = f"seq_{seq:04d}"
         rec.log(f"{root}/tasks", rr.TextDocument("\n".join(sequences[seq])), static=True)
-        for s in range(n_steps):
-            if not recording["active"][s, r]:
-                break
+        for s in steps_to_show(recording, r):
             rec.set_time("step", sequence=int(recording["t"][s]))
             task = TASK_NAMES[int(recording["task"][s, r])]
             sub = int(recording["subtask"][s, r])

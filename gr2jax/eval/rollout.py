@@ -428,6 +428,7 @@ def make_step(
             "subtask": book.subtask[idx],
             "begin": begin[idx],
             "active": active[idx],
+            "wait": wait[idx],  # stride: between subtasks, waiting for a prediction step
             "ok": ok[idx],
             "steps": new_book.steps[idx],
             "done_after": new_book.done[idx],
@@ -468,12 +469,20 @@ def make_chunk_fn(step, chunk_steps: int, donate: bool = False, carry_sharding=N
     return jax.jit(run, donate_argnums=(1,) if donate else ())
 
 
+def scan_budget(length: int, max_steps: int, rule: ExecRule) -> int:
+    """Control steps after which every sequence is surely over: L x max_steps, plus, under
+    "stride:M", the waits before each subtask after the first (at most M - 1 steps each)."""
+    waits = (length - 1) * (rule.m - 1) if rule.mode == "stride" else 0
+    return length * max_steps + waits
+
+
 @dataclasses.dataclass
 class RolloutResult:
     scores: np.ndarray  # int [W]
     subtask_steps: np.ndarray  # int [W, L]
     steps: int  # control steps the scan ran (every world, frozen ones included)
-    active_control_steps: int  # control steps of worlds whose sequence was not over
+    active_control_steps: int  # control steps of worlds that moved (sequence not over, not
+    # waiting for a "stride" prediction step)
     num_worlds: int
     substeps: int
     compile_s: float
@@ -523,7 +532,7 @@ def run_rollout(
     max_total_steps: int | None = None,
     mesh: Mesh | None = None,
 ) -> RolloutResult:
-    """Roll every world through its sequence; stops when all are over (or after L x max_steps).
+    """Roll every world through its sequence; stops when all are over (or after `scan_budget`).
 
     task_ids int [W, L]; instruction_table [num_tasks, D] (row = task id); env_state: the
     reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks). `mesh`:
@@ -552,7 +561,7 @@ def run_rollout(
     compiled = chunk_fn.lower(params, rs, task_ids, instruction_table).compile()
     compile_s = time.perf_counter() - t0
 
-    total = length * max_steps if max_total_steps is None else max_total_steps
+    total = scan_budget(length, max_steps, rule) if max_total_steps is None else max_total_steps
     n_chunks = math.ceil(total / chunk_steps)
     frames = []
     bar = None

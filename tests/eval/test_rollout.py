@@ -309,6 +309,46 @@ def test_stride_executes_the_predicted_chunk_between_predictions():
     np.testing.assert_array_equal(res.final.policy[0], [7] * W)  # steps 0, 3, ..., 18 of 21
 
 
+def test_stride_waiting_and_moving_worlds_side_by_side_and_the_recording():
+    # World 0 takes 1 step per subtask (waits 1 before each next one); world 1 takes 4 steps
+    # per subtask (always ends just before a prediction step: never waits).
+    speed = jnp.array([1.0, 0.25])
+
+    def act(p, c, s, o, task, emb):
+        return jnp.zeros((2, 2, 7)).at[:, :, 0].set(speed[:, None]), c
+
+    pol = Policy(
+        init=lambda key, w: jnp.zeros(w),
+        reset=lambda c, m: c,
+        act=act,
+        observe=lambda p, c, s, o, task, emb: c,
+        chunk=2,
+    )
+    res = run_toy(pol, tasks=toy_tasks(2), rule=ExecRule("stride", m=2), record=(0, 1))
+    np.testing.assert_array_equal(res.scores, [5, 5])
+    np.testing.assert_array_equal(res.subtask_steps, [[1] * L, [4] * L])
+    np.testing.assert_array_equal(res.final.env.n, [5, 20])
+    rec = res.recording
+    np.testing.assert_array_equal(rec["wait"][:9, 0], [False, True] * 4 + [False])
+    assert not rec["wait"][:, 1].any()
+    assert report.steps_to_show(rec, 0) == [0, 2, 4, 6, 8]  # the waits skipped, not the end
+    assert report.steps_to_show(rec, 1) == list(range(20))
+
+
+def test_stride_scan_budget_covers_the_waits():
+    # 4 steps per subtask at max_steps=4, each next subtask waiting 2 steps for a prediction:
+    # the last one ends at step 27, past L x max_steps = 20 (a scan that long cut it off).
+    pol = stride_policy((0.25, 0.25, 0.25))
+    res = run_toy(pol, rule=ExecRule("stride", m=3), max_steps=4, chunk_steps=1)
+    np.testing.assert_array_equal(res.scores, [5] * W)
+    assert res.final.book.done.all() and res.steps == 28
+    assert rollout.scan_budget(L, 4, ExecRule("stride", m=3)) == 28
+    assert rollout.scan_budget(L, 4, ExecRule("chunk", m=3)) == 20
+    timed_out = run_toy(stride_policy((0.1, 0.1, 0.1)), rule=ExecRule("stride", m=3), max_steps=4)
+    np.testing.assert_array_equal(timed_out.scores, [0] * W)  # the budget still ends a subtask
+    np.testing.assert_array_equal(timed_out.subtask_steps[:, 0], [4] * W)
+
+
 def test_stride_one_is_first():
     a = run_toy(stride_policy((0.5, 0.5)), rule=ExecRule("stride", m=1))
     b = run_toy(stride_policy((0.5, 0.5)), rule=ExecRule("first"))
