@@ -87,24 +87,48 @@ def time_fn(fn, *args, warmup=2, iters=10):
     return float(np.median(times)), out
 
 
-def bench_train(cfg, mode, batch, iters):
-    loss_fn = finetune_loss if mode == "finetune" else pretrain_loss
-    params = init_params(jax.random.key(0), cfg, finetune=mode == "finetune")
+def train_setup(cfg, mode: str, batch: int, *, abstract: bool = False):
+    """(params, state, jitted step, data): the benchmarks' AdamW training step of `mode`
+    (pretrain / finetune) on a synthetic batch. abstract: params and state as shapes only
+    (for lowering and compiling without allocating); data then stays on the host."""
+    finetune = mode == "finetune"
     opt = optim.adamw(1e-4, weight_decay=0.01)
-    state = init_train_state(params, opt)
+    init = lambda: init_params(jax.random.key(0), cfg, finetune=finetune)  # noqa: E731
+    if abstract:
+        params = jax.eval_shape(init)
+        state = jax.eval_shape(lambda: init_train_state(init(), opt))
+    else:
+        params = init()
+        state = init_train_state(params, opt)
+    loss_fn = finetune_loss if finetune else pretrain_loss
     step = jax.jit(make_train_step(loss_fn, cfg, opt), donate_argnums=(0,))
-    data = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
-    t_compile = time.perf_counter()
-    state, m = step(state, data)
-    jax.block_until_ready(m)
-    t_compile = time.perf_counter() - t_compile
+    data = synthetic_batch(cfg, batch, np.random.default_rng(0))
+    return params, state, step, (data if abstract else jax.device_put(data))
+
+
+def timed_train_steps(step, state, data, iters: int, warmup: int = 0):
+    """(median seconds per step, state, last metrics): `iters` steps after `warmup` untimed
+    ones, each synchronised; the state is threaded through (it is donated)."""
+    for _ in range(warmup):
+        state, m = step(state, data)
+    if warmup:
+        jax.block_until_ready(m)
     times = []
     for _ in range(iters):
         t0 = time.perf_counter()
         state, m = step(state, data)
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t0)
-    dt = float(np.median(times))
+    return float(np.median(times)), state, m
+
+
+def bench_train(cfg, mode, batch, iters):
+    params, state, step, data = train_setup(cfg, mode, batch)
+    t_compile = time.perf_counter()
+    state, m = step(state, data)
+    jax.block_until_ready(m)
+    t_compile = time.perf_counter() - t_compile
+    dt, state, m = timed_train_steps(step, state, data, iters)
     layout = make_layout(cfg, finetune=mode == "finetune")
     seq = layout.length
     tokens = batch * seq

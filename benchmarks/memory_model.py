@@ -20,18 +20,13 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_model, run from anywhere
-from bench_model import device_name, preset_config, synthetic_batch  # noqa: E402
+from bench_model import device_name, preset_config, synthetic_batch, train_setup  # noqa: E402
 
-from gr2jax import optim  # noqa: E402
 from gr2jax.model import init_params, pretrain_loss  # noqa: E402
-from gr2jax.train.steps import init_train_state, make_train_step  # noqa: E402
 
 
 def compiled_memory(cfg, batch: int) -> dict:
-    opt = optim.adamw(1e-4, weight_decay=0.01)
-    state = jax.eval_shape(lambda: init_train_state(init_params(jax.random.key(0), cfg), opt))
-    data = synthetic_batch(cfg, batch, np.random.default_rng(0))
-    step = jax.jit(make_train_step(pretrain_loss, cfg, opt), donate_argnums=(0,))
+    _, state, step, data = train_setup(cfg, "pretrain", batch, abstract=True)
     m = step.lower(state, data).compile().memory_analysis()
     return {"temp_gb": m.temp_size_in_bytes / 1e9, "argument_gb": m.argument_size_in_bytes / 1e9}
 

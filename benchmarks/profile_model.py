@@ -17,19 +17,21 @@ import gzip
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_model, run from anywhere
-from bench_model import device_name, preset_config, synthetic_batch, train_flops  # noqa: E402
+from bench_model import (  # noqa: E402
+    device_name,
+    preset_config,
+    timed_train_steps,
+    train_flops,
+    train_setup,
+)
 
-from gr2jax import optim  # noqa: E402
-from gr2jax.model import finetune_loss, init_params, pretrain_loss  # noqa: E402
 from gr2jax.model.gr2 import make_layout  # noqa: E402
-from gr2jax.train.steps import init_train_state, make_train_step  # noqa: E402
 
 KINDS = (  # first match wins; names as cuBLAS / cuDNN / XLA emit them
     ("attention", ("cudnn", "fmha", "flash", "sdpa")),
@@ -123,15 +125,7 @@ def profile(preset: str, batch: int, remat: str, mode: str, steps: int) -> dict:
     dtype = "bfloat16" if jax.default_backend() == "gpu" else "float32"
     attention = "cudnn" if jax.default_backend() == "gpu" else "xla"
     cfg = preset_config(preset, dtype, attention, remat)
-    finetune = mode == "finetune"
-    params = init_params(jax.random.key(0), cfg, finetune=finetune)
-    opt = optim.adamw(1e-4, weight_decay=0.01)
-    state = init_train_state(params, opt)
-    step = jax.jit(
-        make_train_step(finetune_loss if finetune else pretrain_loss, cfg, opt),
-        donate_argnums=(0,),
-    )
-    data = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
+    params, state, step, data = train_setup(cfg, mode, batch)
     compiled = step.lower(state, data).compile()
     mem = compiled.memory_analysis()
     memory = {
@@ -140,23 +134,14 @@ def profile(preset: str, batch: int, remat: str, mode: str, steps: int) -> dict:
     }
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
-    for _ in range(2):  # warm-up
-        state, m = compiled(state, data)
-    jax.block_until_ready(m)
-    times = []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        state, m = compiled(state, data)
-        jax.block_until_ready(m)
-        times.append(time.perf_counter() - t0)
+    dt, state, m = timed_train_steps(compiled, state, data, steps, warmup=2)
     with tempfile.TemporaryDirectory() as tmp:
         with jax.profiler.trace(tmp, create_perfetto_trace=True):
             for _ in range(steps):
                 state, m = compiled(state, data)
             jax.block_until_ready(m)
         kernels = summarize_trace(read_perfetto(Path(tmp)), steps)
-    seq = make_layout(cfg, finetune=finetune).length
-    dt = float(np.median(times))
+    seq = make_layout(cfg, finetune=mode == "finetune").length
     return {
         "device": device_name(),
         "jax": jax.__version__,
