@@ -586,6 +586,12 @@ OWN_REPORT = {
 }
 
 
+def table_prefix(name: str) -> str | None:
+    """The longest table prefix the file name starts with: its tables (eval_gr2_timing_* go
+    to the timing table, not to the "eval_" one; tokenizer_split_* likewise)."""
+    return max((p for _, p, _, _ in TABLES if name.startswith(p)), key=len, default=None)
+
+
 def load(path: Path):
     try:
         return json.loads(path.read_text())
@@ -627,11 +633,7 @@ def markdown(files: list[tuple[str, dict]]) -> str:
     for title, prefix, header, rows_of in TABLES:
         rows = []
         for name, d in files:
-            if not name.startswith(prefix):
-                continue
-            if prefix == "eval_" and name.startswith("eval_gr2_timing"):
-                continue
-            if prefix == "tokenizer_" and name.startswith("tokenizer_split"):
+            if prefix != table_prefix(name):
                 continue
             try:
                 rows += rows_of(name, d)
