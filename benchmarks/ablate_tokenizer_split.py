@@ -27,7 +27,7 @@ import numpy as np
 import gr2jax  # noqa: F401  (XLA flags before jax)
 import gr2jax.tokenizer.config  # noqa: F401  (registers presets)
 from gr2jax.config import get_preset
-from gr2jax.tokenizer.data import load_frames, split_holdout
+from gr2jax.tokenizer.data import even_indices, load_frames, split_holdout
 from gr2jax.tokenizer.report import evaluate
 from gr2jax.tokenizer.train import load_tokenizer, train
 
@@ -50,8 +50,7 @@ def training_sets(train_frames: dict, train_scene: np.ndarray, n: int) -> dict:
     total = len(train_scene)
     if n > total:
         raise SystemExit(f"frames={n}: only {total} training frames in the corpus")
-    spread = np.round(np.linspace(0, total - 1, n)).astype(np.int64)
-    picks = {"prefix": np.arange(n), "spread": spread}
+    picks = {"prefix": np.arange(n), "spread": even_indices(total, n)}
     return {
         name: ({v: f[idx] for v, f in train_frames.items()}, train_scene[idx])
         for name, idx in picks.items()
@@ -82,10 +81,8 @@ def main(argv: list[str]) -> None:
         train(cfg, train_frames, progress=True, report=False)
         seconds = time.perf_counter() - t0
         tok = load_tokenizer(cfg.run_dir)
-        own = {
-            v: f[np.round(np.linspace(0, len(f) - 2, holdout)).astype(int)]
-            for v, f in train_frames.items()
-        }
+        # Frames it trained on: all but the last, which train()'s own split held out.
+        own = {v: f[even_indices(len(f) - 1, holdout)] for v, f in train_frames.items()}
         on_held, _ = evaluate(tok.params, tok.cfg, held, batch=cfg.eval_batch)
         on_train, _ = evaluate(tok.params, tok.cfg, own, batch=cfg.eval_batch)
         runs[name] = {
