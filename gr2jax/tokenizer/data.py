@@ -144,15 +144,25 @@ def _scene_ids(ds) -> dict[int, int]:
     """{episode index: scene id} of an episode store. The episodes cut from one simulated
     rollout share its randomised colours, lights and camera pose (same variant and seed in
     meta.json), so they are one scene; an episode without a seed (an imported video) is its
-    own scene."""
-    keys: dict[object, int] = {}
-    out = {}
+    own scene.
+
+    Scenes are numbered variant by variant (A's in corpus order, then B's, ...; unseeded
+    episodes last) so that `holdout_scenes`' every-k-th scene is a sample of every variant in
+    proportion: the video corpus cycles the variants rollout by rollout, so numbered in corpus
+    order every 20th scene would tend to share one variant (all of them, when no rollout is
+    skipped).
+    """
+    first_seen: dict[tuple, int] = {}
+    key_of = []
     for i in range(len(ds)):
         r = ds.record(i)
         seed = r.get("seed")
-        key = ("episode", i) if seed is None else (r.get("variant"), seed)
-        out[i] = keys.setdefault(key, len(keys))
-    return out
+        key = (1, "", i) if seed is None else (0, str(r.get("variant")), seed)
+        key_of.append(key)
+        first_seen.setdefault(key, len(first_seen))
+    order = sorted(first_seen, key=lambda k: (k[:2], first_seen[k]))
+    scene_id = {k: n for n, k in enumerate(order)}
+    return {i: scene_id[k] for i, k in enumerate(key_of)}
 
 
 def spanning_stride(lengths: list[int], max_frames: int) -> int:
@@ -226,9 +236,10 @@ def frames_from_dataset(
 
 
 def holdout_scenes(scene: np.ndarray, holdout: int, every: int = 20) -> list[int]:
-    """The scenes held out of training: every `every`-th (spread over the corpus, so all
-    variants and randomisations are judged; the last one when there are fewer), plus more
-    from the end until they hold `holdout` frames; at least one scene stays for training."""
+    """The scenes held out of training: every `every`-th (spread over the corpus and, as
+    `_scene_ids` numbers them, over the variants, so all variants and randomisations are
+    judged; the last one when there are fewer), plus more from the end until they hold
+    `holdout` frames; at least one scene stays for training."""
     if every < 2:
         raise DataError(f"holdout every={every}: must be >= 2 (every k-th scene held out)")
     ids = [int(i) for i in np.unique(scene)]

@@ -111,3 +111,26 @@ def test_evenly_picked_spans_each_view_first_to_last():
     picked = evenly_picked(frames, 3)
     assert picked["a"][:, 0].tolist() == [0, 4, 9] and picked["b"][:, 0].tolist() == [0, 2, 4]
     assert len(evenly_picked(frames, 8)["b"]) == 5  # never more than a view has
+
+
+def test_held_out_scenes_sample_every_variant(tmp_path):
+    """The video corpus cycles variants A-D rollout by rollout. Numbered in corpus order,
+    every 4th scene (and every 20th) would be variant D alone; numbered variant by variant,
+    the held-out scenes come from all four, in proportion."""
+    from gr2jax.data.store import DatasetWriter
+    from gr2jax.tokenizer.data import load_frames
+
+    with DatasetWriter(
+        tmp_path / "v", {"kind": "video", "cameras": {"static": [4, 4]}, "control_rate_hz": 30}
+    ) as w:
+        for rid in range(32):
+            f = np.full((2, 4, 4, 3), rid, np.uint8)  # a frame names its rollout
+            w.add_episode(frames={"static": f}, caption="c", variant="ABCD"[rid % 4], seed=rid)
+        w.add_episode(frames={"static": np.full((2, 4, 4, 3), 99, np.uint8)}, caption="import")
+    frames, scene = load_frames(str(tmp_path / "v"), max_frames=1000)
+    assert sorted(np.unique(scene).tolist()) == list(range(33))
+    assert scene[-1] == 32  # an unseeded episode is numbered after every variant's scenes
+    _, held, held_ids = split_holdout(frames, 16, scene, every=4)
+    rollouts = np.unique(held["static"][:, 0, 0, 0])
+    assert len(held_ids) == 8 and len(rollouts) == 8
+    assert np.bincount(rollouts % 4, minlength=4).tolist() == [2, 2, 2, 2]
