@@ -271,6 +271,32 @@ def evenly_picked(frames: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray
     return {v: f[even_indices(len(f), min(n, len(f)))] for v, f in frames.items()}
 
 
+def holdout_rows(
+    scene: np.ndarray, holdout: int, every: int = 20
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """(held-out scene ids, bool [N] frames of those scenes, the `holdout` rows picked evenly
+    among them): `split_holdout`'s choice, for callers that label the held-out frames."""
+    scene = np.asarray(scene)
+    held_ids = holdout_scenes(scene, holdout, every)
+    # The held-out scenes' frames that are not picked are used by neither side.
+    held = np.isin(scene, held_ids)
+    rows = np.flatnonzero(held)
+    return held_ids, held, rows[even_indices(len(rows), holdout)]
+
+
+def scene_variants(source: str) -> dict[int, str | None]:
+    """{scene id (as `load_frames` numbers them): its variant}; None for an episode without a
+    seed or variant, and for every frame source that is not an episode store."""
+    if _single_episode(source):
+        return {0: None}
+    ds = _open_store(Path(source))
+    out: dict[int, str | None] = {}
+    for index, sid in _scene_ids(ds).items():
+        r = ds.record(index)
+        out[sid] = r.get("variant") if r.get("seed") is not None else None
+    return out
+
+
 def split_holdout(
     frames: dict[str, np.ndarray],
     holdout: int,
@@ -294,12 +320,7 @@ def split_holdout(
             {v: f[n - holdout :] for v, f in frames.items()},
             None,
         )
-    scene = np.asarray(scene[:n])
-    held_ids = holdout_scenes(scene, holdout, every)
-    # The held-out scenes' frames that are not picked are used by neither side.
-    held = np.isin(scene, held_ids)
-    rows = np.flatnonzero(held)
-    pick = rows[even_indices(len(rows), holdout)]
+    held_ids, held, pick = holdout_rows(scene[:n], holdout, every)
     return (
         {v: f[~held] for v, f in frames.items()},
         {v: f[pick] for v, f in frames.items()},

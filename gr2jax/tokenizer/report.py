@@ -100,6 +100,15 @@ def evaluate(
     return results, recons
 
 
+def psnr_by_group(frames: np.ndarray, recons: np.ndarray, group: np.ndarray) -> dict:
+    """{group: mean per-frame PSNR (dB) of its frames, frames: int} for str group [N]."""
+    db = metrics.psnr(frames, recons)
+    return {
+        str(g): {"psnr_db": float(np.mean(db[group == g])), "frames": int(np.sum(group == g))}
+        for g in sorted(set(group.tolist()))
+    }
+
+
 def _write_text(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
@@ -132,6 +141,14 @@ def _markdown(report: dict) -> str:
             f"{100 * r['usage']:.1f}% ({r['used_codes']}/{r['codebook_size']}) | "
             f"{r['perplexity']:.1f} | {seen} |"
         )
+    by_variant = {
+        v: r["psnr_db_by_variant"] for v, r in report["views"].items() if "psnr_db_by_variant" in r
+    }
+    if by_variant:
+        lines += ["", "Held-out PSNR (dB) by scene variant (frames):", ""]
+        for v, groups in by_variant.items():
+            cells = ", ".join(f"{g} {x['psnr_db']:.2f} ({x['frames']})" for g, x in groups.items())
+            lines.append(f"- {v}: {cells}")
     t = report["throughput"]
     sp = report.get("split")
     if sp:
@@ -169,12 +186,15 @@ def write_report(
     step: int,
     split: dict | None = None,
     train_sample: dict[str, np.ndarray] | None = None,
+    holdout_variant: np.ndarray | None = None,
 ) -> dict:
     """Evaluate on `holdout` {view: uint8 [N, H, W, 3]}; write report.{json,md}, recon_grid.png.
 
     split: how the held-out frames were chosen (frames/episodes on each side), recorded as is.
     train_sample: frames the tokenizer trained on, {view: [M, H, W, 3]}; their PSNR goes beside
     the held-out one, so the gap between the two (memorised scenes) shows in the report.
+    holdout_variant: str [N], the scene variant of each held-out frame ("None" where it has
+    none); when the frames span several, the report gives the held-out PSNR of each.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -184,6 +204,9 @@ def write_report(
         seen, _ = evaluate(params, mcfg, train_sample, batch=cfg.eval_batch)
         for v, r in seen.items():
             views[v]["train_psnr_db"] = r["psnr_db"]
+    if holdout_variant is not None and len(set(holdout_variant.tolist())) > 1:
+        for v, frames in holdout.items():
+            views[v]["psnr_db_by_variant"] = psnr_by_group(frames, recons[v], holdout_variant)
     first = next(iter(holdout))
     throughput = encode_throughput(params, holdout[first], mcfg, first, cfg.eval_batch)
     n = cfg.grid_frames

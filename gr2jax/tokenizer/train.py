@@ -26,7 +26,13 @@ from gr2jax import checkpoint, optim
 from gr2jax.config import from_dict, to_dict
 from gr2jax.tokenizer import losses, quantizers
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
-from gr2jax.tokenizer.data import evenly_picked, load_frames, split_holdout
+from gr2jax.tokenizer.data import (
+    evenly_picked,
+    holdout_rows,
+    load_frames,
+    scene_variants,
+    split_holdout,
+)
 from gr2jax.tokenizer.model import (
     autoencode,
     decode,
@@ -419,6 +425,12 @@ def train(
         frames, cfg.holdout_frames, scene, every=cfg.holdout_every
     )
     split = _split_summary(frames, scene, train_frames, holdout, held_scenes, cfg.holdout_every)
+    holdout_variant = None  # variant of each held-out frame, for the report's per-variant PSNR
+    if held_scenes is not None:
+        n = min(len(f) for f in frames.values())
+        _, _, pick = holdout_rows(scene[:n], cfg.holdout_frames, cfg.holdout_every)
+        variant_of = scene_variants(cfg.data)
+        holdout_variant = np.array([str(variant_of.get(int(i))) for i in scene[pick]])
     run_dir = Path(cfg.run_dir)
     metadata = _metadata(cfg, frames)
 
@@ -485,5 +497,6 @@ def train(
             step=end,
             split=split,
             train_sample=evenly_picked(train_frames, len(next(iter(holdout.values())))),
+            holdout_variant=holdout_variant,
         )
     return summary

@@ -19,6 +19,7 @@ from gr2jax.tokenizer import (
     tokenize_dataset,
     train,
 )
+from gr2jax.tokenizer.report import psnr_by_group
 from gr2jax.tokenizer.train import init_state, restore_state, sample_batch, train_step
 
 TINY = get_preset("tokenizer_train", "tiny")
@@ -228,3 +229,32 @@ def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, t
     meta, codes = load_token_store(out)
     assert meta["episodes"] == 3 and meta["lengths"] == [5, 5, 5]
     assert set(codes) == {"static", "gripper"} and codes["gripper"][2].shape == (5, 4, 4)
+
+
+def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):
+    """A corpus of rollouts cycling variants A-D: the held-out scenes sample every variant
+    (scenes are numbered variant by variant) and the report breaks the held-out PSNR down by
+    variant; the per-variant figures average back to the view's."""
+    store = pytest.importorskip("gr2jax.data.store")
+    from gr2jax.tokenizer.metrics import psnr
+
+    path = tmp_path / "videos"
+    cams = {"static": [32, 32]}
+    with store.DatasetWriter(path, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
+        for rid in range(8):
+            f = synthetic_frames(3, size=32, seed=rid)
+            w.add_episode(frames={"static": f}, caption="c", variant="ABCD"[rid % 4], seed=rid)
+    cfg = _small_cfg(tmp_path / "run", data=str(path), steps=2, holdout_every=2)
+    report = train(cfg, progress=False)["report"]
+    static = report["views"]["static"]
+    groups = static["psnr_db_by_variant"]
+    assert sorted(groups) == ["A", "B", "C", "D"] and all(g["frames"] == 1 for g in groups.values())
+    assert np.isclose(np.mean([g["psnr_db"] for g in groups.values()]), static["psnr_db"])
+    assert "by scene variant" in (tmp_path / "run" / "report.md").read_text()
+    # the breakdown itself, on frames whose PSNR is known
+    a = np.zeros((4, 2, 2, 3), np.uint8)
+    b = a.copy()
+    b[2:] = 10
+    by = psnr_by_group(a, b, np.array(["x", "x", "y", "y"]))
+    assert by["x"] == {"psnr_db": float(psnr(a[:1], a[:1])[0]), "frames": 2}
+    assert np.isclose(by["y"]["psnr_db"], 20 * np.log10(255 / 10))
