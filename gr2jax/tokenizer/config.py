@@ -111,6 +111,11 @@ class TokenizerTrainConfig:
     holdout_frames: int = 256  # per view, picked evenly from the held-out scenes (rollouts)
     holdout_every: int = 20  # every k-th scene is held out (the last one if fewer)
     batch_size: int = 32  # frames per view per step
+    # Augmentation of each training batch (augment.py): against memorising the training scenes.
+    augment_shift: int = 0  # largest random translation, pixels (edges reflected)
+    augment_flip: bool = False  # mirror half the frames left to right
+    augment_colour: float = 0.0  # per-channel gains in [1 - x, 1 + x]
+    eval_every: int = 1000  # held-out PSNR / SSIM / usage logged every k steps (0: report only)
     steps: int = 20000
     lr: float = 2e-4
     warmup_steps: int = 500
@@ -149,6 +154,12 @@ class TokenizerTrainConfig:
                 "TokenizerTrainConfig: holdout_frames must be >= 1, frame_stride >= 0 "
                 f"(0 = span the dataset), max_frames >= 2; got {self.holdout_frames}, "
                 f"{self.frame_stride}, {self.max_frames}"
+            )
+        if self.augment_shift < 0 or not 0 <= self.augment_colour < 1 or self.eval_every < 0:
+            raise ConfigError(
+                "TokenizerTrainConfig: augment_shift must be >= 0 pixels, augment_colour in "
+                f"[0, 1), eval_every >= 0 (0 = off); got {self.augment_shift}, "
+                f"{self.augment_colour}, {self.eval_every}"
             )
         if self.holdout_every < 2:
             raise ConfigError(

@@ -100,6 +100,18 @@ def evaluate(
     return results, recons
 
 
+def _psnr_curve(run_dir: Path) -> str | None:
+    """psnr_curve.png (training batches vs held-out frames against step) from metrics.jsonl,
+    when the run logged held-out figures (eval_every); returns its name or None."""
+    from gr2jax.train.plots import loss_curve_png, read_metrics
+
+    records = read_metrics(run_dir)
+    if not any(r.get("split") == "val" for r in records):
+        return None
+    loss_curve_png(records, run_dir / "psnr_curve.png", key="psnr")
+    return "psnr_curve.png"
+
+
 def psnr_by_group(frames: np.ndarray, recons: np.ndarray, group: np.ndarray) -> dict:
     """{group: mean per-frame PSNR (dB) of its frames, frames: int} for str group [N]."""
     db = metrics.psnr(frames, recons)
@@ -174,6 +186,14 @@ def _markdown(report: dict) -> str:
         "![originals (top) and reconstructions (bottom)](recon_grid.png)",
         "",
     ]
+    if report.get("curve"):
+        lines += [
+            "PSNR (dB) of the training batches (blue) and of the held-out frames (orange, mean "
+            "over views) against step:",
+            "",
+            f"![PSNR curve]({report['curve']})",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -215,6 +235,7 @@ def write_report(
         scale = max(1, 96 // frames.shape[1])  # small frames are hard to judge at 1:1
         grids.append(comparison_grid(frames[:n], recons[v][:n], scale=scale))
     write_png(run_dir / "recon_grid.png", stack_vertically(grids))
+    curve = _psnr_curve(run_dir)
     mean_psnr = float(np.mean([r["psnr_db"] for r in views.values()]))
     min_usage = float(np.min([r["usage"] for r in views.values()]))
     report = {
@@ -232,6 +253,7 @@ def write_report(
         "targets": {"psnr": mean_psnr >= TARGET_PSNR_DB, "usage": min_usage >= TARGET_USAGE},
         "config": to_dict(cfg),
         "grid": "recon_grid.png",
+        "curve": curve,
     }
     _write_text(run_dir / "report.json", json.dumps(report, indent=1))
     _write_text(run_dir / "report.md", _markdown(report))

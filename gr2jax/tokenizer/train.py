@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from gr2jax import checkpoint, optim
 from gr2jax.config import from_dict, to_dict
 from gr2jax.tokenizer import losses, quantizers
+from gr2jax.tokenizer.augment import augment_frames
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
 from gr2jax.tokenizer.data import (
     evenly_picked,
@@ -238,9 +239,34 @@ def data_parallel_steps(cfg: TokenizerTrainConfig, mesh=None) -> dict:
 
 
 def sample_batch(frames: dict[str, np.ndarray], step: int, cfg: TokenizerTrainConfig) -> dict:
-    """{view: uint8 [B, H, W, 3]} drawn with replacement; a pure function of (seed, step)."""
+    """{view: uint8 [B, H, W, 3]} drawn with replacement, then augmented as cfg says; a pure
+    function of (seed, step)."""
     rng = np.random.default_rng([cfg.seed, step])
-    return {v: f[rng.integers(0, len(f), cfg.batch_size)] for v, f in frames.items()}
+    batch = {v: f[rng.integers(0, len(f), cfg.batch_size)] for v, f in frames.items()}
+    if cfg.augment_shift or cfg.augment_flip or cfg.augment_colour:
+        batch = {
+            v: augment_frames(
+                b,
+                rng,
+                shift=cfg.augment_shift,
+                flip=cfg.augment_flip,
+                colour=cfg.augment_colour,
+            )
+            for v, b in batch.items()
+        }
+    return batch
+
+
+def holdout_metrics(params, cfg: TokenizerTrainConfig, holdout: dict[str, np.ndarray]) -> dict:
+    """{"psnr": mean over views, "psnr_<view>", "ssim_<view>", "usage_<view>"} on the held-out
+    frames: the validation curve beside the training batches' PSNR."""
+    from gr2jax.tokenizer.report import evaluate
+
+    views, _ = evaluate(params, cfg.model, holdout, batch=cfg.eval_batch)
+    out = {"psnr": float(np.mean([r["psnr_db"] for r in views.values()]))}
+    for v, r in views.items():
+        out.update({f"psnr_{v}": r["psnr_db"], f"ssim_{v}": r["ssim"], f"usage_{v}": r["usage"]})
+    return out
 
 
 # --- checkpoints ---------------------------------------------------------------------------------
@@ -473,7 +499,12 @@ def train(
             last = {k: float(v) for k, v in jax.device_get(metrics).items()}
             bar.set_postfix(loss=f"{last['loss']:.4f}", psnr=f"{last['psnr']:.1f}")
             with open(log_path, "a") as f:
-                f.write(json.dumps({"step": done, **last}) + "\n")
+                f.write(json.dumps({"step": done, "split": "train", **last}) + "\n")
+        if cfg.eval_every and done % cfg.eval_every == 0:
+            held = holdout_metrics(state["params"], cfg, holdout)
+            bar.set_postfix(loss=f"{last.get('loss', 0):.4f}", val_psnr=f"{held['psnr']:.1f}")
+            with open(log_path, "a") as f:
+                f.write(json.dumps({"step": done, "split": "val", **held}) + "\n")
         out_of_time = max_seconds is not None and time.perf_counter() - t_start >= max_seconds
         if done % cfg.checkpoint_every == 0 or done == end or out_of_time:
             save(done)

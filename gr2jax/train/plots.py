@@ -28,7 +28,7 @@ def loss_curve_png(records: list[dict], path: Path, *, key: str = "loss") -> Pat
     img = Image.new("RGB", (w, h), "white")
     draw = ImageDraw.Draw(img)
     series = {
-        split: [(r["step"], r[key]) for r in records if r["split"] == split and key in r]
+        split: [(r["step"], r[key]) for r in records if r.get("split") == split and key in r]
         for split in ("train", "val")
     }
     points = [p for s in series.values() for p in s]

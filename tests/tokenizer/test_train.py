@@ -258,3 +258,20 @@ def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):
     by = psnr_by_group(a, b, np.array(["x", "x", "y", "y"]))
     assert by["x"] == {"psnr_db": float(psnr(a[:1], a[:1])[0]), "frames": 2}
     assert np.isclose(by["y"]["psnr_db"], 20 * np.log10(255 / 10))
+
+
+def test_held_out_figures_are_logged_during_training_and_plotted(tmp_path, frames):
+    cfg = _small_cfg(tmp_path / "curve", eval_every=3, augment_shift=2, augment_flip=True)
+    report = train(cfg, frames, progress=False)["report"]
+    records = [
+        json.loads(x) for x in (tmp_path / "curve" / "metrics.jsonl").read_text().splitlines()
+    ]
+    val = [r for r in records if r["split"] == "val"]
+    assert [r["step"] for r in val] == [3, 6]
+    assert [r["step"] for r in records if r["split"] == "train"] == [2, 4, 6]
+    # the last held-out figures are the report's (same params, same frames)
+    assert np.isclose(val[-1]["psnr_synthetic"], report["views"]["synthetic"]["psnr_db"])
+    assert 0 < val[-1]["usage_synthetic"] <= 1 and np.isclose(val[-1]["psnr"], report["psnr_db"])
+    assert report["curve"] == "psnr_curve.png"
+    assert (tmp_path / "curve" / "psnr_curve.png").read_bytes()[:4] == b"\x89PNG"
+    assert "psnr_curve.png" in (tmp_path / "curve" / "report.md").read_text()
