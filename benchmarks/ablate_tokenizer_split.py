@@ -2,6 +2,7 @@
 
     python benchmarks/ablate_tokenizer_split.py data=data/video_default frames=1200 steps=800 \
         [preset=default] [batch=16] [holdout=128] [every=10] [dtype=float32] \
+        [runs=prefix,spread] [augment=shift:4,flip:1,colour:0.1] \
         out=benchmarks/results/tokenizer_split_cpu.json
 
 Two runs with the same model, steps, batch and number of training frames, judged on the same
@@ -10,6 +11,9 @@ held-out scenes (`split_holdout`'s: whole rollouts spread over the corpus, never
   took at frame_stride=1 from a corpus bigger than max_frames (few scenes);
 - `spread`: `frames` frames picked evenly from all remaining scenes (frame_stride=0).
 Each is also scored on frames of its own training set, so the table shows the gap.
+`runs` picks which of the two to train; with `augment` each is trained a second time with that
+training-batch augmentation (`<run>+augment`: TokenizerTrainConfig.augment_* fields, short
+names shift / flip / colour), on the same frames, so the table shows what augmentation buys.
 Writes the JSON and a Markdown table beside it (.md).
 """
 
@@ -40,6 +44,8 @@ DEFAULTS = {
     "holdout": "128",
     "every": "10",
     "dtype": "float32",
+    "runs": "prefix,spread",
+    "augment": "",
     "run_dir": "runs/ablate_tokenizer_split",
     "out": "benchmarks/results/tokenizer_split_cpu.json",
 }
@@ -55,6 +61,18 @@ def training_sets(train_frames: dict, train_scene: np.ndarray, n: int) -> dict:
         name: ({v: f[idx] for v, f in train_frames.items()}, train_scene[idx])
         for name, idx in picks.items()
     }
+
+
+def augment_fields(spec: str) -> dict:
+    """ "shift:4,flip:1,colour:0.1" -> {"augment_shift": 4, "augment_flip": True, ...}."""
+    kinds = {"shift": int, "flip": lambda x: bool(int(x)), "colour": float}
+    out = {}
+    for item in filter(None, spec.split(",")):
+        name, _, value = item.partition(":")
+        if name not in kinds or not value:
+            raise SystemExit(f"augment item {item!r}: expected name:value, names {sorted(kinds)}")
+        out[f"augment_{name}"] = kinds[name](value)
+    return out
 
 
 def main(argv: list[str]) -> None:
@@ -74,9 +92,19 @@ def main(argv: list[str]) -> None:
         checkpoint_every=10**6,
         keep_checkpoints=1,
     )
+    sets = training_sets(train_all, train_scene, n)
+    wanted = opts["runs"].split(",")
+    if unknown := sorted(set(wanted) - set(sets)):
+        raise SystemExit(f"runs={opts['runs']}: unknown {unknown}; expected {sorted(sets)}")
+    augment = augment_fields(opts["augment"])
+    plans = [(name, name, {}) for name in wanted]
+    plans += [(f"{name}+augment", name, augment) for name in wanted if augment]
     runs = {}
-    for name, (train_frames, ts) in training_sets(train_all, train_scene, n).items():
-        cfg = dataclasses.replace(base, data=opts["data"], run_dir=f"{opts['run_dir']}/{name}")
+    for name, pick, extra in plans:
+        train_frames, ts = sets[pick]
+        cfg = dataclasses.replace(
+            base, data=opts["data"], run_dir=f"{opts['run_dir']}/{name}", **extra
+        )
         t0 = time.perf_counter()
         train(cfg, train_frames, progress=True, report=False)
         seconds = time.perf_counter() - t0
@@ -90,6 +118,7 @@ def main(argv: list[str]) -> None:
             "train_scenes": int(len(np.unique(ts))),
             "seconds": seconds,
             "step": tok.step,
+            "augment": extra,
             "views": {
                 v: {
                     "train_psnr_db": on_train[v]["psnr_db"],
@@ -110,7 +139,7 @@ def main(argv: list[str]) -> None:
         "corpus_scenes": int(len(np.unique(scene))),
         "holdout_scenes": held_ids,
         "holdout_frames": holdout,
-        "config": {k: opts[k] for k in ("preset", "steps", "batch", "frames", "dtype")},
+        "config": {k: opts[k] for k in ("preset", "steps", "batch", "frames", "dtype", "augment")},
         "runs": runs,
     }
     out = Path(opts["out"])
@@ -123,13 +152,14 @@ def main(argv: list[str]) -> None:
 def markdown(r: dict) -> str:
     c = r["config"]
     lines = [
-        "# Tokenizer: training frames from a prefix of the corpus vs spread over it "
-        f"({r['device']})",
+        "# Tokenizer: training frames from a prefix of the corpus vs spread over it"
+        + (f", with and without augmentation ({c['augment']})" if c.get("augment") else "")
+        + f" ({r['device']})",
         "",
         f"`{r['data']}`: {r['corpus_frames']} frames per view in {r['corpus_scenes']} scenes; "
         f"held out: {r['holdout_frames']} frames from scenes {r['holdout_scenes']} (never "
         f"trained on). Preset {c['preset']} ({c['dtype']}), {c['steps']} steps x {c['batch']} "
-        f"frames, {c['frames']} training frames per view in both runs.",
+        f"frames, {c['frames']} training frames per view in every run.",
         "",
         "| run | training scenes | view | PSNR on own training frames | held-out PSNR | gap | "
         "held-out SSIM | held-out usage | train s |",

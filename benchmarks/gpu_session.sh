@@ -8,7 +8,8 @@
 # model (S and B tokens/s, MFU, memory, latency; MODEL_CONFIGS=preset:remat:mode:batch[:mask],..),
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
-# (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view, then its report), attention_check
+# (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view,
+# TOK_EXTRA="augment_shift=4 ..." more overrides; then its report), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation), profile (kernel
 # time per kind and XLA's memory analysis of a training step; PROFILE_CONFIGS="preset:remat:batch
@@ -44,7 +45,8 @@ for s in "$@"; do case $s in
   tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
       data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
       max_frames=${TOK_FRAMES:-60000} \
-      checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 ;;
+      checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 \
+      ${TOK_EXTRA:-} ;;
   bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
       singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;
   attention_check) step attention_check 120 python3 benchmarks/check_gpu_attention.py $R/attention_check_gpu.json ;;

@@ -530,6 +530,22 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         tokenizer_split_rows,
     ),
     (
+        "Tokenizer training-batch augmentation (same training frames, same held-out scenes)",
+        "tokenizer_augment",
+        [
+            "file",
+            "device",
+            "run",
+            "training scenes",
+            "view",
+            "PSNR on own training frames",
+            "held-out PSNR",
+            "held-out codes used",
+            "steps",
+        ],
+        tokenizer_split_rows,
+    ),
+    (
         "CALVIN-protocol evaluation",
         "eval_",
         [

@@ -206,9 +206,13 @@ register_preset(
         disc_layers=2,
     ),
 )
-register_preset("tokenizer_train", "default", TokenizerTrainConfig(model=DEFAULT))
+# Augmented batches: on held-out scenes +1.7 / +1.9 dB (static / wrist) for a tokenizer that
+# trained on few scenes, whose gap to its own frames fell from 6.0 to 1.1 dB on the static view
+# (benchmarks/results/tokenizer_augment_cpu.md).
+AUGMENTED = dict(augment_shift=4, augment_flip=True, augment_colour=0.1)
+register_preset("tokenizer_train", "default", TokenizerTrainConfig(model=DEFAULT, **AUGMENTED))
 register_preset(
     "tokenizer_train",
     "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
-    TokenizerTrainConfig(model=DEFAULT, steps=30000, adv_weight=0.1, adv_start=10000),
+    TokenizerTrainConfig(model=DEFAULT, steps=30000, adv_weight=0.1, adv_start=10000, **AUGMENTED),
 )
