@@ -261,8 +261,12 @@ def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):
 
 
 def test_held_out_figures_are_logged_during_training_and_plotted(tmp_path, frames):
+    """Over two devices (params replicated on the mesh, frames on the host), with augmented
+    batches: held-out figures every eval_every steps, the last equal to the report's."""
+    from gr2jax.parallel import make_mesh
+
     cfg = _small_cfg(tmp_path / "curve", eval_every=3, augment_shift=2, augment_flip=True)
-    report = train(cfg, frames, progress=False)["report"]
+    report = train(cfg, frames, progress=False, mesh=make_mesh(2))["report"]
     records = [
         json.loads(x) for x in (tmp_path / "curve" / "metrics.jsonl").read_text().splitlines()
     ]
