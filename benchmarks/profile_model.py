@@ -7,7 +7,8 @@ Kinds: matmul (cuBLAS / cuBLASLt / CUTLASS gemms), attention (cuDNN fused attent
 (XLA's elementwise / reduction kernels: norms, GELU, casts, the optimizer), copy (memcpy and
 memset), other. `busy_s` is the union of kernel time on the device; `step_s - busy_s` per step
 is time the GPU sat idle (launch gaps, host work). Runs on the CPU too (no kernel names there,
-only the memory analysis and timings).
+only the memory analysis and timings). `hlo_copies` lists the copies in the compiled step's
+HLO with the JAX op each came from, to tell what the trace's memcpy time is.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import collections
 import gzip
 import json
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -113,6 +115,61 @@ def summarize_trace(trace: dict, steps: int, top: int = 25) -> dict:
     }
 
 
+DTYPE_BYTES = {"pred": 1, "s8": 1, "u8": 1, "bf16": 2, "f16": 2, "s16": 2, "u16": 2}
+DTYPE_BYTES |= {"f32": 4, "s32": 4, "u32": 4, "f64": 8, "s64": 8, "u64": 8}
+_COMPUTATION = re.compile(r"^(?:ENTRY\s+)?%?([\w.\-]+) \(.*\{$")
+_INSTRUCTION = re.compile(
+    r"^\s*(?:ROOT\s+)?%?(?P<name>[\w.\-]+) = \(?(?P<dtype>[a-z]+\d*)\[(?P<dims>[\d,]*)\]"
+    r".*? (?P<op>copy|copy-start|fusion)\("
+)
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
+
+
+def hlo_copies(hlo_text: str, top: int = 20) -> dict:
+    """The copies in a compiled module's HLO text: unfused `copy` / `copy-start` instructions
+    and copy fusions (XLA's `wrapped_copy*` / `copy*` kernels), outside fusion bodies, with
+    their size and the JAX op they came from (metadata op_name). Sizes are per execution of
+    their computation: one inside the layer scan's while body runs once per layer.
+    Returns {"copies", "bytes", "top": [...], "by_source": [...]}, largest first."""
+    rows, computation = [], ""
+    for line in hlo_text.splitlines():
+        if m := _COMPUTATION.match(line):
+            computation = m.group(1)
+            continue
+        if computation.startswith(("fused_computation", "wrapped_")):
+            continue  # a fusion's body: runs inside its fusion kernel, not as a copy of its own
+        m = _INSTRUCTION.match(line)
+        if not m or m.group("dtype") not in DTYPE_BYTES:
+            continue
+        name, op = m.group("name"), m.group("op")
+        if op == "fusion" and not name.startswith(("wrapped_copy", "copy")):
+            continue
+        dims = [int(d) for d in m.group("dims").split(",") if d]
+        source = _OP_NAME.search(line)
+        rows.append(
+            {
+                "name": name,
+                "shape": f"{m.group('dtype')}{dims}",
+                "bytes": int(np.prod(dims, dtype=np.int64)) * DTYPE_BYTES[m.group("dtype")],
+                "computation": computation,
+                "op_name": source.group(1) if source else "",
+            }
+        )
+    rows.sort(key=lambda r: -r["bytes"])
+    by_source = collections.defaultdict(lambda: {"bytes": 0, "count": 0})
+    for r in rows:  # XLA's own copies (loop carries, layouts) have no op_name: their computation
+        source = r["op_name"] or f"(XLA, in {r['computation']})"
+        by_source[source]["bytes"] += r["bytes"]
+        by_source[source]["count"] += 1
+    sources = sorted(by_source.items(), key=lambda kv: -kv[1]["bytes"])
+    return {
+        "copies": len(rows),
+        "bytes": int(sum(r["bytes"] for r in rows)),
+        "top": rows[:top],
+        "by_source": [{"op_name": k, **v} for k, v in sources[:top]],
+    }
+
+
 def read_perfetto(trace_dir: Path) -> dict:
     files = sorted(trace_dir.rglob("*.trace.json.gz"))
     if not files:
@@ -132,6 +189,7 @@ def profile(preset: str, batch: int, remat: str, mode: str, steps: int) -> dict:
         k: getattr(mem, f"{k}_size_in_bytes", 0) / 1e9
         for k in ("argument", "output", "temp", "alias", "generated_code")
     }
+    copies = hlo_copies(compiled.as_text())
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     dt, state, m = timed_train_steps(compiled, state, data, steps, warmup=2)
@@ -155,6 +213,7 @@ def profile(preset: str, batch: int, remat: str, mode: str, steps: int) -> dict:
         "xla_flops_per_step": float((cost or {}).get("flops", 0.0)),
         "memory_gb": memory,
         "trace": kernels,
+        "hlo_copies": copies,
     }
 
 
@@ -176,6 +235,10 @@ def main(argv):
         print(f"{k:10s} {v * 1e3:8.2f} ms/step")
     for k in t.get("top_kernels", [])[:12]:
         print(f"{k['s_per_step'] * 1e3:8.2f} ms  {k['kind']:9s} {k['name'][:90]}")
+    c = r["hlo_copies"]
+    print(f"HLO copies: {c['copies']} instructions, {c['bytes'] / 1e9:.2f} GB per pass")
+    for k in c["by_source"][:8]:
+        print(f"{k['bytes'] / 1e6:10.1f} MB  x{k['count']:<4d} {k['op_name'][-100:]}")
     print(f"wrote {out}")
 
 

@@ -70,3 +70,62 @@ def test_summary_without_stream_names_drops_the_derived_op_lines():
         {"ph": "X", "pid": 1, "tid": 2, "name": "gemm_a", "ts": 0, "dur": 10},
     ]
     assert prof.summarize_trace({"traceEvents": events}, steps=1)["kernels"] == 1
+
+
+HLO = """\
+%fused_computation.4 (param_0.7: f32[32,32]) -> f32[32,32] {
+  %copy.5 = f32[32,32]{1,0} copy(%param_0.7)
+  ROOT %rev.2 = f32[32,32]{1,0} reverse(%copy.5), dimensions={1}
+}
+%wrapped_copy_computation (param_0.9: f32[32,32]) -> f32[32,32] {
+  ROOT %copy.6 = f32[32,32]{0,1} copy(%param_0.9), metadata={op_name="w"}
+}
+%region_0.5 (arg_tuple.1: (s32[], bf16[8,1024,64])) -> (s32[], bf16[8,1024,64]) {
+  %copy.13 = bf16[8,1024,64]{2,1,0} copy(%get-tuple-element.19), metadata={op_name="body/rev"}
+  %copy.12 = s32[] copy(%get-tuple-element.18)
+  %loop_add_fusion = f32[4]{0} fusion(%a, %b), kind=kLoop, calls=%fused_computation.1
+  %cs = (bf16[2,64]{1,0}, bf16[2,64]{1,0}, u32[]) copy-start(%p), metadata={op_name="jit(f)/slice"}
+}
+ENTRY %main.7 (x.1: f32[32,32], w.1: f32[4,32,32]) -> f32[32,32] {
+ %wrapped_copy = f32[32,32]{0,1} fusion(%x), calls=%wrapped_copy_computation, metadata={op_name="w"}
+  ROOT %copy.18 = f32[64,32]{1,0} copy(%x.1), metadata={op_name="body/rev"}
+}
+"""
+
+
+def test_hlo_copies_lists_unfused_copies_by_size_and_source():
+    c = prof.hlo_copies(HLO)
+    names = [r["name"] for r in c["top"]]
+    # copies inside fusion bodies are not kernels of their own; the add fusion is no copy
+    assert names == ["copy.13", "copy.18", "wrapped_copy", "cs", "copy.12"]
+    assert c["top"][0] == {
+        "name": "copy.13",
+        "shape": "bf16[8, 1024, 64]",
+        "bytes": 8 * 1024 * 64 * 2,
+        "computation": "region_0.5",
+        "op_name": "body/rev",
+    }
+    assert c["top"][3]["bytes"] == 2 * 64 * 2  # copy-start: its first (destination) shape
+    assert c["copies"] == 5 and c["bytes"] == sum(r["bytes"] for r in c["top"])
+    rev = c["by_source"][0]
+    assert rev == {
+        "op_name": "body/rev",
+        "bytes": 8 * 1024 * 64 * 2 + 64 * 32 * 4,
+        "count": 2,
+    }
+
+
+def test_hlo_copies_reads_a_real_compiled_module():
+    import jax
+    import jax.numpy as jnp
+
+    def f(x, w):
+        def body(h, wi):
+            return jnp.tanh(h[:, ::-1] @ wi).T, h.sum()
+
+        return jax.lax.scan(body, x, w)
+
+    text = jax.jit(f).lower(jnp.ones((32, 32)), jnp.ones((4, 32, 32))).compile().as_text()
+    c = prof.hlo_copies(text)
+    assert c["copies"] >= 1 and all(r["bytes"] >= 4 for r in c["top"])
+    assert not any(r["computation"].startswith("fused_computation") for r in c["top"])
