@@ -183,6 +183,20 @@ def attention_check_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+# Columns of the tokenizer ablations (ablate_tokenizer_split.py): a row per run and view.
+TOKENIZER_RUN_HEADER = [
+    "file",
+    "device",
+    "run",
+    "training scenes",
+    "view",
+    "PSNR on own training frames",
+    "held-out PSNR",
+    "held-out codes used",
+    "steps",
+]
+
+
 def tokenizer_split_rows(name: str, d: dict) -> list[list[str]]:
     return [
         [
@@ -516,33 +530,13 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
     (
         "Tokenizer training frames: a corpus prefix vs spread over it (same held-out scenes)",
         "tokenizer_split",
-        [
-            "file",
-            "device",
-            "run",
-            "training scenes",
-            "view",
-            "PSNR on own training frames",
-            "held-out PSNR",
-            "held-out codes used",
-            "steps",
-        ],
+        TOKENIZER_RUN_HEADER,
         tokenizer_split_rows,
     ),
     (
         "Tokenizer training-batch augmentation (same training frames, same held-out scenes)",
         "tokenizer_augment",
-        [
-            "file",
-            "device",
-            "run",
-            "training scenes",
-            "view",
-            "PSNR on own training frames",
-            "held-out PSNR",
-            "held-out codes used",
-            "steps",
-        ],
+        TOKENIZER_RUN_HEADER,
         tokenizer_split_rows,
     ),
     (

@@ -243,18 +243,14 @@ def sample_batch(frames: dict[str, np.ndarray], step: int, cfg: TokenizerTrainCo
     function of (seed, step)."""
     rng = np.random.default_rng([cfg.seed, step])
     batch = {v: f[rng.integers(0, len(f), cfg.batch_size)] for v, f in frames.items()}
-    if cfg.augment_shift or cfg.augment_flip or cfg.augment_colour:
-        batch = {
-            v: augment_frames(
-                b,
-                rng,
-                shift=cfg.augment_shift,
-                flip=cfg.augment_flip,
-                colour=cfg.augment_colour,
-            )
-            for v, b in batch.items()
-        }
-    return batch
+    # After the indices, and drawing nothing when augmentation is off: unaugmented batches
+    # are what they always were.
+    return {
+        v: augment_frames(
+            b, rng, shift=cfg.augment_shift, flip=cfg.augment_flip, colour=cfg.augment_colour
+        )
+        for v, b in batch.items()
+    }
 
 
 def holdout_metrics(params, cfg: TokenizerTrainConfig, holdout: dict[str, np.ndarray]) -> dict:
