@@ -10,7 +10,7 @@
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view,
-# TOK_EXTRA="augment_shift=4 ..." more overrides; then its report), attention_check
+# TOK_EXTRA="augment_shift=4 ..." more overrides, TOK_RUN its run dir under /tmp/results; then its report), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation), profile (kernel
 # time per kind and XLA's memory analysis of a training step; PROFILE_CONFIGS="preset:remat:batch
@@ -44,8 +44,8 @@ for s in "$@"; do case $s in
   data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
       what=${WHAT:-demos,video} demos.singles_per_variant=${DEMOS:-100} \
       demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} video.steps=${VIDEO_STEPS:-240} ;;
-  tokenizer_train) step tokenizer_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
-      data=/tmp/data/video_large run_dir=$R/tokenizer_run steps=${TOK_STEPS:-4000} batch_size=64 \
+  tokenizer_train) step ${TOK_RUN:-tokenizer_run}_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
+      data=/tmp/data/video_large run_dir=$R/${TOK_RUN:-tokenizer_run} steps=${TOK_STEPS:-4000} batch_size=64 \
       max_frames=${TOK_FRAMES:-60000} \
       checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 \
       ${TOK_EXTRA:-} ;;
