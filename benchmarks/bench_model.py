@@ -31,7 +31,7 @@ from gr2jax import optim
 from gr2jax.config import get_preset
 from gr2jax.model import count_params, finetune_loss, init_params, predict_actions, pretrain_loss
 from gr2jax.model.gr2 import make_layout
-from gr2jax.nn import effective_unroll
+from gr2jax.nn import STEP_SCHEDULES, effective_unroll
 from gr2jax.train.steps import init_train_state, make_train_step
 
 PEAK_BF16 = {"H100": 989e12, "H200": 989e12}
@@ -337,13 +337,16 @@ def main(argv):
         results["runs"].append(r)
         write_results(out, results)  # after every run: a time-boxed call keeps what it measured
     latency_presets = dict.fromkeys(g[0] for g in grid) if opts.get("latency", "1") != "0" else {}
-    # latency_schedules=loop,batched: predict_actions under each StepCausal schedule (at batch
-    # 1 the loop's ten small attention calls per layer are mostly launch overhead).
+    # latency_schedules=loop,batched,dense: predict_actions under each StepCausal schedule (at
+    # batch 1 the loop's ten small attention calls per layer are mostly launch overhead), and
+    # "dense": the same pattern as one masked call per layer (the path before StepCausal).
     latency_schedules = opts.get("latency_schedules", "loop").split(",")
+    for sched in latency_schedules:
+        if sched not in (*STEP_SCHEDULES, "dense"):
+            raise SystemExit(f"latency_schedules: {sched!r}; expected {STEP_SCHEDULES} or dense")
     for name, sched in ((n, s) for n in latency_presets for s in latency_schedules):
-        lat = run_isolated(
-            [f"preset={name}", "mode=latency", "batch=1", f"schedule={sched}", *common]
-        )
+        how = ["mask=dense", "schedule=loop"] if sched == "dense" else [f"schedule={sched}"]
+        lat = run_isolated([f"preset={name}", "mode=latency", "batch=1", *how, *common])
         lat.update(preset=name, schedule=sched)
         print(json.dumps(lat), flush=True)
         results["latency"].append(lat)
