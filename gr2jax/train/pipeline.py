@@ -12,6 +12,7 @@ of another preset) runs before the first training step.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 
@@ -34,7 +35,9 @@ from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
 class JobConfig:
     preset: str = "tiny"
     data: str = "data/video_default"
-    tokenizer: str = "runs/tokenizer_default"  # a tokenizer run dir; trained on `data` if empty
+    # A tokenizer run dir, trained on `data` (tokenizer_preset, tokenizer_steps) if it holds no
+    # checkpoint. Named for the preset, so `make tokenizer` (preset default) has its own.
+    tokenizer: str = "runs/tokenizer_tiny"
     tokenizer_preset: str = "tiny"
     tokenizer_steps: int = 400
     run_dir: str = "runs/pretrain_tiny"
@@ -122,12 +125,60 @@ def ensure_tokenizer(cfg: JobConfig) -> str:
     return cfg.tokenizer
 
 
+def tokenizer_checkpoint(tokenizer: str) -> Path:
+    """The resolved step dir of a tokenizer run's latest step: what token stores and GR-2
+    checkpoints record as the tokenizer their codes come from."""
+    return checkpoint.step_dir(tokenizer, checkpoint.latest_step(tokenizer)).resolve()
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def same_checkpoint(a: str | Path, b: str | Path) -> bool:
+    """Whether two checkpoint step dirs are one: the same path, or byte-equal arrays (a copied
+    or moved run)."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    fa, fb = a / checkpoint.ARRAYS, b / checkpoint.ARRAYS
+    if not (fa.is_file() and fb.is_file()) or fa.stat().st_size != fb.stat().st_size:
+        return False
+    return _file_digest(fa) == _file_digest(fb)
+
+
+def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> None:
+    """Refuse a GR-2 checkpoint in `run` (a run dir or step dir) whose codes came from another
+    tokenizer than this job's: another tokenizer's code 17 is another picture, so resuming or
+    fine-tuning on it would silently start over. Nothing to check where `run` holds no
+    checkpoint (a fresh run; `init` errors are restore's) or one that recorded no tokenizer."""
+    run = Path(run)
+    if (run / checkpoint.META).is_file():
+        step_dir = run
+    elif checkpoint.latest_step(run) is not None:
+        step_dir = checkpoint.step_dir(run, checkpoint.latest_step(run))
+    else:
+        return
+    recorded = checkpoint.read_meta(step_dir).get("metadata", {}).get("tokenizer")
+    if recorded and not same_checkpoint(recorded, tokenizer_step):
+        raise ConfigError(
+            f"{role}={run} was trained on the codes of tokenizer {recorded}, but this job's "
+            f"tokenizer is {tokenizer_step}; another tokenizer's codes mean other pictures. "
+            f"Pass tokenizer=<the run dir of {recorded}> (a copy of it will do), or "
+            + ("another run_dir to start afresh." if role == "run_dir" else "init= another run.")
+        )
+
+
 def ensure_token_store(data: str, tokenizer: str) -> str:
     from gr2jax.tokenizer.store import tokenize_dataset
 
     out = Path(str(Path(data)) + "_tokens")
     meta_file = out / "meta.json"
-    tok_path = str(checkpoint.step_dir(tokenizer, checkpoint.latest_step(tokenizer)).resolve())
+    tok_path = str(tokenizer_checkpoint(tokenizer))
     if (
         meta_file.is_file()
         and json.loads(meta_file.read_text())["tokenizer"]["checkpoint"] == tok_path
@@ -234,6 +285,10 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     ensure_dataset(cfg.data, kind)
     ds = open_dataset(cfg.data)
     tokenizer = ensure_tokenizer(cfg)
+    # Before the token store is (re)built: a resumed or fine-tuned model must keep its codes.
+    check_same_tokenizer(cfg.run_dir, tokenizer_checkpoint(tokenizer), "run_dir")
+    if finetune and getattr(cfg, "init", ""):
+        check_same_tokenizer(cfg.init, tokenizer_checkpoint(tokenizer), "init")
     token_store = ensure_token_store(cfg.data, tokenizer)
     tmeta, codes, grid = _load_tokens(token_store)
     views = tuple(v for v in ("static", "wrist") if v in tmeta["views"]) or tuple(tmeta["views"])

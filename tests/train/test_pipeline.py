@@ -179,3 +179,52 @@ def test_pretrained_compatibility_ignores_execution_settings_only():
     deeper = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, depth=5))
     with pytest.raises(ConfigError, match="runs/pre was pre-trained with backbone="):
         check_pretrained_compatible(saved, deeper, "runs/pre")
+
+
+def _tokenizer_copy(root, dest, *, perturb: bool):
+    """A copy of the fixture's tokenizer run; with `perturb`, one weight changed (another
+    tokenizer, whose codes mean other pictures)."""
+    import shutil
+
+    from safetensors.numpy import load_file, save_file
+
+    shutil.copytree(root / "tok", dest)
+    if perturb:
+        path = checkpoint.step_dir(dest, checkpoint.latest_step(dest)) / checkpoint.ARRAYS
+        tensors = load_file(path)
+        name = sorted(k for k in tensors if "params" in k)[0]
+        tensors[name] = tensors[name] + 1.0
+        save_file(tensors, path)
+    return dest
+
+
+def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path):
+    from gr2jax.train.pipeline import check_same_tokenizer, tokenizer_checkpoint
+
+    root, _, _ = tiny_runs
+    copy = tokenizer_checkpoint(_tokenizer_copy(root, tmp_path / "copy", perturb=False))
+    other = tokenizer_checkpoint(_tokenizer_copy(root, tmp_path / "other", perturb=True))
+    # The same tokenizer, or a byte-equal copy of it elsewhere, is accepted ...
+    check_same_tokenizer(root / "pre", tokenizer_checkpoint(root / "tok"), "init")
+    check_same_tokenizer(root / "pre", copy, "init")
+    check_same_tokenizer(checkpoint.step_dir(root / "fine", 4), copy, "run_dir")
+    check_same_tokenizer(tmp_path / "no_run_yet", other, "run_dir")  # nothing to resume
+    # ... another one is refused, naming the tokenizer the checkpoint was trained with.
+    with pytest.raises(ConfigError, match="trained on the codes of tokenizer .*another run_dir"):
+        check_same_tokenizer(root / "pre", other, "run_dir")
+    # End to end: resuming pre-training and fine-tuning from it with the other tokenizer are
+    # both refused before the dataset's token store is rebuilt for it.
+    store_meta = (root / "video_tokens" / "meta.json").read_text()
+    common = {**_job_settings(root), "tokenizer": str(tmp_path / "other")}
+    with pytest.raises(ConfigError, match="run_dir=.*trained on the codes"):
+        run_pretrain(PretrainConfig(data=str(root / "video"), run_dir=str(root / "pre"), **common))
+    assert (root / "video_tokens" / "meta.json").read_text() == store_meta
+    with pytest.raises(ConfigError, match="init=.*trained on the codes.*init= another run"):
+        run_finetune(
+            FinetuneConfig(
+                data=str(root / "demos"),
+                run_dir=str(tmp_path / "fine"),
+                init=str(root / "pre"),
+                **common,
+            )
+        )
