@@ -15,6 +15,7 @@ the new one is complete.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -97,6 +98,26 @@ def _flatten_arrays(tree: Any) -> dict[str, np.ndarray]:
 
 def step_dir(run_dir: str | Path, step: int) -> Path:
     return Path(run_dir) / f"step_{step:08d}"
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def same_checkpoint(a: str | Path, b: str | Path) -> bool:
+    """Whether two step dirs hold one checkpoint: the same path, or byte-equal arrays (a copied
+    or moved run)."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    fa, fb = a / ARRAYS, b / ARRAYS
+    if not (fa.is_file() and fb.is_file()) or fa.stat().st_size != fb.stat().st_size:
+        return False
+    return _file_digest(fa) == _file_digest(fb)
 
 
 def list_steps(run_dir: str | Path) -> list[int]:

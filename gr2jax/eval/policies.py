@@ -313,6 +313,14 @@ def load_gr2(
             f"{where}: no tokenizer: pass tokenizer=<checkpoint> or store metadata.tokenizer"
         )
     tok = load_tokenizer(tok_path)
+    recorded = metadata.get("tokenizer")
+    # An explicit tokenizer= is for a moved one; another tokenizer's codes are other pictures.
+    if tokenizer and recorded and Path(recorded).is_dir():
+        if not checkpoint.same_checkpoint(recorded, tok.path):
+            raise checkpoint.CheckpointError(
+                f"{ckpt} was trained on the codes of tokenizer {recorded}, not of {tok.path} "
+                "(tokenizer=); leave tokenizer= out, or pass that tokenizer or a copy of it"
+            )
     tok_cfg = tok.cfg
 
     def encode_fn(p, frames, view):

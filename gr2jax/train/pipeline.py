@@ -12,8 +12,8 @@ of another preset) runs before the first training step.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
+import sys
 from pathlib import Path
 
 import jax
@@ -131,26 +131,6 @@ def tokenizer_checkpoint(tokenizer: str) -> Path:
     return checkpoint.step_dir(tokenizer, checkpoint.latest_step(tokenizer)).resolve()
 
 
-def _file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def same_checkpoint(a: str | Path, b: str | Path) -> bool:
-    """Whether two checkpoint step dirs are one: the same path, or byte-equal arrays (a copied
-    or moved run)."""
-    a, b = Path(a), Path(b)
-    if a.resolve() == b.resolve():
-        return True
-    fa, fb = a / checkpoint.ARRAYS, b / checkpoint.ARRAYS
-    if not (fa.is_file() and fb.is_file()) or fa.stat().st_size != fb.stat().st_size:
-        return False
-    return _file_digest(fa) == _file_digest(fb)
-
-
 def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> None:
     """Refuse a GR-2 checkpoint in `run` (a run dir or step dir) whose codes came from another
     tokenizer than this job's: another tokenizer's code 17 is another picture, so resuming or
@@ -164,7 +144,16 @@ def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> No
     else:
         return
     recorded = checkpoint.read_meta(step_dir).get("metadata", {}).get("tokenizer")
-    if recorded and not same_checkpoint(recorded, tokenizer_step):
+    if not recorded:
+        return
+    if not Path(recorded).is_dir():  # moved or deleted: nothing to compare with
+        print(
+            f"warning: {role}={run} records tokenizer {recorded}, which no longer exists; "
+            f"trusting that {tokenizer_step} is the same tokenizer",
+            file=sys.stderr,
+        )
+        return
+    if not checkpoint.same_checkpoint(recorded, tokenizer_step):
         raise ConfigError(
             f"{role}={run} was trained on the codes of tokenizer {recorded}, but this job's "
             f"tokenizer is {tokenizer_step}; another tokenizer's codes mean other pictures. "

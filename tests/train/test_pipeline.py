@@ -198,7 +198,7 @@ def _tokenizer_copy(root, dest, *, perturb: bool):
     return dest
 
 
-def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path):
+def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, capsys):
     from gr2jax.train.pipeline import check_same_tokenizer, tokenizer_checkpoint
 
     root, _, _ = tiny_runs
@@ -212,6 +212,17 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path):
     # ... another one is refused, naming the tokenizer the checkpoint was trained with.
     with pytest.raises(ConfigError, match="trained on the codes of tokenizer .*another run_dir"):
         check_same_tokenizer(root / "pre", other, "run_dir")
+    # A recorded tokenizer that no longer exists cannot be compared: trusted, with a warning.
+    checkpoint.save(tmp_path / "moved", 1, {"w": np.zeros(2)}, metadata={"tokenizer": "/gone"})
+    check_same_tokenizer(tmp_path / "moved", other, "run_dir")
+    assert "no longer exists" in capsys.readouterr().err
+    # Evaluation: tokenizer= may name a copy (a moved run), not another tokenizer.
+    from gr2jax.eval.policies import load_gr2
+
+    assert load_gr2(root / "fine")[2]["tokenizer"] == str(tokenizer_checkpoint(root / "tok"))
+    assert load_gr2(root / "fine", tokenizer=tmp_path / "copy")[2]["tokenizer"] == str(copy)
+    with pytest.raises(checkpoint.CheckpointError, match="trained on the codes of tokenizer"):
+        load_gr2(root / "fine", tokenizer=tmp_path / "other")
     # End to end: resuming pre-training and fine-tuning from it with the other tokenizer are
     # both refused before the dataset's token store is rebuilt for it.
     store_meta = (root / "video_tokens" / "meta.json").read_text()
