@@ -347,7 +347,9 @@ def main(argv):
     for name, sched in ((n, s) for n in latency_presets for s in latency_schedules):
         how = ["mask=dense", "schedule=loop"] if sched == "dense" else [f"schedule={sched}"]
         lat = run_isolated([f"preset={name}", "mode=latency", "batch=1", *how, *common])
-        lat.update(preset=name, schedule=sched)
+        # as run: the auto unroll resolved on this backend (the latency process passes none)
+        unroll = effective_unroll(0, get_preset("gr2", name).backbone.depth)
+        lat.update(preset=name, schedule=sched, unroll=unroll)
         print(json.dumps(lat), flush=True)
         results["latency"].append(lat)
         write_results(out, results)

@@ -43,7 +43,7 @@ class TransformerConfig:
     # How a step-causal mask's kernels run (nn.StepCausal): same values, different launches.
     step_attention: Literal["loop", "batched"] = "loop"
     # Layers per lax.scan iteration; 0 = auto: every layer on a GPU (no loop: B trains at 40%
-    # MFU instead of 35% on an H200, benchmarks/results/model_h200_unroll.json), 1 elsewhere
+    # MFU instead of 35% on an H200, benchmarks/results/model_h200_*unroll.json), 1 elsewhere
     # (on the CPU unrolling only lengthens the compile).
     scan_unroll: int = 0
 
