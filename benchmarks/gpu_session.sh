@@ -10,7 +10,8 @@
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view,
-# TOK_EXTRA="augment_shift=4 ..." more overrides, TOK_RUN its run dir under /tmp/results; then its report), attention_check
+# TOK_EXTRA="augment_shift=4 ..." more overrides, TOK_RUN its run dir under /tmp/results; then its report),
+# tokenizer_par (TOK_RUNS="name:overrides;..." trained side by side, same settings), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation), profile (kernel
 # time per kind and XLA's memory analysis of a training step; PROFILE_CONFIGS="preset:remat:batch
@@ -23,12 +24,19 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; R=/tmp/results; mkdir -p "$OUT" $R
 DEADLINE=${DEADLINE:-560}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $R/device.txt
+pack() { tar czf "$OUT/results.tgz" --exclude='step_*' -C $R .; }  # checkpoints: too big to return
 step() { local name=$1 limit=$2; shift 2; local left=$((DEADLINE - SECONDS))
   (( limit > left )) && limit=$left; (( limit < 20 )) && { echo "== $name skipped (no time)"; return; }
   echo "== $name (limit $limit s)"; local t0=$SECONDS
-  timeout "$limit" "$@" > "$R/$name.log" 2>&1; echo "rc=$? ($((SECONDS - t0)) s)"
+  timeout "$limit" "$@" > "$R/$name.log" 2>&1; echo "== $name rc=$? ($((SECONDS - t0)) s)"
   tr '\r' '\n' < "$R/$name.log" | grep -v "import warp\|import mujoco_warp\|it/s" | tail -${TAIL:-4}
-  tar czf "$OUT/results.tgz" --exclude='step_*' -C $R .; }  # checkpoints would be too big to return
+  [ -n "${IN_PARALLEL:-}" ] || pack; }
+tokenizer_train() {  # run dir name, extra overrides (word-split, unglobbed: [1,2,4] stays)
+  set -f; step $1_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
+      data=/tmp/data/video_large run_dir=$R/$1 steps=${TOK_STEPS:-4000} batch_size=64 \
+      max_frames=${TOK_FRAMES:-60000} \
+      checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 \
+      $2; set +f; }
 for s in "$@"; do case $s in
   sim) step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
   sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 \
@@ -44,11 +52,13 @@ for s in "$@"; do case $s in
   data) step data ${DATA_LIMIT:-240} python3 experiments/make_data.py preset=large out=/tmp/data progress=false \
       what=${WHAT:-demos,video} demos.singles_per_variant=${DEMOS:-100} \
       demos.chains_per_variant=${CHAINS:-25} video.rollouts=${VIDEO:-1024} video.steps=${VIDEO_STEPS:-240} ;;
-  tokenizer_train) step ${TOK_RUN:-tokenizer_run}_train ${TOK_LIMIT:-240} python3 experiments/train_tokenizer.py \
-      data=/tmp/data/video_large run_dir=$R/${TOK_RUN:-tokenizer_run} steps=${TOK_STEPS:-4000} batch_size=64 \
-      max_frames=${TOK_FRAMES:-60000} \
-      checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 \
-      ${TOK_EXTRA:-} ;;
+  tokenizer_train) tokenizer_train ${TOK_RUN:-tokenizer_run} "${TOK_EXTRA:-}" ;;
+  tokenizer_par) IFS=';' read -ra runs <<< "${TOK_RUNS:-tokenizer_run:}"
+      # Several tokenizers at once on one GPU (each alone leaves it mostly idle); each run gets
+      # a share of its memory. TOK_RUNS="name:overrides;name:overrides".
+      for r in "${runs[@]}"; do IN_PARALLEL=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c \
+        "print(round(0.9 / ${#runs[@]}, 2))") tokenizer_train "${r%%:*}" "${r#*:}" & done
+      wait; pack ;;
   bench_data) step bench_data ${BENCH_DATA_LIMIT:-240} python3 benchmarks/bench_data.py \
       singles=${DEMOS:-100} chains=${CHAINS:-0} repeat=${REPEAT:-1} out=$R/data_gpu.json ;;
   attention_check) step attention_check 120 python3 benchmarks/check_gpu_attention.py $R/attention_check_gpu.json ;;

@@ -138,6 +138,20 @@ def latest_step(run_dir: str | Path) -> int | None:
     return steps[-1] if steps else None
 
 
+def resolve_step_dir(path: str | Path, what: str = "checkpoint") -> Path:
+    """A step dir as given, or a run dir's latest complete step; CheckpointError naming `what`
+    when the path holds neither."""
+    path = Path(path)
+    if (path / META).is_file():
+        return path
+    if not path.exists():
+        raise CheckpointError(f"{what} path {path} does not exist")
+    step = latest_step(path)
+    if step is None:
+        raise CheckpointError(f"{path} holds no {what} (no complete step_XXXXXXXX directory)")
+    return step_dir(path, step)
+
+
 def replace_dir(tmp: Path, final: Path) -> None:
     """Move a completed directory `tmp` to `final`; an existing `final` is moved aside first and
     deleted only once the new one is in place, so a crash leaves one of the two complete."""
@@ -240,16 +254,7 @@ def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:
     Returns (state, meta). With `target` (a pytree of arrays or ShapeDtypeStructs), the state is
     checked leaf by leaf and returned with the target's tree structure and dtypes.
     """
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"checkpoint path {path} does not exist")
-    if not (path / META).exists():
-        step = latest_step(path)
-        if step is None:
-            raise CheckpointError(
-                f"{path} holds no checkpoint (no complete step_XXXXXXXX directory)"
-            )
-        path = step_dir(path, step)
+    path = resolve_step_dir(path)
     meta = read_meta(path)
     arrays = load_file(str(path / ARRAYS))
     state = _decode_structure(meta["structure"], arrays, "")

@@ -226,36 +226,55 @@ def _field_names(cls) -> list[str]:
 
 
 def apply_overrides(config: T, overrides: list[str] | tuple[str, ...]) -> T:
-    """Return a copy of `config` with each `key=value` (dotted keys for nested configs) applied."""
+    """Return a copy of `config` with each `key=value` (dotted keys for nested configs) applied.
+
+    All overrides of one (nested) config are applied together and validated once, so fields
+    that must change together can (`model.downsample=4 model.channel_mult=[1,2,4]`); a key
+    given twice takes its last value."""
+    tree: dict = {}
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
-        key, text = item.split("=", 1)
-        config = _set_path(config, key.strip().split("."), text.strip(), key.strip())
-    return config
+        key, text = (part.strip() for part in item.split("=", 1))
+        *parents, leaf = key.split(".")
+        node = tree
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {key!r} conflicts with an override of its parent")
+        if isinstance(node.get(leaf), dict):
+            raise ConfigError(f"override {key!r} conflicts with an override of one of its fields")
+        node[leaf] = (text, key)
+    return _apply_tree(config, tree, "")
 
 
-def _set_path(config, parts: list[str], text: str, full_key: str):
+def _apply_tree(config, tree: dict, prefix: str):
     cls = type(config)
-    name = parts[0]
-    if name not in _field_names(cls):
-        raise ConfigError(
-            f"unknown config key {full_key!r} for {cls.__name__}; valid keys: "
-            f"{', '.join(_field_names(cls))}"
-        )
-    tp = _type_hints(cls)[name]
-    if len(parts) > 1:
-        child = getattr(config, name)
-        if not dataclasses.is_dataclass(child):
-            raise ConfigError(f"{full_key!r}: {cls.__name__}.{name} is not a nested config")
-        return dataclasses.replace(config, **{name: _set_path(child, parts[1:], text, full_key)})
-    value = parse_value(text, tp, where=f"{cls.__name__}.{name}")
+    changes = {}
+    for name, sub in tree.items():
+        full_key = prefix + name
+        if name not in _field_names(cls):
+            raise ConfigError(
+                f"unknown config key {full_key!r} for {cls.__name__}; valid keys: "
+                f"{', '.join(_field_names(cls))}"
+            )
+        if isinstance(sub, dict):
+            child = getattr(config, name)
+            if not dataclasses.is_dataclass(child):
+                raise ConfigError(f"{full_key!r}: {cls.__name__}.{name} is not a nested config")
+            changes[name] = _apply_tree(child, sub, full_key + ".")
+        else:
+            text, _ = sub
+            changes[name] = parse_value(
+                text, _type_hints(cls)[name], where=f"{cls.__name__}.{name}"
+            )
     try:
-        return dataclasses.replace(config, **{name: value})
+        return dataclasses.replace(config, **changes)
     except ConfigError:
         raise
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"{full_key}={text}: {e}") from e
+        given = ", ".join(f"{k}={v[0]}" for k, v in tree.items() if not isinstance(v, dict))
+        raise ConfigError(f"{prefix}{given}: {e}") from e
 
 
 def to_dict(config: Any) -> dict:

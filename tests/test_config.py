@@ -71,6 +71,26 @@ def test_bad_overrides_name_the_problem():
         apply_overrides(_Train(), ["model.step_attention=fused"])
 
 
+def test_fields_that_change_together_are_validated_once():
+    import gr2jax.tokenizer.config  # noqa: F401  (registers the tokenizer presets)
+
+    cfg = get_preset("tokenizer_train", "default")
+    # downsample and channel_mult must agree: applied one by one, either order is invalid.
+    for order in (
+        ["model.channel_mult=[1,2,4]", "model.downsample=4"],
+        ["model.downsample=4", "model.channel_mult=[1,2,4]"],
+    ):
+        got = apply_overrides(cfg, order)
+        assert (got.model.downsample, got.model.channel_mult) == (4, (1, 2, 4))
+    with pytest.raises(ConfigError, match="has 4 entries but downsample=4 needs 3"):
+        apply_overrides(cfg, ["model.downsample=4"])
+    assert apply_overrides(_Train(), ["steps=5", "steps=7"]).steps == 7  # the last one wins
+    with pytest.raises(ConfigError, match="conflicts with an override of one of its fields"):
+        apply_overrides(_Train(), ["model.width=128", "model=x"])
+    with pytest.raises(ConfigError, match="unknown config key 'model.widht'"):
+        apply_overrides(_Train(), ["model.widht=128"])
+
+
 def test_weight_config_drops_only_the_execution_fields():
     import gr2jax.model  # noqa: F401  (registers the gr2 presets)
     from gr2jax.config import EXECUTION_FIELDS, weight_config

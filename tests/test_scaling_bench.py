@@ -72,6 +72,9 @@ def test_bad_arguments_are_refused_before_compiling(argv, match):
 
 
 @needs_2
+# The data-parallel steps are tested in test_parallel.py and train/test_device_invariance.py;
+# this runs the benchmark script itself end to end (slow: ~50 s).
+@pytest.mark.slow
 def test_tiny_end_to_end_on_two_devices(tmp_path):
     """Throughput on 1 and 2 devices and the loss agreement, as the CLI runs them: pre-training
     and one timed step, to stay quick (fine-tuning compiles 3x slower; its device-count

@@ -322,19 +322,9 @@ def first_mismatch(have, want, prefix: str) -> str | None:
     return f"checkpoint has parameter {prefix}/{extra[0]!r} the tokenizer lacks" if extra else None
 
 
-def _resolve_step_dir(path: str | Path) -> Path:
-    path = Path(path)
-    if (path / checkpoint.META).is_file():
-        return path
-    step = checkpoint.latest_step(path)
-    if step is None:
-        raise checkpoint.CheckpointError(f"{path} holds no tokenizer checkpoint (no step_* dir)")
-    return checkpoint.step_dir(path, step)
-
-
 def restore_state(path: str | Path, cfg: TokenizerTrainConfig) -> tuple[dict, dict]:
     """Restore a training state for `cfg`; refuse, naming fields and parameters, if it differs."""
-    step_path = _resolve_step_dir(path)
+    step_path = checkpoint.resolve_step_dir(path, "tokenizer checkpoint")
     meta = checkpoint.read_meta(step_path)
     saved_model = meta.get("config", {}).get("model", {})
     diffs = config_differences(saved_model, cfg.model)
@@ -379,7 +369,7 @@ class Tokenizer:
 
 def load_tokenizer(path: str | Path, *, dtype: str | None = None) -> Tokenizer:
     """Load the params of a tokenizer checkpoint (a run dir: its latest step, or a step dir)."""
-    step_path = _resolve_step_dir(path)
+    step_path = checkpoint.resolve_step_dir(path, "tokenizer checkpoint")
     meta = checkpoint.read_meta(step_path)
     if meta.get("metadata", {}).get("kind") != CHECKPOINT_KIND:
         raise checkpoint.CheckpointError(f"{step_path} is not a tokenizer checkpoint (kind)")

@@ -131,19 +131,41 @@ def tokenizer_checkpoint(tokenizer: str) -> Path:
     return checkpoint.step_dir(tokenizer, checkpoint.latest_step(tokenizer)).resolve()
 
 
+def recorded_tokenizer(run: str | Path) -> str | None:
+    """The tokenizer step dir a GR-2 checkpoint in `run` (run dir or step dir) records, or None
+    where `run` holds no checkpoint (a fresh run; `init` errors are restore's) or no record."""
+    try:
+        step_dir = checkpoint.resolve_step_dir(run)
+    except checkpoint.CheckpointError:
+        return None
+    return checkpoint.read_meta(step_dir).get("metadata", {}).get("tokenizer") or None
+
+
+def _keep_codes_hint(recorded: str, role: str) -> str:
+    return f"Pass tokenizer=<the run dir of {recorded}> (a copy of it will do), or " + (
+        "another run_dir to start afresh." if role == "run_dir" else "init= another run."
+    )
+
+
+def refuse_new_tokenizer(tokenizer: str, runs: list[tuple[str, str]]) -> None:
+    """Before a tokenizer is trained into the empty dir `tokenizer`: refuse if any (run, role)
+    already holds a model of another tokenizer's codes (a new tokenizer's codes are new
+    pictures), rather than train for minutes and refuse afterwards."""
+    for run, role in runs:
+        recorded = recorded_tokenizer(run)
+        if recorded:
+            raise ConfigError(
+                f"{role}={run} was trained on the codes of tokenizer {recorded}, but this job's "
+                f"tokenizer dir {tokenizer} holds no checkpoint, so it would train a new "
+                f"tokenizer whose codes mean other pictures. " + _keep_codes_hint(recorded, role)
+            )
+
+
 def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> None:
     """Refuse a GR-2 checkpoint in `run` (a run dir or step dir) whose codes came from another
     tokenizer than this job's: another tokenizer's code 17 is another picture, so resuming or
-    fine-tuning on it would silently start over. Nothing to check where `run` holds no
-    checkpoint (a fresh run; `init` errors are restore's) or one that recorded no tokenizer."""
-    run = Path(run)
-    if (run / checkpoint.META).is_file():
-        step_dir = run
-    elif checkpoint.latest_step(run) is not None:
-        step_dir = checkpoint.step_dir(run, checkpoint.latest_step(run))
-    else:
-        return
-    recorded = checkpoint.read_meta(step_dir).get("metadata", {}).get("tokenizer")
+    fine-tuning on it would silently start over."""
+    recorded = recorded_tokenizer(run)
     if not recorded:
         return
     if not Path(recorded).is_dir():  # moved or deleted: nothing to compare with
@@ -157,17 +179,17 @@ def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> No
         raise ConfigError(
             f"{role}={run} was trained on the codes of tokenizer {recorded}, but this job's "
             f"tokenizer is {tokenizer_step}; another tokenizer's codes mean other pictures. "
-            f"Pass tokenizer=<the run dir of {recorded}> (a copy of it will do), or "
-            + ("another run_dir to start afresh." if role == "run_dir" else "init= another run.")
+            + _keep_codes_hint(recorded, role)
         )
 
 
-def ensure_token_store(data: str, tokenizer: str) -> str:
+def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path | None = None) -> str:
+    """The token store beside `data`, (re)built unless it holds this tokenizer's codes."""
     from gr2jax.tokenizer.store import tokenize_dataset
 
     out = Path(str(Path(data)) + "_tokens")
     meta_file = out / "meta.json"
-    tok_path = str(tokenizer_checkpoint(tokenizer))
+    tok_path = str(tokenizer_step or tokenizer_checkpoint(tokenizer))
     if (
         meta_file.is_file()
         and json.loads(meta_file.read_text())["tokenizer"]["checkpoint"] == tok_path
@@ -273,12 +295,18 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     check_divisible(cfg.batch_size, ndev)
     ensure_dataset(cfg.data, kind)
     ds = open_dataset(cfg.data)
-    tokenizer = ensure_tokenizer(cfg)
-    # Before the token store is (re)built: a resumed or fine-tuned model must keep its codes.
-    check_same_tokenizer(cfg.run_dir, tokenizer_checkpoint(tokenizer), "run_dir")
+    # A resumed or fine-tuned model must keep its codes: checked before a tokenizer is trained
+    # and before the token store is (re)built.
+    runs = [(cfg.run_dir, "run_dir")]
     if finetune and getattr(cfg, "init", ""):
-        check_same_tokenizer(cfg.init, tokenizer_checkpoint(tokenizer), "init")
-    token_store = ensure_token_store(cfg.data, tokenizer)
+        runs.append((cfg.init, "init"))
+    if checkpoint.latest_step(cfg.tokenizer) is None:
+        refuse_new_tokenizer(cfg.tokenizer, runs)
+    tokenizer = ensure_tokenizer(cfg)
+    tokenizer_step = tokenizer_checkpoint(tokenizer)
+    for run, role in runs:
+        check_same_tokenizer(run, tokenizer_step, role)
+    token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step)
     tmeta, codes, grid = _load_tokens(token_store)
     views = tuple(v for v in ("static", "wrist") if v in tmeta["views"]) or tuple(tmeta["views"])
     model_cfg = model_config(cfg, tmeta["tokenizer"]["codebook_size"], grid, views)

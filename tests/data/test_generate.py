@@ -27,6 +27,9 @@ from gr2jax.sim import env as sim_env
 from gr2jax.sim.instructions import EVAL_INSTRUCTION, TRAIN_INSTRUCTIONS, normalise
 from gr2jax.sim.task_catalog import TASK_NAMES
 
+# Long rollouts: run at the default XLA optimization level by `make test` (see Makefile).
+pytestmark = pytest.mark.long_programs
+
 REPO = Path(__file__).resolve().parents[2]
 
 # ---- the stand-in policy ---------------------------------------------------------------------

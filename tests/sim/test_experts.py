@@ -11,6 +11,9 @@ from gr2jax.sim import env as sim_env
 from gr2jax.sim import expert_report, experts
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
 
+# Long rollouts: run at the default XLA optimization level by `make test` (see Makefile).
+pytestmark = pytest.mark.long_programs
+
 SINGLE = (
     "open_drawer",
     "turn_on_led",

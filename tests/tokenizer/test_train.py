@@ -56,7 +56,9 @@ def trained(tmp_path_factory, frames):
 def test_tiny_tokenizer_overfits_a_handful_of_frames():
     cfg = apply_overrides(TINY, ["steps=150", "batch_size=4", "warmup_steps=5"])
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=("v",)))
-    frames = {"v": synthetic_frames(4, seed=1)}  # 64x64 -> 8x8 codes, the default geometry
+    # 32x32 -> 4x4 codes: the tiny network on a quarter of the default's pixels (at 64x64 the
+    # same test took 4x as long on a 2-core CPU; conv backward passes dominate).
+    frames = {"v": synthetic_frames(4, size=32, seed=1)}
     state = init_state(jax.random.PRNGKey(0), cfg)
     losses = []
     for step in range(cfg.steps):
@@ -136,6 +138,9 @@ def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
 
 
+# Pausing is covered by test_a_paused_run_reports_when_asked and exact resume by
+# test_resume_continues_...; this joins the two (slow: ~30 s of compiles on a 2-core CPU).
+@pytest.mark.slow
 def test_time_budget_stops_with_a_checkpoint_then_resumes(tmp_path, frames, trained):
     run_dir, _ = trained
     cfg = _small_cfg(tmp_path / "sliced")

@@ -57,6 +57,9 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tmp_path):
     assert len(steps) == len(set(steps)), "resume must not duplicate log lines"
 
 
+# The pipeline's test_max_seconds_pauses_pretraining_and_the_same_command_finishes covers the
+# same pause through `make pretrain`; this one also compares parameters (slow: ~25 s).
+@pytest.mark.slow
 def test_time_budget_pauses_with_a_checkpoint_and_the_rerun_finishes_identically(tmp_path):
     full = _run(tmp_path / "full", 12)
     paused = _run(tmp_path / "sliced", 12, max_seconds=0.0)  # the budget is spent after step 1

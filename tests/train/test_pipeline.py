@@ -239,3 +239,15 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
                 **common,
             )
         )
+    # A tokenizer dir with no checkpoint would train a new tokenizer: refused before training
+    # one (that would take minutes), and the empty dir is left empty.
+    empty = tmp_path / "empty_tokenizer"
+    with pytest.raises(ConfigError, match="holds no checkpoint, so it would train a new"):
+        run_pretrain(
+            PretrainConfig(
+                data=str(root / "video"),
+                run_dir=str(root / "pre"),
+                **{**common, "tokenizer": str(empty)},
+            )
+        )
+    assert checkpoint.latest_step(empty) is None
