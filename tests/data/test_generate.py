@@ -27,7 +27,7 @@ from gr2jax.sim import env as sim_env
 from gr2jax.sim.instructions import EVAL_INSTRUCTION, TRAIN_INSTRUCTIONS, normalise
 from gr2jax.sim.task_catalog import TASK_NAMES
 
-# Long rollouts: run at the default XLA optimization level by `make test` (see Makefile).
+# Long rollouts: `make test` runs them at XLA optimization level 1, not 0 (see Makefile).
 pytestmark = pytest.mark.long_programs
 
 REPO = Path(__file__).resolve().parents[2]
