@@ -605,6 +605,7 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
 OWN_REPORT = {
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
+    "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
 }
 
 
