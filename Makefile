@@ -44,7 +44,7 @@ install: $(STAMP)
 
 # Most tests are dominated by XLA compiles, which optimization level 0 makes ~1.4x faster on
 # this CPU in all; the tests marked long_programs (simulation rollouts) run longer at level 0,
-# and fastest at level 1, so they get a second process (benchmarks/results/test_suite_cpu.md).
+# so they get a second process at level 1 (benchmarks/results/test_suite_cpu.md).
 test: $(STAMP)
 	XLA_FLAGS=--xla_backend_optimization_level=0 $(PY) -m pytest -q -m "not slow and not long_programs"
 	XLA_FLAGS=--xla_backend_optimization_level=1 $(PY) -m pytest -q -m "long_programs and not slow"
