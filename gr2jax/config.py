@@ -244,7 +244,7 @@ def apply_overrides(config: T, overrides: list[str] | tuple[str, ...]) -> T:
                 raise ConfigError(f"override {key!r} conflicts with an override of its parent")
         if isinstance(node.get(leaf), dict):
             raise ConfigError(f"override {key!r} conflicts with an override of one of its fields")
-        node[leaf] = (text, key)
+        node[leaf] = text
     return _apply_tree(config, tree, "")
 
 
@@ -264,16 +264,13 @@ def _apply_tree(config, tree: dict, prefix: str):
                 raise ConfigError(f"{full_key!r}: {cls.__name__}.{name} is not a nested config")
             changes[name] = _apply_tree(child, sub, full_key + ".")
         else:
-            text, _ = sub
-            changes[name] = parse_value(
-                text, _type_hints(cls)[name], where=f"{cls.__name__}.{name}"
-            )
+            changes[name] = parse_value(sub, _type_hints(cls)[name], where=f"{cls.__name__}.{name}")
     try:
         return dataclasses.replace(config, **changes)
     except ConfigError:
         raise
     except (TypeError, ValueError) as e:
-        given = ", ".join(f"{k}={v[0]}" for k, v in tree.items() if not isinstance(v, dict))
+        given = ", ".join(f"{k}={v}" for k, v in tree.items() if not isinstance(v, dict))
         raise ConfigError(f"{prefix}{given}: {e}") from e
 
 

@@ -111,12 +111,15 @@ def ensure_dataset(path: str, kind: str) -> None:
     )
 
 
-def ensure_tokenizer(cfg: JobConfig) -> str:
+def ensure_tokenizer(cfg: JobConfig, keep_codes_of: list[tuple[str, str]]) -> str:
+    """cfg.tokenizer, trained first if it holds no checkpoint, unless a (run, role) in
+    `keep_codes_of` already holds a model of another tokenizer's codes."""
     import gr2jax.tokenizer.config  # noqa: F401  (registers the tokenizer presets)
     from gr2jax.tokenizer.train import train as train_tokenizer
 
     if checkpoint.latest_step(cfg.tokenizer) is not None:
         return cfg.tokenizer
+    refuse_new_tokenizer(cfg.tokenizer, keep_codes_of)
     tcfg = get_preset("tokenizer_train", cfg.tokenizer_preset)
     tcfg = dataclasses.replace(
         tcfg, data=cfg.data, run_dir=cfg.tokenizer, steps=cfg.tokenizer_steps
@@ -128,7 +131,7 @@ def ensure_tokenizer(cfg: JobConfig) -> str:
 def tokenizer_checkpoint(tokenizer: str) -> Path:
     """The resolved step dir of a tokenizer run's latest step: what token stores and GR-2
     checkpoints record as the tokenizer their codes come from."""
-    return checkpoint.step_dir(tokenizer, checkpoint.latest_step(tokenizer)).resolve()
+    return checkpoint.resolve_step_dir(tokenizer, "tokenizer checkpoint").resolve()
 
 
 def recorded_tokenizer(run: str | Path) -> str | None:
@@ -183,13 +186,13 @@ def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> No
         )
 
 
-def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path | None = None) -> str:
+def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
     """The token store beside `data`, (re)built unless it holds this tokenizer's codes."""
     from gr2jax.tokenizer.store import tokenize_dataset
 
     out = Path(str(Path(data)) + "_tokens")
     meta_file = out / "meta.json"
-    tok_path = str(tokenizer_step or tokenizer_checkpoint(tokenizer))
+    tok_path = str(tokenizer_step)
     if (
         meta_file.is_file()
         and json.loads(meta_file.read_text())["tokenizer"]["checkpoint"] == tok_path
@@ -300,9 +303,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     runs = [(cfg.run_dir, "run_dir")]
     if finetune and getattr(cfg, "init", ""):
         runs.append((cfg.init, "init"))
-    if checkpoint.latest_step(cfg.tokenizer) is None:
-        refuse_new_tokenizer(cfg.tokenizer, runs)
-    tokenizer = ensure_tokenizer(cfg)
+    tokenizer = ensure_tokenizer(cfg, runs)
     tokenizer_step = tokenizer_checkpoint(tokenizer)
     for run, role in runs:
         check_same_tokenizer(run, tokenizer_step, role)
