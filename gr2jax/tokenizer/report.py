@@ -207,6 +207,7 @@ def write_report(
     split: dict | None = None,
     train_sample: dict[str, np.ndarray] | None = None,
     holdout_variant: np.ndarray | None = None,
+    evaluated: tuple[dict, dict] | None = None,
 ) -> dict:
     """Evaluate on `holdout` {view: uint8 [N, H, W, 3]}; write report.{json,md}, recon_grid.png.
 
@@ -215,11 +216,14 @@ def write_report(
     the held-out one, so the gap between the two (memorised scenes) shows in the report.
     holdout_variant: str [N], the scene variant of each held-out frame ("None" where it has
     none); when the frames span several, the report gives the held-out PSNR of each.
+    evaluated: `evaluate(params, cfg.model, holdout, ...)` already computed for these params
+    (the training loop's last held-out eval), so it is not run twice.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     mcfg = cfg.model
-    views, recons = evaluate(params, mcfg, holdout, batch=cfg.eval_batch)
+    views, recons = evaluated or evaluate(params, mcfg, holdout, batch=cfg.eval_batch)
+    views = {v: dict(r) for v, r in views.items()}  # the caller's copy stays as it was
     if train_sample is not None:
         seen, _ = evaluate(params, mcfg, train_sample, batch=cfg.eval_batch)
         for v, r in seen.items():

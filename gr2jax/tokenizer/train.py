@@ -41,6 +41,7 @@ from gr2jax.tokenizer.model import (
     frames_to_float,
     init_tokenizer,
 )
+from gr2jax.tokenizer.report import evaluate, write_report
 
 CHECKPOINT_KIND = "gr2jax.tokenizer"
 # Fields that may differ between a checkpoint and the config that resumes or loads it.
@@ -221,13 +222,47 @@ def train_step(state: dict, batch: dict, cfg: TokenizerTrainConfig, adversarial:
     return step_fn(state, batch, cfg, adversarial)
 
 
+# Fields the training step never reads (data, bookkeeping, the report): `step_config` resets
+# them, so runs that differ only there share one compiled step.
+_NOT_IN_STEP = (
+    "data",
+    "run_dir",
+    "max_frames",
+    "frame_stride",
+    "holdout_frames",
+    "holdout_every",
+    "eval_every",
+    "adv_start",  # decides which of the two steps runs, on the host
+    "log_every",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "eval_batch",
+    "grid_frames",
+)
+_DEFAULTS = TokenizerTrainConfig()
+
+
+def step_config(cfg: TokenizerTrainConfig) -> TokenizerTrainConfig:
+    """`cfg` with the fields the step does not read set to their defaults: the static config
+    of `train_step` and `data_parallel_steps`."""
+    return dataclasses.replace(cfg, **{f: getattr(_DEFAULTS, f) for f in _NOT_IN_STEP})
+
+
 def data_parallel_steps(cfg: TokenizerTrainConfig, mesh=None) -> dict:
     """{adversarial: DataParallel step} over `mesh` (default: all devices). The global batch
-    (cfg.batch_size frames per view) is split across the devices."""
-    from gr2jax.parallel import DATA_AXIS, DataParallel, check_divisible, make_mesh
+    (cfg.batch_size frames per view) is split across the devices. Cached per (step config,
+    mesh): a second run in the same process (a resume, a notebook) reuses the compiled steps."""
+    from gr2jax.parallel import check_divisible, make_mesh
 
     mesh = make_mesh() if mesh is None else mesh
     check_divisible(cfg.batch_size, mesh.devices.size)
+    return _data_parallel_steps(step_config(cfg), mesh)
+
+
+@functools.lru_cache(maxsize=8)
+def _data_parallel_steps(cfg: TokenizerTrainConfig, mesh) -> dict:
+    from gr2jax.parallel import DATA_AXIS, DataParallel
+
     return {
         adv: DataParallel(
             functools.partial(step_fn, cfg=cfg, adversarial=adv, axis=DATA_AXIS),
@@ -274,12 +309,10 @@ def augmented_views(batch: dict, cfg: TokenizerTrainConfig) -> dict:
     }
 
 
-def holdout_metrics(params, cfg: TokenizerTrainConfig, holdout: dict[str, np.ndarray]) -> dict:
-    """{"psnr": mean over views, "psnr_<view>", "ssim_<view>", "usage_<view>"} on the held-out
-    frames: the validation curve beside the training batches' PSNR."""
-    from gr2jax.tokenizer.report import evaluate
-
-    views, _ = evaluate(params, cfg.model, holdout, batch=cfg.eval_batch)
+def holdout_metrics(views: dict) -> dict:
+    """{"psnr": mean over views, "psnr_<view>", "ssim_<view>", "usage_<view>"} from
+    `report.evaluate`'s per-view figures on the held-out frames: the validation curve beside
+    the training batches' PSNR."""
     out = {"psnr": float(np.mean([r["psnr_db"] for r in views.values()]))}
     for v, r in views.items():
         out.update({f"psnr_{v}": r["psnr_db"], f"ssim_{v}": r["ssim"], f"usage_{v}": r["usage"]})
@@ -485,14 +518,15 @@ def train(
         total=cfg.steps, initial=start, desc="tokenizer", disable=not progress, dynamic_ncols=True
     )
     last = {}
-    # Run-specific strings out of the static config, so runs that differ only there share the
-    # compiled step (resumes, tests).
-    step_cfg = dataclasses.replace(cfg, data="", run_dir="")
+    # Bookkeeping out of the static config, so runs that differ only there share the compiled
+    # step (resumes, tests).
+    step_cfg = step_config(cfg)
     parallel = None
     if mesh is not None or jax.device_count() > 1:
         parallel = data_parallel_steps(step_cfg, mesh)
         state = parallel[False].put_state(state)
     t_start, done, paused = time.perf_counter(), start, False
+    evaluated = None  # (step, report.evaluate's (views, reconstructions)) of the last eval
     for step in range(start, end):
         host_batch = sample_batch(train_frames, step, cfg)
         if parallel is None:
@@ -508,7 +542,10 @@ def train(
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, "split": "train", **last}) + "\n")
         if cfg.eval_every and done % cfg.eval_every == 0:
-            held = holdout_metrics(state["params"], cfg, holdout)
+            # Kept with its step: a report at this same step reuses it instead of evaluating
+            # the held-out frames a second time.
+            evaluated = (done, evaluate(state["params"], cfg.model, holdout, batch=cfg.eval_batch))
+            held = holdout_metrics(evaluated[1][0])
             bar.set_postfix(loss=f"{last.get('loss', 0):.4f}", val_psnr=f"{held['psnr']:.1f}")
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, "split": "val", **held}) + "\n")
@@ -525,8 +562,6 @@ def train(
     summary["complete"] = end >= cfg.steps
     summary["paused"] = paused  # stopped by max_seconds before stop_at / cfg.steps
     if report and (end == cfg.steps or (paused and report_on_pause)):
-        from gr2jax.tokenizer.report import write_report
-
         summary["report"] = write_report(
             run_dir,
             cfg,
@@ -536,5 +571,6 @@ def train(
             split=split,
             train_sample=evenly_picked(train_frames, len(next(iter(holdout.values())))),
             holdout_variant=holdout_variant,
+            evaluated=evaluated[1] if evaluated and evaluated[0] == end else None,
         )
     return summary

@@ -105,6 +105,22 @@ def test_data_parallel_refuses_a_batch_that_does_not_split():
         data_parallel_steps(_small_cfg("", batch_size=3), make_mesh(2))
 
 
+def test_runs_that_differ_only_in_bookkeeping_share_the_compiled_steps():
+    """The step's static config drops what the step never reads, so a resume or a second run
+    with other paths, logging or report settings reuses the compiled step (no recompile)."""
+    from gr2jax.parallel import make_mesh
+    from gr2jax.tokenizer.train import data_parallel_steps, step_config
+
+    a = _small_cfg("a", eval_every=3, holdout_frames=5, data="x", adv_start=7)
+    b = _small_cfg("b", log_every=1, checkpoint_every=9, grid_frames=2)
+    assert step_config(a) == step_config(b)
+    for changed in (dict(lr=1e-3), dict(steps=7), dict(augment_shift=2), dict(seed=1)):
+        assert step_config(_small_cfg("a", **changed)) != step_config(a), changed
+    mesh = make_mesh(2)
+    assert data_parallel_steps(a, mesh) is data_parallel_steps(b, mesh)
+    assert data_parallel_steps(_small_cfg("a", lr=1e-3), mesh) is not data_parallel_steps(a, mesh)
+
+
 def test_training_writes_checkpoint_config_and_report(trained):
     run_dir, summary = trained
     assert checkpoint.latest_step(run_dir) == 6
@@ -265,13 +281,31 @@ def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):
     assert np.isclose(by["y"]["psnr_db"], 20 * np.log10(255 / 10))
 
 
-def test_held_out_figures_are_logged_during_training_and_plotted(tmp_path, frames):
+def test_held_out_figures_are_logged_during_training_and_plotted(tmp_path, frames, monkeypatch):
     """Over two devices (params replicated on the mesh, frames on the host), with augmented
-    batches: held-out figures every eval_every steps, the last equal to the report's."""
+    batches: held-out figures every eval_every steps, the last equal to the report's and
+    computed once for both."""
+    import importlib
+
     from gr2jax.parallel import make_mesh
+    from gr2jax.tokenizer import report as report_module
+
+    train_module = importlib.import_module("gr2jax.tokenizer.train")  # not the function `train`
+
+    evaluated, evaluate = [], report_module.evaluate  # the frames of every call, by identity
+
+    def counting(params, mcfg, frames_by_view, **kw):
+        evaluated.append(id(frames_by_view))
+        return evaluate(params, mcfg, frames_by_view, **kw)
+
+    monkeypatch.setattr(train_module, "evaluate", counting)
+    monkeypatch.setattr(report_module, "evaluate", counting)
 
     cfg = _small_cfg(tmp_path / "curve", eval_every=3, augment_shift=2, augment_flip=True)
     report = train(cfg, frames, progress=False, mesh=make_mesh(2))["report"]
+    # held out at steps 3 and 6, and the report's train sample: the report at step 6 reuses
+    # the step-6 evaluation
+    assert len(evaluated) == 3 and evaluated[0] == evaluated[1] != evaluated[2]
     records = [
         json.loads(x) for x in (tmp_path / "curve" / "metrics.jsonl").read_text().splitlines()
     ]
