@@ -25,6 +25,10 @@ from gr2jax.model import (
 from gr2jax.model.gr2 import forward, video_logits
 from gr2jax.model.layout import ACTION_QUERY, Layout
 
+# One compile per (config, layout, shapes), shared by the tests below: op by op, a forward
+# pass of even this tiny model took seconds on a 2-core CPU.
+jit_forward = jax.jit(forward, static_argnums=(1, 3))
+
 CFG = GR2Config(
     backbone=TransformerConfig(depth=2, width=32, heads=4),
     grid=2,
@@ -93,10 +97,10 @@ def test_changing_a_future_frame_does_not_change_past_outputs():
     params = init_params(jax.random.key(0), CFG)
     batch = _batch()
     layout = make_layout(CFG, finetune=True)
-    h0 = forward(params, CFG, batch, layout)
+    h0 = jit_forward(params, CFG, batch, layout)
     changed = dict(batch, codes=batch["codes"].copy())
     changed["codes"][:, 2] = (changed["codes"][:, 2] + 3) % CFG.codebook_size
-    h1 = forward(params, CFG, changed, layout)
+    h1 = jit_forward(params, CFG, changed, layout)
     np.testing.assert_allclose(h0[:, :2], h1[:, :2], atol=1e-6)
     assert not np.allclose(h0[:, 2], h1[:, 2])
 
@@ -106,8 +110,8 @@ def test_frame_queries_do_not_change_action_outputs():
     batch = _batch()
     full = make_layout(CFG, finetune=True)
     lean = make_layout(CFG, finetune=True, frames=False)
-    a_full = forward(params, CFG, batch, full)[:, :, full.slot(ACTION_QUERY)[0]]
-    a_lean = forward(params, CFG, batch, lean)[:, :, lean.slot(ACTION_QUERY)[0]]
+    a_full = jit_forward(params, CFG, batch, full)[:, :, full.slot(ACTION_QUERY)[0]]
+    a_lean = jit_forward(params, CFG, batch, lean)[:, :, lean.slot(ACTION_QUERY)[0]]
     np.testing.assert_allclose(a_full, a_lean, atol=1e-5)
 
 
@@ -119,8 +123,8 @@ def test_padded_history_steps_do_not_leak():
     other["codes"][:, 0] = (other["codes"][:, 0] + 5) % CFG.codebook_size
     layout = make_layout(CFG, finetune=True)
     np.testing.assert_allclose(
-        forward(params, CFG, batch, layout)[:, 1:],
-        forward(params, CFG, other, layout)[:, 1:],
+        jit_forward(params, CFG, batch, layout)[:, 1:],
+        jit_forward(params, CFG, other, layout)[:, 1:],
         atol=1e-6,
     )
 
@@ -229,13 +233,16 @@ def test_backbone_pattern_equals_the_dense_layout_mask(monkeypatch, align, sched
     else:
         batch["step_mask"][0, 1:] = False
     layout = make_layout(cfg, finetune=True)
-    fast = forward(params, cfg, batch, layout)
-    g_fast = jax.grad(lambda p: finetune_loss(p, cfg, batch, jax.random.key(0))[0])(params)
+
+    def outputs_and_grads(params):  # jitted anew for each pattern: traced after the patch
+        grads = jax.grad(lambda p: finetune_loss(p, cfg, batch, jax.random.key(0))[0])(params)
+        return forward(params, cfg, batch, layout), grads
+
+    fast, g_fast = jax.jit(outputs_and_grads)(params)
     monkeypatch.setattr(
         gr2, "attention_pattern", lambda layout, mask, schedule: gr2.attention_mask(layout, mask)
     )
-    dense = forward(params, cfg, batch, layout)
-    g_dense = jax.grad(lambda p: finetune_loss(p, cfg, batch, jax.random.key(0))[0])(params)
+    dense, g_dense = jax.jit(outputs_and_grads)(params)
     real = batch["step_mask"]
     np.testing.assert_allclose(np.asarray(fast)[real], np.asarray(dense)[real], atol=2e-5)
     for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_dense), strict=True):

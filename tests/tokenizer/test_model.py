@@ -46,7 +46,7 @@ def test_straight_through_gradient_reaches_the_encoder(quantizer):
         x_hat, _, aux = autoencode(ae, x, cfg)
         return reconstruction_loss(x_hat, x, l1=1.0, l2=1.0)[0]
 
-    grads = jax.grad(loss)(ae)
+    grads = jax.jit(jax.grad(loss))(ae)  # jitted: op by op, the conv backward took 4x longer
     assert _norm(grads["encoder"]["conv_in"]) > 0
     assert _norm(grads["encoder"]["conv_out"]) > 0
     assert _norm(grads["decoder"]) > 0
