@@ -367,8 +367,8 @@ def test_step_causal_gradients_equal_the_dense_mask(schedule):
         y = nn.attention(p, x, heads=heads, mask=mask)
         return jnp.sum(jnp.where(real[..., None], y, 0.0) ** 2)
 
-    g1 = jax.grad(loss)(params, pattern)
-    g2 = jax.grad(loss)(params, pattern.dense())
+    g1 = jax.jit(jax.grad(loss))(params, pattern)  # jitted: much faster than op by op
+    g2 = jax.jit(jax.grad(loss))(params, pattern.dense())
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
 
@@ -438,10 +438,13 @@ def test_pad_to_even_is_exact_for_the_real_rows(t, s, with_lengths, with_bias):
     def plain(q, k, v):
         return _xla_with_lengths(q, k, v, lengths, bias)
 
-    np.testing.assert_allclose(padded(q, k, v), plain(q, k, v), rtol=1e-5, atol=1e-6)
+    # Jitted: op by op, these small attention graphs took seconds each on a 2-core CPU.
+    np.testing.assert_allclose(
+        jax.jit(padded)(q, k, v), jax.jit(plain)(q, k, v), rtol=1e-5, atol=1e-6
+    )
     w = jnp.asarray(rng.normal(size=(2, t, 2, 8)), jnp.float32)  # a generic cotangent
-    g_pad = jax.grad(lambda *a: (padded(*a) * w).sum(), argnums=(0, 1, 2))(q, k, v)
-    g_ref = jax.grad(lambda *a: (plain(*a) * w).sum(), argnums=(0, 1, 2))(q, k, v)
+    g_pad = jax.jit(jax.grad(lambda *a: (padded(*a) * w).sum(), argnums=(0, 1, 2)))(q, k, v)
+    g_ref = jax.jit(jax.grad(lambda *a: (plain(*a) * w).sum(), argnums=(0, 1, 2)))(q, k, v)
     for a, b in zip(g_pad, g_ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     if t % 2 == 0 and s % 2 == 0:
