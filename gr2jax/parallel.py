@@ -21,6 +21,7 @@ feeds only its own addressable shards.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable
 from typing import Any
@@ -148,3 +149,13 @@ class DataParallel:
         if self.backend == "pmap":
             metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)
         return state, metrics
+
+
+@functools.lru_cache(maxsize=16)
+def cached_data_parallel(
+    step_fn: Callable, mesh: Mesh, backend: str = "shard_map", donate_state: bool = False
+) -> DataParallel:
+    """`DataParallel(step_fn, ...)`, built once per (step function, mesh, backend, donation) in
+    a process: each new DataParallel wraps a new jitted function and compiles again, so a loop
+    that runs the same step twice in one process (a resume, tests) reuses the compiled one."""
+    return DataParallel(step_fn, mesh=mesh, backend=backend, donate_state=donate_state)

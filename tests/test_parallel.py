@@ -104,3 +104,17 @@ def test_mesh_and_backend_validation():
         make_mesh(jax.device_count() + 1)
     with pytest.raises(ValueError, match="backend"):
         DataParallel(_make_step(DATA_AXIS), backend="mpi")
+
+
+def test_cached_data_parallel_is_built_once_per_step_mesh_and_backend():
+    from gr2jax.parallel import cached_data_parallel
+
+    step, mesh = _make_step(DATA_AXIS), make_mesh(2)
+    dp = cached_data_parallel(step, mesh, "shard_map", True)
+    assert cached_data_parallel(step, mesh, "shard_map", True) is dp  # same compiled step
+    assert cached_data_parallel(step, mesh, "pmap", True) is not dp
+    assert cached_data_parallel(step, make_mesh(1), "shard_map", True) is not dp
+    assert cached_data_parallel(_make_step(DATA_AXIS), mesh, "shard_map", True) is not dp
+    state, batch = _setup()
+    _, metrics = dp.step(dp.put_state(state), dp.put_batch(batch))
+    assert np.isfinite(float(metrics["loss"]))

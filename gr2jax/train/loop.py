@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 from gr2jax import checkpoint
 from gr2jax.config import weight_config
-from gr2jax.parallel import DataParallel, make_mesh
+from gr2jax.parallel import cached_data_parallel, make_mesh
 
 # Exit status of a job that max_seconds stopped with a checkpoint (EX_TEMPFAIL: run it again).
 PAUSED_EXIT_STATUS = 75
@@ -117,8 +117,8 @@ def train(
     state, start = restore_or_init(run_dir, init_state, config)
     _truncate_log(log_path, start)
     mesh = make_mesh(loop.num_devices)
-    dp = DataParallel(train_step, mesh=mesh, backend=loop.backend, donate_state=True)
-    dp_eval = DataParallel(eval_step, mesh=mesh, backend=loop.backend) if eval_step else None
+    dp = cached_data_parallel(train_step, mesh, loop.backend, donate_state=True)
+    dp_eval = cached_data_parallel(eval_step, mesh, loop.backend) if eval_step else None
     state = dp.put_state(state)
     history = []
 

@@ -1,5 +1,7 @@
 """The loop: exact resume, NaN stop keeping the last good checkpoint, config mismatch refused."""
 
+import functools
+
 import jax
 import numpy as np
 import pytest
@@ -20,11 +22,21 @@ from gr2jax.train import (
 OPT = optim.adamw(optim.warmup_cosine(3e-3, 2, 12))
 
 
+@functools.cache
+def _steps(loss_fn):
+    """One (train, eval) step pair per loss: the loop's compiled steps are shared by every run
+    of this module (as a resume in one process shares them)."""
+    return (
+        make_train_step(loss_fn, CFG, OPT, seed=1, axis_name=DATA_AXIS),
+        make_eval_step(loss_fn, CFG, axis_name=DATA_AXIS),
+    )
+
+
 def _run(
     run_dir, total, loss_fn=finetune_loss, batch_fn=window_batch, model=None, max_seconds=None
 ):
     params = init_params(jax.random.key(0), CFG, finetune=loss_fn is finetune_loss)
-    step = make_train_step(loss_fn, CFG, OPT, seed=1, axis_name=DATA_AXIS)
+    step, evaluate = _steps(loss_fn)
     return train(
         run_dir=run_dir,
         init_state=init_train_state(params, OPT),
@@ -40,7 +52,7 @@ def _run(
             max_seconds=max_seconds,
         ),
         config={"model": model or "tiny-test"},
-        eval_step=make_eval_step(loss_fn, CFG, axis_name=DATA_AXIS),
+        eval_step=evaluate,
         val_batch_fn=lambda i: window_batch(10_000 + i),
     )
 
