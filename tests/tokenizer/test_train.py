@@ -69,7 +69,15 @@ def test_tiny_tokenizer_overfits_a_handful_of_frames():
     assert last < first / 5, f"loss {first:.3f} -> {last:.3f}: fell less than 5x"
 
 
-@pytest.mark.parametrize("quantizer,adv", [("fsq", 0.0), ("vq", 0.1)])
+@pytest.mark.parametrize(
+    "quantizer,adv",
+    [
+        # FSQ has no state to gather: the VQ case (EMA codebook, discriminator, LeCam) checks
+        # everything it does and more (slow: ~22 s of compiles on a 2-core CPU).
+        pytest.param("fsq", 0.0, marks=pytest.mark.slow),
+        ("vq", 0.1),
+    ],
+)
 def test_data_parallel_step_matches_one_device(quantizer, adv):
     """Two devices on halves of the batch give the one-device step on the whole batch: grads,
     VQ EMA codebook (gathered latents), discriminator and LeCam state, metrics."""

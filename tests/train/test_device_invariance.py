@@ -16,7 +16,7 @@ from tiny_gr2 import CFG, window_batch
 from gr2jax import optim
 from gr2jax.model import finetune_loss, init_params
 from gr2jax.model.gr2 import per_sample_keys
-from gr2jax.parallel import DATA_AXIS, DataParallel, make_mesh
+from gr2jax.parallel import DATA_AXIS, cached_data_parallel, make_mesh
 from gr2jax.train.steps import init_train_state, make_train_step, sample_keys
 
 pytestmark = pytest.mark.skipif(jax.device_count() < 2, reason="needs 2 (simulated) devices")
@@ -32,11 +32,15 @@ def _initial_state():
     return jax.device_get(init_train_state(init_params(jax.random.key(0), CFG), OPT))
 
 
+@functools.cache
+def _step():
+    return make_train_step(finetune_loss, CFG, OPT, axis_name=DATA_AXIS)
+
+
 def _run(num_devices, backend="shard_map", steps=2, padded=False):
     """Per-step losses and final parameters of `steps` fine-tuning steps on num_devices."""
     state = _initial_state()
-    step = make_train_step(finetune_loss, CFG, OPT, axis_name=DATA_AXIS)
-    dp = DataParallel(step, mesh=make_mesh(num_devices), backend=backend)
+    dp = cached_data_parallel(_step(), make_mesh(num_devices), backend)  # compiled once per mesh
     state, losses = dp.put_state(state), []
     for s in range(steps):
         state, m = dp.step(state, dp.put_batch(window_batch(s, padded=padded)))
@@ -45,7 +49,14 @@ def _run(num_devices, backend="shard_map", steps=2, padded=False):
 
 
 @pytest.mark.parametrize(
-    "backend, padded", [("shard_map", False), ("pmap", False), ("shard_map", True)]
+    "backend, padded",
+    [
+        ("shard_map", False),
+        # pmap's equality with one device is also checked on a small model in test_parallel.py
+        # (slow here: ~17 s of compiles of its own on a 2-core CPU).
+        pytest.param("pmap", False, marks=pytest.mark.slow),
+        ("shard_map", True),
+    ],
 )
 def test_finetune_step_is_the_same_on_one_and_two_devices(backend, padded):
     losses_1, params_1 = _run(1, backend, padded=padded)
