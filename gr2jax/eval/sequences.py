@@ -270,27 +270,39 @@ _DRAWS_PER_CHUNK = 4096
 _SWAP_UPPER = np.tile(_SWAP_BOUNDS + 1, _DRAWS_PER_CHUNK)
 
 
-def _legacy_choice_heads(rng: np.random.RandomState) -> np.ndarray:
-    """Task indices of the next ``_DRAWS_PER_CHUNK`` ``rng.choice(TASK_NAMES, 5, replace=False)``.
+def _legacy_choice_swaps(rng: np.random.RandomState) -> np.ndarray:
+    """The swaps of the next ``_DRAWS_PER_CHUNK`` ``rng.choice(TASK_NAMES, 5, replace=False)``:
+    int8 (stage, draw), stage s swapping position ``_SWAP_BOUNDS[s]`` with the value given.
 
     Why not call ``choice`` in a loop: a state needs ~36000 draws on average (about 1 in 7000 is
     valid), ~7 million in all, and per-call overhead made that take minutes. The legacy
     ``randint`` with an array of upper bounds draws each j with the same masked rejection
     sampling as the shuffle, consuming the same 32-bit words, so one call yields every swap of
-    a chunk of shuffles; the first 5 outputs are then traced back through the swaps. Equality
-    with the literal ``np.random.seed``/``np.random.choice`` loop is tested in tests/eval/.
-    Returns an int array of shape (_DRAWS_PER_CHUNK, 5).
+    a chunk of shuffles. Equality with the literal ``np.random.seed``/``np.random.choice`` loop
+    is tested in tests/eval/.
     """
     swaps = rng.randint(0, _SWAP_UPPER, dtype=np.int64).reshape(_DRAWS_PER_CHUNK, -1)
-    swaps = np.ascontiguousarray(swaps.T.astype(np.int8))  # (stage, draw)
-    # Where did the value at output position p come from? Undo the swaps last-to-first; since
-    # the shuffle starts from arange, the origin position is the task index. A swap of i and j
-    # moves i -> j and j -> i: origin += (j - i) * ([origin == i] - [origin == j]).
-    origin = np.repeat(np.arange(SEQUENCE_LENGTH, dtype=np.int8)[:, None], _DRAWS_PER_CHUNK, 1)
+    return np.ascontiguousarray(swaps.T.astype(np.int8))
+
+
+def _trace_heads(swaps: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Task indices at output `positions` [P] of the shuffles of `swaps` (stage, draw): [draw, P].
+
+    Where did the value at output position p come from? Undo the swaps last-to-first; since
+    the shuffle starts from arange, the origin position is the task index. A swap of i and j
+    moves i -> j and j -> i: origin += (j - i) * ([origin == i] - [origin == j]).
+    """
+    origin = np.repeat(positions.astype(np.int8)[:, None], swaps.shape[1], 1)
     for stage in range(len(_SWAP_BOUNDS) - 1, -1, -1):
         i, j = np.int8(_SWAP_BOUNDS[stage]), swaps[stage]
         origin += (j - i) * ((origin == i).view(np.int8) - (origin == j).view(np.int8))
     return origin.T.astype(np.int64)
+
+
+def _legacy_choice_heads(rng: np.random.RandomState) -> np.ndarray:
+    """Task indices of the next ``_DRAWS_PER_CHUNK`` ``rng.choice(TASK_NAMES, 5, replace=False)``:
+    int array of shape (_DRAWS_PER_CHUNK, 5)."""
+    return _trace_heads(_legacy_choice_swaps(rng), np.arange(SEQUENCE_LENGTH))
 
 
 def _pair_table(state: Mapping[str, object]) -> np.ndarray:
@@ -311,10 +323,15 @@ def _pair_table(state: Mapping[str, object]) -> np.ndarray:
     return table
 
 
-def _plausible(pairs_ok: np.ndarray, heads: np.ndarray) -> np.ndarray:
-    """Draws whose first two tasks fit and whose 5 categories are distinct."""
+def _plausible_heads(pairs_ok: np.ndarray, swaps: np.ndarray) -> np.ndarray:
+    """[M, 5] task indices of the draws of `swaps` whose first two tasks fit and whose 5
+    categories are distinct, in draw order. The first two are traced for every draw and the
+    other three only for those whose pair fits (a few percent): the tracing is the cost."""
+    first = _trace_heads(swaps, np.arange(2))
+    fits = pairs_ok[first[:, 0], first[:, 1]]
+    heads = np.concatenate([first[fits], _trace_heads(swaps[:, fits], np.arange(2, 5))], 1)
     cats = np.sort(_CATEGORY_OF[heads], axis=1)
-    return pairs_ok[heads[:, 0], heads[:, 1]] & np.all(np.diff(cats, axis=1) != 0, axis=1)
+    return heads[np.all(np.diff(cats, axis=1) != 0, axis=1)]
 
 
 def _draw_sequences(state: Mapping[str, object], count: int, seed: int) -> list[tuple[str, ...]]:
@@ -327,8 +344,7 @@ def _draw_sequences(state: Mapping[str, object], count: int, seed: int) -> list[
     pairs_ok = _pair_table(state)
     found: list[tuple[str, ...]] = []
     while len(found) < count:
-        heads = _legacy_choice_heads(rng)
-        for row in heads[_plausible(pairs_ok, heads)].tolist():
+        for row in _plausible_heads(pairs_ok, _legacy_choice_swaps(rng)).tolist():
             draw = tuple(TASK_NAMES[k] for k in row)
             if is_valid_sequence(state, draw):
                 found.append(draw)
