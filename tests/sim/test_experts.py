@@ -76,9 +76,6 @@ def test_feasible_starts_exist_for_every_task():
         assert len(rows) == 2 and rows[0][1][-1] == TASK_INDEX[name]
 
 
-# test_single_tasks_and_chains_succeed jits and vmaps the experts over worlds doing different
-# tasks inside run_chain; this checks one step's outputs by hand (slow: ~40 s of compiles).
-@pytest.mark.slow
 def test_expert_act_jits_and_vmaps_over_mixed_tasks(env):
     tids = jnp.array([TASK_INDEX[n] for n in ("open_drawer", "stack_block", "turn_off_led")])
     specs = _stack([_spec(s) for s in range(3)])
