@@ -166,9 +166,33 @@ def autoencode(ae: dict, x: Array, cfg: TokenizerConfig) -> tuple[Array, Array, 
     return decoder(ae["decoder"], zq, cfg), idx, aux
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "view"))
+def _served_view(cfg: TokenizerConfig, view: str | None) -> str | None:
+    """The static `view` the jitted encode/decode are keyed on: None for a shared tokenizer,
+    whose views all use the same params, so the views share one compilation."""
+    return view if not cfg.shared_views else None
+
+
 def encode(params: dict, frames: Array, cfg: TokenizerConfig, view: str | None = None) -> Array:
-    """frames uint8 [..., H, W, 3] -> codes uint16 [..., H/ds, W/ds]."""
+    """frames uint8 [..., H, W, 3] -> codes uint16 [..., H/ds, W/ds] (jitted)."""
+    return _encode(params, frames, cfg, _served_view(cfg, view))
+
+
+def decode(
+    params: dict,
+    codes: Array,
+    cfg: TokenizerConfig,
+    view: str | None = None,
+    output: str = "uint8",
+) -> Array:
+    """codes [..., h, w] (any int dtype) -> frames [..., h*ds, w*ds, 3] (jitted).
+
+    output="uint8": uint8 in [0, 255]; output="float": float32 in [0, 1] (clipped).
+    """
+    return _decode(params, codes, cfg, _served_view(cfg, view), output)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "view"))
+def _encode(params: dict, frames: Array, cfg: TokenizerConfig, view: str | None) -> Array:
     check_frame_shape(frames.shape, cfg)
     ae = group_params(params, cfg, view)
     lead, (h, w) = frames.shape[:-3], frames.shape[-3:-1]
@@ -179,17 +203,7 @@ def encode(params: dict, frames: Array, cfg: TokenizerConfig, view: str | None =
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "view", "output"))
-def decode(
-    params: dict,
-    codes: Array,
-    cfg: TokenizerConfig,
-    view: str | None = None,
-    output: str = "uint8",
-) -> Array:
-    """codes [..., h, w] (any int dtype) -> frames [..., h*ds, w*ds, 3].
-
-    output="uint8": uint8 in [0, 255]; output="float": float32 in [0, 1] (clipped).
-    """
+def _decode(params: dict, codes: Array, cfg: TokenizerConfig, view: str | None, output: str):
     if output not in ("uint8", "float"):
         raise ValueError(f"decode: output must be 'uint8' or 'float', got {output!r}")
     ae = group_params(params, cfg, view)

@@ -39,21 +39,28 @@ def _padded(x: np.ndarray, batch: int) -> np.ndarray:
     return np.concatenate([x, np.repeat(x[-1:], batch - len(x), axis=0)])
 
 
+def _call_size(n: int, batch: int) -> int:
+    """The padded size of a chunk of n <= batch items: the next power of two, at most batch. A
+    few shapes (compilations) in all, and a short episode is not padded to a whole batch (12
+    frames in a batch of 256 was 95% padding)."""
+    return min(batch, 1 << max(0, n - 1).bit_length())
+
+
 def encode_frames(params, frames: np.ndarray, cfg: TokenizerConfig, view, batch: int) -> np.ndarray:
-    """uint8 [N, H, W, 3] -> uint16 [N, h, w], in fixed-size batches (one compilation)."""
+    """uint8 [N, H, W, 3] -> uint16 [N, h, w], in batches of at most `batch` frames."""
     out = []
     for lo, hi in _batches(len(frames), batch):
-        codes = encode(params, jnp.asarray(_padded(frames[lo:hi], batch)), cfg, view)
-        out.append(np.asarray(codes)[: hi - lo])
+        x = _padded(frames[lo:hi], _call_size(hi - lo, batch))
+        out.append(np.asarray(encode(params, jnp.asarray(x), cfg, view))[: hi - lo])
     return np.concatenate(out)
 
 
 def decode_codes(params, codes: np.ndarray, cfg: TokenizerConfig, view, batch: int) -> np.ndarray:
-    """uint16 [N, h, w] -> uint8 [N, H, W, 3]."""
+    """uint16 [N, h, w] -> uint8 [N, H, W, 3], in batches of at most `batch` codes."""
     out = []
     for lo, hi in _batches(len(codes), batch):
-        frames = decode(params, jnp.asarray(_padded(codes[lo:hi], batch)), cfg, view)
-        out.append(np.asarray(frames)[: hi - lo])
+        x = _padded(codes[lo:hi], _call_size(hi - lo, batch))
+        out.append(np.asarray(decode(params, jnp.asarray(x), cfg, view))[: hi - lo])
     return np.concatenate(out)
 
 

@@ -52,6 +52,37 @@ def test_straight_through_gradient_reaches_the_encoder(quantizer):
     assert _norm(grads["decoder"]) > 0
 
 
+def test_a_shared_tokenizer_compiles_encode_once_for_all_views():
+    from gr2jax.tokenizer import model
+
+    params = init_tokenizer(jax.random.PRNGKey(0), TINY)
+    frames = jnp.asarray(synthetic_frames(2, size=32))
+    before = model._encode._cache_size()
+    codes = {v: encode(params, frames, TINY, view=v) for v in ("static", "wrist", None)}
+    assert model._encode._cache_size() == before + 1  # one compilation, not one per view
+    np.testing.assert_array_equal(codes["static"], codes["wrist"])
+
+
+def test_batched_encode_pads_chunks_to_powers_of_two_and_keeps_every_frame():
+    from gr2jax.tokenizer.report import _call_size, decode_codes, encode_frames
+
+    assert [_call_size(n, 256) for n in (1, 2, 3, 12, 128, 129, 256)] == [
+        1,
+        2,
+        4,
+        16,
+        128,
+        256,
+        256,
+    ]
+    params = init_tokenizer(jax.random.PRNGKey(0), TINY)
+    frames = synthetic_frames(7, size=32)  # chunks of 4 and 3 (padded to 4): one shape
+    codes = encode_frames(params, frames, TINY, None, batch=4)
+    np.testing.assert_array_equal(codes, np.asarray(encode(params, jnp.asarray(frames), TINY)))
+    out = decode_codes(params, codes, TINY, None, batch=4)
+    np.testing.assert_array_equal(out, np.asarray(decode(params, jnp.asarray(codes), TINY)))
+
+
 def test_per_view_tokenizers_have_their_own_params_and_need_a_view():
     cfg = dataclasses.replace(TINY, views=("static", "gripper"), shared_views=False)
     params = init_tokenizer(jax.random.PRNGKey(0), cfg)
