@@ -526,7 +526,9 @@ def train(
         parallel = data_parallel_steps(step_cfg, mesh)
         state = parallel[False].put_state(state)
     t_start, done, paused = time.perf_counter(), start, False
-    evaluated = None  # (step, report.evaluate's (views, reconstructions)) of the last eval
+    # The last held-out eval (report.evaluate's (views, reconstructions)) and its step: a
+    # report at that same step reuses it instead of evaluating the held-out frames again.
+    held_out, held_out_step = None, None
     for step in range(start, end):
         host_batch = sample_batch(train_frames, step, cfg)
         if parallel is None:
@@ -542,10 +544,8 @@ def train(
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, "split": "train", **last}) + "\n")
         if cfg.eval_every and done % cfg.eval_every == 0:
-            # Kept with its step: a report at this same step reuses it instead of evaluating
-            # the held-out frames a second time.
-            evaluated = (done, evaluate(state["params"], cfg.model, holdout, batch=cfg.eval_batch))
-            held = holdout_metrics(evaluated[1][0])
+            held_out = evaluate(state["params"], cfg.model, holdout, batch=cfg.eval_batch)
+            held_out_step, held = done, holdout_metrics(held_out[0])
             bar.set_postfix(loss=f"{last.get('loss', 0):.4f}", val_psnr=f"{held['psnr']:.1f}")
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, "split": "val", **held}) + "\n")
@@ -571,6 +571,6 @@ def train(
             split=split,
             train_sample=evenly_picked(train_frames, len(next(iter(holdout.values())))),
             holdout_variant=holdout_variant,
-            evaluated=evaluated[1] if evaluated and evaluated[0] == end else None,
+            evaluated=held_out if held_out_step == end else None,
         )
     return summary
