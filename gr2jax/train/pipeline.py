@@ -12,6 +12,7 @@ of another preset) runs before the first training step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import sys
 from pathlib import Path
@@ -291,6 +292,38 @@ def _samplers(ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction:
     return train_s, val_s, len(train_idx)
 
 
+@functools.lru_cache(maxsize=8)
+def job_steps(
+    model_cfg: GR2Config,
+    *,
+    finetune: bool,
+    lr: float,
+    warmup_steps: int,
+    steps: int,
+    weight_decay: float,
+    frozen: tuple[str, ...],
+    seed: int,
+):
+    """(optimizer, train step, eval step) of a job, from exactly the settings they read.
+
+    Cached: runs in one process that differ only in data, paths or time limits (a paused run
+    resumed, another data fraction) get the same step functions, so the loop's
+    `cached_data_parallel` reuses their compilation instead of compiling again.
+    """
+    trainable = None
+    if frozen:  # the mask needs only the parameter tree's structure
+        shapes = jax.eval_shape(
+            lambda: init_params(jax.random.key(0), model_cfg, finetune=finetune)
+        )
+        trainable = optim.mask_by_prefix(shapes, frozen)
+    schedule = optim.warmup_cosine(lr, warmup_steps, steps)
+    opt = optim.adamw(schedule, b2=0.999, weight_decay=weight_decay, trainable=trainable)
+    loss_fn = finetune_loss if finetune else pretrain_loss
+    step = make_train_step(loss_fn, model_cfg, opt, seed=seed, axis_name=DATA_AXIS)
+    evaluate = make_eval_step(loss_fn, model_cfg, axis_name=DATA_AXIS)
+    return opt, step, evaluate
+
+
 def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     kind = "demos" if finetune else "video"
     get_preset("gr2", cfg.preset)  # unknown preset: refuse before any work
@@ -330,18 +363,23 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     batch_fn(0)  # views, grid, state size, instructions: fail here, before training
 
     params = init_params(jax.random.key(cfg.seed), model_cfg, finetune=finetune)
-    trainable = None
+    frozen = ()  # parameter groups the optimizer leaves alone
     if finetune and getattr(cfg, "init", ""):
         pre, pre_meta = checkpoint.restore(cfg.init)
         check_pretrained_compatible(pre_meta["config"].get("model", {}), model_cfg, cfg.init)
         params = transfer_pretrained(params, jax.tree.map(np.asarray, pre["params"]))
         if getattr(cfg, "freeze_backbone", False):
-            trainable = optim.mask_by_prefix(params, ("backbone",))
-    schedule = optim.warmup_cosine(cfg.lr, min(cfg.warmup_steps, cfg.steps), cfg.steps)
-    opt = optim.adamw(schedule, b2=0.999, weight_decay=cfg.weight_decay, trainable=trainable)
-    loss_fn = finetune_loss if finetune else pretrain_loss
-    step = make_train_step(loss_fn, model_cfg, opt, seed=cfg.seed, axis_name=DATA_AXIS)
-    evaluate = make_eval_step(loss_fn, model_cfg, axis_name=DATA_AXIS)
+            frozen = ("backbone",)
+    opt, step, evaluate = job_steps(
+        model_cfg,
+        finetune=finetune,
+        lr=cfg.lr,
+        warmup_steps=min(cfg.warmup_steps, cfg.steps),
+        steps=cfg.steps,
+        weight_decay=cfg.weight_decay,
+        frozen=frozen,
+        seed=cfg.seed,
+    )
     loop = LoopConfig(
         total_steps=cfg.steps,
         log_every=cfg.log_every,

@@ -115,6 +115,48 @@ def test_finetune_starts_from_the_pretrained_backbone(tiny_runs):
         assert np.abs(a - b).max() < 0.05, "fine-tuning must start from the pre-trained weights"
 
 
+def test_a_frozen_backbone_keeps_the_pretrained_weights(tiny_runs, tmp_path):
+    root, _, _ = tiny_runs
+    pre, _ = checkpoint.restore(checkpoint.step_dir(root / "pre", 4))
+    common = _job_settings(root, record=False, freeze_backbone=True)
+    run_finetune(
+        FinetuneConfig(
+            data=str(root / "demos"),
+            run_dir=str(tmp_path / "frozen"),
+            init=str(root / "pre"),
+            **common,
+        )
+    )
+    fine, _ = checkpoint.restore(checkpoint.step_dir(tmp_path / "frozen", 4))
+    for a, b in zip(
+        jax.tree.leaves(pre["params"]["backbone"]),
+        jax.tree.leaves(fine["params"]["backbone"]),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)  # not even weight decay touches a frozen weight
+    moved = [
+        float(np.abs(a - b).max())
+        for a, b in zip(
+            jax.tree.leaves(pre["params"]["video_head"]),
+            jax.tree.leaves(fine["params"]["video_head"]),
+            strict=True,
+        )
+    ]
+    assert max(moved) > 0, "the groups around a frozen backbone still train"
+
+
+def test_runs_that_differ_only_in_bookkeeping_share_their_step_functions(tiny_runs):
+    from gr2jax.train.pipeline import job_steps
+
+    _, pre, _ = tiny_runs
+    settings = dict(
+        finetune=False, lr=1e-3, warmup_steps=1, steps=4, weight_decay=0.1, frozen=(), seed=0
+    )
+    first = job_steps(pre["model"], **settings)
+    assert job_steps(pre["model"], **settings) is first  # same compiled step in the loop
+    assert job_steps(pre["model"], **{**settings, "lr": 2e-3}) is not first
+
+
 def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
     root, _, _ = tiny_runs
     with pytest.raises(ConfigError, match="unknown gr2 preset 'M'"):
