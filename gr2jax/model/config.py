@@ -19,6 +19,9 @@ class GR2Config:
     views: tuple[str, ...] = ("static", "wrist")
     grid: int = 8  # image codes per side per view: N = grid * grid tokens per view
     codebook_size: int = 1000  # FSQ [8, 5, 5, 5]
+    # One code embedding table and video head per view, for per-view tokenizers (their code k
+    # means different things in each view); shared tokenizers share one of each.
+    per_view_codes: bool = False
     history: int = 10  # T: timesteps in the context window (GR-1 uses 10)
     text_dim: int = 384  # MiniLM-L6 sentence embedding
     arm_dim: int = 6  # state: TCP xyz + euler; action: relative xyz + euler

@@ -66,7 +66,7 @@ def init_params(key, cfg: GR2Config, *, finetune: bool = True) -> dict:
     emb = lambda shape: nn.truncated_normal(next(keys), shape, 0.02)  # noqa: E731
     params = {
         "text_proj": nn.init_dense(next(keys), cfg.text_dim, d),
-        "code_embed": nn.init_embedding(next(keys), cfg.codebook_size, d),
+        "code_embed": nn.init_embedding(next(keys), code_tables(cfg) * cfg.codebook_size, d),
         "view_embed": {"table": emb((len(cfg.views), d))},
         "row_embed": {"table": emb((cfg.grid, d))},
         "col_embed": {"table": emb((cfg.grid, d))},
@@ -77,7 +77,7 @@ def init_params(key, cfg: GR2Config, *, finetune: bool = True) -> dict:
             next(keys), cfg.backbone.depth, d, mlp_ratio=cfg.backbone.mlp_ratio
         ),
         "ln_f": nn.init_layernorm(d),
-        "video_head": nn.init_dense(next(keys), d, cfg.codebook_size, std=0.02),
+        "video_head": _init_video_head(next(keys), cfg),
     }
     if finetune:
         params["state"] = {
@@ -87,6 +87,19 @@ def init_params(key, cfg: GR2Config, *, finetune: bool = True) -> dict:
         }
         params["action_head"] = cvae.init_cvae(next(keys), cfg)
     return params
+
+
+def code_tables(cfg: GR2Config) -> int:
+    """How many code vocabularies the model embeds and predicts: one per view or one shared."""
+    return len(cfg.views) if cfg.per_view_codes else 1
+
+
+def _init_video_head(key, cfg: GR2Config) -> dict:
+    """{"w": [D, C], "b": [C]} shared by the views, or [V, D, C] / [V, C] with per-view codes."""
+    if not cfg.per_view_codes:
+        return nn.init_dense(key, cfg.width, cfg.codebook_size, std=0.02)
+    keys = jax.random.split(key, len(cfg.views))
+    return jax.vmap(lambda k: nn.init_dense(k, cfg.width, cfg.codebook_size, std=0.02))(keys)
 
 
 def count_params(params) -> int:
@@ -141,7 +154,10 @@ def embed_window(params, cfg: GR2Config, batch, layout: Layout):
     parts[LANG] = jnp.broadcast_to(lang[:, None, None], (b, t, 1, d))
     if layout.with_state:
         parts[STATE] = _state_tokens(params, batch["state"], dtype)[:, :, None]
-    image = nn.embedding(params["code_embed"], codes.astype(jnp.int32), dtype=dtype) + image_pos
+    index = codes.astype(jnp.int32)  # [B, T, V, N]
+    if cfg.per_view_codes:  # view v's codes are rows v * C .. v * C + C - 1 of the table
+        index = index + (jnp.arange(v, dtype=jnp.int32) * cfg.codebook_size)[:, None]
+    image = nn.embedding(params["code_embed"], index, dtype=dtype) + image_pos
     parts[IMAGE] = image.reshape(b, t, v * n, d)
     if layout.with_action:
         parts[ACTION_QUERY] = jnp.zeros((b, t, 1, d), dtype)
@@ -199,10 +215,15 @@ def forward(params, cfg: GR2Config, batch, layout: Layout):
 
 def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
     """hidden [B, T, S, D] -> fp32 logits [B, T, V, N, C] at the frame queries."""
-    b, t = hidden.shape[:2]
-    q = hidden[:, :, layout.slot(FRAME_QUERY)]
-    logits = nn.dense(params["video_head"], q).astype(jnp.float32)
-    return logits.reshape(b, t, len(cfg.views), cfg.tokens_per_view, cfg.codebook_size)
+    b, t, _, d = hidden.shape
+    v, n = len(cfg.views), cfg.tokens_per_view
+    q = hidden[:, :, layout.slot(FRAME_QUERY)].reshape(b, t, v, n, d)
+    head = params["video_head"]
+    if not cfg.per_view_codes:
+        return nn.dense(head, q).astype(jnp.float32)
+    # [V, D, C]: each view's queries through its own head, in the compute dtype as nn.dense.
+    logits = jnp.einsum("btvnd,vdc->btvnc", q, head["w"].astype(q.dtype))
+    return (logits + head["b"][:, None].astype(q.dtype)).astype(jnp.float32)
 
 
 # --- losses --------------------------------------------------------------------------------------

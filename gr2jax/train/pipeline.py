@@ -203,9 +203,13 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
     return str(out)
 
 
-def model_config(
-    cfg: JobConfig, codebook_size: int, grid: int, views: tuple[str, ...]
-) -> GR2Config:
+def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
+    """The job's preset fitted to its token store: its views (static and wrist where it has
+    them, else all), its codebook size, and one code table per view when each view has its own
+    tokenizer."""
+    views = tuple(v for v in ("static", "wrist") if v in store_meta["views"])
+    views = views or tuple(store_meta["views"])
+    tokenizer = store_meta["tokenizer"]
     base = get_preset("gr2", cfg.preset)
     bb = base.backbone
     bb = dataclasses.replace(
@@ -221,18 +225,33 @@ def model_config(
             f"expects {base.grid}x{base.grid}: use a tokenizer with downsample "
             f"image_size/{base.grid}"
         )
-    return dataclasses.replace(base, backbone=bb, codebook_size=codebook_size, views=views)
+    return dataclasses.replace(
+        base,
+        backbone=bb,
+        codebook_size=tokenizer["codebook_size"],
+        views=views,
+        per_view_codes=not tokenizer["config"].get("shared_views", True),
+    )
 
 
-SHARED_FIELDS = ("backbone", "views", "grid", "codebook_size", "history", "text_dim")
+SHARED_FIELDS = (
+    "backbone",
+    "views",
+    "grid",
+    "codebook_size",
+    "per_view_codes",
+    "history",
+    "text_dim",
+)
 
 
 def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
     """The fields that shape shared weights must agree between pre-training and fine-tuning."""
     # Both as JSON sees them (tuples -> lists), so saved and live configs compare directly.
     want, pre_model = weight_config(to_dict(model_cfg)), weight_config(pre_model)
+    defaults = weight_config(to_dict(GR2Config()))  # a checkpoint older than a field had it so
     for field in SHARED_FIELDS:
-        have = pre_model.get(field)
+        have = pre_model.get(field, defaults[field])
         if have != want[field]:
             raise ConfigError(
                 f"{where} was pre-trained with {field}={have}, this fine-tuning run "
@@ -342,8 +361,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         check_same_tokenizer(run, tokenizer_step, role)
     token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step)
     tmeta, codes, grid = _load_tokens(token_store)
-    views = tuple(v for v in ("static", "wrist") if v in tmeta["views"]) or tuple(tmeta["views"])
-    model_cfg = model_config(cfg, tmeta["tokenizer"]["codebook_size"], grid, views)
+    model_cfg = model_config(cfg, tmeta, grid)
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     text_table = _text_table(ds, run_dir)
@@ -397,7 +415,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     metadata = {
         "stats": stats,
         "instructions": ds.instructions,
-        "views": list(views),
+        "views": list(model_cfg.views),
         "tokenizer": tmeta["tokenizer"]["checkpoint"],
         "token_store": token_store,
         "dataset": str(cfg.data),

@@ -150,6 +150,54 @@ def test_preset_parameter_counts_and_shapes_without_allocation(name):
     assert acts.shape == (2, cfg.chunk, 7)
 
 
+def _per_view_copy(params, cfg):
+    """Per-view-code parameters that hold the shared model's tables in every view's slot."""
+    v = len(cfg.views)
+    out = dict(params)
+    out["code_embed"] = {"table": jnp.tile(params["code_embed"]["table"], (v, 1))}
+    out["video_head"] = jax.tree.map(lambda x: jnp.stack([x] * v), params["video_head"])
+    return out
+
+
+def test_per_view_codes_embed_and_predict_each_view_with_its_own_tables():
+    per_view = dataclasses.replace(CFG, per_view_codes=True)
+    v, c, d = len(CFG.views), CFG.codebook_size, CFG.width
+    params = init_params(jax.random.key(9), per_view, finetune=False)
+    assert params["code_embed"]["table"].shape == (v * c, d)
+    assert params["video_head"]["w"].shape == (v, d, c)
+    assert params["video_head"]["b"].shape == (v, c)
+    layout = make_layout(CFG, finetune=False)
+    batch = _batch()
+    logits = jax.jit(
+        lambda p, b, cfg: video_logits(p, cfg, forward(p, cfg, b, layout), layout),
+        static_argnums=2,
+    )
+    # The same tables in every slot: the shared model, exactly.
+    shared = init_params(jax.random.key(10), CFG, finetune=False)
+    np.testing.assert_allclose(
+        logits(_per_view_copy(shared, CFG), batch, per_view),
+        logits(shared, batch, CFG),
+        atol=1e-5,
+    )
+    # The wrist view's code k reads row C + k, and its logits come from head 1 alone.
+    base = logits(params, batch, per_view)
+    wrist_rows = params["code_embed"]["table"].at[c:].add(1.0)
+    moved = logits(dict(params, code_embed={"table": wrist_rows}), batch, per_view)
+    assert not np.allclose(moved, base)
+    static_only = dict(batch, codes=batch["codes"].copy())
+    static_only["codes"][:, :, 1] = 0  # every wrist code the same: rows C + 0 only
+    unused = params["code_embed"]["table"].at[c + 1 :].add(1.0)  # rows no code reads now
+    np.testing.assert_allclose(
+        logits(dict(params, code_embed={"table": unused}), static_only, per_view),
+        logits(params, static_only, per_view),
+        atol=1e-6,
+    )
+    head = dict(params["video_head"], w=params["video_head"]["w"].at[1].add(1.0))
+    other = logits(dict(params, video_head=head), batch, per_view)
+    np.testing.assert_allclose(other[:, :, 0], base[:, :, 0], atol=1e-6)
+    assert not np.allclose(other[:, :, 1], base[:, :, 1])
+
+
 def _overfit(loss_fn, params, steps=60, lr=3e-3):
     opt = optim.adamw(lr)
     state = opt.init(params)

@@ -221,6 +221,30 @@ def test_pretrained_compatibility_ignores_execution_settings_only():
     deeper = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, depth=5))
     with pytest.raises(ConfigError, match="runs/pre was pre-trained with backbone="):
         check_pretrained_compatible(saved, deeper, "runs/pre")
+    # Saved before per-view code tables existed: shared tables, which a per-view model lacks.
+    saved.pop("per_view_codes")
+    check_pretrained_compatible(saved, fast, "runs/pre")
+    with pytest.raises(ConfigError, match="per_view_codes=False"):
+        check_pretrained_compatible(
+            saved, dataclasses.replace(cfg, per_view_codes=True), "runs/pre"
+        )
+
+
+def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
+    from gr2jax.train.pipeline import model_config
+
+    def store(shared, views=("wrist", "static", "top")):
+        tokenizer = {"codebook_size": 512, "config": {"shared_views": shared}}
+        return {"views": {v: {"codes": [8, 8]} for v in views}, "tokenizer": tokenizer}
+
+    job = PretrainConfig(preset="tiny")
+    shared = model_config(job, store(True), 8)
+    assert shared.views == ("static", "wrist") and shared.codebook_size == 512
+    assert not shared.per_view_codes
+    assert model_config(job, store(False), 8).per_view_codes  # per-view tokenizers
+    assert model_config(job, store(True, views=("top",)), 8).views == ("top",)
+    with pytest.raises(ConfigError, match="16x16 codes per view, preset 'tiny' expects 8x8"):
+        model_config(job, store(True), 16)
 
 
 def _tokenizer_copy(root, dest, *, perturb: bool):
