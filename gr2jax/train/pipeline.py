@@ -57,6 +57,9 @@ class JobConfig:
     attention: str = ""  # "" keeps the preset's (xla); cudnn on GPU
     remat: str = ""
     scan_unroll: int = -1  # -1 keeps the preset's (0 = auto: every layer on a GPU); see nn.stack
+    # Image codes per side per view; 0 keeps the preset's (8, a tokenizer with downsample 8 on
+    # 64x64 frames). 16 fits downsample 4: four times the image tokens of every step.
+    grid: int = 0
     backend: str = "shard_map"
     num_devices: int = 0  # 0: all visible devices
     record: bool = True  # rerun recording + PNG of predicted vs real next frames
@@ -67,6 +70,8 @@ class JobConfig:
     def __post_init__(self):
         if self.max_seconds < 0:
             raise ConfigError(f"max_seconds must be >= 0 (0 = no limit), got {self.max_seconds}")
+        if self.grid < 0:
+            raise ConfigError(f"grid must be >= 0 (0 = the preset's), got {self.grid}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,8 +210,8 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
 
 def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
     """The job's preset fitted to its token store: its views (static and wrist where it has
-    them, else all), its codebook size, and one code table per view when each view has its own
-    tokenizer."""
+    them, else all), its codebook size, one code table per view when each view has its own
+    tokenizer, and its code grid if that is the job's (`grid`, else the preset's)."""
     views = tuple(v for v in ("static", "wrist") if v in store_meta["views"])
     views = views or tuple(store_meta["views"])
     tokenizer = store_meta["tokenizer"]
@@ -219,15 +224,17 @@ def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
         remat=cfg.remat or bb.remat,
         scan_unroll=bb.scan_unroll if cfg.scan_unroll < 0 else cfg.scan_unroll,
     )
-    if grid != base.grid:
+    want = cfg.grid or base.grid
+    if grid != want:
         raise ConfigError(
             f"the token store has {grid}x{grid} codes per view, preset {cfg.preset!r} "
-            f"expects {base.grid}x{base.grid}: use a tokenizer with downsample "
-            f"image_size/{base.grid}"
+            f"expects {want}x{want}: pass grid={grid} to train on these codes, or use a "
+            f"tokenizer with downsample image_size/{want}"
         )
     return dataclasses.replace(
         base,
         backbone=bb,
+        grid=grid,
         codebook_size=tokenizer["codebook_size"],
         views=views,
         per_view_codes=not tokenizer["config"].get("shared_views", True),

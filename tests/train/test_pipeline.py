@@ -245,6 +245,9 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
     assert model_config(job, store(True, views=("top",)), 8).views == ("top",)
     with pytest.raises(ConfigError, match="16x16 codes per view, preset 'tiny' expects 8x8"):
         model_config(job, store(True), 16)
+    assert model_config(PretrainConfig(preset="tiny", grid=16), store(True), 16).grid == 16
+    with pytest.raises(ConfigError, match="grid must be >= 0"):
+        PretrainConfig(grid=-1)
 
 
 def _tokenizer_copy(root, dest, *, perturb: bool):
