@@ -603,6 +603,7 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
 # Results whose layout is their own, each with a Markdown report beside it or described in the
 # README: listed under the tables rather than tabulated.
 OWN_REPORT = {
+    "compile_cache_cpu": "entry points run twice with the persistent compilation cache",
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
