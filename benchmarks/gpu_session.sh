@@ -21,6 +21,7 @@
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+export GR2JAX_COMPILATION_CACHE=${GR2JAX_COMPILATION_CACHE:-0}  # compile times comparable to earlier calls
 OUT=${OUT:-/tmp/out}; R=/tmp/results; mkdir -p "$OUT" $R
 DEADLINE=${DEADLINE:-560}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $R/device.txt
