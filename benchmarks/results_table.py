@@ -605,6 +605,7 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
 OWN_REPORT = {
     "compile_cache_cpu": "entry points run twice with the persistent compilation cache",
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
+    "gr2_grid_cost_analytic": "GR-2 tokens and model FLOPs per sample at 8x8 vs 16x16 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
 }
