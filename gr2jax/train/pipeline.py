@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -192,11 +193,22 @@ def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> No
         )
 
 
+def token_store_path(data: str, tokenizer_step: Path) -> Path:
+    """Where `data`'s codes under one tokenizer checkpoint live: beside the dataset, named for
+    the tokenizer run, its step and a hash of the run's path. One store per checkpoint, so
+    switching between tokenizers on one corpus (comparing them) neither rebuilds nor deletes
+    another's store."""
+    step = Path(tokenizer_step).resolve()
+    tag = hashlib.sha1(str(step.parent).encode()).hexdigest()[:6]
+    return Path(f"{Path(data)}_tokens_{step.parent.name}_{step.name}_{tag}")
+
+
 def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
-    """The token store beside `data`, (re)built unless it holds this tokenizer's codes."""
+    """The token store of `data` under this tokenizer checkpoint, built if it is missing (or
+    holds other codes)."""
     from gr2jax.tokenizer.store import tokenize_dataset
 
-    out = Path(str(Path(data)) + "_tokens")
+    out = token_store_path(data, tokenizer_step)
     meta_file = out / "meta.json"
     tok_path = str(tokenizer_step)
     if (

@@ -3,6 +3,7 @@ finetune (transfer), with the outputs a user reads; and bad input refused before
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -157,6 +158,17 @@ def test_runs_that_differ_only_in_bookkeeping_share_their_step_functions(tiny_ru
     assert job_steps(pre["model"], **{**settings, "lr": 2e-3}) is not first
 
 
+def test_each_tokenizer_checkpoint_has_its_own_token_store(tmp_path):
+    from gr2jax.train.pipeline import token_store_path
+
+    a = token_store_path("data/video", tmp_path / "tok_a" / "step_00000400")
+    assert a.parent == Path("data") and a.name.startswith("video_tokens_tok_a_step_00000400_")
+    assert a == token_store_path("data/video", tmp_path / "tok_a" / "step_00000400")
+    assert a != token_store_path("data/video", tmp_path / "tok_a" / "step_00000800")
+    # Two runs of one name in different places: different stores.
+    assert a != token_store_path("data/video", tmp_path / "elsewhere" / "tok_a" / "step_00000400")
+
+
 def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
     root, _, _ = tiny_runs
     with pytest.raises(ConfigError, match="unknown gr2 preset 'M'"):
@@ -294,11 +306,16 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
         load_gr2(root / "fine", tokenizer=tmp_path / "other")
     # End to end: resuming pre-training and fine-tuning from it with the other tokenizer are
     # both refused before the dataset's token store is rebuilt for it.
-    store_meta = (root / "video_tokens" / "meta.json").read_text()
+    from gr2jax.train.pipeline import token_store_path
+
+    store = token_store_path(str(root / "video"), tokenizer_checkpoint(root / "tok"))
+    assert (store / "meta.json").is_file()
+    store_meta = (store / "meta.json").read_text()
     common = {**_job_settings(root), "tokenizer": str(tmp_path / "other")}
     with pytest.raises(ConfigError, match="run_dir=.*trained on the codes"):
         run_pretrain(PretrainConfig(data=str(root / "video"), run_dir=str(root / "pre"), **common))
-    assert (root / "video_tokens" / "meta.json").read_text() == store_meta
+    assert (store / "meta.json").read_text() == store_meta
+    assert not token_store_path(str(root / "video"), other).exists()
     with pytest.raises(ConfigError, match="init=.*trained on the codes.*init= another run"):
         run_finetune(
             FinetuneConfig(
