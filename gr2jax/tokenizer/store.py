@@ -77,7 +77,10 @@ def tokenize_dataset(
         bar.close()
         meta = {
             "format": STORE_FORMAT,
-            "source": str(source),
+            # Absolute, so that a job run from another directory can check it (token_store=).
+            "source": str(source)
+            if str(source).startswith("synthetic:")
+            else str(Path(source).resolve()),
             "tokenizer": {
                 "checkpoint": tok.path,
                 "step": tok.step,

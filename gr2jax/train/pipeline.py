@@ -43,6 +43,9 @@ class JobConfig:
     tokenizer_preset: str = "tiny"
     tokenizer_steps: int = 400
     run_dir: str = "runs/pretrain_tiny"
+    # A token store built beforehand (experiments/tokenize_dataset.py, e.g. on a GPU) from `data`
+    # with `tokenizer`; "" builds (or reuses) the one beside the dataset.
+    token_store: str = ""
     steps: int = 150  # the CPU default finishes in minutes; GPU runs set steps/batch_size
     batch_size: int = 4
     lr: float = 3.6e-4  # GR-MG pre-training
@@ -220,6 +223,37 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
     return str(out)
 
 
+def check_token_store(store: str, data: str, tokenizer_step: Path) -> str:
+    """A token store the user names (`token_store=`), refused unless it holds the codes of this
+    tokenizer checkpoint (or a byte-equal copy) for every episode of `data` as it is now."""
+    where = f"token_store={store}"
+    meta_file = Path(store) / "meta.json"
+    if not meta_file.is_file():
+        raise ConfigError(
+            f"{where}: no meta.json there (build one with experiments/tokenize_dataset.py)"
+        )
+    meta = json.loads(meta_file.read_text())
+    recorded = meta["tokenizer"]["checkpoint"]
+    if not checkpoint.same_checkpoint(recorded, tokenizer_step):
+        raise ConfigError(
+            f"{where} holds the codes of tokenizer {recorded}, this job's tokenizer is "
+            f"{tokenizer_step}: name that tokenizer (tokenizer=) or leave token_store= out"
+        )
+    if Path(meta["source"]).resolve() != Path(data).resolve():
+        raise ConfigError(
+            f"{where} was built from {meta['source']}, this job's data is {data}: the codes "
+            "of another dataset (rebuild the store from this one, or leave token_store= out)"
+        )
+    lengths = open_dataset(data).episode_lengths
+    if list(meta["lengths"]) != list(lengths):
+        raise ConfigError(
+            f"{where} has {meta['episodes']} episodes of lengths {meta['lengths'][:5]}..., "
+            f"dataset {data} now has {len(lengths)} of lengths {list(lengths[:5])}...: the "
+            "dataset changed since the store was built; rebuild it"
+        )
+    return str(store)
+
+
 def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
     """The job's preset fitted to its token store: its views (static and wrist where it has
     them, else all), its codebook size, one code table per view when each view has its own
@@ -378,7 +412,10 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     tokenizer_step = tokenizer_checkpoint(tokenizer)
     for run, role in runs:
         check_same_tokenizer(run, tokenizer_step, role)
-    token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step)
+    if cfg.token_store:
+        token_store = check_token_store(cfg.token_store, cfg.data, tokenizer_step)
+    else:
+        token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step)
     tmeta, codes, grid = _load_tokens(token_store)
     model_cfg = model_config(cfg, tmeta, grid)
     run_dir = Path(cfg.run_dir)
