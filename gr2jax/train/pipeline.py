@@ -223,9 +223,10 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
     return str(out)
 
 
-def check_token_store(store: str, data: str, tokenizer_step: Path) -> str:
+def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
     """A token store the user names (`token_store=`), refused unless it holds the codes of this
-    tokenizer checkpoint (or a byte-equal copy) for every episode of `data` as it is now."""
+    tokenizer checkpoint (or a byte-equal copy) for every episode of the open dataset `ds` as it
+    is now."""
     where = f"token_store={store}"
     meta_file = Path(store) / "meta.json"
     if not meta_file.is_file():
@@ -239,16 +240,16 @@ def check_token_store(store: str, data: str, tokenizer_step: Path) -> str:
             f"{where} holds the codes of tokenizer {recorded}, this job's tokenizer is "
             f"{tokenizer_step}: name that tokenizer (tokenizer=) or leave token_store= out"
         )
-    if Path(meta["source"]).resolve() != Path(data).resolve():
+    if Path(meta["source"]).resolve() != Path(ds.path).resolve():
         raise ConfigError(
-            f"{where} was built from {meta['source']}, this job's data is {data}: the codes "
+            f"{where} was built from {meta['source']}, this job's data is {ds.path}: the codes "
             "of another dataset (rebuild the store from this one, or leave token_store= out)"
         )
-    lengths = open_dataset(data).episode_lengths
+    lengths = ds.episode_lengths
     if list(meta["lengths"]) != list(lengths):
         raise ConfigError(
             f"{where} has {meta['episodes']} episodes of lengths {meta['lengths'][:5]}..., "
-            f"dataset {data} now has {len(lengths)} of lengths {list(lengths[:5])}...: the "
+            f"dataset {ds.path} now has {len(lengths)} of lengths {list(lengths[:5])}...: the "
             "dataset changed since the store was built; rebuild it"
         )
     return str(store)
@@ -413,7 +414,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     for run, role in runs:
         check_same_tokenizer(run, tokenizer_step, role)
     if cfg.token_store:
-        token_store = check_token_store(cfg.token_store, cfg.data, tokenizer_step)
+        token_store = check_token_store(cfg.token_store, ds, tokenizer_step)
     else:
         token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step)
     tmeta, codes, grid = _load_tokens(token_store)

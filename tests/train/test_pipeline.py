@@ -172,31 +172,33 @@ def test_each_tokenizer_checkpoint_has_its_own_token_store(tmp_path):
 def test_a_named_token_store_is_used_only_for_its_tokenizer_and_dataset(tiny_runs, tmp_path):
     import shutil
 
+    from gr2jax.data.store import open_dataset
     from gr2jax.train.pipeline import check_token_store, token_store_path, tokenizer_checkpoint
 
     root, _, _ = tiny_runs
+    video, demos = open_dataset(root / "video"), open_dataset(root / "demos")
     step = tokenizer_checkpoint(root / "tok")
     built = token_store_path(str(root / "video"), step)
     store = tmp_path / "store"
     shutil.copytree(built, store)  # as experiments/tokenize_dataset.py out=... would leave it
-    assert check_token_store(str(store), str(root / "video"), step) == str(store)
+    assert check_token_store(str(store), video, step) == str(store)
     common = _job_settings(root, data=str(root / "video"), record=False)
     done = run_pretrain(
         PretrainConfig(run_dir=str(tmp_path / "run"), token_store=str(store), **common)
     )
     assert done["complete"]
     with pytest.raises(ConfigError, match="no meta.json"):
-        check_token_store(str(tmp_path / "nothing"), str(root / "video"), step)
+        check_token_store(str(tmp_path / "nothing"), video, step)
     with pytest.raises(ConfigError, match="was built from .*video, this job's data is .*demos"):
-        check_token_store(str(store), str(root / "demos"), step)
+        check_token_store(str(store), demos, step)
     meta = json.loads((store / "meta.json").read_text())
     (store / "meta.json").write_text(json.dumps(dict(meta, lengths=meta["lengths"][:-1])))
     with pytest.raises(ConfigError, match="the dataset changed since the store was built"):
-        check_token_store(str(store), str(root / "video"), step)
+        check_token_store(str(store), video, step)
     meta["tokenizer"]["checkpoint"] = str(tmp_path / "another_tokenizer" / "step_00000004")
     (store / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(ConfigError, match="holds the codes of tokenizer .*another_tokenizer"):
-        check_token_store(str(store), str(root / "video"), step)
+        check_token_store(str(store), video, step)
 
 
 def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
