@@ -3,6 +3,7 @@
     python benchmarks/ablate_tokenizer_split.py data=data/video_default frames=1200 steps=800 \
         [preset=default] [batch=16] [holdout=128] [every=10] [dtype=float32] \
         [runs=prefix,spread] [augment=shift:4,flip:1,colour:0.1] \
+        ["variants=name:key=value key=value;name:..."] \
         out=benchmarks/results/tokenizer_split_cpu.json
 
 Two runs with the same model, steps, batch and number of training frames, judged on the same
@@ -14,6 +15,9 @@ Each is also scored on frames of its own training set, so the table shows the ga
 `runs` picks which of the two to train; with `augment` each is trained a second time with that
 training-batch augmentation (`<run>+augment`: TokenizerTrainConfig.augment_* fields, short
 names shift / flip / colour), on the same frames, so the table shows what augmentation buys.
+With `variants`, each named set of TokenizerTrainConfig overrides (`model.downsample=4
+model.channel_mult=[1,1,2]`, `model.shared_views=false`, ...) is trained on the `spread` frames
+instead, so the table compares model levers on one split; an empty set is the preset itself.
 Writes the JSON and a Markdown table beside it (.md).
 """
 
@@ -30,7 +34,7 @@ import numpy as np
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
 import gr2jax.tokenizer.config  # noqa: F401  (registers presets)
-from gr2jax.config import get_preset
+from gr2jax.config import ConfigError, apply_overrides, get_preset
 from gr2jax.tokenizer.data import even_indices, load_frames, split_holdout
 from gr2jax.tokenizer.report import evaluate
 from gr2jax.tokenizer.train import load_tokenizer, train
@@ -46,6 +50,7 @@ DEFAULTS = {
     "dtype": "float32",
     "runs": "prefix,spread",
     "augment": "",
+    "variants": "",
     "run_dir": "runs/ablate_tokenizer_split",
     "out": "benchmarks/results/tokenizer_split_cpu.json",
 }
@@ -75,6 +80,17 @@ def augment_fields(spec: str) -> dict:
     return out
 
 
+def parse_variants(spec: str) -> dict[str, list[str]]:
+    """ "f8:;f4:model.downsample=4 model.channel_mult=[1,1,2]" -> {"f8": [], "f4": [...]}."""
+    out = {}
+    for item in filter(None, (part.strip() for part in spec.split(";"))):
+        name, sep, overrides = item.partition(":")
+        if not sep or not name or name in out:
+            raise SystemExit(f"variant {item!r}: expected a new name:overrides")
+        out[name] = overrides.split()
+    return out
+
+
 def main(argv: list[str]) -> None:
     opts = {**DEFAULTS, **dict(a.split("=", 1) for a in argv)}
     n, every, holdout = int(opts["frames"]), int(opts["every"]), int(opts["holdout"])
@@ -97,14 +113,22 @@ def main(argv: list[str]) -> None:
     if unknown := sorted(set(wanted) - set(sets)):
         raise SystemExit(f"runs={opts['runs']}: unknown {unknown}; expected {sorted(sets)}")
     augment = augment_fields(opts["augment"])
-    plans = [(name, name, {}) for name in wanted]
-    plans += [(f"{name}+augment", name, augment) for name in wanted if augment]
+    variants = parse_variants(opts["variants"])
+    if variants:
+        plans = [(name, "spread", {}) for name in variants]
+    else:
+        plans = [(name, name, {}) for name in wanted]
+        plans += [(f"{name}+augment", name, augment) for name in wanted if augment]
     runs = {}
     for name, pick, extra in plans:
         train_frames, ts = sets[pick]
         cfg = dataclasses.replace(
             base, data=opts["data"], run_dir=f"{opts['run_dir']}/{name}", **extra
         )
+        try:
+            cfg = apply_overrides(cfg, variants.get(name, []))
+        except ConfigError as e:
+            raise SystemExit(f"variant {name}: {e}") from None
         t0 = time.perf_counter()
         train(cfg, train_frames, progress=True, report=False)
         seconds = time.perf_counter() - t0
@@ -119,6 +143,9 @@ def main(argv: list[str]) -> None:
             "seconds": seconds,
             "step": tok.step,
             "augment": extra,
+            "overrides": variants.get(name, []),
+            "downsample": tok.cfg.model.downsample,
+            "shared_views": tok.cfg.model.shared_views,
             "views": {
                 v: {
                     "train_psnr_db": on_train[v]["psnr_db"],
@@ -139,7 +166,10 @@ def main(argv: list[str]) -> None:
         "corpus_scenes": int(len(np.unique(scene))),
         "holdout_scenes": held_ids,
         "holdout_frames": holdout,
-        "config": {k: opts[k] for k in ("preset", "steps", "batch", "frames", "dtype", "augment")},
+        "config": {
+            k: opts[k]
+            for k in ("preset", "steps", "batch", "frames", "dtype", "augment", "variants")
+        },
         "runs": runs,
     }
     out = Path(opts["out"])
@@ -151,16 +181,26 @@ def main(argv: list[str]) -> None:
 
 def markdown(r: dict) -> str:
     c = r["config"]
+    if c.get("variants"):
+        title = "# Tokenizer levers, each trained on the same frames spread over the corpus"
+    else:
+        title = "# Tokenizer: training frames from a prefix of the corpus vs spread over it" + (
+            f", with and without augmentation ({c['augment']})" if c.get("augment") else ""
+        )
     lines = [
-        "# Tokenizer: training frames from a prefix of the corpus vs spread over it"
-        + (f", with and without augmentation ({c['augment']})" if c.get("augment") else "")
-        + f" ({r['device']})",
+        title + f" ({r['device']})",
         "",
         f"`{r['data']}`: {r['corpus_frames']} frames per view in {r['corpus_scenes']} scenes; "
         f"held out: {r['holdout_frames']} frames from scenes {r['holdout_scenes']} (never "
         f"trained on). Preset {c['preset']} ({c['dtype']}), {c['steps']} steps x {c['batch']} "
         f"frames, {c['frames']} training frames per view in every run.",
         "",
+        *(
+            f"- `{name}`: `{' '.join(run['overrides']) or '(the preset)'}`"
+            for name, run in r["runs"].items()
+            if c.get("variants")
+        ),
+        *([""] if c.get("variants") else []),
         "| run | training scenes | view | PSNR on own training frames | held-out PSNR | gap | "
         "held-out SSIM | held-out usage | train s |",
         "|---|---|---|---|---|---|---|---|---|",

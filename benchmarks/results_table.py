@@ -552,6 +552,12 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         tokenizer_split_rows,
     ),
     (
+        "Tokenizer levers: code grid, per-view tokenizers (same training frames, held-out scenes)",
+        "tokenizer_levers",
+        TOKENIZER_RUN_HEADER,
+        tokenizer_split_rows,
+    ),
+    (
         "CALVIN-protocol evaluation",
         "eval_",
         [
