@@ -144,8 +144,8 @@ def main(argv: list[str]) -> None:
             "step": tok.step,
             "augment": extra,
             "overrides": variants.get(name, []),
-            "downsample": tok.cfg.model.downsample,
-            "shared_views": tok.cfg.model.shared_views,
+            "downsample": tok.cfg.downsample,
+            "shared_views": tok.cfg.shared_views,
             "views": {
                 v: {
                     "train_psnr_db": on_train[v]["psnr_db"],

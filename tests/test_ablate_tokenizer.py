@@ -1,6 +1,7 @@
 """benchmarks/ablate_tokenizer_split.py's pure parts: the variants spec and the Markdown table."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -69,3 +70,53 @@ def test_the_levers_table_lists_each_variant_and_a_row_per_view():
     # Without variants the title stays the split ablation's.
     r["config"]["variants"] = ""
     assert ablate.markdown(r).startswith("# Tokenizer: training frames from a prefix")
+
+
+def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_path):
+    """Two steps per variant (a 4x-downsampling one, a per-view one) on a 10-scene store of
+    32x32 frames: every variant is trained on the same frames, judged on the same held-out
+    scenes, and its model lever is recorded."""
+    from gr2jax.data.store import DatasetWriter
+    from gr2jax.tokenizer import synthetic_frames
+
+    data = tmp_path / "videos"
+    cams = {"static": [32, 32], "wrist": [32, 32]}
+    with DatasetWriter(data, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
+        for rid in range(10):
+            f = synthetic_frames(4, size=32, seed=rid)
+            w.add_episode(frames={"static": f, "wrist": f[:, ::-1].copy()}, caption="c", seed=rid)
+    out = tmp_path / "levers.json"
+    ablate.main(
+        [
+            f"data={data}",
+            "preset=tiny",
+            "frames=12",
+            "steps=2",
+            "batch=2",
+            "holdout=4",
+            "every=5",
+            "variants=f4:model.downsample=4 model.channel_mult=[1,1,2];pv:model.shared_views=false",
+            f"run_dir={tmp_path / 'runs'}",
+            f"out={out}",
+        ]
+    )
+    result = json.loads(out.read_text())
+    runs = result["runs"]
+    assert list(runs) == ["f4", "pv"]
+    assert [(r["downsample"], r["shared_views"]) for r in runs.values()] == [(4, True), (8, False)]
+    assert all(r["step"] == 2 and r["train_scenes"] == 8 for r in runs.values())
+    assert result["holdout_scenes"] == [4, 9]
+    md = out.with_suffix(".md").read_text()
+    assert md.startswith("# Tokenizer levers") and md.count("| pv |") == 2
+    with pytest.raises(SystemExit, match="variant f4: .*channel_mult"):
+        ablate.main(
+            [
+                f"data={data}",
+                "frames=12",
+                "holdout=4",
+                "every=5",
+                "variants=f4:model.downsample=4",
+                f"run_dir={tmp_path / 'bad'}",
+                f"out={out}",
+            ]
+        )
