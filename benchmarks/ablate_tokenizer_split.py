@@ -119,16 +119,20 @@ def main(argv: list[str]) -> None:
     else:
         plans = [(name, name, {}) for name in wanted]
         plans += [(f"{name}+augment", name, augment) for name in wanted if augment]
-    runs = {}
-    for name, pick, extra in plans:
-        train_frames, ts = sets[pick]
+    # Every run's config first, so a bad variant is refused before any run trains.
+    configs = {}
+    for name, _, extra in plans:
         cfg = dataclasses.replace(
             base, data=opts["data"], run_dir=f"{opts['run_dir']}/{name}", **extra
         )
         try:
-            cfg = apply_overrides(cfg, variants.get(name, []))
+            configs[name] = apply_overrides(cfg, variants.get(name, []))
         except ConfigError as e:
             raise SystemExit(f"variant {name}: {e}") from None
+    runs = {}
+    for name, pick, extra in plans:
+        train_frames, ts = sets[pick]
+        cfg = configs[name]
         t0 = time.perf_counter()
         train(cfg, train_frames, progress=True, report=False)
         seconds = time.perf_counter() - t0

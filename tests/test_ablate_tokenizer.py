@@ -108,6 +108,7 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
     assert result["holdout_scenes"] == [4, 9]
     md = out.with_suffix(".md").read_text()
     assert md.startswith("# Tokenizer levers") and md.count("| pv |") == 2
+    # A bad variant is refused before any run trains, the good one named before it included.
     with pytest.raises(SystemExit, match="variant f4: .*channel_mult"):
         ablate.main(
             [
@@ -115,8 +116,9 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
                 "frames=12",
                 "holdout=4",
                 "every=5",
-                "variants=f4:model.downsample=4",
+                "variants=ok:;f4:model.downsample=4",
                 f"run_dir={tmp_path / 'bad'}",
                 f"out={out}",
             ]
         )
+    assert not (tmp_path / "bad").exists()
