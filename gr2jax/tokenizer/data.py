@@ -18,6 +18,12 @@ from pathlib import Path
 import numpy as np
 
 SYNTHETIC_VIEW = "synthetic"
+SYNTHETIC_PREFIX = "synthetic:"
+
+
+def is_synthetic(source: str | Path) -> bool:
+    """Whether `source` names procedurally drawn frames ("synthetic:N") rather than a file."""
+    return str(source).startswith(SYNTHETIC_PREFIX)
 
 
 class DataError(ValueError):
@@ -91,7 +97,7 @@ def _open_store(path: Path):
 
 def dataset_views(source: str) -> list[str]:
     """The camera / view names a source offers."""
-    if source.startswith("synthetic:"):
+    if is_synthetic(source):
         return [SYNTHETIC_VIEW]
     path = Path(source)
     if not path.exists():
@@ -107,7 +113,7 @@ def iter_episodes(
     """Yield (episode index, {view: uint8 [T, H, W, 3]}) in episode order."""
     if not source:
         raise DataError("no frame source given (set data=<store dir | frames.npz | synthetic:N>)")
-    if source.startswith("synthetic:"):
+    if is_synthetic(source):
         try:
             n = int(source.split(":", 1)[1])
         except ValueError:
@@ -137,7 +143,7 @@ def iter_episodes(
 
 
 def _single_episode(source: str) -> bool:
-    return source.startswith("synthetic:") or Path(source).suffix == ".npz"
+    return is_synthetic(source) or Path(source).suffix == ".npz"
 
 
 def _scene_ids(ds) -> dict[int, int]:

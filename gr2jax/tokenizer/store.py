@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from gr2jax.checkpoint import replace_dir
 from gr2jax.config import to_dict
-from gr2jax.tokenizer.data import dataset_views, iter_episodes
+from gr2jax.tokenizer.data import dataset_views, is_synthetic, iter_episodes
 from gr2jax.tokenizer.report import encode_frames
 from gr2jax.tokenizer.train import Tokenizer, load_tokenizer
 
@@ -78,9 +78,7 @@ def tokenize_dataset(
         meta = {
             "format": STORE_FORMAT,
             # Absolute, so that a job run from another directory can check it (token_store=).
-            "source": str(source)
-            if str(source).startswith("synthetic:")
-            else str(Path(source).resolve()),
+            "source": str(source) if is_synthetic(source) else str(Path(source).resolve()),
             "tokenizer": {
                 "checkpoint": tok.path,
                 "step": tok.step,

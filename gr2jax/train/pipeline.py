@@ -206,19 +206,24 @@ def token_store_path(data: str, tokenizer_step: Path) -> Path:
     return Path(f"{Path(data)}_tokens_{step.parent.name}_{step.name}_{tag}")
 
 
-def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path) -> str:
-    """The token store of `data` under this tokenizer checkpoint, built if it is missing (or
-    holds other codes)."""
+def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths) -> str:
+    """The token store of `data` under this tokenizer checkpoint, built if it is missing, holds
+    other codes, or was built from the dataset as it was before (its episode `lengths` differ):
+    a dataset regenerated at the same path must not keep the old codes."""
     from gr2jax.tokenizer.store import tokenize_dataset
 
     out = token_store_path(data, tokenizer_step)
     meta_file = out / "meta.json"
-    tok_path = str(tokenizer_step)
-    if (
-        meta_file.is_file()
-        and json.loads(meta_file.read_text())["tokenizer"]["checkpoint"] == tok_path
-    ):
-        return str(out)
+    if meta_file.is_file():
+        meta = json.loads(meta_file.read_text())
+        if meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
+            if list(meta["lengths"]) == [int(n) for n in lengths]:
+                return str(out)
+            print(
+                f"{data} changed since its token store {out} was built "
+                f"({meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
+                file=sys.stderr,
+            )
     tokenize_dataset(data, tokenizer, out, overwrite=True)
     return str(out)
 
@@ -416,7 +421,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     if cfg.token_store:
         token_store = check_token_store(cfg.token_store, ds, tokenizer_step)
     else:
-        token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step)
+        token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step, ds.episode_lengths)
     tmeta, codes, grid = _load_tokens(token_store)
     model_cfg = model_config(cfg, tmeta, grid)
     run_dir = Path(cfg.run_dir)

@@ -169,6 +169,27 @@ def test_each_tokenizer_checkpoint_has_its_own_token_store(tmp_path):
     assert a != token_store_path("data/video", tmp_path / "elsewhere" / "tok_a" / "step_00000400")
 
 
+def test_the_automatic_token_store_is_rebuilt_when_the_dataset_changed(tiny_runs, capsys):
+    from gr2jax.data.store import open_dataset
+    from gr2jax.train.pipeline import ensure_token_store, token_store_path, tokenizer_checkpoint
+
+    root, _, _ = tiny_runs
+    video = open_dataset(root / "video")
+    step = tokenizer_checkpoint(root / "tok")
+    store = token_store_path(str(root / "video"), step)
+    meta_file = store / "meta.json"
+    stamp = meta_file.stat().st_mtime_ns
+    lengths = video.episode_lengths
+    assert ensure_token_store(str(root / "video"), str(root / "tok"), step, lengths) == str(store)
+    assert meta_file.stat().st_mtime_ns == stamp, "a current store is reused, not rebuilt"
+    # As if the dataset had been regenerated at the same path with one episode fewer.
+    meta = json.loads(meta_file.read_text())
+    meta_file.write_text(json.dumps(dict(meta, lengths=meta["lengths"][:-1])))
+    assert ensure_token_store(str(root / "video"), str(root / "tok"), step, lengths) == str(store)
+    assert "changed since its token store" in capsys.readouterr().err
+    assert json.loads(meta_file.read_text())["lengths"] == [int(n) for n in lengths]
+
+
 def test_a_named_token_store_is_used_only_for_its_tokenizer_and_dataset(tiny_runs, tmp_path):
     import shutil
 
