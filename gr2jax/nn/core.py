@@ -19,8 +19,17 @@ Params = dict
 
 
 def truncated_normal(key: Array, shape: tuple[int, ...], std: float) -> Array:
-    """N(0, std^2) truncated at +-2 std, fp32 (the usual transformer initialiser)."""
-    return std * jax.random.truncated_normal(key, -2.0, 2.0, shape, jnp.float32)
+    """N(0, std^2) truncated at +-2 std, fp32 (the usual transformer initialiser).
+
+    Drawn as a flat vector whose length is rounded up to a power of two, then cut to `shape`:
+    eagerly, every distinct draw shape is its own XLA compile (~0.4 s each on the CPU, which
+    made model initialisation compile-bound), and buckets share them. JAX's partitionable
+    threefry gives element i the same value whatever the length, so the numbers are those of
+    a draw of `shape` (exactly eagerly, to an ulp where XLA fuses the scaling; tested)."""
+    n = math.prod(shape)
+    bucket = 1 << max(n - 1, 0).bit_length()
+    flat = jax.random.truncated_normal(key, -2.0, 2.0, (bucket,), jnp.float32)
+    return std * flat[:n].reshape(shape)
 
 
 # --- dense ---------------------------------------------------------------------------------------

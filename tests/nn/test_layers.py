@@ -450,3 +450,20 @@ def test_pad_to_even_is_exact_for_the_real_rows(t, s, with_lengths, with_bias):
     if t % 2 == 0 and s % 2 == 0:
         qp, kp, _, lp, _ = pad_to_even(q, k, v, lengths, bias)
         assert qp is q and kp is k and lp is lengths
+
+
+@pytest.mark.parametrize("shape", [(1,), (5, 64), (3, 7, 11), (64, 256)])
+def test_truncated_normal_is_the_plain_draw_of_its_shape(shape):
+    # The draw is bucketed to a power-of-two length (fewer eager compiles): the numbers must
+    # still be jax.random.truncated_normal's for `shape`, scaled.
+    key = jax.random.key(7)
+    want = 0.02 * jax.random.truncated_normal(key, -2.0, 2.0, shape, jnp.float32)
+    got = nn.truncated_normal(key, shape, 0.02)
+    assert got.shape == shape and got.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    # Vmapped (as init_stack draws its layers), XLA fuses the scaling: equal to an ulp.
+    keys = jax.random.split(key, 3)
+    batched = jax.vmap(lambda k: nn.truncated_normal(k, shape, 0.02))(keys)
+    plain = jax.vmap(lambda k: 0.02 * jax.random.truncated_normal(k, -2.0, 2.0, shape))(keys)
+    np.testing.assert_allclose(np.asarray(batched), np.asarray(plain), rtol=1e-6, atol=1e-9)
+    assert float(jnp.abs(got).max()) <= 0.04
