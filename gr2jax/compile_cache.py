@@ -4,7 +4,8 @@ The second `make pretrain`, `make finetune`, `make tokenizer` or `make eval-sim`
 loads its compiled programs (training steps, batched simulator rollouts, even the eager
 initialisers) from disk instead of compiling them again. On the 2-core CPU a second
 `make eval-sim` (expert, n=8) takes 64 s instead of 112 s, and the tiny model's initialisation
-4.5 s instead of 16.7 s (benchmarks/results/compile_cache_cpu.json). JAX keys each entry by
+about 5 s instead of 10 s (18 s before nn.truncated_normal bucketed its draw lengths;
+benchmarks/results/compile_cache_cpu.json). JAX keys each entry by
 the program, the jax/jaxlib version, the device and the XLA flags, so a stale entry is never
 used.
 
