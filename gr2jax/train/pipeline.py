@@ -220,8 +220,8 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths)
             if list(meta["lengths"]) == [int(n) for n in lengths]:
                 return str(out)
             print(
-                f"{data} changed since its token store {out} was built "
-                f"({meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
+                f"{data} changed since its token store {out} was built (episode lengths "
+                f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
                 file=sys.stderr,
             )
     tokenize_dataset(data, tokenizer, out, overwrite=True)
