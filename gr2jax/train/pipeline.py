@@ -206,6 +206,12 @@ def token_store_path(data: str, tokenizer_step: Path) -> Path:
     return Path(f"{Path(data)}_tokens_{step.parent.name}_{step.name}_{tag}")
 
 
+def _built_from_these_episodes(store_meta: dict, lengths) -> bool:
+    """Whether a token store's recorded episode lengths are the dataset's `lengths` now (a
+    dataset regenerated at the same path has other episodes, so the store's codes are stale)."""
+    return [int(n) for n in store_meta["lengths"]] == [int(n) for n in lengths]
+
+
 def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths) -> str:
     """The token store of `data` under this tokenizer checkpoint, built if it is missing, holds
     other codes, or was built from the dataset as it was before (its episode `lengths` differ):
@@ -217,7 +223,7 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths)
     if meta_file.is_file():
         meta = json.loads(meta_file.read_text())
         if meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
-            if list(meta["lengths"]) == [int(n) for n in lengths]:
+            if _built_from_these_episodes(meta, lengths):
                 return str(out)
             print(
                 f"{data} changed since its token store {out} was built (episode lengths "
@@ -251,7 +257,7 @@ def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
             "of another dataset (rebuild the store from this one, or leave token_store= out)"
         )
     lengths = ds.episode_lengths
-    if list(meta["lengths"]) != list(lengths):
+    if not _built_from_these_episodes(meta, lengths):
         raise ConfigError(
             f"{where} has {meta['episodes']} episodes of lengths {meta['lengths'][:5]}..., "
             f"dataset {ds.path} now has {len(lengths)} of lengths {list(lengths[:5])}...: the "
