@@ -51,7 +51,7 @@ def peak_flops() -> float | None:
 
 
 def synthetic_batch(cfg, b, rng):
-    t, v, n, k = cfg.history, len(cfg.views), cfg.tokens_per_view, cfg.chunk
+    t, v, n, k = cfg.history, len(cfg.views), cfg.codes_per_view, cfg.chunk
     codes = rng.integers(0, cfg.codebook_size, (b, t, v, n)).astype(np.int32)
     return {
         "text": rng.normal(size=(b, cfg.text_dim)).astype(np.float32),
@@ -235,8 +235,13 @@ def preset_config(
     unroll: int = 0,
 ):
     """The GR-2 preset with the backbone's compute dtype, attention kernel, remat, step-attention
-    schedule and layer-scan unroll set."""
+    schedule and layer-scan unroll set. `preset` may name a code grid and code patch after an
+    "@", e.g. "B@16p2": preset B on 16x16 codes per view in 2x2 blocks per image token."""
+    preset, _, codes = preset.partition("@")
     base = get_preset("gr2", preset)
+    if codes:
+        grid, _, patch = codes.partition("p")
+        base = dataclasses.replace(base, grid=int(grid), code_patch=int(patch or 1))
     backbone = dataclasses.replace(
         base.backbone,
         dtype=dtype,

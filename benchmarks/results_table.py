@@ -611,7 +611,7 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
 OWN_REPORT = {
     "compile_cache_cpu": "entry points run twice with the persistent compilation cache",
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
-    "gr2_grid_cost_analytic": "GR-2 tokens and model FLOPs per sample at 8x8 vs 16x16 codes",
+    "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8 codes, 16x16, 16x16 in 2x2 blocks",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
 }

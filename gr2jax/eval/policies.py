@@ -196,7 +196,7 @@ def gr2_policy(
     views = tuple(cfg.views) if views is None else tuple(views)
     if len(views) != len(cfg.views):
         raise ValueError(f"views={views} must name one camera per model view {cfg.views}")
-    t, v, n = cfg.history, len(cfg.views), cfg.tokens_per_view
+    t, v, n = cfg.history, len(cfg.views), cfg.codes_per_view
 
     def init(key, num_worlds):
         del key

@@ -17,7 +17,11 @@ from gr2jax.config import ConfigError, TransformerConfig, register_preset
 class GR2Config:
     backbone: TransformerConfig = TransformerConfig()
     views: tuple[str, ...] = ("static", "wrist")
-    grid: int = 8  # image codes per side per view: N = grid * grid tokens per view
+    grid: int = 8  # image codes per side per view: N = grid * grid codes per view
+    # Codes per image token along each side: each transformer token embeds (and its frame query
+    # predicts) a code_patch x code_patch block of codes, so a finer tokenizer (grid 16) costs
+    # the transformer no more tokens than grid 8 (code_patch 2). 1: one token per code.
+    code_patch: int = 1
     codebook_size: int = 1000  # FSQ [8, 5, 5, 5]
     # One code embedding table and video head per view, for per-view tokenizers (their code k
     # means different things in each view); shared tokenizers share one of each.
@@ -37,7 +41,15 @@ class GR2Config:
     def __post_init__(self):
         if not self.views:
             raise ConfigError("GR2Config.views must name at least one camera view")
-        for name in ("grid", "codebook_size", "history", "chunk", "latent_dim", "cvae_width"):
+        for name in (
+            "grid",
+            "code_patch",
+            "codebook_size",
+            "history",
+            "chunk",
+            "latent_dim",
+            "cvae_width",
+        ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"GR2Config.{name} must be positive, got {getattr(self, name)}")
         if self.cvae_width % self.cvae_heads:
@@ -45,10 +57,26 @@ class GR2Config:
                 f"GR2Config.cvae_width={self.cvae_width} is not divisible by "
                 f"cvae_heads={self.cvae_heads}"
             )
+        if self.grid % self.code_patch:
+            raise ConfigError(
+                f"GR2Config.grid={self.grid} is not divisible by code_patch={self.code_patch}: "
+                f"each image token covers a code_patch x code_patch block of the code grid"
+            )
+
+    @property
+    def codes_per_view(self) -> int:
+        """N: codes per frame of one view, as the data holds them (row-major grid x grid)."""
+        return self.grid * self.grid
+
+    @property
+    def token_grid(self) -> int:
+        """Image tokens per side per view in the transformer's sequence."""
+        return self.grid // self.code_patch
 
     @property
     def tokens_per_view(self) -> int:
-        return self.grid * self.grid
+        """Image tokens per view in the transformer's sequence (each code_patch^2 codes)."""
+        return self.token_grid * self.token_grid
 
     @property
     def width(self) -> int:

@@ -2,7 +2,8 @@
 head (future-frame codes of every view) and a cVAE action-trajectory head.
 
 Shapes: B batch, T history steps, V views, N = grid^2 codes per view, D width, C codebook,
-k action chunk. A batch (numpy or jax arrays):
+k action chunk; n = (grid / code_patch)^2 image tokens per view, each carrying P = code_patch^2
+codes (n = N with the default code_patch 1). A batch (numpy or jax arrays):
 
     text         [B, 384]        frozen MiniLM sentence embedding of the instruction
     codes        [B, T, V, N]    image codes of each history frame (int)
@@ -66,10 +67,10 @@ def init_params(key, cfg: GR2Config, *, finetune: bool = True) -> dict:
     emb = lambda shape: nn.truncated_normal(next(keys), shape, 0.02)  # noqa: E731
     params = {
         "text_proj": nn.init_dense(next(keys), cfg.text_dim, d),
-        "code_embed": nn.init_embedding(next(keys), code_tables(cfg) * cfg.codebook_size, d),
+        "code_embed": nn.init_embedding(next(keys), _code_vocab(cfg), d),
         "view_embed": {"table": emb((len(cfg.views), d))},
-        "row_embed": {"table": emb((cfg.grid, d))},
-        "col_embed": {"table": emb((cfg.grid, d))},
+        "row_embed": {"table": emb((cfg.token_grid, d))},
+        "col_embed": {"table": emb((cfg.token_grid, d))},
         "time_embed": {"table": emb((cfg.history, d))},
         "type_embed": {"table": emb((5, d))},
         "frame_query": {"table": emb((1, d))},
@@ -94,12 +95,43 @@ def code_tables(cfg: GR2Config) -> int:
     return len(cfg.views) if cfg.per_view_codes else 1
 
 
+def _codes_per_token(cfg: GR2Config) -> int:
+    """P: codes one image token embeds and one frame query predicts."""
+    return cfg.code_patch * cfg.code_patch
+
+
+def _code_vocab(cfg: GR2Config) -> int:
+    """Rows of the code embedding table: C per code table and position within a token's block
+    (one token sums its P codes' rows, so each position needs its own rows to stay apart)."""
+    return code_tables(cfg) * _codes_per_token(cfg) * cfg.codebook_size
+
+
 def _init_video_head(key, cfg: GR2Config) -> dict:
-    """{"w": [D, C], "b": [C]} shared by the views, or [V, D, C] / [V, C] with per-view codes."""
+    """{"w": [D, P * C], "b": [P * C]} shared by the views, or [V, D, P * C] / [V, P * C] with
+    per-view codes: a frame query's logits for each of the P codes of its block."""
+    out = _codes_per_token(cfg) * cfg.codebook_size
     if not cfg.per_view_codes:
-        return nn.init_dense(key, cfg.width, cfg.codebook_size, std=0.02)
+        return nn.init_dense(key, cfg.width, out, std=0.02)
     keys = jax.random.split(key, len(cfg.views))
-    return jax.vmap(lambda k: nn.init_dense(k, cfg.width, cfg.codebook_size, std=0.02))(keys)
+    return jax.vmap(lambda k: nn.init_dense(k, cfg.width, out, std=0.02))(keys)
+
+
+def patch_codes(codes, cfg: GR2Config):
+    """[..., N] codes (row-major grid x grid) -> [..., n, P]: the code_patch x code_patch block
+    of each image token (tokens and the codes within a block both row-major)."""
+    p, g = cfg.code_patch, cfg.token_grid
+    lead = codes.shape[:-1]
+    blocks = jnp.swapaxes(codes.reshape(*lead, g, p, g, p), -3, -2)  # [..., g, g, p, p]
+    return blocks.reshape(*lead, g * g, p * p)
+
+
+def unpatch_codes(x, cfg: GR2Config):
+    """The inverse of `patch_codes` over the two axes before the last: [..., n, P, C] ->
+    [..., N, C] (the last axis, e.g. logits over the codebook, rides along)."""
+    p, g = cfg.code_patch, cfg.token_grid
+    lead, last = x.shape[:-3], x.shape[-1]
+    grid = jnp.swapaxes(x.reshape(*lead, g, g, p, p, last), -4, -3)  # [..., g, p, g, p, C]
+    return grid.reshape(*lead, g * p * g * p, last)
 
 
 def count_params(params) -> int:
@@ -124,9 +156,9 @@ def transfer_pretrained(finetune_params: dict, pretrained: dict) -> dict:
 
 # --- token embedding -----------------------------------------------------------------------------
 def _image_position(params, cfg: GR2Config, dtype):
-    """[V, N, D]: view embedding + 2-D (row + column) position embedding of each code."""
-    rows = jnp.repeat(params["row_embed"]["table"], cfg.grid, axis=0)
-    cols = jnp.tile(params["col_embed"]["table"], (cfg.grid, 1))
+    """[V, n, D]: view embedding + 2-D (row + column) position embedding of each image token."""
+    rows = jnp.repeat(params["row_embed"]["table"], cfg.token_grid, axis=0)
+    cols = jnp.tile(params["col_embed"]["table"], (cfg.token_grid, 1))
     pos = (rows + cols)[None] + params["view_embed"]["table"][:, None]
     return pos.astype(dtype)
 
@@ -154,10 +186,15 @@ def embed_window(params, cfg: GR2Config, batch, layout: Layout):
     parts[LANG] = jnp.broadcast_to(lang[:, None, None], (b, t, 1, d))
     if layout.with_state:
         parts[STATE] = _state_tokens(params, batch["state"], dtype)[:, :, None]
-    index = codes.astype(jnp.int32)  # [B, T, V, N]
-    if cfg.per_view_codes:  # view v's codes are rows v * C .. v * C + C - 1 of the table
-        index = index + (jnp.arange(v, dtype=jnp.int32) * cfg.codebook_size)[:, None]
-    image = nn.embedding(params["code_embed"], index, dtype=dtype) + image_pos
+    # Code c at position j of its token's block, in view v: row ((v * P) + j) * C + c of the
+    # table, v = 0 for every view when the views share one code table.
+    p_codes = _codes_per_token(cfg)
+    index = patch_codes(codes.astype(jnp.int32), cfg)  # [B, T, V, n, P]
+    table = jnp.arange(p_codes, dtype=jnp.int32)[None]  # [1, P]
+    if cfg.per_view_codes:
+        table = table + (jnp.arange(v, dtype=jnp.int32) * p_codes)[:, None]  # [V, P]
+    index = index + (table * cfg.codebook_size)[:, None]
+    image = jnp.sum(nn.embedding(params["code_embed"], index, dtype=dtype), axis=-2) + image_pos
     parts[IMAGE] = image.reshape(b, t, v * n, d)
     if layout.with_action:
         parts[ACTION_QUERY] = jnp.zeros((b, t, 1, d), dtype)
@@ -214,16 +251,19 @@ def forward(params, cfg: GR2Config, batch, layout: Layout):
 
 
 def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
-    """hidden [B, T, S, D] -> fp32 logits [B, T, V, N, C] at the frame queries."""
+    """hidden [B, T, S, D] -> fp32 logits [B, T, V, N, C] at the frame queries (each query's
+    P = code_patch^2 codes put back in their places on the grid)."""
     b, t, _, d = hidden.shape
     v, n = len(cfg.views), cfg.tokens_per_view
     q = hidden[:, :, layout.slot(FRAME_QUERY)].reshape(b, t, v, n, d)
     head = params["video_head"]
     if not cfg.per_view_codes:
-        return nn.dense(head, q).astype(jnp.float32)
-    # [V, D, C]: each view's queries through its own head, in the compute dtype as nn.dense.
-    logits = jnp.einsum("btvnd,vdc->btvnc", q, head["w"].astype(q.dtype))
-    return (logits + head["b"][:, None].astype(q.dtype)).astype(jnp.float32)
+        logits = nn.dense(head, q)
+    else:  # [V, D, P * C]: each view's queries through its own head, as nn.dense computes
+        logits = jnp.einsum("btvnd,vdc->btvnc", q, head["w"].astype(q.dtype))
+        logits = logits + head["b"][:, None].astype(q.dtype)
+    logits = logits.reshape(b, t, v, n, _codes_per_token(cfg), cfg.codebook_size)
+    return unpatch_codes(logits, cfg).astype(jnp.float32)
 
 
 # --- losses --------------------------------------------------------------------------------------

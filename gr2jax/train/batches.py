@@ -52,7 +52,7 @@ def stack_views(views: Mapping[str, np.ndarray], cfg: GR2Config) -> np.ndarray:
                 f"view {v!r} has {a.shape[-2:]} codes per frame; the model expects "
                 f"{(cfg.grid, cfg.grid)} (GR2Config.grid={cfg.grid})"
             )
-        arrays.append(a.reshape(*a.shape[:2], cfg.tokens_per_view))
+        arrays.append(a.reshape(*a.shape[:2], cfg.codes_per_view))
     return np.stack(arrays, axis=2).astype(np.int32)
 
 

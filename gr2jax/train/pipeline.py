@@ -64,6 +64,9 @@ class JobConfig:
     # Image codes per side per view; 0 keeps the preset's (8, a tokenizer with downsample 8 on
     # 64x64 frames). 16 fits downsample 4: four times the image tokens of every step.
     grid: int = 0
+    # Codes per image token along each side (GR2Config.code_patch): 2 with grid=16 keeps the
+    # transformer at the 8x8 tokens per view of the default, each token carrying 2x2 codes.
+    code_patch: int = 1
     backend: str = "shard_map"
     num_devices: int = 0  # 0: all visible devices
     record: bool = True  # rerun recording + PNG of predicted vs real next frames
@@ -76,6 +79,10 @@ class JobConfig:
             raise ConfigError(f"max_seconds must be >= 0 (0 = no limit), got {self.max_seconds}")
         if self.grid < 0:
             raise ConfigError(f"grid must be >= 0 (0 = the preset's), got {self.grid}")
+        if self.code_patch < 1:
+            raise ConfigError(
+                f"code_patch must be >= 1 (1 = a token per code), got {self.code_patch}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,10 +296,16 @@ def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
             f"expects {want}x{want}: pass grid={grid} to train on these codes, or use a "
             f"tokenizer with downsample image_size/{want}"
         )
+    if grid % cfg.code_patch:
+        raise ConfigError(
+            f"code_patch={cfg.code_patch} does not divide the token store's {grid}x{grid} code "
+            f"grid: each image token takes a code_patch x code_patch block of codes"
+        )
     return dataclasses.replace(
         base,
         backbone=bb,
         grid=grid,
+        code_patch=cfg.code_patch,
         codebook_size=tokenizer["codebook_size"],
         views=views,
         per_view_codes=not tokenizer["config"].get("shared_views", True),
@@ -303,6 +316,7 @@ SHARED_FIELDS = (
     "backbone",
     "views",
     "grid",
+    "code_patch",
     "codebook_size",
     "per_view_codes",
     "history",

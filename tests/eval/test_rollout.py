@@ -433,7 +433,7 @@ def test_gr2_policy_history_and_actions():
     from gr2jax.model import gr2 as gr2_model
 
     cfg = get_preset("gr2", "tiny")
-    t, n = cfg.history, cfg.tokens_per_view
+    t, n = cfg.history, cfg.codes_per_view
     stats = {
         "robot_obs": {"mean": np.arange(15.0), "std": np.full(15, 2.0)},
         "actions": {"mean": np.full(7, 0.5), "std": np.full(7, 0.1)},

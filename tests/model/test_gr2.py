@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gr2jax import optim
-from gr2jax.config import TransformerConfig, get_preset
+from gr2jax.config import ConfigError, TransformerConfig, get_preset
 from gr2jax.model import (
     PRESET_TARGETS,
     GR2Config,
@@ -22,8 +22,8 @@ from gr2jax.model import (
     render_mask,
     transfer_pretrained,
 )
-from gr2jax.model.gr2 import forward, video_logits
-from gr2jax.model.layout import ACTION_QUERY, Layout
+from gr2jax.model.gr2 import embed_window, forward, patch_codes, unpatch_codes, video_logits
+from gr2jax.model.layout import ACTION_QUERY, FRAME_QUERY, IMAGE, Layout
 
 # One compile per (config, layout, shapes), shared by the tests below: op by op, a forward
 # pass of even this tiny model took seconds on a 2-core CPU.
@@ -45,7 +45,7 @@ CFG = GR2Config(
 
 def _batch(cfg=CFG, b=4, seed=0):
     rng = np.random.default_rng(seed)
-    t, v, n, k = cfg.history, len(cfg.views), cfg.tokens_per_view, cfg.chunk
+    t, v, n, k = cfg.history, len(cfg.views), cfg.codes_per_view, cfg.chunk
     codes = rng.integers(0, cfg.codebook_size, (b, t, v, n))
     return {
         "text": rng.normal(size=(b, cfg.text_dim)).astype(np.float32),
@@ -145,7 +145,7 @@ def test_preset_parameter_counts_and_shapes_without_allocation(name):
         shapes,
         batch,
     )
-    assert out.shape == (2, cfg.history, 2, cfg.tokens_per_view, cfg.codebook_size)
+    assert out.shape == (2, cfg.history, 2, cfg.codes_per_view, cfg.codebook_size)
     acts = jax.eval_shape(lambda p, b: predict_actions(p, cfg, b, b["text"]), shapes, batch)
     assert acts.shape == (2, cfg.chunk, 7)
 
@@ -198,14 +198,89 @@ def test_per_view_codes_embed_and_predict_each_view_with_its_own_tables():
     assert not np.allclose(other[:, :, 1], base[:, :, 1])
 
 
-def _overfit(loss_fn, params, steps=60, lr=3e-3):
+# grid 4 in 2 x 2 blocks: the same 2 x 2 image tokens per view as CFG, each carrying 4 codes.
+PATCHED = dataclasses.replace(CFG, grid=4, code_patch=2)
+
+
+def test_patch_codes_takes_each_tokens_block_row_major_and_unpatch_inverts_it():
+    g, p = PATCHED.grid, PATCHED.code_patch
+    codes = np.arange(3 * g * g).reshape(3, g * g)  # [R, N]: code id = its grid position
+    blocks = np.asarray(patch_codes(jnp.asarray(codes), PATCHED))
+    assert blocks.shape == (3, (g // p) ** 2, p * p)
+    for r in range(g):
+        for c in range(g):
+            token, within = (r // p) * (g // p) + c // p, (r % p) * p + c % p
+            np.testing.assert_array_equal(blocks[:, token, within], codes[:, r * g + c])
+    # unpatch carries a trailing axis (logits over the codebook) back to each code's place.
+    np.testing.assert_array_equal(
+        np.asarray(unpatch_codes(blocks[..., None], PATCHED))[..., 0], codes
+    )
+    logits = np.random.default_rng(0).normal(size=(3, (g // p) ** 2, p * p, 5)).astype(np.float32)
+    back = np.asarray(unpatch_codes(jnp.asarray(logits), PATCHED))  # [R, N, 5]
+    for k in range(5):
+        np.testing.assert_array_equal(
+            np.asarray(patch_codes(jnp.asarray(back[..., k]), PATCHED)), logits[..., k]
+        )
+
+
+@pytest.mark.parametrize("per_view", [False, True])
+def test_a_patched_token_embeds_its_blocks_codes_and_its_query_predicts_them(per_view):
+    """Against a hand-written reference: image token (view v, block k) is the sum of table row
+    ((v * P) + j) * C + code over the P codes j of its block (v = 0 with shared tables) plus
+    its position; code (r, c)'s logits are slice j of its block's frame-query head output."""
+    cfg = dataclasses.replace(PATCHED, per_view_codes=per_view)
+    p_codes, c, g, d = cfg.code_patch**2, cfg.codebook_size, cfg.grid, cfg.width
+    v, n = len(cfg.views), cfg.tokens_per_view
+    params = init_params(jax.random.key(11), cfg, finetune=False)
+    tables = v if per_view else 1
+    assert params["code_embed"]["table"].shape == (tables * p_codes * c, d)
+    assert params["row_embed"]["table"].shape == (cfg.token_grid, d)
+    layout = make_layout(cfg, finetune=False)
+    assert layout.step_len == make_layout(CFG, finetune=False).step_len  # tokens as grid 2
+    batch = _batch(cfg, b=2)
+    tokens = np.asarray(embed_window(params, cfg, batch, layout))
+    tokens = tokens.reshape(2, cfg.history, layout.step_len, d)
+    image = tokens[:, :, layout.slot(IMAGE)].reshape(2, cfg.history, v, n, d)
+    no_codes = dict(params, code_embed={"table": jnp.zeros_like(params["code_embed"]["table"])})
+    rest = np.asarray(embed_window(no_codes, cfg, batch, layout))  # position, type, time
+    rest = rest.reshape(2, cfg.history, layout.step_len, d)[:, :, layout.slot(IMAGE)]
+    table = np.asarray(params["code_embed"]["table"])
+    want = rest.reshape(image.shape).copy()
+    blocks = np.asarray(patch_codes(jnp.asarray(batch["codes"]), cfg))  # [B, T, V, n, P]
+    for view in range(v):
+        for j in range(p_codes):
+            offset = ((view if per_view else 0) * p_codes + j) * c
+            want[:, :, view] += table[offset + blocks[:, :, view, :, j]]
+    np.testing.assert_allclose(image, want, atol=1e-6)
+
+    hidden = jax.random.normal(jax.random.key(12), (2, cfg.history, layout.step_len, d))
+    logits = np.asarray(video_logits(params, cfg, hidden, layout))
+    assert logits.shape == (2, cfg.history, v, cfg.codes_per_view, c)
+    q = np.asarray(hidden)[:, :, layout.slot(FRAME_QUERY)].reshape(2, cfg.history, v, n, d)
+    w, b = np.asarray(params["video_head"]["w"]), np.asarray(params["video_head"]["b"])
+    for view in range(v):
+        wv, bv = (w[view], b[view]) if per_view else (w, b)
+        for r in range(g):
+            for col in range(g):
+                token = (r // 2) * cfg.token_grid + col // 2
+                j = (r % 2) * 2 + col % 2
+                ref = q[:, :, view, token] @ wv[:, j * c : (j + 1) * c] + bv[j * c : (j + 1) * c]
+                np.testing.assert_allclose(logits[:, :, view, r * g + col], ref, atol=1e-5)
+
+
+def test_code_patch_must_divide_the_grid():
+    with pytest.raises(ConfigError, match="grid=4 is not divisible by code_patch=3"):
+        dataclasses.replace(CFG, grid=4, code_patch=3)
+
+
+def _overfit(loss_fn, params, steps=60, lr=3e-3, cfg=CFG):
     opt = optim.adamw(lr)
     state = opt.init(params)
-    batch = jax.tree.map(jnp.asarray, _batch())
+    batch = jax.tree.map(jnp.asarray, _batch(cfg))
 
     @jax.jit
     def step(params, state, key):
-        (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, CFG, batch, key)
+        (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, cfg, batch, key)
         updates, state = opt.update(grads, state, params)
         return optim.apply_updates(params, updates), state, loss
 
@@ -220,6 +295,14 @@ def test_pretrain_loss_falls_on_tiny_overfit():
     params = init_params(jax.random.key(3), CFG, finetune=False)
     assert "action_head" not in params and "state" not in params
     _, losses = _overfit(pretrain_loss, params)
+    assert losses[-1] < 0.3 * losses[0], losses[::10]
+
+
+def test_a_patched_model_learns_every_code_of_its_blocks():
+    """Four codes per token, each predicted from the one query: the overfit still drives the
+    loss down (the target rule is per code, so no code of a block can be guessed from another)."""
+    params = init_params(jax.random.key(3), PATCHED, finetune=False)
+    _, losses = _overfit(pretrain_loss, params, cfg=PATCHED)
     assert losses[-1] < 0.3 * losses[0], losses[::10]
 
 
@@ -239,7 +322,7 @@ def test_predict_frames_rolls_forward():
     batch = _batch()
     obs = {"codes": batch["codes"], "step_mask": batch["step_mask"]}
     frames = predict_frames(params, CFG, obs, batch["text"], steps=3)
-    assert frames.shape == (4, 3, 2, CFG.tokens_per_view) and frames.dtype == jnp.int32
+    assert frames.shape == (4, 3, 2, CFG.codes_per_view) and frames.dtype == jnp.int32
     assert int(frames.max()) < CFG.codebook_size
 
 

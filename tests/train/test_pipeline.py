@@ -293,6 +293,11 @@ def test_pretrained_compatibility_ignores_execution_settings_only():
         check_pretrained_compatible(
             saved, dataclasses.replace(cfg, per_view_codes=True), "runs/pre"
         )
+    # Saved before code blocks existed: one code per token.
+    saved.pop("code_patch")
+    check_pretrained_compatible(saved, fast, "runs/pre")
+    with pytest.raises(ConfigError, match="code_patch=1"):
+        check_pretrained_compatible(saved, dataclasses.replace(cfg, code_patch=2), "runs/pre")
 
 
 def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
@@ -313,6 +318,13 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
     assert model_config(PretrainConfig(preset="tiny", grid=16), store(True), 16).grid == 16
     with pytest.raises(ConfigError, match="grid must be >= 0"):
         PretrainConfig(grid=-1)
+    # 16x16 codes in 2x2 blocks: the tokens of the 8x8 default.
+    patched = model_config(PretrainConfig(preset="tiny", grid=16, code_patch=2), store(True), 16)
+    assert (patched.grid, patched.code_patch, patched.tokens_per_view) == (16, 2, 64)
+    with pytest.raises(ConfigError, match="code_patch=3 does not divide the token store's 16x16"):
+        model_config(PretrainConfig(preset="tiny", grid=16, code_patch=3), store(True), 16)
+    with pytest.raises(ConfigError, match="code_patch must be >= 1"):
+        PretrainConfig(code_patch=0)
 
 
 def _tokenizer_copy(root, dest, *, perturb: bool):

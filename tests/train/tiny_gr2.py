@@ -26,7 +26,7 @@ def window_batch(seed: int, b: int = 4, *, padded: bool = False) -> dict:
     windows whose first step is padding, and the last sample's last action chunk is cut short,
     so the shards hold different numbers of real targets."""
     rng = np.random.default_rng(seed)
-    t, v, n, k = CFG.history, len(CFG.views), CFG.tokens_per_view, CFG.chunk
+    t, v, n, k = CFG.history, len(CFG.views), CFG.codes_per_view, CFG.chunk
     codes = rng.integers(0, CFG.codebook_size, (b, t, v, n)).astype(np.int32)
     step_mask = np.ones((b, t), bool)
     action_mask = np.ones((b, t, k), bool)
