@@ -336,7 +336,9 @@ def main(argv):
             mask=mask,
             schedule=sched,
             # as run: 0 (auto) resolved for this backend, so rows compare across versions
-            unroll=effective_unroll(int(unr), get_preset("gr2", name).backbone.depth),
+            unroll=effective_unroll(
+                int(unr), get_preset("gr2", name.partition("@")[0]).backbone.depth
+            ),
         )
         print(json.dumps(r), flush=True)
         results["runs"].append(r)
@@ -353,7 +355,7 @@ def main(argv):
         how = ["mask=dense", "schedule=loop"] if sched == "dense" else [f"schedule={sched}"]
         lat = run_isolated([f"preset={name}", "mode=latency", "batch=1", *how, *common])
         # as run: the auto unroll resolved on this backend (the latency process passes none)
-        unroll = effective_unroll(0, get_preset("gr2", name).backbone.depth)
+        unroll = effective_unroll(0, get_preset("gr2", name.partition("@")[0]).backbone.depth)
         lat.update(preset=name, schedule=sched, unroll=unroll)
         print(json.dumps(lat), flush=True)
         results["latency"].append(lat)

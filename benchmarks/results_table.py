@@ -609,9 +609,10 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
 # Results whose layout is their own, each with a Markdown report beside it or described in the
 # README: listed under the tables rather than tabulated.
 OWN_REPORT = {
+    "code_patch_cpu": "GR-2 tiny on 16x16 codes, a token per code vs 2x2 per token",
     "compile_cache_cpu": "entry points run twice with the persistent compilation cache",
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
-    "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8 codes, 16x16, 16x16 in 2x2 blocks",
+    "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
 }
