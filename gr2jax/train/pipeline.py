@@ -324,6 +324,9 @@ SHARED_FIELDS = (
 )
 
 
+JOB_MODEL_FIELDS = ("grid", "code_patch")  # GR2Config fields a job sets by name
+
+
 def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
     """The fields that shape shared weights must agree between pre-training and fine-tuning."""
     # Both as JSON sees them (tuples -> lists), so saved and live configs compare directly.
@@ -332,9 +335,11 @@ def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: st
     for field in SHARED_FIELDS:
         have = pre_model.get(field, defaults[field])
         if have != want[field]:
+            # grid and code_patch are job options: name the one to repeat.
+            fix = f"pass {field}={have}" if field in JOB_MODEL_FIELDS else "use the same preset"
             raise ConfigError(
                 f"{where} was pre-trained with {field}={have}, this fine-tuning run "
-                f"has {field}={want[field]}; use the same preset and tokenizer"
+                f"has {field}={want[field]}; {fix} and the same tokenizer"
             )
 
 

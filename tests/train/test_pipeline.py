@@ -296,7 +296,7 @@ def test_pretrained_compatibility_ignores_execution_settings_only():
     # Saved before code blocks existed: one code per token.
     saved.pop("code_patch")
     check_pretrained_compatible(saved, fast, "runs/pre")
-    with pytest.raises(ConfigError, match="code_patch=1"):
+    with pytest.raises(ConfigError, match="code_patch=1, this .* code_patch=2; pass code_patch=1"):
         check_pretrained_compatible(saved, dataclasses.replace(cfg, code_patch=2), "runs/pre")
 
 
