@@ -37,9 +37,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from gr2jax.sim import render, robot, scene
+from gr2jax.sim._mjx import mjx
 
 POS_SCALE = 0.02
 ROT_SCALE = 0.05

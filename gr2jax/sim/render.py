@@ -27,9 +27,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 from gr2jax.sim import raycast
+from gr2jax.sim._mjx import mjx
 
 FAR = 10.0
 RENDER_GROUPS = (False, True, False, False, False, False)
