@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from gr2jax.train.plots import read_metrics
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RUNS = "p1:grid=16 code_patch=1;p2:grid=16 code_patch=2"
 
@@ -38,11 +40,6 @@ def parse_runs(text: str) -> dict[str, list[str]]:
             raise SystemExit(f"runs: {name!r} named twice")
         runs[name] = args.split()
     return runs
-
-
-def read_metrics(run_dir: Path) -> list[dict]:
-    path = run_dir / "metrics.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def run_one(name: str, overrides: list[str], common: list[str], root: Path) -> dict:

@@ -70,10 +70,15 @@ def matmul_params(params) -> int:
     return int(sum(np.prod(x.shape) for path, x in leaves if getattr(path[-1], "key", "") == "w"))
 
 
+def attention_flops(cfg, batch: int, seq: int) -> float:
+    """The attention part of `train_flops`: the full L x L square, fwd + bwd."""
+    return 12 * cfg.backbone.depth * cfg.width * seq**2 * batch
+
+
 def train_flops(cfg, params, batch: int, seq: int) -> float:
     """Model FLOPs of one training step (fwd + bwd) on [batch, seq] tokens (module docstring)."""
     n_matmul = matmul_params(params)  # embedding lookups cost no FLOPs
-    return 6 * n_matmul * batch * seq + 12 * cfg.backbone.depth * cfg.width * seq**2 * batch
+    return 6 * n_matmul * batch * seq + attention_flops(cfg, batch, seq)
 
 
 def time_fn(fn, *args, warmup=2, iters=10):
@@ -253,6 +258,11 @@ def preset_config(
     return dataclasses.replace(base, backbone=backbone)
 
 
+def preset_depth(name: str) -> int:
+    """Backbone depth of a `preset_config` name ("B", "B@16p2", ...)."""
+    return get_preset("gr2", name.partition("@")[0]).backbone.depth
+
+
 def single(opts):
     use_diagnostic_mask(opts.get("mask", "step"))
     cfg = preset_config(
@@ -336,9 +346,7 @@ def main(argv):
             mask=mask,
             schedule=sched,
             # as run: 0 (auto) resolved for this backend, so rows compare across versions
-            unroll=effective_unroll(
-                int(unr), get_preset("gr2", name.partition("@")[0]).backbone.depth
-            ),
+            unroll=effective_unroll(int(unr), preset_depth(name)),
         )
         print(json.dumps(r), flush=True)
         results["runs"].append(r)
@@ -355,7 +363,7 @@ def main(argv):
         how = ["mask=dense", "schedule=loop"] if sched == "dense" else [f"schedule={sched}"]
         lat = run_isolated([f"preset={name}", "mode=latency", "batch=1", *how, *common])
         # as run: the auto unroll resolved on this backend (the latency process passes none)
-        unroll = effective_unroll(0, get_preset("gr2", name.partition("@")[0]).backbone.depth)
+        unroll = effective_unroll(0, preset_depth(name))
         lat.update(preset=name, schedule=sched, unroll=unroll)
         print(json.dumps(lat), flush=True)
         results["latency"].append(lat)

@@ -20,7 +20,7 @@ import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_model import train_flops  # noqa: E402
+from bench_model import attention_flops, train_flops  # noqa: E402
 
 from gr2jax.config import get_preset  # noqa: E402
 from gr2jax.model import count_params, init_params  # noqa: E402
@@ -35,7 +35,7 @@ def cost_row(preset: str, grid: int, code_patch: int, mode: str) -> dict:
     params = jax.eval_shape(lambda: init_params(jax.random.key(0), cfg, finetune=finetune))
     seq = make_layout(cfg, finetune=finetune).length
     flops = train_flops(cfg, params, 1, seq)
-    attention = 12 * cfg.backbone.depth * cfg.width * seq**2
+    attention = attention_flops(cfg, 1, seq)
     return {
         "preset": preset,
         "grid": grid,
