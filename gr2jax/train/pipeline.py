@@ -27,12 +27,11 @@ from gr2jax.data.store import DatasetError, open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
 from gr2jax.parallel import DATA_AXIS, check_divisible
-from gr2jax.train import plots
 from gr2jax.tokenizer.data import DataError
+from gr2jax.train import plots
 from gr2jax.train.batches import BatchError, model_batch
 from gr2jax.train.loop import LoopConfig, train
 from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
-
 
 # What a job raises for input the user can mend (an option, a path, a dataset, a checkpoint):
 # the CLIs print these as one line and exit 2, where anything else is a bug and keeps its
