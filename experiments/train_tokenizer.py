@@ -19,7 +19,7 @@ import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, apply_overrides, get_preset, parse_value, preset_names
 from gr2jax.tokenizer.data import DataError
 from gr2jax.tokenizer.train import train
-from gr2jax.train.loop import PAUSED_EXIT_STATUS
+from gr2jax.train.loop import PAUSED_EXIT_STATUS, TrainingDiverged
 
 
 def parse(argv: list[str]):
@@ -56,6 +56,9 @@ def main(argv: list[str]) -> int:
     except (ConfigError, DataError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except TrainingDiverged as e:  # the last good checkpoint is kept
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     report = summary.get("report")
     if report:
         print(f"report: {cfg.run_dir}/report.md")

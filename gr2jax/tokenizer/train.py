@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 import time
 from pathlib import Path
 
@@ -42,6 +43,7 @@ from gr2jax.tokenizer.model import (
     init_tokenizer,
 )
 from gr2jax.tokenizer.report import evaluate, write_report
+from gr2jax.train.loop import TrainingDiverged
 
 CHECKPOINT_KIND = "gr2jax.tokenizer"
 # Fields that may differ between a checkpoint and the config that resumes or loads it.
@@ -214,6 +216,14 @@ def step_fn(
         }
         metrics.update(d_loss=d_loss, g_adv=mean("g_adv"), d_real=real_m, d_fake=fake_m)
     return new, metrics
+
+
+@jax.jit
+def all_finite(tree) -> jax.Array:
+    """Whether every floating leaf of `tree` (parameters, optimizer moments) is finite: read
+    before each checkpoint, so a diverged state never replaces a good one."""
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "adversarial"))
@@ -550,7 +560,15 @@ def train(
             with open(log_path, "a") as f:
                 f.write(json.dumps({"step": done, "split": "val", **held}) + "\n")
         out_of_time = max_seconds is not None and time.perf_counter() - t_start >= max_seconds
-        if done % cfg.checkpoint_every == 0 or done == end or out_of_time:
+        saving = done % cfg.checkpoint_every == 0 or done == end or out_of_time
+        if (last and not math.isfinite(last["loss"])) or (saving and not bool(all_finite(state))):
+            bar.close()
+            raise TrainingDiverged(
+                f"tokenizer training became non-finite by step {done} (last logged metrics "
+                f"{last}); last good checkpoint: step {checkpoint.latest_step(run_dir)} in "
+                f"{run_dir}; try a lower lr or a longer warmup_steps"
+            )
+        if saving:
             save(done)
         bar.update(1)
         if out_of_time:

@@ -326,3 +326,38 @@ def test_held_out_figures_are_logged_during_training_and_plotted(tmp_path, frame
     assert report["curve"] == "psnr_curve.png"
     assert (tmp_path / "curve" / "psnr_curve.png").read_bytes()[:4] == b"\x89PNG"
     assert "psnr_curve.png" in (tmp_path / "curve" / "report.md").read_text()
+
+
+def test_a_diverged_run_stops_and_keeps_the_last_good_checkpoint(tmp_path, frames, monkeypatch):
+    """Parameters gone NaN after step 3 (as an overflowing update leaves them, the loss at that
+    step still finite): the step-4 checkpoint is refused and step 2's stays the latest."""
+    import importlib
+
+    from gr2jax.train.loop import TrainingDiverged
+
+    train_module = importlib.import_module("gr2jax.tokenizer.train")
+    real_steps = train_module.data_parallel_steps  # the path of the tests' two CPU devices
+
+    class Overflowing:
+        def __init__(self, dp):
+            self.dp = dp
+
+        def __getattr__(self, name):
+            return getattr(self.dp, name)
+
+        def step(self, state, batch):
+            state, metrics = self.dp.step(state, batch)
+            if int(state["step"]) >= 3:
+                state = {**state, "params": jax.tree.map(lambda x: x * np.nan, state["params"])}
+            return state, metrics
+
+    def overflowing(cfg, mesh=None):
+        return {adv: Overflowing(dp) for adv, dp in real_steps(cfg, mesh).items()}
+
+    monkeypatch.setattr(train_module, "data_parallel_steps", overflowing)
+    cfg = _small_cfg(tmp_path / "nan", checkpoint_every=2, log_every=100)
+    with pytest.raises(TrainingDiverged, match="last good checkpoint: step 2"):
+        train(cfg, frames, progress=False)
+    assert checkpoint.latest_step(cfg.run_dir) == 2
+    good = load_tokenizer(cfg.run_dir).params
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(good))
