@@ -13,29 +13,11 @@ Every option is a key=value override of gr2jax.train.pipeline.FinetuneConfig.
 import sys
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
-from gr2jax.config import apply_overrides
-from gr2jax.train.loop import PAUSED_EXIT_STATUS, TrainingDiverged
-from gr2jax.train.pipeline import INPUT_ERRORS, FinetuneConfig, run_finetune
+from gr2jax.train.pipeline import FinetuneConfig, job_main, run_finetune
 
 
 def main(argv: list[str]) -> int:
-    try:
-        cfg = apply_overrides(FinetuneConfig(), argv)
-        out = run_finetune(cfg)
-    except INPUT_ERRORS as e:  # a mendable input: one clear line, no traceback
-        print(f"finetune: {e}", file=sys.stderr)
-        return 2
-    except TrainingDiverged as e:
-        print(f"finetune: {e}", file=sys.stderr)
-        return 1
-    if not out["complete"]:
-        print(
-            f"fine-tuning paused at step {out['step']} of {cfg.steps} (max_seconds="
-            f"{cfg.max_seconds:g}): {out['run_dir']}; run the same command again to resume"
-        )
-        return PAUSED_EXIT_STATUS
-    print(f"fine-tuning done: {out['run_dir']}  summary: {out['summary']}")
-    return 0
+    return job_main("finetune", "fine-tuning", FinetuneConfig(), run_finetune, argv)
 
 
 if __name__ == "__main__":

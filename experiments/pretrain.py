@@ -13,29 +13,11 @@ Every option is a key=value override of gr2jax.train.pipeline.PretrainConfig.
 import sys
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
-from gr2jax.config import apply_overrides
-from gr2jax.train.loop import PAUSED_EXIT_STATUS, TrainingDiverged
-from gr2jax.train.pipeline import INPUT_ERRORS, PretrainConfig, run_pretrain
+from gr2jax.train.pipeline import PretrainConfig, job_main, run_pretrain
 
 
 def main(argv: list[str]) -> int:
-    try:
-        cfg = apply_overrides(PretrainConfig(), argv)
-        out = run_pretrain(cfg)
-    except INPUT_ERRORS as e:  # a mendable input: one clear line, no traceback
-        print(f"pretrain: {e}", file=sys.stderr)
-        return 2
-    except TrainingDiverged as e:
-        print(f"pretrain: {e}", file=sys.stderr)
-        return 1
-    if not out["complete"]:
-        print(
-            f"pre-training paused at step {out['step']} of {cfg.steps} (max_seconds="
-            f"{cfg.max_seconds:g}): {out['run_dir']}; run the same command again to resume"
-        )
-        return PAUSED_EXIT_STATUS
-    print(f"pre-training done: {out['run_dir']}  summary: {out['summary']}")
-    return 0
+    return job_main("pretrain", "pre-training", PretrainConfig(), run_pretrain, argv)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ can be passed to `jax.jit` as static arguments.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import sys
 import types
@@ -23,6 +24,30 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """An invalid config key, value or preset name."""
+
+
+@functools.cache
+def _type_hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def check_choices(config) -> None:
+    """Refuse a Literal-typed field holding a value outside its choices. For `__post_init__`:
+    the command line and JSON are checked as they are parsed, but `dataclasses.replace` and
+    direct construction are not."""
+    for name, tp in _type_hints(type(config)).items():
+        if typing.get_origin(tp) is Literal and getattr(config, name) not in typing.get_args(tp):
+            raise ConfigError(
+                f"{type(config).__name__}.{name}: {getattr(config, name)!r} is not valid; "
+                f"expected {_describe(tp)}"
+            )
+
+
+def _describe(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    return getattr(tp, "__name__", str(tp))
 
 
 # --- the backbone config and its presets
@@ -48,6 +73,7 @@ class TransformerConfig:
     scan_unroll: int = 0
 
     def __post_init__(self):
+        check_choices(self)
         if self.scan_unroll < 0:
             raise ConfigError(
                 f"TransformerConfig.scan_unroll must be >= 0 (0 = auto), got {self.scan_unroll}"
@@ -118,17 +144,6 @@ for _name, _depth, _width, _heads in (
 
 
 # --- parsing and overrides
-def _type_hints(cls) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
-
-
-def _describe(tp) -> str:
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    return getattr(tp, "__name__", str(tp))
-
-
 def parse_value(text: str, tp, *, where: str) -> Any:
     """Parse command-line text into `tp` (int, float, bool, str, Literal, tuple[...], X | None)."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)

@@ -69,6 +69,11 @@ def test_bad_overrides_name_the_problem():
         apply_overrides(_Train(), ["model.scan_unroll=-2"])
     with pytest.raises(ConfigError, match="expected one of 'loop', 'batched'"):
         apply_overrides(_Train(), ["model.step_attention=fused"])
+    # built in code rather than parsed: dataclasses.replace and the constructor check too
+    with pytest.raises(ConfigError, match="TransformerConfig.dtype: 'fp8' is not valid"):
+        dataclasses.replace(TransformerConfig(), dtype="fp8")
+    with pytest.raises(ConfigError, match="TransformerConfig.remat: 'all' is not valid"):
+        TransformerConfig(remat="all")
 
 
 def test_fields_that_change_together_are_validated_once():

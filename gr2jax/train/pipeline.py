@@ -17,12 +17,20 @@ import hashlib
 import json
 import sys
 from pathlib import Path
+from typing import Literal
 
 import jax
 import numpy as np
 
 from gr2jax import checkpoint, optim
-from gr2jax.config import ConfigError, get_preset, to_dict, weight_config
+from gr2jax.config import (
+    ConfigError,
+    apply_overrides,
+    check_choices,
+    get_preset,
+    to_dict,
+    weight_config,
+)
 from gr2jax.data.store import DatasetError, open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
@@ -30,7 +38,7 @@ from gr2jax.parallel import DATA_AXIS, check_divisible
 from gr2jax.tokenizer.data import DataError
 from gr2jax.train import plots
 from gr2jax.train.batches import BatchError, model_batch
-from gr2jax.train.loop import LoopConfig, train
+from gr2jax.train.loop import PAUSED_EXIT_STATUS, LoopConfig, TrainingDiverged, train
 from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
 
 # What a job raises for input the user can mend (an option, a path, a dataset, a checkpoint):
@@ -70,9 +78,9 @@ class JobConfig:
     log_every: int = 10
     ckpt_every: int = 50
     val_every: int = 50
-    dtype: str = ""  # "" keeps the preset's (float32); bfloat16 on GPU
-    attention: str = ""  # "" keeps the preset's (xla); cudnn on GPU
-    remat: str = ""
+    dtype: Literal["", "float32", "bfloat16", "float16"] = ""  # "": the preset's (float32)
+    attention: Literal["", "xla", "cudnn"] = ""  # "" keeps the preset's (xla); cudnn on GPU
+    remat: Literal["", "none", "full", "dots", "dots_no_batch"] = ""  # "": the preset's
     scan_unroll: int = -1  # -1 keeps the preset's (0 = auto: every layer on a GPU); see nn.stack
     # Image codes per side per view; 0 keeps the preset's (8, a tokenizer with downsample 8 on
     # 64x64 frames). 16 fits downsample 4: four times the image tokens of every step.
@@ -80,7 +88,7 @@ class JobConfig:
     # Codes per image token along each side (GR2Config.code_patch): 2 with grid=16 keeps the
     # transformer at the 8x8 tokens per view of the default, each token carrying 2x2 codes.
     code_patch: int = 1
-    backend: str = "shard_map"
+    backend: Literal["shard_map", "pmap"] = "shard_map"
     num_devices: int = 0  # 0: all visible devices
     record: bool = True  # rerun recording + PNG of predicted vs real next frames
     # Stop with a checkpoint after this many seconds of the training loop (0 = no limit; see
@@ -88,6 +96,31 @@ class JobConfig:
     max_seconds: float = 0.0
 
     def __post_init__(self):
+        check_choices(self)
+        for name in (
+            "steps",
+            "batch_size",
+            "tokenizer_steps",
+            "delta_t",
+            "log_every",
+            "ckpt_every",
+            "val_every",
+        ):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("val_episodes", "num_devices", "weight_decay"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        if not 0 <= self.warmup_steps <= self.steps:
+            raise ConfigError(
+                f"warmup_steps must be in 0..steps ({self.steps}), got {self.warmup_steps}"
+            )
+        if self.scan_unroll < -1:
+            raise ConfigError(
+                f"scan_unroll must be >= -1 (-1 = the preset's, 0 = auto), got {self.scan_unroll}"
+            )
         if self.max_seconds < 0:
             raise ConfigError(f"max_seconds must be >= 0 (0 = no limit), got {self.max_seconds}")
         if self.grid < 0:
@@ -557,3 +590,27 @@ def run_pretrain(cfg: PretrainConfig) -> dict:
 
 def run_finetune(cfg: FinetuneConfig) -> dict:
     return _run(cfg, finetune=True)
+
+
+def job_main(name: str, noun: str, config: JobConfig, run, argv: list[str]) -> int:
+    """A job's command line (`experiments/pretrain.py`, `finetune.py`): `key=value` overrides
+    of `config`, then `run(config)`. Returns the exit status: 0 done, PAUSED_EXIT_STATUS when
+    max_seconds paused it with a checkpoint, 2 for a mendable input (one line on stderr naming
+    what was expected, no traceback), 1 when the loss went non-finite."""
+    try:
+        cfg = apply_overrides(config, argv)
+        out = run(cfg)
+    except INPUT_ERRORS as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as e:  # the last good checkpoint is kept
+        print(f"{name}: {e}", file=sys.stderr)
+        return 1
+    if not out["complete"]:
+        print(
+            f"{noun} paused at step {out['step']} of {cfg.steps} (max_seconds="
+            f"{cfg.max_seconds:g}): {out['run_dir']}; run the same command again to resume"
+        )
+        return PAUSED_EXIT_STATUS
+    print(f"{noun} done: {out['run_dir']}  summary: {out['summary']}")
+    return 0

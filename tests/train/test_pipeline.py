@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gr2jax import checkpoint
-from gr2jax.config import ConfigError, get_preset, register_preset
+from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset
 from gr2jax.data.store import DatasetWriter
 from gr2jax.train.pipeline import FinetuneConfig, PretrainConfig, run_finetune, run_pretrain
 
@@ -244,6 +244,32 @@ def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs,
     assert done["complete"] and checkpoint.latest_step(tmp_path / "sliced") == 4
     with pytest.raises(ConfigError, match="max_seconds must be >= 0"):
         PretrainConfig(max_seconds=-1)
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"steps": 0}, "steps must be >= 1, got 0"),
+        ({"batch_size": 0}, "batch_size must be >= 1"),
+        ({"log_every": 0}, "log_every must be >= 1"),
+        ({"delta_t": 0}, "delta_t must be >= 1"),
+        ({"val_episodes": -1}, "val_episodes must be >= 0"),
+        ({"lr": 0.0}, "lr must be > 0"),
+        ({"steps": 10}, r"warmup_steps must be in 0..steps \(10\), got 30"),
+        ({"scan_unroll": -2}, "scan_unroll must be >= -1"),
+        ({"dtype": "fp8"}, "PretrainConfig.dtype: 'fp8' is not valid; expected one of ''"),
+        ({"attention": "flash"}, "expected one of '', 'xla', 'cudnn'"),
+        ({"backend": "pjit"}, "expected one of 'shard_map', 'pmap'"),
+    ],
+)
+def test_invalid_job_values_are_refused_before_any_work(overrides, message):
+    """Each of these used to pass the config and fail later (a ZeroDivisionError, a KeyError
+    in the model, an optimizer ValueError after the token store was built), or, for
+    val_episodes=-1, train on a silently different split."""
+    with pytest.raises(ConfigError, match=message):
+        PretrainConfig(**overrides)
+    with pytest.raises(ConfigError):
+        apply_overrides(FinetuneConfig(), [f"{k}={v}" for k, v in overrides.items()])
 
 
 def test_finetune_variants_and_fraction_select_episodes(tiny_runs, tmp_path):
