@@ -113,10 +113,8 @@ class JobConfig:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
-        if not 0 <= self.warmup_steps <= self.steps:
-            raise ConfigError(
-                f"warmup_steps must be in 0..steps ({self.steps}), got {self.warmup_steps}"
-            )
+        if self.warmup_steps < 0:  # > steps is fine: the schedule clamps it to steps
+            raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.scan_unroll < -1:
             raise ConfigError(
                 f"scan_unroll must be >= -1 (-1 = the preset's, 0 = auto), got {self.scan_unroll}"
