@@ -89,6 +89,10 @@ def parse(argv: list[str]) -> dict:
         choices = typing.get_args(typing.get_type_hints(TransformerConfig)[key])
         if args[key] not in ("", *choices):
             raise ConfigError(f"{key}={args[key]!r}; expected one of {', '.join(choices)}")
+    from gr2jax.sim.scene import VARIANTS
+
+    if args["variant"] not in VARIANTS:
+        raise ConfigError(f"variant={args['variant']!r}; expected one of {', '.join(VARIANTS)}")
     if not 0 <= args["record"] <= args["n"]:
         raise ConfigError(f"record={args['record']} must be in 0..n={args['n']}")
     if not args["out"]:

@@ -33,6 +33,7 @@ def test_defaults_and_overrides():
         (["policy=gr2"], "needs ckpt="),
         (["policy=sac"], "expected one of"),
         (["n=0"], "must be >= 1"),
+        (["variant=E"], "variant='E'; expected one of A, B, C, D"),
         (["wall_contacts=maybe"], "wall_contacts"),
     ],
 )
