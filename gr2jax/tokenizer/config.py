@@ -161,6 +161,38 @@ class TokenizerTrainConfig:
                 f"[0, 1), eval_every >= 0 (0 = off); got {self.augment_shift}, "
                 f"{self.augment_colour}, {self.eval_every}"
             )
+        for name in ("lr", "disc_lr", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(
+                    f"TokenizerTrainConfig.{name} must be > 0, got {getattr(self, name)}"
+                )
+        for name in (
+            "weight_decay",
+            "l1_weight",
+            "l2_weight",
+            "adv_weight",
+            "lecam_weight",
+            "adv_start",
+        ):
+            if getattr(self, name) < 0:
+                raise ConfigError(
+                    f"TokenizerTrainConfig.{name} must be >= 0, got {getattr(self, name)}"
+                )
+        for name in ("keep_checkpoints", "grid_frames"):
+            if getattr(self, name) < 1:
+                raise ConfigError(
+                    f"TokenizerTrainConfig.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        if self.l1_weight + self.l2_weight <= 0:
+            raise ConfigError(
+                "TokenizerTrainConfig: l1_weight and l2_weight are both 0; the reconstruction "
+                "loss needs at least one"
+            )
+        for name in ("b1", "b2", "lecam_decay"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ConfigError(
+                    f"TokenizerTrainConfig.{name} must be in [0, 1), got {getattr(self, name)}"
+                )
         if self.holdout_every < 2:
             raise ConfigError(
                 f"TokenizerTrainConfig.holdout_every must be >= 2 (every k-th scene held out), "

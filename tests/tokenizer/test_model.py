@@ -111,3 +111,20 @@ def test_config_validation_names_the_field():
     )
     assert cfg.model.codebook_size == 64000 and cfg.steps == 10
     assert get_preset("tokenizer", "default").codebook_size == 1000
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("lr=0", "TokenizerTrainConfig.lr must be > 0, got 0.0"),  # trained silently before
+        ("max_grad_norm=0", "max_grad_norm must be > 0"),  # would scale every gradient to 0
+        ("adv_weight=-1", "adv_weight must be >= 0"),
+        ("keep_checkpoints=0", "keep_checkpoints must be >= 1"),  # kept all of them before
+        ("b2=1", r"b2 must be in \[0, 1\)"),
+    ],
+)
+def test_training_values_are_refused_naming_the_field(override, message):
+    with pytest.raises(ConfigError, match=message):
+        apply_overrides(get_preset("tokenizer_train", "tiny"), [override])
+    with pytest.raises(ConfigError, match="l1_weight and l2_weight are both 0"):
+        apply_overrides(get_preset("tokenizer_train", "tiny"), ["l1_weight=0", "l2_weight=0"])
