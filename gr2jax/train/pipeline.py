@@ -371,6 +371,21 @@ SHARED_FIELDS = (
 JOB_MODEL_FIELDS = ("grid", "code_patch")  # GR2Config fields a job sets by name
 
 
+def pretrained_model_config(init: str) -> dict:
+    """The saved GR2Config (as a dict) of the pre-training checkpoint `init` (run or step dir),
+    read from its metadata alone: a missing path, or a checkpoint of something else (a
+    tokenizer's), is refused before the job builds anything."""
+    step_dir = checkpoint.resolve_step_dir(init, "GR-2 pre-training checkpoint")
+    model = checkpoint.read_meta(step_dir).get("config", {}).get("model")
+    if not isinstance(model, dict) or "backbone" not in model:
+        raise ConfigError(
+            f"init={init}: {step_dir} is not a GR-2 checkpoint (its config has no "
+            "model.backbone; a tokenizer run?); pass the run_dir of an experiments/pretrain.py "
+            "run, or init= to train from scratch"
+        )
+    return model
+
+
 def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
     """The fields that shape shared weights must agree between pre-training and fine-tuning."""
     # Both as JSON sees them (tuples -> lists), so saved and live configs compare directly.
@@ -481,7 +496,9 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     # A resumed or fine-tuned model must keep its codes: checked before a tokenizer is trained
     # and before the token store is (re)built.
     runs = [(cfg.run_dir, "run_dir")]
+    pre_model = None  # the pre-trained model's config, when fine-tuning from one
     if finetune and getattr(cfg, "init", ""):
+        pre_model = pretrained_model_config(cfg.init)
         runs.append((cfg.init, "init"))
     tokenizer = ensure_tokenizer(cfg, runs)
     tokenizer_step = tokenizer_checkpoint(tokenizer)
@@ -493,6 +510,8 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step, ds.episode_lengths)
     tmeta, codes, grid = _load_tokens(token_store)
     model_cfg = model_config(cfg, tmeta, grid)
+    if pre_model is not None:  # before the text cache, the samplers and the restore
+        check_pretrained_compatible(pre_model, model_cfg, cfg.init)
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     text_table = _text_table(ds, run_dir)
@@ -513,9 +532,8 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
 
     params = init_params(jax.random.key(cfg.seed), model_cfg, finetune=finetune)
     frozen = ()  # parameter groups the optimizer leaves alone
-    if finetune and getattr(cfg, "init", ""):
-        pre, pre_meta = checkpoint.restore(cfg.init)
-        check_pretrained_compatible(pre_meta["config"].get("model", {}), model_cfg, cfg.init)
+    if pre_model is not None:
+        pre, _ = checkpoint.restore(cfg.init)
         params = transfer_pretrained(params, jax.tree.map(np.asarray, pre["params"]))
         if getattr(cfg, "freeze_backbone", False):
             frozen = ("backbone",)

@@ -230,6 +230,30 @@ def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
         run_pretrain(PretrainConfig(data=str(tmp_path / "nothing"), run_dir=str(tmp_path / "r")))
     with pytest.raises(ValueError, match="does not divide"):
         run_pretrain(PretrainConfig(batch_size=3, num_devices=2, data=str(root / "video")))
+    # init= must name a GR-2 pre-training checkpoint: a missing path, or a tokenizer run, is
+    # refused from its metadata before anything is built or restored.
+    demos = str(root / "demos")
+    with pytest.raises(
+        checkpoint.CheckpointError, match="pre-training checkpoint path .* not exist"
+    ):
+        run_finetune(
+            FinetuneConfig(
+                data=demos,
+                run_dir=str(tmp_path / "ft"),
+                init=str(tmp_path / "none"),
+                **_job_settings(root),
+            )
+        )
+    with pytest.raises(ConfigError, match="is not a GR-2 checkpoint .*a tokenizer run"):
+        run_finetune(
+            FinetuneConfig(
+                data=demos,
+                run_dir=str(tmp_path / "ft"),
+                init=str(root / "tok"),
+                **_job_settings(root),
+            )
+        )
+    assert not (tmp_path / "ft").exists()
 
 
 def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs, tmp_path):
