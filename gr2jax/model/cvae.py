@@ -58,7 +58,9 @@ def encode_posterior(params: dict, cfg: GR2Config, ctx, actions, *, dtype=jnp.fl
         axis=1,
     ) + p["pos"].astype(dtype)
     h = nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, dtype=dtype)
-    stats = nn.dense(p["out"], nn.layernorm(p["ln"], h[:, 0])).astype(jnp.float32)
+    stats = nn.dense(
+        p["out"], nn.layernorm(p["ln"], h[:, 0]), out_dtype=jnp.promote_types(h.dtype, jnp.float32)
+    )
     mu, logvar = jnp.split(stats, 2, axis=-1)
     return mu, jnp.clip(logvar, -10.0, 10.0)
 
@@ -79,8 +81,8 @@ def decode_actions(params: dict, cfg: GR2Config, ctx, z, *, dtype=jnp.float32):
     h = nn.layernorm(p["ln"], nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, dtype=dtype))[
         :, 2:
     ]
-    arm = nn.dense(p["arm"], h).astype(jnp.float32)
-    gripper = nn.dense(p["gripper"], h)[..., 0].astype(jnp.float32)
+    arm = nn.dense(p["arm"], h, out_dtype=jnp.promote_types(h.dtype, jnp.float32))
+    gripper = nn.dense(p["gripper"], h, out_dtype=jnp.promote_types(h.dtype, jnp.float32))[..., 0]
     return arm, gripper
 
 

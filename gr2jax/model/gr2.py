@@ -257,13 +257,17 @@ def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
     v, n = len(cfg.views), cfg.tokens_per_view
     q = hidden[:, :, layout.slot(FRAME_QUERY)].reshape(b, t, v, n, d)
     head = params["video_head"]
+    # In the compute dtype, accumulated and returned in (at least) fp32: design.md's logits
+    # and losses in fp32, without an fp32 copy of the queries.
+    out = jnp.promote_types(q.dtype, jnp.float32)
     if not cfg.per_view_codes:
-        logits = nn.dense(head, q)
-    else:  # [V, D, P * C]: each view's queries through its own head, as nn.dense computes
-        logits = jnp.einsum("btvnd,vdc->btvnc", q, head["w"].astype(q.dtype))
-        logits = logits + head["b"][:, None].astype(q.dtype)
+        logits = nn.dense(head, q, out_dtype=out)
+    else:  # [V, D, P * C]: each view's queries through its own head (a view loop: XLA's CPU
+        # backend has no batched bf16 x bf16 -> fp32 dot)
+        views = [{"w": head["w"][i], "b": head["b"][i]} for i in range(v)]
+        logits = jnp.stack([nn.dense(h, q[:, :, i], out_dtype=out) for i, h in enumerate(views)], 2)
     logits = logits.reshape(b, t, v, n, _codes_per_token(cfg), cfg.codebook_size)
-    return unpatch_codes(logits, cfg).astype(jnp.float32)
+    return unpatch_codes(logits, cfg)
 
 
 # --- losses --------------------------------------------------------------------------------------

@@ -44,12 +44,15 @@ def init_dense(
     return params
 
 
-def dense(params: Params, x: Array, *, dtype=None) -> Array:
-    """x [..., d_in] -> [..., d_out] in `dtype` (default: x's dtype)."""
+def dense(params: Params, x: Array, *, dtype=None, out_dtype=None) -> Array:
+    """x [..., d_in] -> [..., d_out], multiplied in `dtype` (default: x's dtype) and returned in
+    `out_dtype` (default: `dtype`). Output heads pass out_dtype=float32: bf16 operands, fp32
+    accumulation and result, so logits are not rounded to bf16 before the loss."""
     dtype = x.dtype if dtype is None else dtype
-    y = jnp.dot(x.astype(dtype), params["w"].astype(dtype))
+    out_dtype = dtype if out_dtype is None else out_dtype
+    y = jnp.dot(x.astype(dtype), params["w"].astype(dtype), preferred_element_type=out_dtype)
     if "b" in params:
-        y = y + params["b"].astype(dtype)
+        y = y + params["b"].astype(out_dtype)
     return y
 
 

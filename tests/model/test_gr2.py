@@ -268,6 +268,36 @@ def test_a_patched_token_embeds_its_blocks_codes_and_its_query_predicts_them(per
                 np.testing.assert_allclose(logits[:, :, view, r * g + col], ref, atol=1e-5)
 
 
+@pytest.mark.parametrize("per_view", [False, True])
+def test_bf16_heads_accumulate_and_return_fp32(per_view):
+    """Under bf16 compute the video logits and the cVAE outputs come back in fp32 from bf16
+    operands (design.md: logits and losses in fp32): equal to the products of the bf16-rounded
+    operands summed in fp32, where a bf16 result is rounded to 8 mantissa bits."""
+    from gr2jax.model.cvae import decode_actions
+
+    cfg = dataclasses.replace(CFG, per_view_codes=per_view)
+    params = init_params(jax.random.key(3), cfg, finetune=True)
+    params = jax.tree.map(lambda x: x * 8.0, params)  # logits of a few units: visible rounding
+    layout = make_layout(cfg, finetune=False)
+    d, v, n = cfg.width, len(cfg.views), cfg.tokens_per_view
+    hidden = jax.random.normal(jax.random.key(4), (2, cfg.history, layout.step_len, d))
+    logits = video_logits(params, cfg, hidden.astype(jnp.bfloat16), layout)
+    assert logits.dtype == jnp.float32
+    bf = lambda x: np.asarray(jnp.asarray(x).astype(jnp.bfloat16).astype(jnp.float32))  # noqa: E731
+    q = bf(hidden)[:, :, layout.slot(FRAME_QUERY)].reshape(2, cfg.history, v, n, d)
+    w, b = bf(params["video_head"]["w"]), np.asarray(params["video_head"]["b"])
+    want = np.stack(
+        [q[:, :, i] @ (w[i] if per_view else w) + (b[i] if per_view else b) for i in range(v)], 2
+    )
+    np.testing.assert_allclose(np.asarray(logits), want, rtol=1e-5, atol=1e-5)
+    assert np.abs(bf(want) - want).max() > 1e-3  # a bf16 result would have failed above
+
+    ctx = jax.random.normal(jax.random.key(5), (3, d)).astype(jnp.bfloat16)
+    z = jnp.zeros((3, cfg.latent_dim), jnp.bfloat16)
+    arm, grip = decode_actions(params["action_head"], cfg, ctx, z, dtype=jnp.bfloat16)
+    assert arm.dtype == grip.dtype == jnp.float32
+
+
 def test_code_patch_must_divide_the_grid():
     with pytest.raises(ConfigError, match="grid=4 is not divisible by code_patch=3"):
         dataclasses.replace(CFG, grid=4, code_patch=3)
