@@ -71,7 +71,8 @@ def evaluate(
 ) -> dict:
     """Run the benchmark; returns {"metrics", "timing", "sequences", "result"}.
 
-    `sequences`: (state, tasks) pairs (default: the first n of CALVIN's 1000-list for n).
+    `sequences`: (state, tasks) pairs (default: CALVIN's own list for n, `get_sequences(n)`;
+    for n < 1000 not a prefix of the 1000, nor a random sample of them).
     `table`: [34, D] instruction embeddings per task id (default: `instruction_table`).
     `mesh`: split the worlds across its devices (module docstring); None: the default device.
     """

@@ -41,7 +41,6 @@ from gr2jax.model.layout import (
 )
 
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
-PRETRAIN_ONLY_ABSENT = ("state", "action_head", "action_query")  # fine-tuning adds these
 
 
 def compute_dtype(cfg: GR2Config):
@@ -419,8 +418,13 @@ def next_frame_codes(params, cfg: GR2Config, obs, text, *, finetune: bool):
 
 @functools.partial(jax.jit, static_argnames=("cfg", "steps", "finetune"))
 def predict_frames(params, cfg: GR2Config, obs, text, *, steps: int = 1, finetune: bool = False):
-    """Roll a video forward: predict the next frame's codes, append them as the newest
-    observation (dropping the oldest), repeat `steps` times. Returns [B, steps, V, N] int32.
+    """Roll a video forward: predict the codes of the frame delta_t after the newest step,
+    append them as the newest observation (dropping the oldest), repeat `steps` times.
+    Returns [B, steps, V, N] int32.
+
+    Each imagined step is a stride of the training delta_t, while the history the model was
+    trained on holds consecutive frames: with delta_t > 1 the rolled history is off the
+    training distribution from the second step on (faithful roll-outs: train with delta_t=1).
 
     With `finetune=True` the state of the newest step is repeated for the imagined steps.
     """
