@@ -52,8 +52,11 @@ class WindowConfig:
         if self.align not in ("right", "left"):
             raise ValueError(f"WindowConfig.align must be 'right' or 'left', got {self.align!r}")
         for name in ("history", "delta_t", "chunk"):
-            if getattr(self, name) < (0 if name == "delta_t" else 1):
-                raise ValueError(f"WindowConfig.{name} must be positive, got {getattr(self, name)}")
+            least = 0 if name == "delta_t" else 1  # delta_t 0: the step's own frame
+            if getattr(self, name) < least:
+                raise ValueError(
+                    f"WindowConfig.{name} must be >= {least}, got {getattr(self, name)}"
+                )
 
 
 class _DatasetEpisodes(Sequence):
