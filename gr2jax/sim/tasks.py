@@ -95,10 +95,17 @@ def _non_robot(contacts):
     return contacts & _NON_ROBOT  # [3, K]
 
 
+# Our world coordinates -> CALVIN's (its x = our -y, its y = our x, z shared). Rotate's limits
+# are on the euler angles of the relative rotation in CALVIN's frame; taken in ours, roll and
+# pitch would trade places and verdicts near the 30-degree tilt limits would differ.
+_OURS_TO_CALVIN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], np.float32)
+
+
 def _rotate(b, sign, start: TaskState, now: TaskState):
     r_start = robot.quat_to_mat(start.block_quat[b])
     r_now = robot.quat_to_mat(now.block_quat[b])
-    x, y, z = _euler_xyz_deg(r_now @ r_start.T)
+    relative = _OURS_TO_CALVIN @ (r_now @ r_start.T) @ _OURS_TO_CALVIN.T
+    x, y, z = _euler_xyz_deg(relative)
     z_ok = jnp.where(sign > 0, (z > 60) & (z < 180), (z > -180) & (z < -60))
     moved = jnp.linalg.norm(now.block_pos[b] - start.block_pos[b])
     rests = jnp.any(_non_robot(now.contacts)[b])

@@ -74,6 +74,44 @@ def test_rotate(b, colour):
     assert f"rotate_{colour}_block_left" not in fired(BASE, make_state(yaw=yaw, contacts=held))
 
 
+def _quat(r):
+    """[3, 3] rotation -> (w, x, y, z) quaternion (r's trace > -1 here)."""
+    w = np.sqrt(1.0 + np.trace(r)) / 2
+    return np.array(
+        [
+            w,
+            (r[2, 1] - r[1, 2]) / (4 * w),
+            (r[0, 2] - r[2, 0]) / (4 * w),
+            (r[1, 0] - r[0, 1]) / (4 * w),
+        ]
+    )
+
+
+def _axis_rot(axis, deg):
+    """Rotation by `deg` degrees about coordinate axis 0, 1 or 2 (x, y, z)."""
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    r = np.eye(3)
+    r[i, i] = r[j, j] = c
+    r[i, j], r[j, i] = -s, s
+    return r
+
+
+def test_rotate_tilt_limits_are_calvins_euler_angles_in_its_frame():
+    """CALVIN's x is our -y: a left turn by 90 degrees with tilts of 29 degrees about our y and
+    20 about our x (both under 30 in our frame) has roll -30.5 degrees in CALVIN's frame, so
+    CALVIN rejects it; 15 and 10 degrees pass in both."""
+
+    def turned(pitch, roll):
+        r = _axis_rot(2, 90) @ _axis_rot(1, pitch) @ _axis_rot(0, roll)
+        quat = np.tile([1.0, 0, 0, 0], (3, 1))
+        quat[0] = _quat(r)
+        return BASE._replace(block_quat=jnp.asarray(quat, jnp.float32))
+
+    assert "rotate_red_block_left" not in fired(BASE, turned(29, 20))
+    assert "rotate_red_block_left" in fired(BASE, turned(15, 10))
+
+
 def test_push_right_is_minus_y_and_needs_support():
     assert "push_red_block_right" in fired(BASE, moved(0, [0, -0.11, 0]))
     assert "push_red_block_left" in fired(BASE, moved(0, [0, 0.11, 0]))
