@@ -44,8 +44,14 @@ def init_cvae(key, cfg: GR2Config) -> dict:
     }
 
 
-def encode_posterior(params: dict, cfg: GR2Config, ctx, actions, *, dtype=jnp.float32):
-    """ctx [M, D], actions [M, k, 7] -> (mu, logvar) [M, latent]."""
+def encode_posterior(
+    params: dict, cfg: GR2Config, ctx, actions, action_mask=None, *, dtype=jnp.float32
+):
+    """ctx [M, D], actions [M, k, 7] -> (mu, logvar) [M, latent].
+
+    action_mask [M, k] bool: the chunk's real actions. Padded ones (past the episode's end, the
+    last action repeated) are masked as attention keys, as ACT's encoder masks `is_pad`, so the
+    posterior depends on real actions only; the summary and context tokens are always keys."""
     p = params["encoder"]
     m = ctx.shape[0]
     summary = jnp.broadcast_to(p["summary"], (m, 1, cfg.cvae_width)).astype(dtype)
@@ -57,7 +63,11 @@ def encode_posterior(params: dict, cfg: GR2Config, ctx, actions, *, dtype=jnp.fl
         ],
         axis=1,
     ) + p["pos"].astype(dtype)
-    h = nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, dtype=dtype)
+    mask = None
+    if action_mask is not None:
+        keys = jnp.concatenate([jnp.ones((m, 2), bool), jnp.asarray(action_mask, bool)], 1)
+        mask = keys[:, None, None, :]  # [M, 1, 1, k + 2]: every query, every head
+    h = nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, mask=mask, dtype=dtype)
     stats = nn.dense(
         p["out"], nn.layernorm(p["ln"], h[:, 0]), out_dtype=jnp.promote_types(h.dtype, jnp.float32)
     )

@@ -319,7 +319,7 @@ def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key, a
     acts = actions.reshape(b * t, cfg.chunk, -1).astype(jnp.float32)
     mask = action_mask.reshape(b * t, cfg.chunk)
     dtype = compute_dtype(cfg)
-    mu, logvar = cvae.encode_posterior(params["action_head"], cfg, ctx, acts, dtype=dtype)
+    mu, logvar = cvae.encode_posterior(params["action_head"], cfg, ctx, acts, mask, dtype=dtype)
     draw = lambda k: jax.random.normal(k, (t, cfg.latent_dim))  # noqa: E731
     eps = jax.vmap(draw)(per_sample_keys(key, b)).reshape(mu.shape)  # [B * T, latent]
     z = mu + jnp.exp(0.5 * logvar) * eps

@@ -1,6 +1,7 @@
 """GR-2 model: mask, causality, shapes per preset, losses falling on tiny overfits, transfer."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -296,6 +297,28 @@ def test_bf16_heads_accumulate_and_return_fp32(per_view):
     z = jnp.zeros((3, cfg.latent_dim), jnp.bfloat16)
     arm, grip = decode_actions(params["action_head"], cfg, ctx, z, dtype=jnp.bfloat16)
     assert arm.dtype == grip.dtype == jnp.float32
+
+
+def test_cvae_posterior_ignores_padded_chunk_actions():
+    """The posterior encoder masks chunk steps past the episode end as keys (ACT's is_pad): new
+    values there leave (mu, logvar) unchanged, a new real action changes them."""
+    from gr2jax.model.cvae import encode_posterior
+
+    params = init_params(jax.random.key(6), CFG, finetune=True)["action_head"]
+    rng = np.random.default_rng(6)
+    ctx = jnp.asarray(rng.normal(size=(4, CFG.width)), jnp.float32)
+    acts = rng.normal(size=(4, CFG.chunk, 7)).astype(np.float32)
+    real = np.arange(CFG.chunk)[None, :] < np.array([3, 2, 1, 0])[:, None]  # last: none real
+    posterior = jax.jit(functools.partial(encode_posterior, cfg=CFG))
+    base = posterior(params, ctx=ctx, actions=jnp.asarray(acts), action_mask=real)
+    other = np.where(real[..., None], acts, acts + 5.0)  # only the padded steps change
+    moved = posterior(params, ctx=ctx, actions=jnp.asarray(other), action_mask=real)
+    for a, b in zip(base, moved, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+        assert np.isfinite(np.asarray(a)).all()  # a chunk with no real action: still defined
+    acts[0, 0] += 1.0  # a real action
+    changed = posterior(params, ctx=ctx, actions=jnp.asarray(acts), action_mask=real)
+    assert np.abs(np.asarray(changed[0])[0] - np.asarray(base[0])[0]).max() > 1e-4
 
 
 def test_code_patch_must_divide_the_grid():
