@@ -371,19 +371,34 @@ SHARED_FIELDS = (
 JOB_MODEL_FIELDS = ("grid", "code_patch")  # GR2Config fields a job sets by name
 
 
-def pretrained_model_config(init: str) -> dict:
-    """The saved GR2Config (as a dict) of the pre-training checkpoint `init` (run or step dir),
-    read from its metadata alone: a missing path, or a checkpoint of something else (a
-    tokenizer's), is refused before the job builds anything."""
+def pretrained_config(init: str) -> dict:
+    """The saved config ({"model", "job", "kind"}) of the pre-training checkpoint `init` (run or
+    step dir), read from its metadata alone: a missing path, or a checkpoint of something else
+    (a tokenizer's), is refused before the job builds anything."""
     step_dir = checkpoint.resolve_step_dir(init, "GR-2 pre-training checkpoint")
-    model = checkpoint.read_meta(step_dir).get("config", {}).get("model")
+    config = checkpoint.read_meta(step_dir).get("config", {})
+    model = config.get("model")
     if not isinstance(model, dict) or "backbone" not in model:
         raise ConfigError(
             f"init={init}: {step_dir} is not a GR-2 checkpoint (its config has no "
             "model.backbone; a tokenizer run?); pass the run_dir of an experiments/pretrain.py "
             "run, or init= to train from scratch"
         )
-    return model
+    return config
+
+
+def delta_t_notice(pre_job: dict, cfg: JobConfig) -> str | None:
+    """A warning when fine-tuning predicts frames another delta_t ahead than its pre-training
+    did (allowed: no weight shape depends on it, but the video head starts from the other
+    target; GR-1 keeps 3 for both)."""
+    pre = pre_job.get("delta_t")
+    if pre is None or pre == cfg.delta_t:
+        return None
+    return (
+        f"warning: init={cfg.init} was pre-trained to predict the frame delta_t={pre} steps "
+        f"ahead, this fine-tuning predicts delta_t={cfg.delta_t}: its video head starts from "
+        f"another target (pass delta_t={pre} to keep it)"
+    )
 
 
 def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
@@ -498,7 +513,11 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     runs = [(cfg.run_dir, "run_dir")]
     pre_model = None  # the pre-trained model's config, when fine-tuning from one
     if finetune and getattr(cfg, "init", ""):
-        pre_model = pretrained_model_config(cfg.init)
+        pre_config = pretrained_config(cfg.init)
+        pre_model = pre_config["model"]
+        notice = delta_t_notice(pre_config.get("job", {}), cfg)
+        if notice:
+            print(notice, file=sys.stderr)
         runs.append((cfg.init, "init"))
     tokenizer = ensure_tokenizer(cfg, runs)
     tokenizer_step = tokenizer_checkpoint(tokenizer)

@@ -296,6 +296,16 @@ def test_invalid_job_values_are_refused_before_any_work(overrides, message):
         apply_overrides(FinetuneConfig(), [f"{k}={v}" for k, v in overrides.items()])
 
 
+def test_a_changed_delta_t_is_noticed_not_refused():
+    from gr2jax.train.pipeline import delta_t_notice
+
+    cfg = FinetuneConfig(init="runs/pre", delta_t=1)
+    notice = delta_t_notice({"delta_t": 3}, cfg)
+    assert "pre-trained to predict the frame delta_t=3" in notice and "pass delta_t=3" in notice
+    assert delta_t_notice({"delta_t": 1}, cfg) is None
+    assert delta_t_notice({}, cfg) is None  # a checkpoint that does not record it
+
+
 def test_finetune_variants_and_fraction_select_episodes(tiny_runs, tmp_path):
     from gr2jax.data.store import open_dataset
     from gr2jax.train.pipeline import _samplers
