@@ -68,9 +68,7 @@ def encode_posterior(
         keys = jnp.concatenate([jnp.ones((m, 2), bool), jnp.asarray(action_mask, bool)], 1)
         mask = keys[:, None, None, :]  # [M, 1, 1, k + 2]: every query, every head
     h = nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, mask=mask, dtype=dtype)
-    stats = nn.dense(
-        p["out"], nn.layernorm(p["ln"], h[:, 0]), out_dtype=jnp.promote_types(h.dtype, jnp.float32)
-    )
+    stats = nn.dense(p["out"], nn.layernorm(p["ln"], h[:, 0]), out_dtype=nn.stats_dtype(h))
     mu, logvar = jnp.split(stats, 2, axis=-1)
     return mu, jnp.clip(logvar, -10.0, 10.0)
 
@@ -91,8 +89,8 @@ def decode_actions(params: dict, cfg: GR2Config, ctx, z, *, dtype=jnp.float32):
     h = nn.layernorm(p["ln"], nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, dtype=dtype))[
         :, 2:
     ]
-    arm = nn.dense(p["arm"], h, out_dtype=jnp.promote_types(h.dtype, jnp.float32))
-    gripper = nn.dense(p["gripper"], h, out_dtype=jnp.promote_types(h.dtype, jnp.float32))[..., 0]
+    arm = nn.dense(p["arm"], h, out_dtype=nn.stats_dtype(h))
+    gripper = nn.dense(p["gripper"], h, out_dtype=nn.stats_dtype(h))[..., 0]
     return arm, gripper
 
 

@@ -256,9 +256,9 @@ def video_logits(params, cfg: GR2Config, hidden, layout: Layout):
     v, n = len(cfg.views), cfg.tokens_per_view
     q = hidden[:, :, layout.slot(FRAME_QUERY)].reshape(b, t, v, n, d)
     head = params["video_head"]
-    # In the compute dtype, accumulated and returned in (at least) fp32: design.md's logits
-    # and losses in fp32, without an fp32 copy of the queries.
-    out = jnp.promote_types(q.dtype, jnp.float32)
+    # In the compute dtype, accumulated and returned in at least fp32 (nn.stats_dtype):
+    # design.md's logits and losses in fp32, without an fp32 copy of the queries.
+    out = nn.stats_dtype(q)
     if not cfg.per_view_codes:
         logits = nn.dense(head, q, out_dtype=out)
     else:  # [V, D, P * C]: each view's queries through its own head (a view loop: XLA's CPU

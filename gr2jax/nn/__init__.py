@@ -32,6 +32,7 @@ from gr2jax.nn.core import (
     layernorm,
     mlp,
     rmsnorm,
+    stats_dtype,
     truncated_normal,
 )
 from gr2jax.nn.transformer import (
@@ -79,6 +80,7 @@ __all__ = [
     "rmsnorm",
     "stack",
     "stack_depth",
+    "stats_dtype",
     "swish",
     "truncated_normal",
     "upsample_nearest",

@@ -67,7 +67,8 @@ def embedding(params: Params, ids: Array, *, dtype=jnp.float32) -> Array:
 
 
 def stats_dtype(x: Array):
-    """Norm statistics and softmax run in at least fp32 (fp64 stays fp64 for gradient checks)."""
+    """Norm statistics, softmax and output heads run in at least fp32 (fp64 stays fp64 for
+    gradient checks)."""
     return jnp.promote_types(x.dtype, jnp.float32)
 
 
