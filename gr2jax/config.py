@@ -43,6 +43,18 @@ def check_choices(config) -> None:
             )
 
 
+def check_at_least(config, names, least, *, strict: bool = False) -> None:
+    """Refuse the first of the fields `names` below `least` (strict: not above it), naming it:
+    `ConfigName.field must be >= least, got value`. For `__post_init__`."""
+    for name in names:
+        value = getattr(config, name)
+        if (not value > least) if strict else value < least:
+            raise ConfigError(
+                f"{type(config).__name__}.{name} must be {'>' if strict else '>='} {least}, "
+                f"got {value}"
+            )
+
+
 def _describe(tp) -> str:
     origin = typing.get_origin(tp)
     if origin is Literal:

@@ -14,7 +14,7 @@ import math
 from typing import Literal
 
 from gr2jax import optim
-from gr2jax.config import ConfigError, register_preset
+from gr2jax.config import ConfigError, check_at_least, register_preset
 
 SHARED = "shared"  # parameter group name when all views share one tokenizer
 
@@ -161,28 +161,13 @@ class TokenizerTrainConfig:
                 f"[0, 1), eval_every >= 0 (0 = off); got {self.augment_shift}, "
                 f"{self.augment_colour}, {self.eval_every}"
             )
-        for name in ("lr", "disc_lr", "max_grad_norm"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(
-                    f"TokenizerTrainConfig.{name} must be > 0, got {getattr(self, name)}"
-                )
-        for name in (
-            "weight_decay",
-            "l1_weight",
-            "l2_weight",
-            "adv_weight",
-            "lecam_weight",
-            "adv_start",
-        ):
-            if getattr(self, name) < 0:
-                raise ConfigError(
-                    f"TokenizerTrainConfig.{name} must be >= 0, got {getattr(self, name)}"
-                )
-        for name in ("keep_checkpoints", "grid_frames"):
-            if getattr(self, name) < 1:
-                raise ConfigError(
-                    f"TokenizerTrainConfig.{name} must be >= 1, got {getattr(self, name)}"
-                )
+        check_at_least(self, ("lr", "disc_lr", "max_grad_norm"), 0, strict=True)
+        check_at_least(
+            self,
+            ("weight_decay", "l1_weight", "l2_weight", "adv_weight", "lecam_weight", "adv_start"),
+            0,
+        )
+        check_at_least(self, ("keep_checkpoints", "grid_frames"), 1)
         if self.l1_weight + self.l2_weight <= 0:
             raise ConfigError(
                 "TokenizerTrainConfig: l1_weight and l2_weight are both 0; the reconstruction "

@@ -26,6 +26,7 @@ from gr2jax import checkpoint, optim
 from gr2jax.config import (
     ConfigError,
     apply_overrides,
+    check_at_least,
     check_choices,
     get_preset,
     to_dict,
@@ -97,24 +98,22 @@ class JobConfig:
 
     def __post_init__(self):
         check_choices(self)
-        for name in (
-            "steps",
-            "batch_size",
-            "tokenizer_steps",
-            "delta_t",
-            "log_every",
-            "ckpt_every",
-            "val_every",
-        ):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("val_episodes", "num_devices", "weight_decay"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise ConfigError(f"lr must be > 0, got {self.lr}")
-        if self.warmup_steps < 0:  # > steps is fine: the schedule clamps it to steps
-            raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        check_at_least(
+            self,
+            (
+                "steps",
+                "batch_size",
+                "tokenizer_steps",
+                "delta_t",
+                "log_every",
+                "ckpt_every",
+                "val_every",
+            ),
+            1,
+        )
+        # warmup_steps > steps is fine: the schedule clamps it to steps
+        check_at_least(self, ("val_episodes", "num_devices", "weight_decay", "warmup_steps"), 0)
+        check_at_least(self, ("lr",), 0, strict=True)
         if self.scan_unroll < -1:
             raise ConfigError(
                 f"scan_unroll must be >= -1 (-1 = the preset's, 0 = auto), got {self.scan_unroll}"
