@@ -13,7 +13,13 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, parse_value
-from gr2jax.data.generate import DataConfig, GenerationError, get_data_config, make_data
+from gr2jax.data.generate import (
+    DataConfig,
+    GenerationError,
+    empty_requests,
+    get_data_config,
+    make_data,
+)
 
 KEYS = {"preset": str, "out": str, "what": tuple[str, ...], "overwrite": bool, "progress": bool}
 DEFAULTS = {
@@ -42,7 +48,10 @@ def parse(argv: list[str]) -> tuple[dict, DataConfig]:
     bad = [w for w in args["what"] if w not in ("demos", "video")]
     if bad or not args["what"]:
         raise ConfigError(f"what={','.join(args['what'])}: expected demos and/or video")
-    return args, get_data_config(args["preset"], overrides)
+    cfg = get_data_config(args["preset"], overrides)
+    if empty := empty_requests(cfg, args["what"]):
+        raise ConfigError(empty)
+    return args, cfg
 
 
 def main(argv: list[str]) -> int:

@@ -1139,6 +1139,8 @@ def make_data(
     unknown = [w for w in what if w not in ("demos", "video")]
     if unknown or not what:
         raise GenerationError(f"what={','.join(what)}: expected demos and/or video")
+    if empty := empty_requests(cfg, what):  # before anything is compiled or written
+        raise GenerationError(empty)
     shared = functools.cache(lambda: Runner(cfg, policy))
     results = {}
     for w in what:
@@ -1153,6 +1155,21 @@ def make_data(
             say=say,
         )
     return results
+
+
+def empty_requests(cfg: DataConfig, what: Sequence[str]) -> str | None:
+    """Why a requested dataset would plan no rollout at all (None when each plans some): a
+    config error, so the caller can refuse it before minutes of compiling and of generating
+    the other dataset."""
+    counts = {
+        "demos": (
+            cfg.demos.singles_per_variant + cfg.demos.chains_per_variant,
+            "demos.singles_per_variant + demos.chains_per_variant",
+        ),
+        "video": (cfg.video.rollouts, "video.rollouts"),
+    }
+    empty = [f"{w} needs {counts[w][1]} >= 1" for w in what if w in counts and counts[w][0] < 1]
+    return "; ".join(empty) + " (or leave it out of what=)" if empty else None
 
 
 def generate_default(what: str, out: str | Path = "data", **kw) -> Result:

@@ -193,6 +193,15 @@ def test_cli_parses_keys_and_overrides():
     assert args["out"] == "/tmp/x" and args["what"] == ("demos",) and cfg.batch == 2
     with pytest.raises(ConfigError):
         mod.parse(["what=pictures"])
+    # A dataset that would plan no rollout is refused at parse, before any compile.
+    with pytest.raises(ConfigError, match=r"video needs video.rollouts >= 1"):
+        mod.parse(["what=demos,video", "video.rollouts=0"])
+    with pytest.raises(ConfigError, match=r"demos needs demos.singles_per_variant"):
+        mod.parse(["demos.singles_per_variant=0", "demos.chains_per_variant=0"])
+    args, cfg = mod.parse(["what=demos", "video.rollouts=0"])  # video not asked for: fine
+    assert cfg.video.rollouts == 0
+    with pytest.raises(gen.GenerationError, match="video.rollouts"):
+        gen.make_data(cfg, "/nonexistent", what=("video",))
 
 
 # ---- demonstrations -----------------------------------------------------------------------------
