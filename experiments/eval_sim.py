@@ -18,7 +18,8 @@ dtype, attention   GR-2 inference overrides of the checkpoint's backbone (e.g. d
 policy_batch   worlds per GR-2 transformer pass (bounds memory at n=1000; 0 = all at once).
 wall_contacts  blocks also collide with the drawer walls and door (EnvConfig.wall_contacts).
 
-Writes out/results.json and out/results.md and prints the results table.
+Writes out/results.json and out/results.md and prints the results table. Exit status 2: an
+option, path or checkpoint that is wrong (the message says what was expected).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import typing
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
+from gr2jax.errors import report_errors
 
 KEYS = {
     "policy": str,
@@ -134,11 +136,10 @@ def build(args: dict):
 
 
 def main(argv: list[str]) -> int:
-    try:
-        args = parse(argv)
-    except ConfigError as e:
-        print(f"eval_sim: {e}", file=sys.stderr)
-        return 2
+    return report_errors("eval_sim", lambda: run(parse(argv)))
+
+
+def run(args: dict) -> int:
     import jax
 
     from gr2jax.eval import benchmark, report
@@ -146,12 +147,8 @@ def main(argv: list[str]) -> int:
     from gr2jax.sim.instructions import EVAL_INSTRUCTION
 
     t0 = time.perf_counter()
-    try:
-        rule = ExecRule.parse(args["exec"])
-        env, policy, params, info = build(args)
-    except (ConfigError, ValueError, OSError) as e:
-        print(f"eval_sim: {e}", file=sys.stderr)
-        return 2
+    rule = ExecRule.parse(args["exec"])
+    env, policy, params, info = build(args)
     record = tuple(range(args["record"]))
     out = benchmark.evaluate(
         policy,

@@ -7,19 +7,16 @@
 Writes <out>/demos_<preset>/ and <out>/video_<preset>/ (gr2jax/data/generate.py; format in
 docs/data_format.md). A finalized dataset of the same config hash is skipped; an interrupted
 run resumes where it stopped. Presets: default (a few minutes on a 2-core CPU) and large (GPU).
+Exit status 2: an option or path that is wrong (the message says what was expected); 1: no
+successful rollout to write.
 """
 
 import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, parse_value
-from gr2jax.data.generate import (
-    DataConfig,
-    GenerationError,
-    empty_requests,
-    get_data_config,
-    make_data,
-)
+from gr2jax.data.generate import DataConfig, empty_requests, get_data_config, make_data
+from gr2jax.errors import report_errors
 
 KEYS = {"preset": str, "out": str, "what": tuple[str, ...], "overwrite": bool, "progress": bool}
 DEFAULTS = {
@@ -55,23 +52,18 @@ def parse(argv: list[str]) -> tuple[dict, DataConfig]:
 
 
 def main(argv: list[str]) -> int:
-    try:
-        args, cfg = parse(argv)
-    except (ConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    try:
-        results = make_data(
-            cfg,
-            args["out"],
-            preset=args["preset"],
-            what=args["what"],
-            overwrite=args["overwrite"],
-            progress=args["progress"],
-        )
-    except GenerationError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+    return report_errors("make_data", lambda: run(*parse(argv)))
+
+
+def run(args: dict, cfg: DataConfig) -> int:
+    results = make_data(
+        cfg,
+        args["out"],
+        preset=args["preset"],
+        what=args["what"],
+        overwrite=args["overwrite"],
+        progress=args["progress"],
+    )
     for what, r in results.items():
         state = "existing (skipped)" if r.skipped else f"written in {r.seconds:.0f} s"
         print(f"{what}: {r.path} - {r.num_episodes} episodes, {state}")

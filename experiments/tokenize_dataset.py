@@ -5,15 +5,15 @@
 
 Writes out/meta.json (tokenizer checkpoint path, step and config; per-view image and code shapes;
 episode lengths) and out/<view>/episode_XXXXXX.npy (uint16 [T, h, w]), all into a temporary
-directory renamed into place at the end.
+directory renamed into place at the end. Exit status 2: an option, path, dataset or
+checkpoint that is wrong (the message says what was expected).
 """
 
 import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.checkpoint import CheckpointError
 from gr2jax.config import ConfigError, key_value_pairs, parse_value
-from gr2jax.tokenizer.data import DataError
+from gr2jax.errors import report_errors
 from gr2jax.tokenizer.store import tokenize_dataset
 from gr2jax.tokenizer.train import load_tokenizer
 
@@ -40,20 +40,19 @@ def parse(argv: list[str]) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    try:
-        args = parse(argv)
-        tok = load_tokenizer(args["checkpoint"], dtype=args["dtype"])
-        out = tokenize_dataset(
-            args["data"],
-            tok,
-            args["out"],
-            views=args["views"],
-            batch=args["batch"],
-            overwrite=args["overwrite"],
-        )
-    except (ConfigError, DataError, CheckpointError, FileExistsError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return report_errors("tokenize_dataset", lambda: run(parse(argv)))
+
+
+def run(args: dict) -> int:
+    tok = load_tokenizer(args["checkpoint"], dtype=args["dtype"])
+    out = tokenize_dataset(
+        args["data"],
+        tok,
+        args["out"],
+        views=args["views"],
+        batch=args["batch"],
+        overwrite=args["overwrite"],
+    )
     print(f"token store: {out} (tokenizer step {tok.step})")
     return 0
 

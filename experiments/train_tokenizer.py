@@ -10,6 +10,8 @@ Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for
 TokenizerConfig); presets: tiny, default, default_gan. Extra keys: stop_at=N (stop after step N),
 max_seconds=S (stop with a checkpoint after S seconds; exit status 75, run again to resume),
 report_on_pause=1 (a paused run still writes its report at the step it reached).
+Exit status 2: an option, path, dataset or checkpoint that is wrong (the message says what was
+expected); 1: a loss or state gone non-finite (the last good checkpoint is kept).
 """
 
 import json
@@ -17,9 +19,9 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, apply_overrides, get_preset, parse_value, preset_names
-from gr2jax.tokenizer.data import DataError
+from gr2jax.errors import report_errors
 from gr2jax.tokenizer.train import train
-from gr2jax.train.loop import PAUSED_EXIT_STATUS, TrainingDiverged
+from gr2jax.train.loop import PAUSED_EXIT_STATUS
 
 
 def parse(argv: list[str]):
@@ -32,11 +34,11 @@ def parse(argv: list[str]):
         if arg.startswith("preset="):
             preset = arg.split("=", 1)[1]
         elif arg.startswith("stop_at="):
-            stop_at = int(arg.split("=", 1)[1])
+            stop_at = parse_value(arg.split("=", 1)[1], int, where="stop_at")
         elif arg.startswith("report_on_pause="):
             report_on_pause = parse_value(arg.split("=", 1)[1], bool, where="report_on_pause")
         elif arg.startswith("max_seconds="):
-            max_seconds = float(arg.split("=", 1)[1])
+            max_seconds = parse_value(arg.split("=", 1)[1], float, where="max_seconds")
             if max_seconds <= 0:
                 raise ConfigError(f"max_seconds must be > 0, got {max_seconds}")
         else:
@@ -50,15 +52,11 @@ def parse(argv: list[str]):
 
 
 def main(argv: list[str]) -> int:
-    try:
-        cfg, options = parse(argv)
-        summary = train(cfg, **options)
-    except (ConfigError, DataError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except TrainingDiverged as e:  # the last good checkpoint is kept
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+    return report_errors("train_tokenizer", lambda: run(*parse(argv)))
+
+
+def run(cfg, options: dict) -> int:
+    summary = train(cfg, **options)
     report = summary.get("report")
     if report:
         print(f"report: {cfg.run_dir}/report.md")

@@ -28,13 +28,15 @@ import jax
 import numpy as np
 from safetensors.numpy import load_file, save_file
 
+from gr2jax.errors import InputError
+
 FORMAT_VERSION = 1
 ARRAYS = "arrays.safetensors"
 META = "meta.json"
 _STEP_DIR = re.compile(r"^step_(\d{8,})$")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(InputError):
     """A checkpoint is missing, malformed, or does not fit the state it is restored into."""
 
 

@@ -19,10 +19,12 @@ import types
 import typing
 from typing import Any, Literal, TypeVar
 
+from gr2jax.errors import InputError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """An invalid config key, value or preset name."""
 
 

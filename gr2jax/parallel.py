@@ -30,6 +30,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from gr2jax.config import ConfigError
+
 DATA_AXIS = "data"
 BACKENDS = ("shard_map", "pmap")
 
@@ -48,7 +50,9 @@ def make_mesh(num_devices: int | None = None, devices=None) -> Mesh:
     devices = list(jax.devices() if devices is None else devices)
     if num_devices is not None:
         if num_devices > len(devices):
-            raise ValueError(f"asked for {num_devices} devices but only {len(devices)} are visible")
+            raise ConfigError(
+                f"asked for {num_devices} devices but only {len(devices)} are visible"
+            )
         devices = devices[:num_devices]
     return Mesh(np.array(devices), (DATA_AXIS,))
 
@@ -57,7 +61,7 @@ def check_divisible(global_batch: int, num_devices: int) -> int:
     """Per-device batch size; a clear error when the global batch does not split evenly."""
     if global_batch % num_devices:
         nearest = num_devices * max(1, global_batch // num_devices)
-        raise ValueError(
+        raise ConfigError(
             f"global batch {global_batch} does not divide by the {num_devices} devices; "
             f"use a multiple of {num_devices}, e.g. {nearest}"
         )

@@ -42,9 +42,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gr2jax.config import apply_overrides, get_preset, register_preset, to_dict
+from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
 from gr2jax.data.hindsight import achievement_clips, achievement_cuts
 from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset
+from gr2jax.errors import JobFailed
 from gr2jax.eval import sequences
 from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
@@ -61,8 +62,10 @@ _STREAM_DEMOS, _STREAM_VIDEO, _STREAM_TEXT = 101, 202, 303
 _EXECUTION_FIELDS = ("batch", "chunk")
 
 
-class GenerationError(RuntimeError):
-    """Generation could not produce a dataset (no successful episode, config mismatch, ...)."""
+class GenerationError(JobFailed):
+    """Generation could not produce a dataset from a valid config (no successful episode, no
+    captioned clip). A config that cannot work (an unreachable task, another dataset's path)
+    is a ConfigError, raised before anything runs."""
 
 
 # ------------------------------------------------------------------------------------------
@@ -291,7 +294,7 @@ def plan_demos(cfg: DataConfig) -> list[Rollout]:
     allowed = cfg.demos.tasks or single_task_names()
     unreachable = [t for t in allowed if t not in single_task_names()]
     if unreachable:
-        raise GenerationError(
+        raise ConfigError(
             f"demos.tasks {unreachable} cannot start from a reset layout (they need a grasped "
             "block or a stack); they are demonstrated inside chains"
         )
@@ -792,7 +795,7 @@ def _open_writer(path: Path, template: dict, h: str, overwrite: bool, say) -> tu
             progress_file.unlink(missing_ok=True)
             return None, open_dataset(path)
         if not overwrite:
-            raise GenerationError(
+            raise ConfigError(
                 f"{path} holds a dataset of another config (hash "
                 f"{meta.get('info', {}).get('config_hash')}, this one {h}); pass overwrite=true "
                 "or choose another out="
@@ -1138,9 +1141,9 @@ def make_data(
     (built only when something has to be generated)."""
     unknown = [w for w in what if w not in ("demos", "video")]
     if unknown or not what:
-        raise GenerationError(f"what={','.join(what)}: expected demos and/or video")
+        raise ConfigError(f"what={','.join(what)}: expected demos and/or video")
     if empty := empty_requests(cfg, what):  # before anything is compiled or written
-        raise GenerationError(empty)
+        raise ConfigError(empty)
     shared = functools.cache(lambda: Runner(cfg, policy))
     results = {}
     for w in what:

@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from gr2jax.errors import InputError
+
 FORMAT_VERSION = 1
 KINDS = ("demonstrations", "video")
 META = "meta.json"
@@ -91,7 +93,7 @@ _TEMPLATE_KEYS = ("kind", "cameras", "control_rate_hz", "tasks", "instructions",
 )
 
 
-class DatasetError(ValueError):
+class DatasetError(InputError):
     """A dataset file is missing or malformed. Carries the file, the field and the expectation."""
 
     def __init__(self, file: str | Path, field: str | None, problem: str, expected: str = ""):

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gr2jax.config import ConfigError
 from gr2jax.eval.rollout import ACTION_DIM, Policy, tree_where
 
 STATE_DIMS = 6  # TCP xyz + euler
@@ -195,7 +196,7 @@ def gr2_policy(
 
     views = tuple(cfg.views) if views is None else tuple(views)
     if len(views) != len(cfg.views):
-        raise ValueError(f"views={views} must name one camera per model view {cfg.views}")
+        raise ConfigError(f"views={views} must name one camera per model view {cfg.views}")
     t, v, n = cfg.history, len(cfg.views), cfg.codes_per_view
 
     def init(key, num_worlds):

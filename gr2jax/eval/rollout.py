@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from gr2jax.config import ConfigError
 from gr2jax.parallel import DATA_AXIS
 
 SEQUENCE_LENGTH = 5
@@ -159,11 +160,11 @@ class ExecRule:
 
     def __post_init__(self):
         if self.mode not in ("first", "chunk", "stride", "ensemble"):
-            raise ValueError(
+            raise ConfigError(
                 f"ExecRule.mode={self.mode!r}; expected first, chunk, stride or ensemble"
             )
         if self.m < 1:
-            raise ValueError(f"ExecRule.m must be >= 1, got {self.m}")
+            raise ConfigError(f"ExecRule.m must be >= 1, got {self.m}")
 
     @classmethod
     def parse(cls, text: str) -> ExecRule:
@@ -173,11 +174,16 @@ class ExecRule:
             name, arg = "chunk", name[5:]
         if name == "first" and not arg:
             return cls("first")
-        if name in ("chunk", "stride"):
-            return cls(name, m=int(arg) if arg else 1)
-        if name == "ensemble":
-            return cls("ensemble", coef=float(arg) if arg else ACT_ENSEMBLE_COEF)
-        raise ValueError(
+        try:
+            if name in ("chunk", "stride"):
+                return cls(name, m=int(arg) if arg else 1)
+            if name == "ensemble":
+                return cls("ensemble", coef=float(arg) if arg else ACT_ENSEMBLE_COEF)
+        except ConfigError:
+            raise
+        except ValueError:  # int("x"), float("x"): the message below says what is accepted
+            pass
+        raise ConfigError(
             f"execution rule {text!r}; expected first, chunk:M, stride:M or ensemble[:COEF]"
         )
 

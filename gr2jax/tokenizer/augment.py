@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gr2jax.config import ConfigError
+
 AUGMENT_KEY = "augment"  # the batch entry holding each view's draws
 
 
@@ -58,7 +60,7 @@ def draw_augment(
 
 def check_shift(shift: int, h: int, w: int) -> None:
     if shift >= min(h, w):
-        raise ValueError(f"augment shift={shift} px must be smaller than the frame ({h}x{w})")
+        raise ConfigError(f"augment_shift={shift} px must be smaller than the frame ({h}x{w})")
 
 
 def shift_frames(frames: np.ndarray, dy: np.ndarray, dx: np.ndarray, pad: int) -> np.ndarray:

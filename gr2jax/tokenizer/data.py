@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gr2jax.errors import InputError
+
 SYNTHETIC_VIEW = "synthetic"
 SYNTHETIC_PREFIX = "synthetic:"
 
@@ -26,7 +28,7 @@ def is_synthetic(source: str | Path) -> bool:
     return str(source).startswith(SYNTHETIC_PREFIX)
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """A frame source is missing, malformed, or lacks the asked-for views."""
 
 

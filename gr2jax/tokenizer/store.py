@@ -18,8 +18,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from gr2jax.checkpoint import replace_dir
-from gr2jax.config import to_dict
-from gr2jax.tokenizer.data import dataset_views, is_synthetic, iter_episodes
+from gr2jax.config import ConfigError, to_dict
+from gr2jax.tokenizer.data import DataError, dataset_views, is_synthetic, iter_episodes
 from gr2jax.tokenizer.report import encode_frames
 from gr2jax.tokenizer.train import Tokenizer, load_tokenizer
 
@@ -53,7 +53,10 @@ def tokenize_dataset(
     if not tok.cfg.shared_views:
         unknown = [v for v in views if v not in tok.cfg.views]
         if unknown:
-            raise ValueError(f"per-view tokenizer has no model for view(s) {unknown}")
+            raise ConfigError(
+                f"views: the per-view tokenizer has no model for view(s) {unknown}; it has "
+                f"{list(tok.cfg.views)}"
+            )
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp_{out_dir.name}_", dir=out_dir.parent))
     try:
@@ -65,7 +68,7 @@ def tokenize_dataset(
             for v, frames in episode.items():
                 check = tok.cfg.downsample
                 if frames.shape[1] % check or frames.shape[2] % check:
-                    raise ValueError(
+                    raise DataError(
                         f"{source} episode {index} view {v!r}: frames {frames.shape[1:3]} not "
                         f"divisible by the tokenizer's downsample={check}"
                     )

@@ -29,6 +29,7 @@ from gr2jax.tokenizer import losses, quantizers
 from gr2jax.tokenizer.augment import AUGMENT_KEY, apply_augment, check_shift, draw_augment
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
 from gr2jax.tokenizer.data import (
+    DataError,
     evenly_picked,
     holdout_rows,
     load_frames,
@@ -429,7 +430,9 @@ def resolve_views(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> T
     views = cfg.model.views or tuple(frames)
     missing = [v for v in views if v not in frames]
     if missing:
-        raise ValueError(f"frames lack view(s) {missing}; have {sorted(frames)}")
+        raise DataError(
+            f"frames lack view(s) {missing} named in model.views; have {sorted(frames)}"
+        )
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, views=tuple(views)))
 
 

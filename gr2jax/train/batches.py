@@ -18,13 +18,14 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from gr2jax.errors import InputError
 from gr2jax.model.config import GR2Config
 
 ARM = slice(0, 6)
 GRIPPER_OBS = 14  # robot_obs[14]: last gripper action (-1 close, +1 open)
 
 
-class BatchError(ValueError):
+class BatchError(InputError):
     """The data does not fit the model config (views, grid, state size)."""
 
 

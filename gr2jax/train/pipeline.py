@@ -32,27 +32,15 @@ from gr2jax.config import (
     to_dict,
     weight_config,
 )
-from gr2jax.data.store import DatasetError, open_dataset
+from gr2jax.data.store import open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
+from gr2jax.errors import report_errors
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
 from gr2jax.parallel import DATA_AXIS, check_divisible
-from gr2jax.tokenizer.data import DataError
 from gr2jax.train import plots
-from gr2jax.train.batches import BatchError, model_batch
-from gr2jax.train.loop import PAUSED_EXIT_STATUS, LoopConfig, TrainingDiverged, train
+from gr2jax.train.batches import model_batch
+from gr2jax.train.loop import PAUSED_EXIT_STATUS, LoopConfig, train
 from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
-
-# What a job raises for input the user can mend (an option, a path, a dataset, a checkpoint):
-# the CLIs print these as one line and exit 2, where anything else is a bug and keeps its
-# traceback.
-INPUT_ERRORS = (
-    ConfigError,
-    DatasetError,
-    DataError,
-    BatchError,
-    checkpoint.CheckpointError,
-    FileNotFoundError,
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -631,15 +619,12 @@ def job_main(name: str, noun: str, config: JobConfig, run, argv: list[str]) -> i
     of `config`, then `run(config)`. Returns the exit status: 0 done, PAUSED_EXIT_STATUS when
     max_seconds paused it with a checkpoint, 2 for a mendable input (one line on stderr naming
     what was expected, no traceback), 1 when the loss went non-finite."""
-    try:
-        cfg = apply_overrides(config, argv)
-        out = run(cfg)
-    except INPUT_ERRORS as e:
-        print(f"{name}: {e}", file=sys.stderr)
-        return 2
-    except TrainingDiverged as e:  # the last good checkpoint is kept
-        print(f"{name}: {e}", file=sys.stderr)
-        return 1
+    return report_errors(name, lambda: _run_job(noun, config, run, argv))
+
+
+def _run_job(noun: str, config: JobConfig, run, argv: list[str]) -> int:
+    cfg = apply_overrides(config, argv)
+    out = run(cfg)
     if not out["complete"]:
         print(
             f"{noun} paused at step {out['step']} of {cfg.steps} (max_seconds="

@@ -200,7 +200,7 @@ def test_cli_parses_keys_and_overrides():
         mod.parse(["demos.singles_per_variant=0", "demos.chains_per_variant=0"])
     args, cfg = mod.parse(["what=demos", "video.rollouts=0"])  # video not asked for: fine
     assert cfg.video.rollouts == 0
-    with pytest.raises(gen.GenerationError, match="video.rollouts"):
+    with pytest.raises(ConfigError, match="video.rollouts"):
         gen.make_data(cfg, "/nonexistent", what=("video",))
 
 
@@ -240,7 +240,7 @@ def test_demos_open_validate_and_skip_if_exists(runner, tmp_path):
     assert again.skipped and again.num_episodes == 2 and "skipped" in said[-1]
     assert (path / "meta.json").stat().st_mtime_ns == stamp
     # Another config at the same path: refused unless overwrite.
-    with pytest.raises(gen.GenerationError, match="another config"):
+    with pytest.raises(ConfigError, match="another config"):
         _run(tiny("demos.action_noise=0.01"), path, runner)
 
 

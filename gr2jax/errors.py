@@ -1,0 +1,42 @@
+"""The two kinds of error a command line reports without a traceback, and the exit statuses.
+
+- `InputError`: input the user can mend (an option, a path, a dataset, a checkpoint). The
+  message names what is wrong and what was expected; the command exits 2. ConfigError,
+  DatasetError, DataError, BatchError and CheckpointError are InputErrors; so, for a command,
+  is an OSError (a path that is missing, unreadable or already taken).
+- `JobFailed`: the input was fine but the job could not finish (a loss gone non-finite, no
+  successful rollout to write); the command exits 1 and the message says what was kept.
+
+Anything else is a bug and keeps its traceback. No imports: every module can raise these.
+"""
+
+import sys
+from collections.abc import Callable
+
+INPUT_ERROR_STATUS = 2
+JOB_FAILED_STATUS = 1
+
+
+class InputError(ValueError):
+    """Input the user can mend; the message says what was expected."""
+
+
+class JobFailed(RuntimeError):
+    """A job that could not finish on valid input; the message says what was kept."""
+
+
+# What a command line reports in one line with exit status 2.
+INPUT_ERRORS = (InputError, OSError)
+
+
+def report_errors(name: str, body: Callable[[], int]) -> int:
+    """`body()`'s exit status, or, for an InputError / OSError or a JobFailed, the message on
+    stderr as `name: ...` and exit status 2 or 1. Other exceptions propagate (a bug)."""
+    try:
+        return body()
+    except INPUT_ERRORS as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return INPUT_ERROR_STATUS
+    except JobFailed as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return JOB_FAILED_STATUS

@@ -1,0 +1,94 @@
+"""Every command line reports a mendable input in one line with exit status 2 and a job that
+could not finish with status 1, and lets a bug keep its traceback (gr2jax.errors)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from gr2jax import errors
+from gr2jax.checkpoint import CheckpointError
+from gr2jax.config import ConfigError
+from gr2jax.data.generate import GenerationError
+from gr2jax.data.store import DatasetError
+from gr2jax.tokenizer.data import DataError
+from gr2jax.train.batches import BatchError
+from gr2jax.train.loop import TrainingDiverged
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+CLIS = ["pretrain", "finetune", "train_tokenizer", "tokenize_dataset", "make_data", "eval_sim"]
+
+
+def load_cli(name):
+    spec = importlib.util.spec_from_file_location(f"cli_{name}", EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_error_kinds():
+    for cls in (ConfigError, DatasetError, DataError, BatchError, CheckpointError):
+        assert issubclass(cls, errors.InputError) and issubclass(cls, ValueError)
+    for cls in (TrainingDiverged, GenerationError):
+        assert issubclass(cls, errors.JobFailed) and not issubclass(cls, ValueError)
+
+
+def _raise(exc):
+    def body():
+        raise exc
+
+    return body
+
+
+@pytest.mark.parametrize(
+    "exc, status",
+    [
+        (ConfigError("steps must be >= 1"), 2),
+        (FileNotFoundError("runs/x: no checkpoint"), 2),
+        (PermissionError("out/: read-only"), 2),
+        (TrainingDiverged("loss non-finite at step 7"), 1),
+        (GenerationError("no successful demonstrations"), 1),
+    ],
+)
+def test_report_errors_statuses(exc, status, capsys):
+    assert errors.report_errors("job", _raise(exc)) == status
+    err = capsys.readouterr().err
+    assert err == f"job: {exc}\n"
+
+
+def test_report_errors_passes_status_and_bugs():
+    assert errors.report_errors("job", lambda: 75) == 75
+    for bug in (ValueError("a bug"), KeyError("k"), RuntimeError("r")):
+        with pytest.raises(type(bug)):
+            errors.report_errors("job", _raise(bug))
+
+
+@pytest.mark.parametrize("name", CLIS)
+def test_every_cli_refuses_an_unknown_option_in_one_line(name, capsys):
+    assert load_cli(name).main(["bogus_option=1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{name}: ") and "bogus_option" in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_cli_messages_for_bad_values(capsys):
+    assert load_cli("train_tokenizer").main(["stop_at=soon"]) == 2
+    assert "stop_at: 'soon' is not a valid int" in capsys.readouterr().err
+    # Caught when the rule is built, before any environment is compiled.
+    assert load_cli("eval_sim").main(["exec=chunk:x"]) == 2
+    assert "execution rule 'chunk:x'; expected first, chunk:M" in capsys.readouterr().err
+    assert load_cli("eval_sim").main(["exec=chunk:0"]) == 2
+    assert "ExecRule.m must be >= 1, got 0" in capsys.readouterr().err
+    assert load_cli("tokenize_dataset").main(["data=x", "checkpoint=/no/such/run", "out=y"]) == 2
+    assert "/no/such/run" in capsys.readouterr().err
+
+
+def test_make_data_generation_failure_is_status_1(monkeypatch, capsys):
+    cli = load_cli("make_data")
+
+    def fail(*args, **kw):
+        raise GenerationError("no successful demonstrations: open_drawer 0/1")
+
+    monkeypatch.setattr(cli, "make_data", fail)
+    assert cli.main(["what=demos"]) == 1
+    assert capsys.readouterr().err == "make_data: no successful demonstrations: open_drawer 0/1\n"
