@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from gr2jax import nn
 from gr2jax.tokenizer import quantizers
 from gr2jax.tokenizer.config import TokenizerConfig
+from gr2jax.tokenizer.data import DataError
 
 Array = jax.Array
 
@@ -151,10 +152,10 @@ def float_to_frames(x: Array) -> Array:
 
 def check_frame_shape(shape: tuple[int, ...], cfg: TokenizerConfig) -> None:
     if len(shape) < 3 or shape[-1] != 3:
-        raise ValueError(f"frames must be [..., H, W, 3], got shape {shape}")
+        raise DataError(f"frames must be [..., H, W, 3], got shape {shape}")
     h, w = shape[-3], shape[-2]
     if h % cfg.downsample or w % cfg.downsample:
-        raise ValueError(
+        raise DataError(
             f"frame size {h}x{w} is not divisible by the tokenizer's downsample={cfg.downsample}"
         )
 
