@@ -188,7 +188,12 @@ def run(args: dict) -> int:
     if record:
         tasks = [s["tasks"] for s in out["sequences"]]
         rrd = report.write_recording(
-            f"{args['out']}/recording.rrd", out["result"].recording, record, tasks, EVAL_INSTRUCTION
+            f"{args['out']}/recording.rrd",
+            out["result"].recording,
+            record,
+            tasks,
+            EVAL_INSTRUCTION,
+            imagined_ahead=info.get("delta_t") or 0,
         )
         print(f"recording: {rrd}")
     print(report.results_markdown(results))

@@ -338,5 +338,8 @@ def load_gr2(
         "tokenizer": tok.path,
         "views": list(cfg.views),
         "image_size": cfg.grid * tok_cfg.downsample,  # camera resolution the model expects
+        # How far ahead the video head predicts (control steps); None for a checkpoint whose
+        # meta.json has no job config.
+        "delta_t": meta.get("config", {}).get("job", {}).get("delta_t"),
     }
     return policy, {"model": params, "tokenizer": tok.params}, info

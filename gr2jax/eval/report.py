@@ -6,9 +6,10 @@ run seconds, world-steps/s), "sequences" (per sequence: initial state, tasks, sc
 subtask)}. results.md: the same as Markdown tables.
 
 Recording (rerun-sdk): per recorded sequence `seq_XXXX/`: `static` and `wrist` (the frames the
-policy saw), `imagined/<camera>` (GR-2's predicted next frames, when the policy has them),
-`instruction` (a TextLog at each subtask start), `events` (success / timeout marks), and the
-scalars `subtask` and `subtask_step`. Timeline "step" = the rollout's control step.
+policy saw), `imagined/<camera>` (GR-2's predicted frames, when the policy has them, logged at
+the step they predict: beside the real frame of that step), `instruction` (a TextLog at each
+subtask start), `events` (success / timeout marks), and the scalars `subtask` and
+`subtask_step`. Timeline "step" = the rollout's control step.
 """
 
 from __future__ import annotations
@@ -114,11 +115,15 @@ def write_recording(
     sequences: Sequence[Sequence[str]],
     instructions: Mapping[str, str],
     app_id: str = "gr2jax_eval",
+    imagined_ahead: int = 0,
 ) -> Path:
     """Write the rollout's per-step recording (RolloutResult.recording) as an .rrd file.
 
     recording: leaves [steps, R, ...] (rgb {camera: uint8 [steps, R, H, W, 3]}, task, subtask,
     begin, active, wait, ok, steps, done_after, t, optionally imagined {camera: ...}).
+    imagined_ahead: how many control steps ahead of its step an imagined frame is (GR-2's
+    delta_t): it is logged at step t + imagined_ahead, so the viewer shows a prediction beside
+    the real frame it predicts rather than beside the frame it was predicted from.
     """
     import rerun as rr
 
@@ -140,8 +145,11 @@ def write_recording(
                 )
             for cam, frames in recording["rgb"].items():
                 rec.log(f"{root}/{cam}", rr.Image(frames[s, r]))
-            for cam, frames in recording.get("imagined", {}).items():
-                rec.log(f"{root}/imagined/{cam}", rr.Image(np.asarray(frames[s, r])))
+            if imagined := recording.get("imagined", {}):
+                rec.set_time("step", sequence=int(recording["t"][s]) + imagined_ahead)
+                for cam, frames in imagined.items():
+                    rec.log(f"{root}/imagined/{cam}", rr.Image(np.asarray(frames[s, r])))
+                rec.set_time("step", sequence=int(recording["t"][s]))
             rec.log(f"{root}/subtask", rr.Scalars(float(sub)))
             rec.log(f"{root}/subtask_step", rr.Scalars(float(recording["steps"][s, r])))
             if recording["ok"][s, r]:

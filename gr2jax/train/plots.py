@@ -85,6 +85,17 @@ def write_summary(run_dir: Path, config: dict) -> dict:
     return summary
 
 
+def samples_to_show(target_mask, n: int = 4) -> np.ndarray:
+    """Indices of up to n batch samples whose newest step has a real target frame.
+
+    target_mask: bool [B, T]. A window whose newest step is within delta_t of its episode's end
+    has no frame delta_t ahead (the window repeats the last frame there), so showing it as
+    "real" would pair a prediction with the wrong frame; such samples are shown only when no
+    other is left."""
+    has_target = np.flatnonzero(np.asarray(target_mask)[:, -1])
+    return has_target[:n] if len(has_target) else np.arange(min(n, len(target_mask)))
+
+
 def record_predictions(
     run_dir: Path, params, model_cfg, batch: dict, tokenizer: str, *, finetune: bool
 ) -> Path:
@@ -103,10 +114,10 @@ def record_predictions(
         )
     )  # [B, V, N]
     real = np.asarray(batch["target_codes"][:, -1])  # [B, V, N]
+    shown = samples_to_show(batch["target_mask"])
     g = model_cfg.grid
-    b = min(4, pred.shape[0])
     tiles = []
-    for i in range(b):
+    for i in shown:
         row = []
         for v, view in enumerate(model_cfg.views):
             for codes in (real[i, v], pred[i, v]):
@@ -120,8 +131,8 @@ def record_predictions(
 
         rr.init("gr2jax_predictions", spawn=False)
         rr.save(str(Path(run_dir) / "predictions.rrd"))
-        for i in range(b):
-            rr.set_time("sample", sequence=i)
+        for n, i in enumerate(shown):
+            rr.set_time("sample", sequence=n)
             for v, view in enumerate(model_cfg.views):
                 rr.log(
                     f"{view}/real",

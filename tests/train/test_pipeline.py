@@ -425,7 +425,9 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
     # Evaluation: tokenizer= may name a copy (a moved run), not another tokenizer.
     from gr2jax.eval.policies import load_gr2
 
-    assert load_gr2(root / "fine")[2]["tokenizer"] == str(tokenizer_checkpoint(root / "tok"))
+    info = load_gr2(root / "fine")[2]
+    assert info["tokenizer"] == str(tokenizer_checkpoint(root / "tok"))
+    assert info["delta_t"] == FinetuneConfig().delta_t  # the recording's imagined-frame offset
     assert load_gr2(root / "fine", tokenizer=tmp_path / "copy")[2]["tokenizer"] == str(copy)
     with pytest.raises(checkpoint.CheckpointError, match="trained on the codes of tokenizer"):
         load_gr2(root / "fine", tokenizer=tmp_path / "other")
