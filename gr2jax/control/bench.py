@@ -104,6 +104,7 @@ def run_deploy(smoothing: bool, seconds: float, seed: int = 0) -> dict:
     q_viol = int(np.sum(np.any(((q < lo) | (q > hi))[:, lim], axis=-1)))
     qc_viol = int(np.sum(np.any(((log["q_cmd"] < lo) | (log["q_cmd"] > hi))[:, lim], axis=-1)))
     cmd = np.concatenate([log["cmd_pos"], np.unwrap(log["cmd_euler"], axis=0)], -1)
+    cmd_vel = np.diff(cmd[:, :3], axis=0) / dt
     plan = np.asarray(dep.log["policy_s"][1:])  # the first call compiles
     track_err = np.linalg.norm(log["tcp_pos"] - log["cmd_pos"], axis=-1)
     ik_err = np.linalg.norm(log["ik_pos"] - log["cmd_pos"], axis=-1)
@@ -120,6 +121,11 @@ def run_deploy(smoothing: bool, seconds: float, seed: int = 0) -> dict:
         "physics_tcp_pos_err_m": _stats(track_err),
         "physics_tcp_rot_err_rad": _stats(log["tcp_rot_err"]),
         "commanded_jerk_rms_m_s3": float(np.sqrt(sm.jerk_cost(cmd[:, :3], dt))),
+        # Over the whole run, re-plans included (the smoother's limits are per trajectory).
+        "commanded_peak_speed_m_s": float(np.max(np.linalg.norm(cmd_vel, axis=-1))),
+        "commanded_peak_acc_m_s2": float(
+            np.max(np.linalg.norm(np.diff(cmd_vel, axis=0), axis=-1)) / dt
+        ),
         "joint_jerk_rms_rad_s3": float(np.sqrt(sm.jerk_cost(q, dt))),
         "joint_limit_violations_ticks": q_viol,
         "joint_limit_violations_cmd_ticks": qc_viol,
@@ -180,6 +186,10 @@ def _md(res: dict) -> str:
         ),
     )
     r("commanded TCP jerk, RMS m/s^3", lambda x: f"{x['commanded_jerk_rms_m_s3']:.3g}")
+    r(
+        "commanded TCP peak speed m/s / acceleration m/s^2 (limits 0.5 / 4)",
+        lambda x: f"{x['commanded_peak_speed_m_s']:.2f} / {x['commanded_peak_acc_m_s2']:.1f}",
+    )
     r("joint jerk, RMS rad/s^3", lambda x: f"{x['joint_jerk_rms_rad_s3']:.3g}")
     r(
         "joint-limit violations (ticks, simulated / commanded)",

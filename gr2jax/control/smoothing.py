@@ -19,12 +19,15 @@ over a batch of worlds.
      + jerk_weight * tau^5 * integral |x'''|^2 dt               (tau = 1 / action_hz)
      + accel_weight * tau^3 * integral |x''|^2 dt
 
-   with x_0 = start pose, x_1 = x_0 + h * start velocity (continuity with the trajectory being
-   replaced), and, if `pin_end`, x_n = p_k and (if `rest_at_end`) x_{n-1} = x_n. The weights
-   are dimensionless (tau makes the integrals comparable with squared waypoint errors). The
-   problem is a banded quadratic in x; because its matrix depends only on the static config it
+   with x_0 = start pose, x_1 = x_0 + h * s * start velocity (continuity with the trajectory
+   being replaced: the time scaling below divides velocities by s), and, if `pin_end`,
+   x_n = p_k and (if `rest_at_end`) x_{n-1} = x_n. The weights are dimensionless (tau makes
+   the integrals comparable with squared waypoint errors). The problem is a banded quadratic in
+   x; because its matrix depends only on the static config it
    is solved once, in float64 NumPy, into a linear operator (x = G @ [p_1..p_k, x_0, v_0]), and
-   the JAX side is a matmul: the closed form of the least squares, exact and cheap.
+   the JAX side is a matmul: the closed form of the least squares, exact and cheap. The
+   grid is linear in the pinned velocity, so each scale s tried below refits at the cost of
+   one [n + 1, 6] multiply-add.
 3. Limits by time scaling. The fitted curve's peak linear / angular speed and acceleration
    (finite differences on the output grid) give a slow-down factor s >= 1 with
    v / s <= v_max and a / s^2 <= a_max; the curve is resampled at tick_hz at times t / s
@@ -37,12 +40,12 @@ Orientation: the six coordinates are (x, y, z, roll, pitch, yaw) in the env's eu
 (the running sum of the chunk's euler increments plus the small start offset), not through a
 log map: the batched env adds the action's euler increments to its euler target, so smoothing
 the same coordinates reproduces exactly the targets the env would have used, and deltas within
-a chunk stay small (k * 0.05 rad per axis). Angular limits apply to the norm of the euler rates,
-which equals the angular speed to first order away from pitch = +-90 deg (the env's gimbal
-singularity, which its own targets share).
+a chunk stay small (k * 0.05 rad per axis). Angular limits apply to the angular velocity
+(`euler_rates_to_omega`), not to the norm of the euler rates, which differs from it by up to
+~40% at a 1 rad pitch.
 
-Known limit: the time scaling is uniform over the chunk, so a new chunk starts at v_0 / s when
-s > 1 (a small velocity step at a re-plan); the jerk term still sees the pinned v_0.
+The gripper follows the actions' own clock (action i from i / action_hz), not the time-scaled
+motion, as the batched env applies it; see `smooth`.
 """
 
 from __future__ import annotations
@@ -107,7 +110,7 @@ class Trajectory(NamedTuple):
     pos: jax.Array  # [n_out, 3]
     euler: jax.Array  # [n_out, 3] wrapped to [-pi, pi)
     vel: jax.Array  # [n_out, 6] (linear m/s, euler rates rad/s), finite differences
-    gripper: jax.Array  # [n_out] command of the action whose interval holds the sample
+    gripper: jax.Array  # [n_out] command of the action whose 1 / action_hz slot holds the sample
     scale: jax.Array  # time-scaling factor s >= 1
     duration: jax.Array  # seconds until the end pose (= k / action_hz * s)
     n_valid: jax.Array  # int32: samples up to and including the end pose
@@ -215,16 +218,31 @@ def _catmull_rom(grid, u):
     )
 
 
-def _peaks(x, dt):
-    """[4] peak linear vel, linear acc, angular vel, angular acc of samples x [m, 6]."""
+def euler_rates_to_omega(euler, rates):
+    """Angular velocity [..., 3] (world frame) of euler angles [..., 3] (R = Rz Ry Rx) moving at
+    `rates` [..., 3]: omega = rz * z + Rz(yaw) (ry * y + Ry(pitch) rx * x). Its norm equals the
+    norm of the rates only at pitch = 0 (|omega|^2 = |rates|^2 - 2 sin(pitch) rx rz)."""
+    _, pitch, yaw = euler[..., 0], euler[..., 1], euler[..., 2]
+    rx, ry, rz = rates[..., 0], rates[..., 1], rates[..., 2]
+    cp, sp, cy, sy = jnp.cos(pitch), jnp.sin(pitch), jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([cy * cp * rx - sy * ry, sy * cp * rx + cy * ry, rz - sp * rx], -1)
+
+
+def _peaks(x, dt, euler0=None):
+    """[4] peak linear vel, linear acc, angular vel, angular acc of samples x [m, 6]; the
+    angular figures are of the angular velocity, with x's euler angles offset by euler0 [3]
+    (x holds them relative to the start)."""
     v = jnp.diff(x, axis=0) / dt
     a = jnp.diff(v, axis=0) / dt
+    euler = x[:, 3:] if euler0 is None else x[:, 3:] + euler0
+    omega = euler_rates_to_omega(0.5 * (euler[1:] + euler[:-1]), v[:, 3:])
+    alpha = jnp.diff(omega, axis=0) / dt
     return jnp.stack(
         [
             jnp.max(jnp.linalg.norm(v[:, :3], axis=-1)),
             jnp.max(jnp.linalg.norm(a[:, :3], axis=-1)),
-            jnp.max(jnp.linalg.norm(v[:, 3:], axis=-1)),
-            jnp.max(jnp.linalg.norm(a[:, 3:], axis=-1)),
+            jnp.max(jnp.linalg.norm(omega, axis=-1)),
+            jnp.max(jnp.linalg.norm(alpha, axis=-1)),
         ]
     )
 
@@ -260,24 +278,34 @@ def smooth(
     offset = sim_env.wrap_angle(waypoints.euler[0] - start_euler)
     rel_euler = offset + (waypoints.euler - waypoints.euler[0])
     rel = jnp.concatenate([waypoints.pos - start_pos, rel_euler], -1)  # [k, 6]
-    inputs = jnp.concatenate([rel, jnp.zeros((1, 6)), start_vel[None]], 0)  # [k + 2, 6]
-    grid = jnp.asarray(fit_operator(cfg, k), jnp.float32) @ inputs  # [n + 1, 6]
+    op = jnp.asarray(fit_operator(cfg, k), jnp.float32)  # [n + 1, k + 2]
+    grid_of_waypoints = op[:, :k] @ rel  # [n + 1, 6] (x_0 = 0: the start is the origin)
+    grid_per_start_vel = op[:, k + 1]  # [n + 1]: the grid is linear in the pinned velocity
+
+    def grid(scale):
+        # Resampling at t / s divides the fitted curve's velocities by s, so the fit pins
+        # s * v_0: the output then leaves the start at exactly v_0, with no velocity step.
+        return grid_of_waypoints + grid_per_start_vel[:, None] * (scale * start_vel)[None]
 
     t_out = jnp.arange(n_out, dtype=jnp.float32) * dt
 
     def resample(scale):
-        return _catmull_rom(grid, t_out / (scale * h_fit))
+        return _catmull_rom(grid(scale), t_out / (scale * h_fit))
 
-    scale = _needed_scale(_peaks(grid, h_fit), cfg)
+    scale = _needed_scale(_peaks(grid(1.0), h_fit, start_euler), cfg)
     for _ in range(cfg.scale_iters):
         scale = jnp.minimum(scale, cfg.max_scale)
-        scale = scale * _needed_scale(_peaks(resample(scale), dt), cfg)
+        scale = scale * _needed_scale(_peaks(resample(scale), dt, start_euler), cfg)
     within = scale <= cfg.max_scale * (1 + 1e-6)
     scale = jnp.minimum(scale, cfg.max_scale)
     x = resample(scale)
     vel = jnp.concatenate([jnp.diff(x, axis=0) / dt, jnp.zeros((1, 6))], 0)
     duration = k * tau * scale
-    action_idx = jnp.clip(jnp.floor(t_out / (scale * tau)).astype(jnp.int32), 0, k - 1)
+    # The gripper follows the actions' own clock (action i from i / action_hz), not the
+    # time-scaled motion: the batched env applies each action's gripper command at once, and
+    # the env-style target a re-plan continues from has advanced by the executed actions, so
+    # the gripper a re-plan observes must be that of the last executed action.
+    action_idx = jnp.clip(jnp.floor(t_out / tau + 1e-4).astype(jnp.int32), 0, k - 1)
     return Trajectory(
         pos=x[:, :3] + start_pos,
         euler=sim_env.wrap_angle(x[:, 3:] + start_euler),
@@ -287,7 +315,7 @@ def smooth(
         duration=duration,
         n_valid=jnp.minimum(jnp.ceil(duration / dt - 1e-4).astype(jnp.int32) + 1, n_out),
         within_limits=within,
-        peak=_peaks(x, dt),
+        peak=_peaks(x, dt, start_euler),
     )
 
 

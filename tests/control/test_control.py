@@ -77,14 +77,62 @@ def test_smoothing_respects_limits_and_batches():
         x = _rel(jax.tree.map(lambda a, b=b: a[b], traj), READY_EULER)
         v = np.diff(x, axis=0) / dt
         a = np.diff(v, axis=0) / dt
+        euler = x[:, 3:] + READY_EULER - x[0, 3:]
+        omega = np.asarray(sm.euler_rates_to_omega(0.5 * (euler[1:] + euler[:-1]), v[:, 3:]))
         peaks = [
             np.linalg.norm(v[:, :3], axis=-1).max(),
             np.linalg.norm(a[:, :3], axis=-1).max(),
-            np.linalg.norm(v[:, 3:], axis=-1).max(),
-            np.linalg.norm(a[:, 3:], axis=-1).max(),
+            np.linalg.norm(omega, axis=-1).max(),
+            np.linalg.norm(np.diff(omega, axis=0) / dt, axis=-1).max(),
         ]
         assert np.all(np.array(peaks) <= lim * 1.01), (b, peaks)
     assert float(traj.scale[0]) > 1.0  # the full-speed chunk had to be slowed down
+
+
+def test_a_replan_continues_the_commanded_velocity():
+    """Chunks chained as the deploy loop does (re-plan after 5 of 10 actions, from the sample
+    being commanded): the speed carries over and the acceleration limit holds across it."""
+    chunk = np.zeros((10, 7), np.float32)
+    chunk[:, 0], chunk[:, 6] = 0.5, 1.0  # +x at 0.3 m/s, inside every limit
+    f = jax.jit(lambda c, tp, te, p, e, v: sm.smooth_chunk(c, tp, te, 1.0, p, e, v, cfg=CFG))
+    dt = 1 / CFG.tick_hz
+    target_pos, target_euler = READY_POS, READY_EULER
+    start = (READY_POS, READY_EULER, np.zeros(6, np.float32))
+    commanded = [READY_POS[0]]
+    for ticks in (34, 33, 33, 34):  # 5 actions at 30 Hz = 33.3 ticks of 5 ms
+        traj, wp = f(chunk, target_pos, target_euler, *start)
+        commanded += list(np.asarray(traj.pos[1 : ticks + 1, 0]))
+        start = (traj.pos[ticks], traj.euler[ticks], traj.vel[ticks])
+        target_pos, target_euler = wp.pos[4], wp.euler[4]
+    v = np.diff(commanded) / dt
+    acc = np.abs(np.diff(v)) / dt
+    assert acc.max() <= CFG.max_lin_acc * 1.05, acc.max()  # a velocity step was ~50 m/s^2
+    assert v[34:].min() > 0.15  # no braking at a re-plan (the speed fell to ~0.1 m/s there)
+
+
+def test_the_gripper_follows_the_actions_clock():
+    """Action i's gripper command holds from i / 30 s, however much the motion is slowed."""
+    chunk = np.zeros((10, 7), np.float32)
+    chunk[:, 0], chunk[:, 6] = 1.0, 1.0
+    chunk[3:, 6] = -1.0  # close from action 3
+    traj, _ = sm.smooth_chunk(chunk, READY_POS, READY_EULER, cfg=CFG)
+    assert float(traj.scale) > 2  # the motion is slowed down ...
+    g = np.asarray(traj.gripper)
+    t = np.arange(len(g)) / CFG.tick_hz
+    np.testing.assert_array_equal(g, np.where(t >= 3 / 30 - 1e-6, -1.0, 1.0))  # ... not it
+
+
+def test_angular_velocity_of_euler_rates_matches_the_rotation():
+    rng = np.random.default_rng(0)
+    for pitch in (0.0, 0.3, 1.0, -1.2):
+        euler = np.array([rng.uniform(-3, 3), pitch, rng.uniform(-3, 3)])
+        rates = rng.standard_normal(3)
+        h = 1e-6
+        r0, r1 = deploy.euler_to_mat(euler), deploy.euler_to_mat(euler + h * rates)
+        w = (r1 @ r0.T - np.eye(3)) / h  # skew(omega), world frame
+        expected = np.array([w[2, 1], w[0, 2], w[1, 0]])
+        got = np.asarray(sm.euler_rates_to_omega(jnp.asarray(euler), jnp.asarray(rates)))
+        np.testing.assert_allclose(got, expected, atol=1e-4)
 
 
 @pytest.fixture(scope="module")
