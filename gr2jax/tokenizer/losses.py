@@ -17,11 +17,22 @@ from gr2jax import nn
 Array = jax.Array
 
 
+# Identical frames count as this (as gr2jax.tokenizer.metrics.PSNR_CAP_DB), not as inf.
+PSNR_CAP_DB = 100.0
+
+
 def reconstruction_loss(x_hat: Array, x: Array, *, l1: float, l2: float) -> tuple[Array, dict]:
-    """x_hat, x [B, H, W, 3] in [-1, 1] -> (l1 * mean|d| + l2 * mean d^2, parts)."""
+    """x_hat, x [B, H, W, 3] in [-1, 1] -> (l1 * mean|d| + l2 * mean d^2, parts).
+
+    parts["psnr"] is the mean over frames of each frame's PSNR on the [0, 1] scale: the
+    estimator of the held-out report (`metrics.psnr` per frame, then the mean), so the training
+    and held-out curves compare like with like (PSNR of the mean MSE is lower: Jensen)."""
     d = x_hat.astype(jnp.float32) - x.astype(jnp.float32)
     mae, mse = jnp.mean(jnp.abs(d)), jnp.mean(jnp.square(d))
-    return l1 * mae + l2 * mse, {"l1": mae, "mse": mse}
+    frame_mse = jnp.mean(jnp.square(d), axis=(-3, -2, -1))  # [B], on the [-1, 1] scale
+    frame_psnr = 10.0 * jnp.log10(4.0 / jnp.maximum(frame_mse, 1e-30))  # 4: range 2 -> 1
+    psnr = jnp.mean(jnp.minimum(frame_psnr, PSNR_CAP_DB))
+    return l1 * mae + l2 * mse, {"l1": mae, "mse": mse, "psnr": psnr}
 
 
 def init_discriminator(key: Array, channels: int, layers: int) -> dict:

@@ -63,7 +63,12 @@ def ssim(
 
 def codebook_stats(codes: np.ndarray, codebook_size: int) -> dict:
     """Usage (fraction of codes seen at least once) and perplexity exp(H) of a code histogram."""
-    counts = np.bincount(np.asarray(codes).reshape(-1).astype(np.int64), minlength=codebook_size)
+    flat = np.asarray(codes).reshape(-1).astype(np.int64)
+    if flat.size and (flat.min() < 0 or flat.max() >= codebook_size):
+        raise ValueError(  # a bug upstream (a code table mix-up), not an input error
+            f"codes span [{flat.min()}, {flat.max()}], outside a codebook of {codebook_size}"
+        )
+    counts = np.bincount(flat, minlength=codebook_size)
     p = counts / max(counts.sum(), 1)
     nz = p[p > 0]
     return {

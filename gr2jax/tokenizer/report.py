@@ -188,15 +188,16 @@ def _markdown(report: dict) -> str:
         f"Targets (issue 5): PSNR >= {TARGET_PSNR_DB} dB: "
         f"{'met' if report['targets']['psnr'] else 'NOT met'}; usage >= "
         f"{100 * TARGET_USAGE:.0f}%: {'met' if report['targets']['usage'] else 'NOT met'}. "
-        "(Meaningful only on held-out simulated frames at the default resolution.)",
+        "(Meaningful only on held-out simulated frames at the default resolution.) PSNR is "
+        "the mean over frames of each frame's PSNR (identical frames count as 100 dB).",
         "",
         "![originals (top) and reconstructions (bottom)](recon_grid.png)",
         "",
     ]
     if report.get("curve"):
         lines += [
-            "PSNR (dB) of the training batches (blue) and of the held-out frames (orange, mean "
-            "over views) against step:",
+            "PSNR (dB) of the training batches (blue) and of the held-out frames (orange) "
+            "against step; both the mean of per-frame PSNR, averaged over views:",
             "",
             f"![PSNR curve]({report['curve']})",
             "",

@@ -193,7 +193,7 @@ def step_fn(
         "loss": mean_all(loss),
         "l1": mean("l1"),
         "mse": mse,
-        "psnr": 10.0 * jnp.log10(4.0 / jnp.maximum(mse, 1e-10)),  # [-1, 1] range -> [0, 1]
+        "psnr": mean("psnr"),  # mean of per-frame dB, as the held-out figures
         "commit": mean("commit"),
         "batch_usage": jnp.mean(hist > 0),
         "batch_perplexity": jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(p), 0.0))),

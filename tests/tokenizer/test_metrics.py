@@ -73,6 +73,8 @@ def test_codebook_stats():
     s = metrics.codebook_stats(np.array([0, 1, 2, 3] * 5), 8)
     assert s["usage"] == 0.5 and s["used_codes"] == 4
     np.testing.assert_allclose(s["perplexity"], 4.0)
+    with pytest.raises(ValueError, match="outside a codebook of 8"):
+        metrics.codebook_stats(np.array([0, 8]), 8)  # would have read as more than 100% usage
 
 
 def _decode_png(data: bytes) -> np.ndarray:
@@ -111,3 +113,21 @@ def test_comparison_grid_layout():
     g = image_io.comparison_grid(a, b, pad=1)
     assert g.shape == (2 * 5 + 1, 3 * 5 + 1, 3)
     assert np.all(g[1:5, 1:5] == 0) and np.all(g[6:10, 1:5] == 9)
+
+
+def test_training_psnr_is_the_held_out_estimator():
+    """The training batches' logged PSNR is the mean of per-frame PSNR, as the report's."""
+    import jax.numpy as jnp
+
+    from gr2jax.tokenizer.losses import reconstruction_loss
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (3, 8, 8, 3)).astype(np.float32)
+    noise = np.array([0.01, 0.2, 0.0], np.float32)[:, None, None, None]  # frame 2 is exact
+    x_hat = np.clip(x + noise * rng.standard_normal(x.shape).astype(np.float32), -1, 1)
+    _, parts = reconstruction_loss(jnp.asarray(x_hat), jnp.asarray(x), l1=1.0, l2=1.0)
+    per_frame = metrics.psnr((x_hat + 1) / 2, (x + 1) / 2)  # float [0, 1]
+    assert per_frame[2] == 100.0
+    np.testing.assert_allclose(float(parts["psnr"]), per_frame.mean(), rtol=1e-4)
+    # PSNR of the mean MSE, the old estimator, is far lower on such a batch.
+    assert 10 * np.log10(4 / float(parts["mse"])) < per_frame.mean() - 20
