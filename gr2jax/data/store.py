@@ -35,7 +35,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +85,11 @@ VECTORS: dict[str, tuple[str, tuple[str, ...]]] = {
     "actions": ("action_layout", ACTION_LAYOUT),
 }
 STATS_OF = ("robot_obs", "actions")  # what the policy normalises; scene_obs is privileged state
+# Angles of each stats' array that may wrap at +-pi (the TCP euler angles: pointing down, the
+# roll sits at +-pi and flips sign within an episode). Their "mean" is the circular mean and
+# their "std" that of the deviations wrapped to [-pi, pi); the stats list them under "wrapped",
+# and `wrapped_deviation` is how a consumer subtracts the mean.
+WRAPPED_DIMS = {"robot_obs": (3, 4, 5)}
 STAT_KEYS = ("mean", "std", "min", "max", "q01", "q99")
 _CAMERA_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 _EPISODE_DIR = re.compile(r"^\d{6,}$")
@@ -467,9 +472,54 @@ def compute_stats(read: Callable[[], Iterable[np.ndarray]]) -> dict:
     }
 
 
+def wrap_pi(a):
+    """Angles to [-pi, pi) (NumPy or JAX arrays)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def circular_stats(read: Callable[[], Iterable[np.ndarray]], dims: Sequence[int]) -> dict:
+    """Circular mean and the std of the wrapped deviations from it, of columns `dims` of the
+    [T, D] arrays `read()` streams (called twice, as compute_stats does)."""
+    dims = list(dims)
+    sin = cos = 0.0
+    for x in read():
+        a = np.asarray(x, np.float64)[:, dims]
+        sin, cos = sin + np.sin(a).sum(0), cos + np.cos(a).sum(0)
+    mean = np.arctan2(sin, cos)
+    sq, n = 0.0, 0
+    for x in read():
+        d = wrap_pi(np.asarray(x, np.float64)[:, dims] - mean)
+        sq, n = sq + np.square(d).sum(0), n + len(d)
+    return {"mean": mean, "std": np.maximum(np.sqrt(sq / max(n, 1)), STD_FLOOR)}
+
+
+def with_wrapped_angles(stats: dict, read, dims: Sequence[int]) -> dict:
+    """compute_stats' result with `dims` given their circular mean and wrapped std."""
+    circ = circular_stats(read, dims)
+    mean, std = list(stats["mean"]), list(stats["std"])
+    for i, d in enumerate(dims):
+        mean[d], std[d] = float(circ["mean"][i]), float(circ["std"][i])
+    return {**stats, "mean": mean, "std": std, "wrapped": list(dims)}
+
+
+def wrapped_deviation(x, mean, wrapped: Sequence[int] = ()):
+    """x - mean over the last axis, the dims in `wrapped` (indices into it) wrapped to
+    [-pi, pi): what is z-scored. NumPy or JAX arrays; `wrapped` empty = plain x - mean (stats
+    written before the wrapped dims existed)."""
+    d = x - mean
+    if not wrapped:
+        return d
+    is_angle = np.zeros(d.shape[-1], np.float32)
+    is_angle[list(wrapped)] = 1.0
+    return d * (1.0 - is_angle) + wrap_pi(d) * is_angle
+
+
 def stats_arrays(meta: Mapping, name: str) -> dict[str, np.ndarray]:
-    """The stats of `name` ("robot_obs" or "actions") as float32 arrays [D]."""
-    return {k: np.asarray(meta["stats"][name][k], np.float32) for k in STAT_KEYS}
+    """The stats of `name` ("robot_obs" or "actions") as float32 arrays [D], plus "wrapped"
+    (the angle dims, a tuple; empty in stats written before they existed)."""
+    s = meta["stats"][name]
+    out = {k: np.asarray(s[k], np.float32) for k in STAT_KEYS}
+    return {**out, "wrapped": tuple(int(i) for i in s.get("wrapped", ()))}
 
 
 def normalize(x: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -806,7 +856,14 @@ class DatasetWriter:
         def arrays(name):
             return (np.load(f / f"{name}.npy", mmap_mode="r") for f in folders)
 
-        return {name: compute_stats(lambda n=name: arrays(n)) for name in STATS_OF}
+        out = {}
+        for name in STATS_OF:
+            out[name] = compute_stats(lambda n=name: arrays(n))
+            if WRAPPED_DIMS.get(name):
+                out[name] = with_wrapped_angles(
+                    out[name], lambda n=name: arrays(n), WRAPPED_DIMS[name]
+                )
+        return out
 
     def _build_meta(self) -> dict:
         t = self.template

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from gr2jax.data.store import wrapped_deviation
 from gr2jax.errors import InputError
 from gr2jax.model.config import GR2Config
 
@@ -101,9 +102,12 @@ def model_batch(
 
 
 def normalize_state(robot_obs: np.ndarray, stats: Mapping) -> np.ndarray:
-    """robot_obs [..., 15] -> state [..., 7]: z-scored TCP pose + gripper sign."""
+    """robot_obs [..., 15] -> state [..., 7]: z-scored TCP pose + gripper sign. The euler
+    angles the stats mark as wrapped deviate from their circular mean modulo 2 pi, so a roll
+    near +-pi does not jump by 2 pi / std when it changes sign."""
     mean, std = _stats(stats, "robot_obs")
-    pose = (robot_obs[..., ARM] - mean) / std
+    wrapped = [d for d in stats["robot_obs"].get("wrapped", ()) if d < ARM.stop]
+    pose = wrapped_deviation(robot_obs[..., ARM], mean, wrapped) / std
     grip = np.where(robot_obs[..., GRIPPER_OBS : GRIPPER_OBS + 1] > 0, 1.0, -1.0)
     return np.concatenate([pose, grip], -1).astype(np.float32)
 

@@ -84,18 +84,25 @@ def test_video_round_trip(tmp_path):
 
 
 def test_stats_match_numpy(tmp_path, episodes, template):
+    rng = np.random.default_rng(1)
     for ep in episodes:  # a constant dim: std floored, quantiles exact
         ep["robot_obs"][:, 6] = 0.04
+        # The TCP roll pointing down: around pi, flipping sign (the wrapped dims' case).
+        roll = np.pi + 0.05 * rng.standard_normal(len(ep["robot_obs"]))
+        ep["robot_obs"][:, 3] = (roll + np.pi) % (2 * np.pi) - np.pi
     with DatasetWriter(tmp_path / "d", template) as w:
         for ep in episodes:
             w.add_episode(**ep)
     stats = open_dataset(tmp_path / "d").meta["stats"]
     for name in ("robot_obs", "actions"):
         x = np.concatenate([ep[name] for ep in episodes]).astype(np.float64)
-        s = {k: np.asarray(v) for k, v in stats[name].items() if k != "count"}
+        s = {k: np.asarray(v) for k, v in stats[name].items() if k not in ("count", "wrapped")}
         assert stats[name]["count"] == len(x)
-        np.testing.assert_allclose(s["mean"], x.mean(0), rtol=1e-6, atol=1e-7)
-        np.testing.assert_allclose(s["std"], np.maximum(x.std(0), STD_FLOOR), rtol=1e-6)
+        linear = [d for d in range(x.shape[1]) if d not in stats[name].get("wrapped", [])]
+        np.testing.assert_allclose(s["mean"][linear], x.mean(0)[linear], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(
+            s["std"][linear], np.maximum(x.std(0), STD_FLOOR)[linear], rtol=1e-6
+        )
         np.testing.assert_array_equal(s["min"], x.min(0))
         np.testing.assert_array_equal(s["max"], x.max(0))
         bin_width = (x.max(0) - x.min(0)) / QUANTILE_BINS
@@ -104,6 +111,15 @@ def test_stats_match_numpy(tmp_path, episodes, template):
             assert np.all(err <= bin_width + 1e-9), (name, key, err / np.maximum(bin_width, 1e-30))
     assert stats["robot_obs"]["std"][6] == STD_FLOOR
     assert stats["robot_obs"]["q01"][6] == pytest.approx(0.04)
+    # The euler angles: circular mean and the std of the wrapped deviations.
+    assert stats["robot_obs"]["wrapped"] == [3, 4, 5]
+    roll = np.concatenate([ep["robot_obs"][:, 3] for ep in episodes]).astype(np.float64)
+    assert np.sum(roll > 0) and np.sum(roll < 0)  # it does flip sign
+    mean = np.arctan2(np.sin(roll).mean(), np.cos(roll).mean())
+    dev = (roll - mean + np.pi) % (2 * np.pi) - np.pi
+    assert stats["robot_obs"]["mean"][3] == pytest.approx(mean, abs=1e-9)
+    assert stats["robot_obs"]["std"][3] == pytest.approx(dev.std(), rel=1e-6)
+    assert stats["robot_obs"]["std"][3] < 0.1  # the linear std of these is ~3
 
 
 def test_failure_mid_episode_leaves_no_partial_episode(tmp_path, episodes, template, monkeypatch):

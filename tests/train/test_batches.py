@@ -73,3 +73,25 @@ def test_mismatches_are_named():
         )
     with pytest.raises(BatchError, match="statistics"):
         model_batch(w, CFG, text, finetune=True)
+
+
+def test_state_of_a_roll_across_pi_is_continuous_and_the_eval_twin_agrees():
+    import jax.numpy as jnp
+
+    from gr2jax.eval.policies import policy_state
+    from gr2jax.train.batches import normalize_state
+
+    stats = {"mean": [0.0] * 3 + [3.13, 0.0, 1.5] + [0.0] * 9, "std": [0.05] * 15}
+    obs = np.zeros((3, 15), np.float32)
+    obs[:, 3] = [3.13, -3.13, 3.10]  # 0.023 rad and 0.03 rad from the mean, across +-pi
+    obs[:, 14] = [1, -1, 1]
+    wrapped = {"robot_obs": {**stats, "wrapped": [3, 4, 5]}}
+    state = normalize_state(obs, wrapped)
+    np.testing.assert_allclose(state[:, 3], [0.0, 0.4637, -0.6], atol=1e-3)
+    np.testing.assert_array_equal(state[:, 6], [1, -1, 1])
+    # The evaluation's JAX twin gives the same state, with and without the wrapped dims.
+    for s in (wrapped, {"robot_obs": stats}):
+        twin = policy_state(jnp.asarray(obs), {k: np.asarray(v) for k, v in s["robot_obs"].items()})
+        np.testing.assert_allclose(np.asarray(twin), normalize_state(obs, s), atol=1e-5)
+    # Stats written before the wrapped dims existed keep the plain z-score (old checkpoints).
+    assert normalize_state(obs, {"robot_obs": stats})[1, 3] == pytest.approx(-125.2, abs=0.1)
