@@ -523,13 +523,18 @@ def stats_arrays(meta: Mapping, name: str) -> dict[str, np.ndarray]:
 
 
 def normalize(x: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
-    """(x - mean) / std, per dimension; x: [..., D]."""
-    return (x - stats["mean"]) / stats["std"]
+    """(x - mean) / std, per dimension, the "wrapped" dims modulo 2 pi; x: [..., D]."""
+    return wrapped_deviation(x, stats["mean"], stats.get("wrapped", ())) / stats["std"]
 
 
 def denormalize(x: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Inverse of `normalize`; x: [..., D]."""
-    return x * stats["std"] + stats["mean"]
+    """Inverse of `normalize` (the "wrapped" dims back in [-pi, pi)); x: [..., D]."""
+    y = x * stats["std"] + stats["mean"]
+    wrapped = list(stats.get("wrapped", ()))
+    if wrapped:
+        y = np.array(y, copy=True)
+        y[..., wrapped] = wrap_pi(y[..., wrapped])
+    return y
 
 
 # --- reader

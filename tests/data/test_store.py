@@ -360,3 +360,14 @@ def test_streaming_stats_on_many_rows():
     np.testing.assert_allclose(stats["std"], np.maximum(x.std(0), STD_FLOOR), rtol=1e-9)
     for q, key in ((0.01, "q01"), (0.99, "q99")):
         assert np.all(np.abs(np.asarray(stats[key]) - np.quantile(x, q, axis=0)) <= width)
+
+
+def test_normalize_round_trip_with_wrapped_angles():
+    stats = {"mean": np.array([1.0, 3.1]), "std": np.array([2.0, 0.1]), "wrapped": (1,)}
+    x = np.array([[3.0, 3.13], [-1.0, -3.13]])
+    z = store.normalize(x, stats)
+    np.testing.assert_allclose(z[:, 0], [1.0, -1.0])
+    np.testing.assert_allclose(z[:, 1], [0.3, (2 * np.pi - 6.23) / 0.1], atol=1e-6)  # near
+    np.testing.assert_allclose(store.denormalize(z, stats), x, atol=1e-9)
+    plain = {"mean": stats["mean"], "std": stats["std"]}  # stats without wrapped dims
+    np.testing.assert_allclose(store.normalize(x, plain)[1, 1], (-3.13 - 3.1) / 0.1)
