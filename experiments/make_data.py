@@ -15,7 +15,7 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, parse_value
-from gr2jax.data.generate import DataConfig, empty_requests, get_data_config, make_data
+from gr2jax.data.generate import DataConfig, get_data_config, make_data
 from gr2jax.errors import report_errors
 
 KEYS = {"preset": str, "out": str, "what": tuple[str, ...], "overwrite": bool, "progress": bool}
@@ -45,10 +45,7 @@ def parse(argv: list[str]) -> tuple[dict, DataConfig]:
     bad = [w for w in args["what"] if w not in ("demos", "video")]
     if bad or not args["what"]:
         raise ConfigError(f"what={','.join(args['what'])}: expected demos and/or video")
-    cfg = get_data_config(args["preset"], overrides)
-    if empty := empty_requests(cfg, args["what"]):
-        raise ConfigError(empty)
-    return args, cfg
+    return args, get_data_config(args["preset"], overrides)
 
 
 def main(argv: list[str]) -> int:

@@ -503,14 +503,16 @@ def with_wrapped_angles(stats: dict, read, dims: Sequence[int]) -> dict:
 
 
 def wrapped_deviation(x, mean, wrapped: Sequence[int] = ()):
-    """x - mean over the last axis, the dims in `wrapped` (indices into it) wrapped to
-    [-pi, pi): what is z-scored. NumPy or JAX arrays; `wrapped` empty = plain x - mean (stats
-    written before the wrapped dims existed)."""
+    """x - mean over the last axis, the dims in `wrapped` wrapped to [-pi, pi): what is
+    z-scored. NumPy or JAX arrays. `wrapped` indexes the stats' full vector, so for an x that
+    is a leading slice of it (the state's robot_obs[:6]) the indices past its end are skipped;
+    empty = plain x - mean (stats written before the wrapped dims existed)."""
     d = x - mean
-    if not wrapped:
+    inside = [i for i in wrapped if i < d.shape[-1]]
+    if not inside:
         return d
     is_angle = np.zeros(d.shape[-1], np.float32)
-    is_angle[list(wrapped)] = 1.0
+    is_angle[inside] = 1.0
     return d * (1.0 - is_angle) + wrap_pi(d) * is_angle
 
 

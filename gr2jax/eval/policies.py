@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax.config import ConfigError
+from gr2jax.data.store import wrapped_deviation
 from gr2jax.eval.rollout import ACTION_DIM, Policy, tree_where
 
 STATE_DIMS = 6  # TCP xyz + euler
@@ -165,10 +166,8 @@ def _arm_stats(stats: Mapping[str, np.ndarray]):
 def policy_state(robot_obs, robot_stats: Mapping[str, np.ndarray]):
     """robot_obs [W, 15] -> the model's state [W, 7]: z-scored TCP pose + gripper sign
     (the JAX twin of gr2jax.train.batches.normalize_state)."""
-    from gr2jax.data.store import wrapped_deviation
-
     mean, std = _arm_stats(robot_stats)
-    wrapped = [d for d in robot_stats.get("wrapped", ()) if d < STATE_DIMS]
+    wrapped = robot_stats.get("wrapped", ())
     pose = wrapped_deviation(robot_obs[:, :STATE_DIMS], mean, wrapped) / std
     grip = jnp.where(robot_obs[:, GRIPPER_OBS : GRIPPER_OBS + 1] > 0, 1.0, -1.0)
     return jnp.concatenate([pose, grip], -1)

@@ -13,12 +13,9 @@ import jax
 import jax.numpy as jnp
 
 from gr2jax import nn
+from gr2jax.tokenizer.metrics import PSNR_CAP_DB  # identical frames: this, not inf
 
 Array = jax.Array
-
-
-# Identical frames count as this (as gr2jax.tokenizer.metrics.PSNR_CAP_DB), not as inf.
-PSNR_CAP_DB = 100.0
 
 
 def reconstruction_loss(x_hat: Array, x: Array, *, l1: float, l2: float) -> tuple[Array, dict]:

@@ -106,7 +106,7 @@ def normalize_state(robot_obs: np.ndarray, stats: Mapping) -> np.ndarray:
     angles the stats mark as wrapped deviate from their circular mean modulo 2 pi, so a roll
     near +-pi does not jump by 2 pi / std when it changes sign."""
     mean, std = _stats(stats, "robot_obs")
-    wrapped = [d for d in stats["robot_obs"].get("wrapped", ()) if d < ARM.stop]
+    wrapped = stats["robot_obs"].get("wrapped", ())
     pose = wrapped_deviation(robot_obs[..., ARM], mean, wrapped) / std
     grip = np.where(robot_obs[..., GRIPPER_OBS : GRIPPER_OBS + 1] > 0, 1.0, -1.0)
     return np.concatenate([pose, grip], -1).astype(np.float32)

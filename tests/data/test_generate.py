@@ -185,7 +185,7 @@ def test_config_overrides_and_hash():
     assert gen.get_data_config("large").batch > gen.get_data_config("default").batch
 
 
-def test_cli_parses_keys_and_overrides():
+def test_cli_parses_keys_and_overrides(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("make_data", REPO / "experiments/make_data.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -193,11 +193,14 @@ def test_cli_parses_keys_and_overrides():
     assert args["out"] == "/tmp/x" and args["what"] == ("demos",) and cfg.batch == 2
     with pytest.raises(ConfigError):
         mod.parse(["what=pictures"])
-    # A dataset that would plan no rollout is refused at parse, before any compile.
-    with pytest.raises(ConfigError, match=r"video needs video.rollouts >= 1"):
-        mod.parse(["what=demos,video", "video.rollouts=0"])
-    with pytest.raises(ConfigError, match=r"demos needs demos.singles_per_variant"):
-        mod.parse(["demos.singles_per_variant=0", "demos.chains_per_variant=0"])
+    # A dataset that would plan no rollout is refused (exit 2) before any compile or write.
+    out = tmp_path / "out"
+    assert mod.main([f"out={out}", "what=demos,video", "video.rollouts=0"]) == 2
+    assert "video needs video.rollouts >= 1" in capsys.readouterr().err
+    empty_demos = ["demos.singles_per_variant=0", "demos.chains_per_variant=0"]
+    assert mod.main([f"out={out}", *empty_demos]) == 2
+    assert "demos needs demos.singles_per_variant" in capsys.readouterr().err
+    assert not out.exists()
     args, cfg = mod.parse(["what=demos", "video.rollouts=0"])  # video not asked for: fine
     assert cfg.video.rollouts == 0
     with pytest.raises(ConfigError, match="video.rollouts"):
