@@ -612,6 +612,7 @@ OWN_REPORT = {
     "code_patch_cpu": "GR-2 tiny on 16x16 codes, a token per code vs 2x2 per token",
     "compile_cache_cpu": "entry points run twice with the persistent compilation cache",
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
+    "state_angles_cpu": "TCP euler angles: flips at +-pi and their stats, state_angles_cpu.md",
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
