@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gr2jax.data.store import WRAPPED_DIMS, circular_stats, open_dataset, wrap_pi
+from gr2jax.angles import wrap_pi
+from gr2jax.data.store import WRAPPED_DIMS, circular_stats, open_dataset
 
 NAMES = ("roll", "pitch", "yaw")
 

@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
+from gr2jax.angles import wrap_pi
 from gr2jax.control import compare, deploy
 from gr2jax.control import smoothing as sm
 from gr2jax.sim import robot
@@ -65,7 +66,7 @@ class ScriptedPolicy:
         chunk = np.zeros((self.k, 7))
         for i in range(self.k):
             err = goal6 - x
-            err[3:] = (err[3:] + np.pi) % (2 * np.pi) - np.pi
+            err[3:] = wrap_pi(err[3:])
             a = np.clip(err / np.array([0.02] * 3 + [0.05] * 3) * 0.3, -1, 1)
             a = np.clip(a + self.noise * self.rng.standard_normal(6), -1, 1)
             chunk[i, :6], chunk[i, 6] = a, 1.0

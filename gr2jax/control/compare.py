@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gr2jax.angles import wrap_pi
 from gr2jax.control import deploy
 from gr2jax.control import tracker as tk
 from gr2jax.sim import env as sim_env
@@ -112,9 +113,5 @@ def reference_trajectories(seconds: float = 2.0, hz: float = 200.0) -> dict:
     return {
         "circle_r8cm": (circle, np.tile(e0, (len(t), 1))),
         "reach_down_to_8cm": (down, np.tile(e0, (len(t), 1))),
-        "yaw_roll_sweep": (np.tile(p0, (len(t), 1)), sim_env_wrap(twist)),
+        "yaw_roll_sweep": (np.tile(p0, (len(t), 1)), wrap_pi(twist)),
     }
-
-
-def sim_env_wrap(e):
-    return (e + np.pi) % (2 * np.pi) - np.pi

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from gr2jax.angles import wrap_pi
 from gr2jax.control import smoothing as sm
 from gr2jax.control import tracker as tk
 from gr2jax.sim import env as sim_env
@@ -217,7 +218,7 @@ class Deployment:
         self.traj_i = 0
         n_exec = min(self.config.execute, chunk.shape[0])
         self.target_pos = np.asarray(wp.pos[n_exec - 1])
-        self.target_euler = np.asarray(sim_env.wrap_angle(wp.euler[n_exec - 1]))
+        self.target_euler = np.asarray(wrap_pi(wp.euler[n_exec - 1]))
         self.log["policy_s"].append(time.perf_counter() - t0)
         self.next_policy_tick += n_exec * self.config.tick_hz / sc.action_hz
 

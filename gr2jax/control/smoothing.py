@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gr2jax.angles import wrap_pi
 from gr2jax.sim import env as sim_env
 
 _EC = sim_env.EnvConfig
@@ -275,7 +276,7 @@ def smooth(
     start_euler = jnp.asarray(start_euler, jnp.float32)
     start_vel = jnp.zeros(6) if start_vel is None else jnp.asarray(start_vel, jnp.float32)
     # Orientation relative to the start: small unwrapped deltas.
-    offset = sim_env.wrap_angle(waypoints.euler[0] - start_euler)
+    offset = wrap_pi(waypoints.euler[0] - start_euler)
     rel_euler = offset + (waypoints.euler - waypoints.euler[0])
     rel = jnp.concatenate([waypoints.pos - start_pos, rel_euler], -1)  # [k, 6]
     op = jnp.asarray(fit_operator(cfg, k), jnp.float32)  # [n + 1, k + 2]
@@ -308,7 +309,7 @@ def smooth(
     action_idx = jnp.clip(jnp.floor(t_out / tau + 1e-4).astype(jnp.int32), 0, k - 1)
     return Trajectory(
         pos=x[:, :3] + start_pos,
-        euler=sim_env.wrap_angle(x[:, 3:] + start_euler),
+        euler=wrap_pi(x[:, 3:] + start_euler),
         vel=vel,
         gripper=waypoints.gripper[action_idx],
         scale=scale,
@@ -352,13 +353,13 @@ def hold_trajectory(
     idx = jnp.clip(jnp.floor((t - dt) * cfg.action_hz + 1e-4).astype(jnp.int32), 0, k - 1)
     x = jnp.concatenate([waypoints.pos, waypoints.euler], -1)[idx]
     start = jnp.concatenate([jnp.asarray(start_pos), jnp.asarray(start_euler)])
-    offset = sim_env.wrap_angle(x[:, 3:] - start[3:])  # unwrap euler near the start
+    offset = wrap_pi(x[:, 3:] - start[3:])  # unwrap euler near the start
     x = jnp.concatenate([x[:, :3], start[3:] + offset], -1).at[0].set(start)
     vel = jnp.concatenate([jnp.diff(x, axis=0) / dt, jnp.zeros((1, 6))], 0)
     duration = jnp.float32(k / cfg.action_hz)
     return Trajectory(
         pos=x[:, :3],
-        euler=sim_env.wrap_angle(x[:, 3:]),
+        euler=wrap_pi(x[:, 3:]),
         vel=vel,
         gripper=waypoints.gripper[idx],
         scale=jnp.float32(1.0),

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from gr2jax.angles import wrap_pi
 from gr2jax.errors import InputError
 
 FORMAT_VERSION = 1
@@ -472,11 +473,6 @@ def compute_stats(read: Callable[[], Iterable[np.ndarray]]) -> dict:
     }
 
 
-def wrap_pi(a):
-    """Angles to [-pi, pi) (NumPy or JAX arrays)."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def circular_stats(read: Callable[[], Iterable[np.ndarray]], dims: Sequence[int]) -> dict:
     """Circular mean and the std of the wrapped deviations from it, of columns `dims` of the
     [T, D] arrays `read()` streams (called twice, as compute_stats does)."""
@@ -600,6 +596,25 @@ class Dataset:
 
     def __iter__(self) -> Iterator[dict]:
         return (self.episode(i) for i in range(len(self)))
+
+    def normalization_stats(self) -> tuple[dict, list[str]]:
+        """meta.json's stats, with the angle dims (WRAPPED_DIMS) given their circular stats
+        where the stats predate them, computed now from the episodes (meta.json is left as it
+        is). Returns (stats, names of the stats recomputed). A dataset written before the roll
+        was wrapped would otherwise z-score a roll that flips sign at +-pi with a linear std
+        of about 3 rad. Video datasets have no stats: ({}, [])."""
+        stats = dict(self.meta.get("stats") or {})
+        upgraded = []
+        for name, dims in WRAPPED_DIMS.items():
+            if name not in stats or "wrapped" in stats[name]:
+                continue
+
+            def arrays(n=name):
+                return (self.episode(i, mmap=True)[n] for i in range(len(self)))
+
+            stats[name] = with_wrapped_angles(stats[name], arrays, dims)
+            upgraded.append(name)
+        return stats, upgraded
 
     def validate(self) -> None:
         """Check every episode's files (headers only: arrays are memory-mapped, not read)."""

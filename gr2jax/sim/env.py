@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from gr2jax.angles import wrap_pi
 from gr2jax.sim import render, robot, scene
 from gr2jax.sim._mjx import mjx
 
@@ -192,10 +193,6 @@ def mat_to_euler(r):
 def quat_to_euler(q):
     """[..., 4] (w x y z) -> [..., 3] euler xyz."""
     return mat_to_euler(robot.quat_to_mat(q))
-
-
-def wrap_angle(a):
-    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
 
 # ------------------------------------------------------------------------------------------
@@ -354,7 +351,7 @@ class Env:
             jnp.asarray(cfg.workspace_lo),
             jnp.asarray(cfg.workspace_hi),
         )
-        target_euler = wrap_angle(state.target_euler + ROT_SCALE * a[3:6])
+        target_euler = wrap_pi(state.target_euler + ROT_SCALE * a[3:6])
         q = self.joint_targets(state.q_target, target_pos, target_euler)
         ctrl = state.data.ctrl.at[idx.arm_actuators].set(q)
         ctrl = ctrl.at[idx.gripper_actuator].set(jnp.where(gripper > 0, robot.FINGER_TRAVEL, 0.0))

@@ -64,6 +64,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from gr2jax.angles import wrap_pi
 from gr2jax.sim import env as sim_env
 from gr2jax.sim import scene, tasks
 from gr2jax.sim.task_catalog import TASK_NAMES
@@ -288,7 +289,7 @@ def _grasp_yaw(c: _Ctx, block_yaw, then_turn=0.0):
     further turn by `then_turn` (rotate_*)."""
     k0 = jnp.round((c.tgt_yaw - block_yaw) / jnp.pi)
     cands = block_yaw + jnp.pi * (k0 + jnp.array([0.0, -1.0, 1.0]))
-    turn = sim_env.wrap_angle(cands - c.tgt_yaw)
+    turn = wrap_pi(cands - c.tgt_yaw)
     lim = 2.0 * jnp.pi - WRIST_MARGIN
     ok = (jnp.abs(c.q7 + turn) <= lim) & (jnp.abs(c.q7 + turn + then_turn) <= lim)
     return cands[jnp.argmin(jnp.where(ok, jnp.abs(turn), jnp.abs(turn) + 10.0))]
@@ -419,8 +420,8 @@ def _plan_rotate(c: _Ctx):
     yaw = _grasp_yaw(c, c.byaw[b], c.sign * ROT_TURN)
     zg = _grasp_z(c, b)
     above = jnp.maximum(p[2] + c.bhalf[b, 2] + 0.08, SAFE_Z)
-    half = sim_env.wrap_angle(yaw + c.sign * ROT_ON_TABLE)
-    turned = sim_env.wrap_angle(yaw + c.sign * ROT_TURN)
+    half = wrap_pi(yaw + c.sign * ROT_ON_TABLE)
+    turned = wrap_pi(yaw + c.sign * ROT_TURN)
     return [
         _wp(_xyz(p[0], p[1], above), yaw, 1.0, FAST),
         _wp(_xyz(p[0], p[1], zg), yaw, 1.0, MID, tol=0.004),
@@ -754,7 +755,7 @@ def _make_plan(env, s: sim_env.EnvState, task_id, was_closed) -> Plan:
     pre = _stack_wps(_prelude(c, holding, was_closed, first), PRELUDE)
     plan = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), pre[:-1], own[:-1])
     pos = jnp.clip(plan[0], lo + 1e-3, hi - 1e-3)
-    return Plan(pos, sim_env.wrap_angle(plan[1]), *plan[2:], PRELUDE + own.n)
+    return Plan(pos, wrap_pi(plan[1]), *plan[2:], PRELUDE + own.n)
 
 
 # ------------------------------------------------------------------------------------------
@@ -800,7 +801,7 @@ def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     def errors(k):
         k = jnp.clip(k, 0, P - 1)
         dp = plan.pos[k] - tgt
-        dyaw = _wrist_safe(sim_env.wrap_angle(plan.yaw[k] - eul[2]), env_state.q_target[6])
+        dyaw = _wrist_safe(wrap_pi(plan.yaw[k] - eul[2]), env_state.q_target[6])
         return k, dp, dyaw
 
     # Has the current waypoint been reached (by the target, and by the measured TCP)?
@@ -827,9 +828,7 @@ def expert_act(env, env_state: sim_env.EnvState, es: ExpertState, task_id):
     move = dp * jnp.minimum(1.0, vmax / jnp.maximum(norm, 1e-9))
     a_pos = move / sim_env.POS_SCALE
     a_yaw = jnp.clip(dyaw / sim_env.ROT_SCALE, -plan.speed[k] * 1.5, plan.speed[k] * 1.5)
-    a_rp = jnp.clip(
-        sim_env.wrap_angle(jnp.array([jnp.pi, 0.0]) - eul[:2]) / sim_env.ROT_SCALE, -1.0, 1.0
-    )
+    a_rp = jnp.clip(wrap_pi(jnp.array([jnp.pi, 0.0]) - eul[:2]) / sim_env.ROT_SCALE, -1.0, 1.0)
     action = jnp.concatenate([a_pos, a_rp, a_yaw[None], plan.grip[k][None]])
     last_grip = plan.grip[jnp.clip(plan.n - 1, 0, P - 1)]
     idle = jnp.zeros(7).at[6].set(last_grip)

@@ -11,7 +11,11 @@ both, so rotate_*_right is a negative yaw.
 
 Contacts: a block "touches" a geom category (scene.CAT_*: desk top, shelf, drawer bottom, robot,
 each other block, anything else) when an MJX contact between them has distance < CONTACT_TOL.
-Only the explicit collision pairs exist (scene.py), so "other" never appears in practice.
+Only the explicit collision pairs exist (scene.py), so "other" never appears in practice. The
+pairs have no margin, so MJX reports a real distance only for overlapping geoms (a block resting
+under gravity overlaps its support by about 1e-4 m) and a far sentinel (1.0) for every other
+row, even two faces exactly touching: "touches" means "overlaps", and CONTACT_TOL is only a
+bound well below that sentinel. The robot's only colliding geoms are the finger pads.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 from gr2jax.sim import robot, scene
 from gr2jax.sim.task_catalog import TASK_NAMES
 
-CONTACT_TOL = 1e-3  # metres; resting contacts sit at about -1e-4
+CONTACT_TOL = 1e-3  # metres; below MJX's no-contact sentinel (1.0); resting contacts sit at -1e-4
 _NON_ROBOT = np.array([k != scene.CAT_ROBOT for k in range(scene.N_CATEGORIES)])
 _BLOCK_CATS = np.array([scene.CAT_RED, scene.CAT_BLUE, scene.CAT_PINK])
 _SUPPORT_CATS = {"table": scene.CAT_TABLE, "slider": scene.CAT_SHELF, "drawer": scene.CAT_DRAWER}

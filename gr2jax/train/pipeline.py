@@ -488,6 +488,30 @@ def job_steps(
     return opt, step, evaluate
 
 
+def training_stats(ds, run_dir: str | Path) -> dict:
+    """The state and action stats a fine-tune normalises with (and saves in its checkpoints).
+
+    A run that resumes keeps its own, from its latest checkpoint: a dataset regenerated or
+    re-statted in between must not change the inputs' scale mid-run. A new run takes the
+    dataset's, its angle dims given circular stats where meta.json predates them
+    (`Dataset.normalization_stats`), with a note saying so.
+    """
+    step = checkpoint.latest_step(run_dir)
+    if step is not None:
+        saved = checkpoint.read_meta(checkpoint.step_dir(run_dir, step)).get("metadata", {})
+        if saved.get("stats"):
+            return saved["stats"]
+    stats, upgraded = ds.normalization_stats()
+    for name in upgraded:
+        print(
+            f"note: {ds.path}/meta.json's {name} stats predate the wrapped euler angles; "
+            "their circular mean and wrapped std were computed now (regenerate the dataset "
+            "to store them)",
+            file=sys.stderr,
+        )
+    return stats
+
+
 def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     kind = "demos" if finetune else "video"
     get_preset("gr2", cfg.preset)  # unknown preset: refuse before any work
@@ -521,7 +545,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     text_table = _text_table(ds, run_dir)
-    stats = ds.meta.get("stats") if finetune else None
+    stats = training_stats(ds, run_dir) if finetune else None
     train_s, val_s, n_train = _samplers(
         ds, codes, model_cfg, cfg, data_fraction=getattr(cfg, "data_fraction", 1.0)
     )

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
+from gr2jax.angles import wrap_pi
 from gr2jax.control import compare, deploy
 from gr2jax.control import smoothing as sm
 from gr2jax.control import tracker as tk
@@ -28,12 +29,8 @@ def _noisy_chunk(k=10, seed=0, noise=0.4):
 
 def _rel(traj, start_euler):
     e = np.unwrap(np.asarray(traj.euler), axis=0)
-    e = e - e[0] + sim_env_wrap(e[0] - start_euler)
+    e = e - e[0] + wrap_pi(e[0] - start_euler)
     return np.concatenate([np.asarray(traj.pos), e], -1)
-
-
-def sim_env_wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def test_smoothing_keeps_endpoints_and_lowers_jerk():
@@ -41,9 +38,9 @@ def test_smoothing_keeps_endpoints_and_lowers_jerk():
     traj, wp = jax.jit(lambda c: sm.smooth_chunk(c, READY_POS, READY_EULER, cfg=CFG))(chunk)
     n = int(traj.n_valid)
     np.testing.assert_allclose(traj.pos[0], READY_POS, atol=1e-6)
-    np.testing.assert_allclose(sim_env_wrap(traj.euler[0] - READY_EULER), 0, atol=1e-5)
+    np.testing.assert_allclose(wrap_pi(traj.euler[0] - READY_EULER), 0, atol=1e-5)
     np.testing.assert_allclose(traj.pos[n - 1], wp.pos[-1], atol=1e-5)
-    np.testing.assert_allclose(sim_env_wrap(traj.euler[n - 1] - wp.euler[-1]), 0, atol=1e-5)
+    np.testing.assert_allclose(wrap_pi(traj.euler[n - 1] - wp.euler[-1]), 0, atol=1e-5)
     np.testing.assert_allclose(traj.pos[-1], wp.pos[-1], atol=1e-5)  # held after the end
     # Reference: the waypoints linearly interpolated at 200 Hz over the same (scaled) duration.
     x = _rel(traj, READY_EULER)[:n]

@@ -122,6 +122,39 @@ def test_stats_match_numpy(tmp_path, episodes, template):
     assert stats["robot_obs"]["std"][3] < 0.1  # the linear std of these is ~3
 
 
+def test_old_stats_get_wrapped_angles_on_read(tmp_path, episodes, template):
+    """A dataset whose meta.json predates the wrapped angles: normalization_stats gives them
+    the circular stats a fresh finalize would write, and leaves meta.json as it is."""
+    rng = np.random.default_rng(2)
+    for ep in episodes:
+        roll = np.pi + 0.05 * rng.standard_normal(len(ep["robot_obs"]))
+        ep["robot_obs"][:, 3] = (roll + np.pi) % (2 * np.pi) - np.pi
+    with DatasetWriter(tmp_path / "d", template) as w:
+        for ep in episodes:
+            w.add_episode(**ep)
+    fresh = open_dataset(tmp_path / "d").meta["stats"]
+    stats, upgraded = open_dataset(tmp_path / "d").normalization_stats()
+    assert upgraded == [] and stats == fresh  # already wrapped: unchanged
+
+    meta_file = tmp_path / "d" / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    linear = np.concatenate([ep["robot_obs"] for ep in episodes]).astype(np.float64)
+    meta["stats"]["robot_obs"].pop("wrapped")
+    meta["stats"]["robot_obs"]["mean"] = linear.mean(0).tolist()  # the old, linear stats
+    meta["stats"]["robot_obs"]["std"] = np.maximum(linear.std(0), STD_FLOOR).tolist()
+    meta_file.write_text(json.dumps(meta))
+    before = meta_file.read_text()
+    old = open_dataset(tmp_path / "d")
+    assert old.meta["stats"]["robot_obs"]["std"][3] > 2.0  # the flipping roll, linearly
+    stats, upgraded = old.normalization_stats()
+    assert upgraded == ["robot_obs"]
+    assert stats["robot_obs"]["wrapped"] == [3, 4, 5]
+    np.testing.assert_allclose(stats["robot_obs"]["mean"], fresh["robot_obs"]["mean"], atol=1e-7)
+    np.testing.assert_allclose(stats["robot_obs"]["std"], fresh["robot_obs"]["std"], rtol=1e-6)
+    assert stats["actions"] == fresh["actions"]
+    assert meta_file.read_text() == before  # nothing written
+
+
 def test_failure_mid_episode_leaves_no_partial_episode(tmp_path, episodes, template, monkeypatch):
     path = tmp_path / "d"
     w = DatasetWriter(path, template)

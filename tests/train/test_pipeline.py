@@ -464,3 +464,29 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
             )
         )
     assert checkpoint.latest_step(empty) is None
+
+
+def test_training_stats_upgrade_old_dataset_and_keep_a_resumed_runs_own(tmp_path, capsys):
+    from gr2jax.data.store import open_dataset
+    from gr2jax.train.pipeline import training_stats
+
+    data = tmp_path / "demos"
+    _write_dataset(data, "demonstrations")
+    fresh = open_dataset(data).meta["stats"]
+    meta_file = data / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    meta["stats"]["robot_obs"].pop("wrapped")  # as written before the wrapped angles
+    meta["stats"]["robot_obs"]["std"][3] = 3.0
+    meta_file.write_text(json.dumps(meta))
+
+    run = tmp_path / "run"
+    stats = training_stats(open_dataset(data), run)  # a new run: upgraded, with a note
+    assert stats["robot_obs"]["wrapped"] == [3, 4, 5]
+    assert stats["robot_obs"]["std"][3] == pytest.approx(fresh["robot_obs"]["std"][3])
+    assert "predate the wrapped euler angles" in capsys.readouterr().err
+
+    # A run that resumes keeps the stats it was trained with, whatever the dataset says now.
+    own = {**fresh, "robot_obs": {**fresh["robot_obs"], "mean": [9.0] * 15}}
+    checkpoint.save(run, 5, {"w": np.zeros(2, np.float32)}, metadata={"stats": own})
+    assert training_stats(open_dataset(data), run) == own
+    assert capsys.readouterr().err == ""
