@@ -613,6 +613,8 @@ OWN_REPORT = {
     "compile_cache_cpu": "entry points run twice with the persistent compilation cache",
     "control_cpu": "mink tracking timings and the deployment loop, in control_cpu.md",
     "state_angles_cpu": "TCP euler angles: flips at +-pi and their stats, state_angles_cpu.md",
+    "state_wrap_cpu": "fine-tune with plain vs wrapped euler-angle stats, state_wrap_cpu.md",
+    "gripper_cpu": "does a short fine-tune learn the gripper? loss weight, state in the head",
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",

@@ -36,6 +36,9 @@ class GR2Config:
     cvae_heads: int = 8
     kl_weight: float = 1.0
     gripper_weight: float = 0.01
+    # The step's state as a decoder token of the action head too (ACT's decoder sees the joint
+    # state; GR-1 / GR-MG route it through the backbone only). Off: the reference layout.
+    state_in_action_head: bool = False
     video_weight: float = 0.1  # per view, in fine-tuning (pre-training weighs video 1.0)
 
     def __post_init__(self):

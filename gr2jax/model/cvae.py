@@ -5,8 +5,12 @@ Encoder (training only): [summary token, context token, k embedded ground-truth 
 so the posterior is q(z | actions, observation), a conditional VAE proper.
 Decoder: [linear(z), linear(action-query output), k learned queries] -> transformer -> per step
 arm (6, normalised) and a gripper logit. At inference z = 0 (the prior's mean).
+With `GR2Config.state_in_action_head` the decoder also takes linear(state of the step) as a
+token before the queries, as ACT's decoder sees the joint state: the current gripper then
+reaches the gripper logit in one hop instead of through the backbone's attention to the state
+token (benchmarks/results/gripper_cpu.md measures what that changes).
 
-Shapes: ctx [M, D] (M = B*T action queries), actions [M, k, 7], z [M, latent].
+Shapes: ctx [M, D] (M = B*T action queries), actions [M, k, 7], z [M, latent], state [M, 7].
 """
 
 from __future__ import annotations
@@ -35,13 +39,23 @@ def init_cvae(key, cfg: GR2Config) -> dict:
         "decoder": {
             "z_in": nn.init_dense(keys[6], cfg.latent_dim, w),
             "ctx_in": nn.init_dense(keys[7], cfg.width, w),
-            "queries": nn.truncated_normal(keys[8], (k + 2, w), 0.02),
+            "queries": nn.truncated_normal(keys[8], (k + _lead_tokens(cfg), w), 0.02),
             "blocks": nn.init_stack(keys[9], cfg.cvae_depth, w),
             "ln": nn.init_layernorm(w),
             "arm": nn.init_dense(jax.random.fold_in(key, 1), w, cfg.arm_dim),
             "gripper": nn.init_dense(jax.random.fold_in(key, 2), w, 1),
+            **(
+                {"state_in": nn.init_dense(jax.random.fold_in(key, 3), act_dim, w)}
+                if cfg.state_in_action_head
+                else {}
+            ),
         },
     }
+
+
+def _lead_tokens(cfg: GR2Config) -> int:
+    """Decoder tokens before the k action queries: z, context (and the state)."""
+    return 3 if cfg.state_in_action_head else 2
 
 
 def encode_posterior(
@@ -73,21 +87,25 @@ def encode_posterior(
     return mu, jnp.clip(logvar, -10.0, 10.0)
 
 
-def decode_actions(params: dict, cfg: GR2Config, ctx, z, *, dtype=jnp.float32):
-    """ctx [M, D], z [M, latent] -> (arm [M, k, 6] normalised, gripper_logit [M, k]) in fp32."""
+def decode_actions(params: dict, cfg: GR2Config, ctx, z, state=None, *, dtype=jnp.float32):
+    """ctx [M, D], z [M, latent] (, state [M, 7]: the step's normalised state, needed with
+    cfg.state_in_action_head) -> (arm [M, k, 6] normalised, gripper_logit [M, k]) in fp32."""
     p = params["decoder"]
     m = ctx.shape[0]
-    queries = jnp.broadcast_to(p["queries"][2:], (m, cfg.chunk, cfg.cvae_width)).astype(dtype)
-    tokens = jnp.concatenate(
-        [
-            nn.dense(p["z_in"], z, dtype=dtype)[:, None] + p["queries"][0].astype(dtype),
-            nn.dense(p["ctx_in"], ctx, dtype=dtype)[:, None] + p["queries"][1].astype(dtype),
-            queries,
-        ],
-        axis=1,
-    )
+    lead = _lead_tokens(cfg)
+    pos = p["queries"].astype(dtype)
+    lead_tokens = [
+        nn.dense(p["z_in"], z, dtype=dtype)[:, None] + pos[0],
+        nn.dense(p["ctx_in"], ctx, dtype=dtype)[:, None] + pos[1],
+    ]
+    if cfg.state_in_action_head:
+        if state is None:
+            raise ValueError("GR2Config.state_in_action_head: decode_actions needs the state")
+        lead_tokens.append(nn.dense(p["state_in"], state, dtype=dtype)[:, None] + pos[2])
+    queries = jnp.broadcast_to(pos[lead:], (m, cfg.chunk, cfg.cvae_width))
+    tokens = jnp.concatenate([*lead_tokens, queries], axis=1)
     h = nn.layernorm(p["ln"], nn.stack(p["blocks"], tokens, heads=cfg.cvae_heads, dtype=dtype))[
-        :, 2:
+        :, lead:
     ]
     arm = nn.dense(p["arm"], h, out_dtype=nn.stats_dtype(h))
     gripper = nn.dense(p["gripper"], h, out_dtype=nn.stats_dtype(h))[..., 0]

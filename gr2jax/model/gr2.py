@@ -309,13 +309,16 @@ def per_sample_keys(key, batch_size: int):
     return key
 
 
-def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key, axis_name=None):
+def action_loss(
+    params, cfg: GR2Config, action_out, actions, action_mask, key, axis_name=None, state=None
+):
     """cVAE losses for every step's action query. action_out [B, T, D], actions [B, T, k, 7];
     key: a scalar key or [B] per-sample keys (the training step passes those, so that a
     sample's noise does not depend on how the batch is split across devices); axis_name: see
-    `_denominator`."""
+    `_denominator`; state [B, T, 7]: for cfg.state_in_action_head."""
     b, t = action_out.shape[:2]
     ctx = action_out.reshape(b * t, -1)
+    step_state = None if state is None else state.reshape(b * t, -1).astype(jnp.float32)
     acts = actions.reshape(b * t, cfg.chunk, -1).astype(jnp.float32)
     mask = action_mask.reshape(b * t, cfg.chunk)
     dtype = compute_dtype(cfg)
@@ -323,7 +326,9 @@ def action_loss(params, cfg: GR2Config, action_out, actions, action_mask, key, a
     draw = lambda k: jax.random.normal(k, (t, cfg.latent_dim))  # noqa: E731
     eps = jax.vmap(draw)(per_sample_keys(key, b)).reshape(mu.shape)  # [B * T, latent]
     z = mu + jnp.exp(0.5 * logvar) * eps
-    arm, grip_logit = cvae.decode_actions(params["action_head"], cfg, ctx, z, dtype=dtype)
+    arm, grip_logit = cvae.decode_actions(
+        params["action_head"], cfg, ctx, z, step_state, dtype=dtype
+    )
     arm_err = jnp.mean(cvae.smooth_l1(arm - acts[..., : cfg.arm_dim]), -1)
     arm_l = _masked_mean(arm_err, mask, axis_name)
     grip_target = (acts[..., -1] > 0).astype(jnp.float32)
@@ -371,7 +376,7 @@ def finetune_loss(params, cfg: GR2Config, batch, key, *, axis_name=None):
     action_out = hidden[:, :, layout.slot(ACTION_QUERY)[0]]
     action_mask = batch["action_mask"] & batch["step_mask"][..., None]
     arm_l, grip_l, kl = action_loss(
-        params, cfg, action_out, batch["actions"], action_mask, key, axis_name
+        params, cfg, action_out, batch["actions"], action_mask, key, axis_name, batch["state"]
     )
     loss = (
         arm_l
@@ -404,7 +409,7 @@ def predict_actions(params, cfg: GR2Config, obs, text):
     ctx = hidden[:, -1, layout.slot(ACTION_QUERY)[0]]
     z = jnp.zeros((ctx.shape[0], cfg.latent_dim), jnp.float32)
     arm, grip_logit = cvae.decode_actions(
-        params["action_head"], cfg, ctx, z, dtype=compute_dtype(cfg)
+        params["action_head"], cfg, ctx, z, obs["state"][:, -1], dtype=compute_dtype(cfg)
     )
     return jnp.concatenate([arm, jnp.where(grip_logit > 0, 1.0, -1.0)[..., None]], -1)
 

@@ -96,11 +96,15 @@ def evaluate(
         codes = encode_frames(params, frames, cfg, v, batch)
         recon = decode_codes(params, codes, cfg, v, batch)
         recons[v] = recon
+        db = metrics.psnr(frames, recon)
         results[v] = {
             "frames": len(frames),
             "image": list(frames.shape[1:3]),
             "codes": list(codes.shape[1:]),
-            "psnr_db": float(np.mean(metrics.psnr(frames, recon))),
+            "psnr_db": float(np.mean(db)),
+            "psnr_db_median": float(np.median(db)),
+            # Frames reconstructed exactly count as the cap: each lifts the mean, so say how many.
+            "psnr_capped_frames": int(np.sum(db >= metrics.PSNR_CAP_DB)),
             "ssim": float(np.mean(metrics.ssim(frames, recon))),
             **metrics.codebook_stats(codes, cfg.codebook_size),
         }
@@ -169,6 +173,14 @@ def _markdown(report: dict) -> str:
             cells = ", ".join(f"{g} {x['psnr_db']:.2f} ({x['frames']})" for g, x in groups.items())
             lines.append(f"- {v}: {cells}")
     t = report["throughput"]
+    capped = (
+        ", ".join(
+            f"{r['psnr_capped_frames']} of {r['frames']} {v} frames"
+            for v, r in report["views"].items()
+            if "psnr_capped_frames" in r  # reports written before it was counted lack it
+        )
+        or "not counted"
+    )
     sp = report.get("split")
     if sp:
         eps = ""
@@ -189,7 +201,8 @@ def _markdown(report: dict) -> str:
         f"{'met' if report['targets']['psnr'] else 'NOT met'}; usage >= "
         f"{100 * TARGET_USAGE:.0f}%: {'met' if report['targets']['usage'] else 'NOT met'}. "
         "(Meaningful only on held-out simulated frames at the default resolution.) PSNR is "
-        "the mean over frames of each frame's PSNR (identical frames count as 100 dB).",
+        "the mean over frames of each frame's PSNR (identical frames count as "
+        f"{metrics.PSNR_CAP_DB:.0f} dB: {capped}).",
         "",
         "![originals (top) and reconstructions (bottom)](recon_grid.png)",
         "",

@@ -130,6 +130,11 @@ class FinetuneConfig(JobConfig):
     lr: float = 1e-3  # GR-MG CALVIN fine-tuning
     steps: int = 150
     data_fraction: float = 1.0  # use only the first fraction of training episodes (ablation)
+    # The gripper BCE's weight in the loss; < 0 keeps the preset's (GR-MG's 0.01). A short or
+    # small fine-tune may not learn the gripper at 0.01 (benchmarks/results/gripper_cpu.md).
+    gripper_weight: float = -1.0
+    # The step's state as a token of the action head's decoder too (GR2Config).
+    state_in_action_head: bool = False
     # Keep only episodes of these desk variants, e.g. "ABC" for CALVIN's ABC -> D split ("" = all;
     # the action normalisation statistics stay those of the whole dataset).
     variants: str = ""
@@ -332,8 +337,14 @@ def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
             f"code_patch={cfg.code_patch} does not divide the token store's {grid}x{grid} code "
             f"grid: each image token takes a code_patch x code_patch block of codes"
         )
+    head = {}  # fine-tuning's action-head options (pre-training has no action head)
+    if getattr(cfg, "gripper_weight", -1.0) >= 0:
+        head["gripper_weight"] = cfg.gripper_weight
+    if getattr(cfg, "state_in_action_head", False):
+        head["state_in_action_head"] = True
     return dataclasses.replace(
         base,
+        **head,
         backbone=bb,
         grid=grid,
         code_patch=cfg.code_patch,

@@ -370,6 +370,43 @@ def test_finetune_loss_falls_and_actions_are_predicted():
     assert set(np.unique(acts[..., -1])) <= {-1.0, 1.0}
 
 
+def test_state_in_action_head_adds_a_decoder_token_that_reads_the_state():
+    """Off (the reference): no state parameters in the head and decode_actions ignores the
+    state. On: one more decoder token, the state reaches the gripper logit directly, the
+    finetune loss trains it, and decode_actions refuses to run without the state."""
+    from gr2jax.model.cvae import decode_actions
+
+    off = init_params(jax.random.key(7), CFG)["action_head"]["decoder"]
+    assert "state_in" not in off and off["queries"].shape[0] == CFG.chunk + 2
+    on_cfg = dataclasses.replace(CFG, state_in_action_head=True)
+    params = init_params(jax.random.key(7), on_cfg)
+    dec = params["action_head"]["decoder"]
+    assert dec["state_in"]["w"].shape == (7, CFG.cvae_width)
+    assert dec["queries"].shape[0] == CFG.chunk + 3
+
+    rng = np.random.default_rng(7)
+    ctx = jnp.asarray(rng.normal(size=(4, CFG.width)), jnp.float32)
+    z = jnp.zeros((4, CFG.latent_dim))
+    state = jnp.asarray(rng.normal(size=(4, 7)), jnp.float32)
+    flipped = state.at[:, 6].multiply(-1.0)
+    head = params["action_head"]
+    _, g0 = decode_actions(head, on_cfg, ctx, z, state)
+    _, g1 = decode_actions(head, on_cfg, ctx, z, flipped)
+    assert float(jnp.max(jnp.abs(g1 - g0))) > 1e-4
+    with pytest.raises(ValueError, match="needs the state"):
+        decode_actions(head, on_cfg, ctx, z)
+    ref = init_params(jax.random.key(7), CFG)["action_head"]
+    np.testing.assert_array_equal(  # off: the state is not read
+        decode_actions(ref, CFG, ctx, z, state)[1], decode_actions(ref, CFG, ctx, z, flipped)[1]
+    )
+
+    batch = jax.tree.map(jnp.asarray, _batch(on_cfg))
+    grads = jax.grad(lambda p: finetune_loss(p, on_cfg, batch, jax.random.key(0))[0])(params)
+    assert float(jnp.abs(grads["action_head"]["decoder"]["state_in"]["w"]).max()) > 0
+    obs = {k: batch[k] for k in ("codes", "state", "step_mask")}
+    assert predict_actions(params, on_cfg, obs, batch["text"]).shape == (4, CFG.chunk, 7)
+
+
 def test_predict_frames_rolls_forward():
     params = init_params(jax.random.key(5), CFG, finetune=False)
     batch = _batch()

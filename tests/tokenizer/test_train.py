@@ -142,7 +142,8 @@ def test_training_writes_checkpoint_config_and_report(trained):
     assert 0 < view["usage"] <= 1 and view["perplexity"] >= 1
     assert report["throughput"]["frames_per_s"] > 0 and "cpu" in report["throughput"]["device"]
     assert (run_dir / "recon_grid.png").read_bytes()[:4] == b"\x89PNG"
-    assert "PSNR" in (run_dir / "report.md").read_text()
+    assert view["psnr_capped_frames"] == 0 and view["psnr_db_median"] > 5  # none exact
+    assert "0 of 4 synthetic frames" in (run_dir / "report.md").read_text()
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["step"] for x in lines] == [2, 4, 6]
 
