@@ -7,8 +7,9 @@
 
 The next gripper command is almost always the current one (the state carries the last
 command), so a policy that reads its state can predict it; the prior alone (always the more
-common command) gives a BCE of H(p). Each variant fine-tunes from the same init with the same
-seed and data order; the default variants:
+common command) gives a BCE of H(p). Each variant fine-tunes from the same pre-trained run
+with the same seed and data order (a variant's new parameters draw their own values); the
+default variants:
   reference     GR-MG's loss (gripper weight 0.01), state through the backbone only
   weight1       gripper weight 1
   head_state    the step's state also as a token of the action head's decoder
@@ -77,10 +78,10 @@ def probe(run_dir: Path, job, batches: int) -> dict:
     """On validation windows: the first action's gripper accuracy (z = 0, as at inference) and
     the mean |change| of its logit when the newest state's gripper sign is flipped."""
     step = checkpoint.latest_step(run_dir)
-    state, _ = checkpoint.restore(checkpoint.step_dir(run_dir, step))
+    state, meta = checkpoint.restore(checkpoint.step_dir(run_dir, step))
     params = state["params"]
     ds = open_dataset(job.data)
-    tmeta, codes, grid = pipeline._load_tokens(str(token_store(job)))
+    tmeta, codes, grid = pipeline._load_tokens(meta["metadata"]["token_store"])
     mcfg = pipeline.model_config(job, tmeta, grid)
     text = pipeline._text_table(ds, run_dir)
     stats = pipeline.training_stats(ds, run_dir)
@@ -117,15 +118,6 @@ def probe(run_dir: Path, job, batches: int) -> dict:
     }
 
 
-def token_store(job) -> Path:
-    """The token store a job built beside its dataset (the default path's pattern)."""
-    data = Path(job.data)
-    found = sorted(data.parent.glob(f"{data.name}_tokens*"))
-    if not found:
-        raise SystemExit(f"no token store beside {data}; run a fine-tune on it first")
-    return found[-1]
-
-
 def markdown(res: dict) -> str:
     o = res["options"]
     prior = res["val_prior"]
@@ -134,8 +126,9 @@ def markdown(res: dict) -> str:
         "",
         f"Fine-tune `{o['preset']}` from `{o['init']}` on `{o['data']}` ({res['episodes']} "
         f"episodes, the last {o['val_episodes']} held out), {o['steps']} steps x "
-        f"{o['batch_size']} windows, seed {o['seed']}, the same init and data order in every "
-        f"variant. Held-out episodes: {100 * prior['open_fraction']:.1f}% open commands, so "
+        f"{o['batch_size']} windows, seed {o['seed']}, the same pre-trained run and data order "
+        f"in every variant. Held-out episodes: {100 * prior['open_fraction']:.1f}% open "
+        "commands, so "
         f"always predicting the more common one scores BCE {prior['bce']:.3f} and "
         f"{100 * max(prior['open_fraction'], 1 - prior['open_fraction']):.1f}% accuracy; the "
         f"state's last command predicts the next one {100 * res['copy_accuracy']:.1f}% of the "
@@ -150,7 +143,7 @@ def markdown(res: dict) -> str:
         lines.append(
             f"| {r['variant']} | `{' '.join(r['overrides']) or '-'}` | {v['gripper_bce']:.3f} | "
             f"{100 * p['first_gripper_accuracy']:.1f}% ({p['windows']}) | "
-            f"{p['logit_change_on_flip']:.4f} | {v['arm_l1']:.4f} | {v['loss']:.4f} | "
+            f"{p['logit_change_on_flip']:.1e} | {v['arm_l1']:.4f} | {v['loss']:.4f} | "
             f"{r['wall_s']:.0f} |"
         )
     lines += ["", "Validation gripper BCE along the run:", ""]

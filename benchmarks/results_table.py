@@ -615,6 +615,7 @@ OWN_REPORT = {
     "state_angles_cpu": "TCP euler angles: flips at +-pi and their stats, state_angles_cpu.md",
     "state_wrap_cpu": "fine-tune with plain vs wrapped euler-angle stats, state_wrap_cpu.md",
     "gripper_cpu": "does a short fine-tune learn the gripper? loss weight, state in the head",
+    "gripper_long_cpu": "the reference gripper run of gripper_cpu.md, five times as long",
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",

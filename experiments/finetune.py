@@ -3,7 +3,7 @@
     python experiments/finetune.py                                  # from runs/pretrain_tiny
     python experiments/finetune.py init= run_dir=runs/scratch_tiny  # from scratch (ablation)
     python experiments/finetune.py freeze_backbone=true data_fraction=0.1
-    python experiments/finetune.py gripper_weight=1 state_in_action_head=true  # docs/architecture.md
+    python experiments/finetune.py gripper_weight=1 state_in_action_head=true  # architecture.md
 
 Exit status 75 means max_seconds stopped the run with a checkpoint (run it again to resume);
 2, an option, path, dataset or checkpoint that is wrong (the message says what was expected);

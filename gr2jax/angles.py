@@ -1,7 +1,8 @@
 """Angle wrapping, the one copy every module uses (sim, control, data, eval).
 
 Written with plain operators so that it takes NumPy and JAX arrays (and Python floats) alike:
-`%` follows the divisor's sign in both, so the result lies in [-pi, pi) for any input.
+`%` follows the divisor's sign in both, so the result lies in [-pi, pi), up to rounding (a value
+a rounding step below -pi can come back as +pi).
 """
 
 from __future__ import annotations

@@ -108,12 +108,39 @@ class TransformerConfig:
 EXECUTION_FIELDS = ("dtype", "attention", "remat", "step_attention", "scan_unroll")
 
 
-def weight_config(model: dict) -> dict:
-    """A saved or live model config (as a dict) without its backbone's execution fields: what
-    two configs must share for one's weights to be the other's."""
+# Fields that only weigh the loss terms: a run may resume with others, as with the execution
+# fields (its weights still fit).
+LOSS_FIELDS = ("gripper_weight", "kl_weight", "video_weight")
+
+
+def weight_config(model: dict, defaults: dict | None = None) -> dict:
+    """A saved or live model config (as a dict) without its backbone's execution fields and the
+    loss weights: what two configs must share for one's weights to be the other's. `defaults`
+    (a config dict of the same kind) fills fields a config saved before they existed lacks:
+    a new field's default keeps the old behaviour."""
     out = json.loads(json.dumps(model))  # tuples -> lists, a copy
-    if isinstance(out, dict) and isinstance(out.get("backbone"), dict):
+    if not isinstance(out, dict):
+        return out
+    if defaults is not None:
+        defaults = json.loads(json.dumps(defaults))
+        out = {**{k: v for k, v in defaults.items() if k not in out}, **out}
+        if isinstance(out.get("backbone"), dict) and isinstance(defaults.get("backbone"), dict):
+            out["backbone"] = {**defaults["backbone"], **out["backbone"]}
+    out = {k: v for k, v in out.items() if k not in LOSS_FIELDS}
+    if isinstance(out.get("backbone"), dict):
         out["backbone"] = {k: v for k, v in out["backbone"].items() if k not in EXECUTION_FIELDS}
+    return out
+
+
+def config_differences(saved: dict, live: dict) -> list[str]:
+    """`field: saved -> now` for each (backbone.)field two config dicts disagree on."""
+    out = []
+    for key in sorted(set(saved) | set(live)):
+        a, b = saved.get(key, "(absent)"), live.get(key, "(absent)")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{key}.{d}" for d in config_differences(a, b)]
+        elif a != b:
+            out.append(f"{key}: {a!r} -> {b!r}")
     return out
 
 

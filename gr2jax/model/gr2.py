@@ -409,7 +409,12 @@ def predict_actions(params, cfg: GR2Config, obs, text):
     ctx = hidden[:, -1, layout.slot(ACTION_QUERY)[0]]
     z = jnp.zeros((ctx.shape[0], cfg.latent_dim), jnp.float32)
     arm, grip_logit = cvae.decode_actions(
-        params["action_head"], cfg, ctx, z, obs["state"][:, -1], dtype=compute_dtype(cfg)
+        params["action_head"],
+        cfg,
+        ctx,
+        z,
+        obs["state"][:, -1].astype(jnp.float32),
+        dtype=compute_dtype(cfg),
     )
     return jnp.concatenate([arm, jnp.where(grip_logit > 0, 1.0, -1.0)[..., None]], -1)
 

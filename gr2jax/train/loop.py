@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from gr2jax import checkpoint
-from gr2jax.config import weight_config
+from gr2jax.config import config_differences, weight_config
 from gr2jax.errors import JobFailed
 from gr2jax.parallel import cached_data_parallel, make_mesh
 
@@ -75,19 +75,31 @@ def _truncate_log(path: Path, from_step: int) -> None:
     path.write_text("".join(line + "\n" for line in kept))
 
 
-def restore_or_init(run_dir: Path, init_state: dict, config: dict) -> tuple[dict, int]:
-    """The latest checkpoint of `run_dir` (validated against `init_state` and `config`), or init."""
+def restore_or_init(
+    run_dir: Path, init_state: dict, config: dict, model_defaults: dict | None = None
+) -> tuple[dict, int]:
+    """The latest checkpoint of `run_dir` (validated against `init_state` and `config`), or init.
+
+    model_defaults: the model config's defaults as a dict, for checkpoints saved before a field
+    existed (they had its default)."""
     step = checkpoint.latest_step(run_dir)
     if step is None:
         return init_state, 0
     meta = checkpoint.read_meta(checkpoint.step_dir(run_dir, step))
     saved_model = meta.get("config", {}).get("model")
     # Compare as JSON sees them (the saved config has lists where the live one has tuples), and
-    # without the execution fields: a run may resume under another dtype, remat or unroll.
-    if weight_config(saved_model) != weight_config(config.get("model")):
+    # without the execution fields and loss weights: a run may resume under another dtype,
+    # remat, unroll or loss weighting.
+    saved = weight_config(saved_model, model_defaults)
+    live = weight_config(config.get("model"), model_defaults)
+    if saved != live:
+        if isinstance(saved, dict) and isinstance(live, dict):
+            diff = "; ".join(config_differences(saved, live))
+        else:
+            diff = f"{saved_model} -> {config.get('model')}"
         raise checkpoint.CheckpointError(
-            f"{run_dir} holds a checkpoint of another model config: {saved_model}; this run is "
-            f"configured with {config.get('model')}. Use another run_dir or the same config."
+            f"{run_dir} holds a checkpoint of another model config ({diff}; saved -> this "
+            "run). Use another run_dir or the same config."
         )
     state, _ = checkpoint.restore(checkpoint.step_dir(run_dir, step), target=init_state)
     return state, step
@@ -106,16 +118,18 @@ def train(
     val_batch_fn: Callable[[int], Any] | None = None,
     tokens_per_batch: int | None = None,
     desc: str = "train",
+    model_defaults: dict | None = None,
 ) -> dict:
     """Run (or resume) training to `loop.total_steps`, or until `loop.max_seconds` have passed.
     Returns {"state", "history", "resumed_from", "step", "complete"}.
+    model_defaults: see `restore_or_init`.
 
     `train_step`/`eval_step` are per-device functions (see steps.py) built with the data axis.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     log_path = run_dir / "metrics.jsonl"
-    state, start = restore_or_init(run_dir, init_state, config)
+    state, start = restore_or_init(run_dir, init_state, config, model_defaults)
     _truncate_log(log_path, start)
     mesh = make_mesh(loop.num_devices)
     dp = cached_data_parallel(train_step, mesh, loop.backend, donate_state=True)

@@ -511,6 +511,13 @@ def training_stats(ds, run_dir: str | Path) -> dict:
     if step is not None:
         saved = checkpoint.read_meta(checkpoint.step_dir(run_dir, step)).get("metadata", {})
         if saved.get("stats"):
+            trained_on = saved.get("dataset")
+            if trained_on and Path(trained_on).resolve() != Path(ds.path).resolve():
+                print(
+                    f"note: {run_dir} was trained on {trained_on}, not {ds.path}; it keeps the "
+                    "normalisation stats it was trained with",
+                    file=sys.stderr,
+                )
             return saved["stats"]
     stats, upgraded = ds.normalization_stats()
     for name in upgraded:
@@ -626,6 +633,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         val_batch_fn=val_fn,
         tokens_per_batch=tokens,
         desc=config["kind"],
+        model_defaults=to_dict(GR2Config()),  # a run saved before a GR2Config field existed
     )
     summary = plots.write_summary(run_dir, config)
     if cfg.record and out["complete"]:  # a run paused by max_seconds records at its last step

@@ -33,7 +33,13 @@ def _steps(loss_fn):
 
 
 def _run(
-    run_dir, total, loss_fn=finetune_loss, batch_fn=window_batch, model=None, max_seconds=None
+    run_dir,
+    total,
+    loss_fn=finetune_loss,
+    batch_fn=window_batch,
+    model=None,
+    max_seconds=None,
+    model_defaults=None,
 ):
     params = init_params(jax.random.key(0), CFG, finetune=loss_fn is finetune_loss)
     step, evaluate = _steps(loss_fn)
@@ -54,6 +60,7 @@ def _run(
         config={"model": model or "tiny-test"},
         eval_step=evaluate,
         val_batch_fn=lambda i: window_batch(10_000 + i),
+        model_defaults=model_defaults,
     )
 
 
@@ -117,5 +124,20 @@ def test_resume_accepts_another_execution_setting_but_not_another_shape(tmp_path
     now = {"backbone": {**saved["backbone"], "remat": "dots", "scan_unroll": 2}, "grid": 2}
     assert _run(tmp_path, 6, model=now)["resumed_from"] == 4
     wider = {"backbone": {**now["backbone"], "width": 64}, "grid": 2}
-    with pytest.raises(checkpoint.CheckpointError, match="another model config"):
+    with pytest.raises(checkpoint.CheckpointError, match=r"backbone\.width: 32 -> 64"):
         _run(tmp_path, 8, model=wider)
+
+
+def test_resume_fills_fields_a_checkpoint_predates_from_the_defaults(tmp_path):
+    """A checkpoint saved before the config gained a field resumes when the run keeps that
+    field's default (what the checkpoint had), not when it sets another value; a loss weight
+    may change on resume."""
+    defaults = {"backbone": {"depth": 2}, "grid": 2, "new_flag": False, "gripper_weight": 0.01}
+    saved = {"backbone": {"depth": 2}, "grid": 2, "gripper_weight": 0.01}  # before new_flag
+    _run(tmp_path, 4, model=saved)
+    same = dict(saved, new_flag=False, gripper_weight=1.0)
+    with pytest.raises(checkpoint.CheckpointError, match="new_flag: '\\(absent\\)' -> False"):
+        _run(tmp_path, 6, model=same)  # without the defaults the absent field differs
+    with pytest.raises(checkpoint.CheckpointError, match="new_flag: False -> True"):
+        _run(tmp_path, 6, model=dict(same, new_flag=True), model_defaults=defaults)
+    assert _run(tmp_path, 6, model=same, model_defaults=defaults)["resumed_from"] == 4

@@ -487,6 +487,13 @@ def test_training_stats_upgrade_old_dataset_and_keep_a_resumed_runs_own(tmp_path
 
     # A run that resumes keeps the stats it was trained with, whatever the dataset says now.
     own = {**fresh, "robot_obs": {**fresh["robot_obs"], "mean": [9.0] * 15}}
-    checkpoint.save(run, 5, {"w": np.zeros(2, np.float32)}, metadata={"stats": own})
+    checkpoint.save(
+        run, 5, {"w": np.zeros(2, np.float32)}, metadata={"stats": own, "dataset": str(data)}
+    )
     assert training_stats(open_dataset(data), run) == own
     assert capsys.readouterr().err == ""
+    checkpoint.save(  # trained on another dataset: the same stats, and a note saying so
+        run, 6, {"w": np.zeros(2, np.float32)}, metadata={"stats": own, "dataset": "elsewhere"}
+    )
+    assert training_stats(open_dataset(data), run) == own
+    assert "was trained on elsewhere" in capsys.readouterr().err
