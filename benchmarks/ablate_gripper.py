@@ -21,10 +21,7 @@ moves the predicted gripper logit (0 = the policy ignores it). Writes <out>.json
 
 from __future__ import annotations
 
-import json
-import platform
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -33,25 +30,31 @@ import numpy as np
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax import checkpoint
-from gr2jax.config import apply_overrides
 from gr2jax.data.store import open_dataset
 from gr2jax.model import gr2
 from gr2jax.train import pipeline
 from gr2jax.train.batches import model_batch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # finetune_ablation, from anywhere
+from finetune_ablation import (  # noqa: E402
+    FINETUNE_OPTIONS,
+    curve_table,
+    device_name,
+    finetune_job,
+    parse_options,
+    run_job,
+    write_results,
+)
 
 DEFAULT_VARIANTS = (
     "reference:;weight1:gripper_weight=1;head_state:state_in_action_head=true;"
     "head_state_w1:gripper_weight=1 state_in_action_head=true"
 )
 DEFAULTS = {
-    "data": "data/demos_default",
-    "init": "runs/pretrain_tiny",
-    "preset": "tiny",
+    **FINETUNE_OPTIONS,
     "steps": "300",
     "seed": "0",
-    "val_episodes": "6",
     "val_every": "100",
-    "batch_size": "4",
     "variants": DEFAULT_VARIANTS,
     "work": "/tmp/ablate_gripper",
     "out": "benchmarks/results/gripper_cpu",
@@ -147,12 +150,7 @@ def markdown(res: dict) -> str:
             f"{r['wall_s']:.0f} |"
         )
     lines += ["", "Validation gripper BCE along the run:", ""]
-    steps = [c["step"] for c in res["runs"][0]["val_curve"]]
-    lines.append("| variant | " + " | ".join(f"step {s}" for s in steps) + " |")
-    lines.append("|---|" + "---|" * len(steps))
-    for r in res["runs"]:
-        cells = " | ".join(f"{c['gripper_bce']:.3f}" for c in r["val_curve"])
-        lines.append(f"| {r['variant']} | {cells} |")
+    lines += curve_table(res["runs"], "gripper_bce", {"variant": lambda r: r["variant"]}, ".3f")
     lines += ["", f"Command: `python benchmarks/ablate_gripper.py {res['argv']}`", ""]
     return "\n".join(lines)
 
@@ -168,37 +166,14 @@ def copy_accuracy(ds, episodes: range) -> float:
 
 
 def main(argv: list[str]) -> dict:
-    opts = dict(DEFAULTS)
-    for a in argv:
-        key, _, value = a.partition("=")
-        if key not in opts:
-            raise SystemExit(f"unknown argument {a!r}; expected one of {sorted(opts)}")
-        opts[key] = value
+    opts = parse_options(argv, DEFAULTS)
     ds = open_dataset(opts["data"])
     val_eps = range(len(ds) - int(opts["val_episodes"]), len(ds))
     runs = []
+    keys = ("loss", "arm_l1", "gripper_bce", "kl")
     for name, overrides in parse_variants(opts["variants"]):
-        run_dir = Path(opts["work"]) / name
-        base = pipeline.FinetuneConfig(
-            preset=opts["preset"],
-            data=opts["data"],
-            init=opts["init"],
-            run_dir=str(run_dir),
-            steps=int(opts["steps"]),
-            batch_size=int(opts["batch_size"]),
-            val_episodes=int(opts["val_episodes"]),
-            val_every=int(opts["val_every"]),
-            ckpt_every=int(opts["steps"]),
-            seed=int(opts["seed"]),
-            record=False,
-        )
-        job = apply_overrides(base, overrides)
-        t0 = time.perf_counter()
-        pipeline.run_finetune(job)
-        wall = time.perf_counter() - t0
-        rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-        curve = [r for r in rows if r.get("split") == "val"]
-        keys = ("loss", "arm_l1", "gripper_bce", "kl")
+        job = finetune_job(opts, Path(opts["work"]) / name, int(opts["seed"]), overrides)
+        wall, curve = run_job(job)
         runs.append(
             {
                 "variant": name,
@@ -206,11 +181,11 @@ def main(argv: list[str]) -> dict:
                 "wall_s": wall,
                 "final_val": {k: curve[-1][k] for k in keys},
                 "val_curve": [{"step": c["step"], **{k: c[k] for k in keys}} for c in curve],
-                "probe": probe(run_dir, job, int(opts["probe_batches"])),
+                "probe": probe(Path(job.run_dir), job, int(opts["probe_batches"])),
             }
         )
     res = {
-        "device": f"{jax.devices()[0].platform} ({platform.machine()}, {jax.device_count()} dev)",
+        "device": device_name(),
         "options": opts,
         "argv": " ".join(argv),
         "episodes": len(ds),
@@ -218,12 +193,7 @@ def main(argv: list[str]) -> dict:
         "copy_accuracy": copy_accuracy(ds, val_eps),
         "runs": runs,
     }
-    out = Path(opts["out"])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(res, indent=1) + "\n")
-    out.with_suffix(".md").write_text(markdown(res))
-    print(markdown(res))
-    return res
+    return write_results(res, opts["out"], markdown)
 
 
 if __name__ == "__main__":

@@ -83,17 +83,23 @@ def test_video_round_trip(tmp_path):
         )
 
 
-def test_stats_match_numpy(tmp_path, episodes, template):
-    rng = np.random.default_rng(1)
-    for ep in episodes:  # a constant dim: std floored, quantiles exact
-        ep["robot_obs"][:, 6] = 0.04
-        # The TCP roll pointing down: around pi, flipping sign (the wrapped dims' case).
+def _write_with_flipping_roll(path, episodes, template, seed):
+    """The episodes with the TCP roll pointing down (around pi, flipping sign: the wrapped
+    dims' case), written as a dataset; opened."""
+    rng = np.random.default_rng(seed)
+    for ep in episodes:
         roll = np.pi + 0.05 * rng.standard_normal(len(ep["robot_obs"]))
         ep["robot_obs"][:, 3] = (roll + np.pi) % (2 * np.pi) - np.pi
-    with DatasetWriter(tmp_path / "d", template) as w:
+    with DatasetWriter(path, template) as w:
         for ep in episodes:
             w.add_episode(**ep)
-    stats = open_dataset(tmp_path / "d").meta["stats"]
+    return open_dataset(path)
+
+
+def test_stats_match_numpy(tmp_path, episodes, template):
+    for ep in episodes:  # a constant dim: std floored, quantiles exact
+        ep["robot_obs"][:, 6] = 0.04
+    stats = _write_with_flipping_roll(tmp_path / "d", episodes, template, seed=1).meta["stats"]
     for name in ("robot_obs", "actions"):
         x = np.concatenate([ep[name] for ep in episodes]).astype(np.float64)
         s = {k: np.asarray(v) for k, v in stats[name].items() if k not in ("count", "wrapped")}
@@ -125,14 +131,7 @@ def test_stats_match_numpy(tmp_path, episodes, template):
 def test_old_stats_get_wrapped_angles_on_read(tmp_path, episodes, template):
     """A dataset whose meta.json predates the wrapped angles: normalization_stats gives them
     the circular stats a fresh finalize would write, and leaves meta.json as it is."""
-    rng = np.random.default_rng(2)
-    for ep in episodes:
-        roll = np.pi + 0.05 * rng.standard_normal(len(ep["robot_obs"]))
-        ep["robot_obs"][:, 3] = (roll + np.pi) % (2 * np.pi) - np.pi
-    with DatasetWriter(tmp_path / "d", template) as w:
-        for ep in episodes:
-            w.add_episode(**ep)
-    fresh = open_dataset(tmp_path / "d").meta["stats"]
+    fresh = _write_with_flipping_roll(tmp_path / "d", episodes, template, seed=2).meta["stats"]
     stats, upgraded = open_dataset(tmp_path / "d").normalization_stats()
     assert upgraded == [] and stats == fresh  # already wrapped: unchanged
 
