@@ -618,6 +618,7 @@ OWN_REPORT = {
     "gripper_long_cpu": "the reference gripper run of gripper_cpu.md, five times as long",
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
+    "user_pass_cpu": "pretrain, finetune and eval-sim from a fresh clone, in user_pass_cpu.md",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
 }
 
