@@ -92,14 +92,7 @@ def probe(run_dir: Path, job, batches: int) -> dict:
 
     @jax.jit
     def first_logit(p, obs, txt):
-        layout = gr2.make_layout(mcfg, finetune=True, frames=False)
-        hidden = gr2.forward(p, mcfg, dict(obs, text=txt), layout)
-        ctx = hidden[:, -1, layout.slot(gr2.ACTION_QUERY)[0]]
-        z = jnp.zeros((ctx.shape[0], mcfg.latent_dim), jnp.float32)
-        from gr2jax.model import cvae
-
-        _, g = cvae.decode_actions(p["action_head"], mcfg, ctx, z, obs["state"][:, -1])
-        return g[:, 0]
+        return gr2.action_outputs(p, mcfg, obs, txt)[1][:, 0]
 
     right = total = 0
     moved = []

@@ -498,6 +498,20 @@ def with_wrapped_angles(stats: dict, read, dims: Sequence[int]) -> dict:
     return {**stats, "mean": mean, "std": std, "wrapped": list(dims)}
 
 
+def wrap_angle_stats(
+    stats: dict, arrays: Callable[[str], Iterable[np.ndarray]]
+) -> tuple[dict, list[str]]:
+    """`stats` ({name: compute_stats result}) with the WRAPPED_DIMS of each name that has no
+    "wrapped" yet given their circular stats; arrays(name) streams that name's [T, D] arrays.
+    Returns (stats, the names changed)."""
+    stats, changed = dict(stats), []
+    for name, dims in WRAPPED_DIMS.items():
+        if name in stats and "wrapped" not in stats[name]:
+            stats[name] = with_wrapped_angles(stats[name], lambda n=name: arrays(n), dims)
+            changed.append(name)
+    return stats, changed
+
+
 def wrapped_deviation(x, mean, wrapped: Sequence[int] = ()):
     """x - mean over the last axis, the dims in `wrapped` wrapped to [-pi, pi): what is
     z-scored. NumPy or JAX arrays. `wrapped` indexes the stats' full vector, so for an x that
@@ -603,18 +617,11 @@ class Dataset:
         is). Returns (stats, names of the stats recomputed). A dataset written before the roll
         was wrapped would otherwise z-score a roll that flips sign at +-pi with a linear std
         of about 3 rad. Video datasets have no stats: ({}, [])."""
-        stats = dict(self.meta.get("stats") or {})
-        upgraded = []
-        for name, dims in WRAPPED_DIMS.items():
-            if name not in stats or "wrapped" in stats[name]:
-                continue
 
-            def arrays(n=name):
-                return (self.episode(i, mmap=True)[n] for i in range(len(self)))
+        def arrays(name):
+            return (self.episode(i, mmap=True)[name] for i in range(len(self)))
 
-            stats[name] = with_wrapped_angles(stats[name], arrays, dims)
-            upgraded.append(name)
-        return stats, upgraded
+        return wrap_angle_stats(dict(self.meta.get("stats") or {}), arrays)
 
     def validate(self) -> None:
         """Check every episode's files (headers only: arrays are memory-mapped, not read)."""
@@ -878,14 +885,8 @@ class DatasetWriter:
         def arrays(name):
             return (np.load(f / f"{name}.npy", mmap_mode="r") for f in folders)
 
-        out = {}
-        for name in STATS_OF:
-            out[name] = compute_stats(lambda n=name: arrays(n))
-            if WRAPPED_DIMS.get(name):
-                out[name] = with_wrapped_angles(
-                    out[name], lambda n=name: arrays(n), WRAPPED_DIMS[name]
-                )
-        return out
+        out = {name: compute_stats(lambda n=name: arrays(n)) for name in STATS_OF}
+        return wrap_angle_stats(out, arrays)[0]
 
     def _build_meta(self) -> dict:
         t = self.template

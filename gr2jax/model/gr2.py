@@ -396,19 +396,15 @@ def finetune_loss(params, cfg: GR2Config, batch, key, *, axis_name=None):
 
 
 # --- inference -----------------------------------------------------------------------------------
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def predict_actions(params, cfg: GR2Config, obs, text):
-    """The action chunk for the newest step (T-1), z = 0: one short pass without frame queries.
-
-    obs: {"codes" [B, T, V, N], "state" [B, T, 7], "step_mask" [B, T]}; text [B, 384].
-    Returns [B, k, 7]: normalised arm actions and the gripper as +1 (open) / -1 (close).
-    """
+def action_outputs(params, cfg: GR2Config, obs, text):
+    """(arm [B, k, 6] normalised, gripper_logit [B, k]) for the newest step (T-1), z = 0: one
+    short pass without frame queries. `predict_actions` without the gripper's threshold."""
     layout = make_layout(cfg, finetune=True, frames=False)
     batch = dict(obs, text=text)
     hidden = forward(params, cfg, batch, layout)
     ctx = hidden[:, -1, layout.slot(ACTION_QUERY)[0]]
     z = jnp.zeros((ctx.shape[0], cfg.latent_dim), jnp.float32)
-    arm, grip_logit = cvae.decode_actions(
+    return cvae.decode_actions(
         params["action_head"],
         cfg,
         ctx,
@@ -416,6 +412,16 @@ def predict_actions(params, cfg: GR2Config, obs, text):
         obs["state"][:, -1].astype(jnp.float32),
         dtype=compute_dtype(cfg),
     )
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def predict_actions(params, cfg: GR2Config, obs, text):
+    """The action chunk for the newest step (T-1), z = 0: one short pass without frame queries.
+
+    obs: {"codes" [B, T, V, N], "state" [B, T, 7], "step_mask" [B, T]}; text [B, 384].
+    Returns [B, k, 7]: normalised arm actions and the gripper as +1 (open) / -1 (close).
+    """
+    arm, grip_logit = action_outputs(params, cfg, obs, text)
     return jnp.concatenate([arm, jnp.where(grip_logit > 0, 1.0, -1.0)[..., None]], -1)
 
 
