@@ -44,7 +44,7 @@ from gr2jax.tokenizer.model import (
     init_tokenizer,
 )
 from gr2jax.tokenizer.report import evaluate, write_report
-from gr2jax.train.loop import TrainingDiverged
+from gr2jax.train.loop import TrainingDiverged, truncate_log
 
 CHECKPOINT_KIND = "gr2jax.tokenizer"
 # Fields that may differ between a checkpoint and the config that resumes or loads it.
@@ -527,6 +527,7 @@ def train(
 
     log_path = run_dir / "metrics.jsonl"
     run_dir.mkdir(parents=True, exist_ok=True)
+    truncate_log(log_path, start)
     bar = tqdm(
         total=cfg.steps, initial=start, desc="tokenizer", disable=not progress, dynamic_ncols=True
     )

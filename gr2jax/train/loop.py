@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -63,8 +64,10 @@ def _append_jsonl(path: Path, record: dict) -> None:
         f.write(json.dumps(record) + "\n")
 
 
-def _truncate_log(path: Path, from_step: int) -> None:
-    """On resume, drop log lines past the checkpoint so the curve has no duplicate steps."""
+def truncate_log(path: Path, from_step: int) -> None:
+    """On resume, drop log lines past the checkpoint (a run killed between a log point and its
+    next checkpoint wrote them, and will again), so the curve has no duplicate steps. Written
+    to a temporary file and renamed, so a kill here loses no line."""
     if not path.exists():
         return
     kept = [
@@ -72,7 +75,9 @@ def _truncate_log(path: Path, from_step: int) -> None:
         for line in path.read_text().splitlines()
         if line and json.loads(line)["step"] <= from_step
     ]
-    path.write_text("".join(line + "\n" for line in kept))
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(line + "\n" for line in kept))
+    os.replace(tmp, path)
 
 
 def restore_or_init(
@@ -130,7 +135,7 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     log_path = run_dir / "metrics.jsonl"
     state, start = restore_or_init(run_dir, init_state, config, model_defaults)
-    _truncate_log(log_path, start)
+    truncate_log(log_path, start)
     mesh = make_mesh(loop.num_devices)
     dp = cached_data_parallel(train_step, mesh, loop.backend, donate_state=True)
     dp_eval = cached_data_parallel(eval_step, mesh, loop.backend) if eval_step else None

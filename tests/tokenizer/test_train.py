@@ -155,8 +155,15 @@ def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(
     cfg = _small_cfg(tmp_path / "resumed")
     first = train(cfg, frames, stop_at=3, progress=False, report=False)
     assert first["step"] == 3 and checkpoint.latest_step(cfg.run_dir) == 3
+    log = tmp_path / "resumed" / "metrics.jsonl"
+    with open(log, "a") as f:  # a run killed after logging step 4 but before saving it
+        f.write(json.dumps({"step": 4, "split": "train", "loss": 9.0}) + "\n")
     second = train(cfg, frames, progress=False, report=False)
     assert second["start_step"] == 3 and second["step"] == 6
+    logged = [json.loads(x) for x in log.read_text().splitlines()]
+    # stop_at logs its last step (3); the orphaned step-4 line is gone, the resumed one kept
+    assert [r["step"] for r in logged] == [2, 3, 4, 6]
+    assert logged[2]["loss"] != 9.0
     a = load_tokenizer(cfg.run_dir).params
     b = load_tokenizer(run_dir).params
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
