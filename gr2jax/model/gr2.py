@@ -342,13 +342,11 @@ def action_loss(
     return arm_l, grip_l, kl
 
 
-def pretrain_loss(params, cfg: GR2Config, batch, key=None, *, axis_name=None):
-    """Language-conditioned video prediction: mean cross-entropy over views.
-
-    axis_name: set by a data-parallel step, so that the means are over the global batch's real
-    targets (`_denominator`)."""
-    del key
-    layout = make_layout(cfg, finetune=False)
+def _forward_and_video_loss(params, cfg: GR2Config, batch, finetune: bool, axis_name):
+    """The backbone pass and the video cross-entropy both losses share:
+    (hidden, layout, per-view CE [V], per-view accuracy [V]); future frames past an episode's
+    end (target_mask) and padded steps (step_mask) do not count."""
+    layout = make_layout(cfg, finetune=finetune)
     hidden = forward(params, cfg, batch, layout)
     per_view, acc = video_loss(
         video_logits(params, cfg, hidden, layout),
@@ -356,6 +354,16 @@ def pretrain_loss(params, cfg: GR2Config, batch, key=None, *, axis_name=None):
         batch["target_mask"] & batch["step_mask"],
         axis_name,
     )
+    return hidden, layout, per_view, acc
+
+
+def pretrain_loss(params, cfg: GR2Config, batch, key=None, *, axis_name=None):
+    """Language-conditioned video prediction: mean cross-entropy over views.
+
+    axis_name: set by a data-parallel step, so that the means are over the global batch's real
+    targets (`_denominator`)."""
+    del key
+    _, _, per_view, acc = _forward_and_video_loss(params, cfg, batch, False, axis_name)
     loss = jnp.mean(per_view)
     return loss, {"loss": loss, "video_ce": loss, "video_acc": jnp.mean(acc)}
 
@@ -365,14 +373,7 @@ def finetune_loss(params, cfg: GR2Config, batch, key, *, axis_name=None):
 
     key: a scalar key or [B] per-sample keys for the cVAE's posterior sample (`action_loss`);
     axis_name: as in `pretrain_loss`."""
-    layout = make_layout(cfg, finetune=True)
-    hidden = forward(params, cfg, batch, layout)
-    per_view, acc = video_loss(
-        video_logits(params, cfg, hidden, layout),
-        batch["target_codes"],
-        batch["target_mask"] & batch["step_mask"],
-        axis_name,
-    )
+    hidden, layout, per_view, acc = _forward_and_video_loss(params, cfg, batch, True, axis_name)
     action_out = hidden[:, :, layout.slot(ACTION_QUERY)[0]]
     action_mask = batch["action_mask"] & batch["step_mask"][..., None]
     arm_l, grip_l, kl = action_loss(
