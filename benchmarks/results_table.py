@@ -621,6 +621,7 @@ OWN_REPORT = {
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "user_pass_cpu": "pretrain, finetune and eval-sim from a fresh clone, in user_pass_cpu.md",
+    "text_encoder_cpu": "our MiniLM-L6 against sentence-transformers' stored vectors",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
 }
 
