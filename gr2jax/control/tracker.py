@@ -101,7 +101,7 @@ class TrackerConfig:
     posture_cost: float = 1e-2
     posture: tuple[float, ...] = tuple(float(v) for v in robot.READY_QPOS)
     manipulability_cost: float = 0.1
-    manipulability_min: float = 0.02  # w_min; the ready pose has w ~ 0.07 (6-D, m and rad)
+    manipulability_min: float = 0.02  # w_min; the ready pose has w = 0.060 (6-D, m and rad)
     damping: float = 1e-4  # global LM damping of the QP
     max_joint_vel: tuple[float, ...] = GEN3_MAX_JOINT_VEL
     collision: bool = True

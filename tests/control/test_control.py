@@ -204,6 +204,9 @@ def test_manipulability_gradient_matches_finite_differences():
         mujoco.mj_jacSite(m, d, jp, jr, site)
         return tk.manipulability_and_grad(np.concatenate([jp, jr])[:, dofs])
 
+    # The hinge is silent at the ready pose (w 0.060), so it does not bias normal tracking.
+    w_ready, _ = w_and_grad(robot.READY_QPOS)
+    assert 0.05 < w_ready and w_ready > 2 * tk.TrackerConfig().manipulability_min
     q = robot.READY_QPOS + 0.1
     _, g = w_and_grad(q)
     eye = np.eye(7) * 1e-6
