@@ -30,8 +30,10 @@ import numpy as np
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax import checkpoint
+from gr2jax.config import from_dict
 from gr2jax.data.store import open_dataset
 from gr2jax.model import gr2
+from gr2jax.model.config import GR2Config
 from gr2jax.train import pipeline
 from gr2jax.train.batches import model_batch
 
@@ -84,8 +86,8 @@ def probe(run_dir: Path, job, batches: int) -> dict:
     state, meta = checkpoint.restore(checkpoint.step_dir(run_dir, step))
     params = state["params"]
     ds = open_dataset(job.data)
-    tmeta, codes, grid = pipeline._load_tokens(meta["metadata"]["token_store"])
-    mcfg = pipeline.model_config(job, tmeta, grid)
+    _, codes, _ = pipeline._load_tokens(meta["metadata"]["token_store"])
+    mcfg = from_dict(GR2Config, meta["config"]["model"])  # the model the run trained
     text = pipeline._text_table(ds, run_dir)
     stats = pipeline.training_stats(ds, run_dir)
     _, val_s, _ = pipeline._samplers(ds, codes, mcfg, job)

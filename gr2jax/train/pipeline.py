@@ -71,12 +71,14 @@ class JobConfig:
     attention: Literal["", "xla", "cudnn"] = ""  # "" keeps the preset's (xla); cudnn on GPU
     remat: Literal["", "none", "full", "dots", "dots_no_batch"] = ""  # "": the preset's
     scan_unroll: int = -1  # -1 keeps the preset's (0 = auto: every layer on a GPU); see nn.stack
-    # Image codes per side per view; 0 keeps the preset's (8, a tokenizer with downsample 8 on
-    # 64x64 frames). 16 fits downsample 4: four times the image tokens of every step.
+    # Image codes per side per view: 0 takes the token store's (8 from the default tokenizer,
+    # downsample 8 on 64x64 frames; 16 from downsample 4); a number is checked against it.
     grid: int = 0
-    # Codes per image token along each side (GR2Config.code_patch): 2 with grid=16 keeps the
-    # transformer at the 8x8 tokens per view of the default, each token carrying 2x2 codes.
-    code_patch: int = 1
+    # Codes per image token along each side (GR2Config.code_patch). 0 (auto): the pre-trained
+    # model's when fine-tuning from one, else the block that keeps the preset's tokens per view
+    # (2 on a 16x16 store for the 8x8 presets: each token carries 2x2 codes). 1: a token per
+    # code (a 16x16 store then costs four times the image tokens of every step).
+    code_patch: int = 0
     backend: Literal["shard_map", "pmap"] = "shard_map"
     num_devices: int = 0  # 0: all visible devices
     record: bool = True  # rerun recording + PNG of predicted vs real next frames
@@ -109,10 +111,10 @@ class JobConfig:
         if self.max_seconds < 0:
             raise ConfigError(f"max_seconds must be >= 0 (0 = no limit), got {self.max_seconds}")
         if self.grid < 0:
-            raise ConfigError(f"grid must be >= 0 (0 = the preset's), got {self.grid}")
-        if self.code_patch < 1:
+            raise ConfigError(f"grid must be >= 0 (0 = the token store's), got {self.grid}")
+        if self.code_patch < 0:
             raise ConfigError(
-                f"code_patch must be >= 1 (1 = a token per code), got {self.code_patch}"
+                f"code_patch must be >= 0 (0 = auto, 1 = a token per code), got {self.code_patch}"
             )
 
 
@@ -309,10 +311,41 @@ def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
     return str(store)
 
 
-def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
+def auto_code_patch(grid: int, preset_grid: int, pre_model: dict | None = None) -> int:
+    """code_patch=0's choice: the pre-trained model's block (a fine-tune keeps its
+    pre-training's tokens), else the one that gives the preset's image tokens per view on this
+    code grid (16 on an 8x8 preset: 2), else 1 (a token per code)."""
+    if pre_model is not None and pre_model.get("grid", preset_grid) == grid:
+        return int(pre_model.get("code_patch", 1))  # saved before code blocks existed: 1
+    if grid > preset_grid and grid % preset_grid == 0:
+        return grid // preset_grid
+    return 1
+
+
+def grid_notice(cfg: JobConfig, model_cfg: GR2Config) -> str | None:
+    """A note when the token store's code grid is not the preset's: what each image token
+    carries, and the option that changes it."""
+    preset_grid = get_preset("gr2", cfg.preset).grid
+    if model_cfg.grid == preset_grid:
+        return None
+    p, n = model_cfg.code_patch, model_cfg.tokens_per_view
+    how = "chosen by code_patch=0" if cfg.code_patch == 0 else "as asked"
+    other = "code_patch=1 gives a token per code" if p > 1 else "code_patch=0 picks the block"
+    return (
+        f"note: the token store has {model_cfg.grid}x{model_cfg.grid} codes per view (preset "
+        f"{cfg.preset!r}: {preset_grid}x{preset_grid}); {p}x{p} codes per image token ({how}), "
+        f"{n} image tokens per view; {other}"
+    )
+
+
+def model_config(
+    cfg: JobConfig, store_meta: dict, grid: int, pre_model: dict | None = None
+) -> GR2Config:
     """The job's preset fitted to its token store: its views (static and wrist where it has
     them, else all), its codebook size, one code table per view when each view has its own
-    tokenizer, and its code grid if that is the job's (`grid`, else the preset's)."""
+    tokenizer, and its code grid (checked against the job's `grid` if one is given), with
+    `code_patch` codes per image token (0: `auto_code_patch`, given the pre-trained model's
+    config `pre_model` when fine-tuning from one)."""
     views = tuple(v for v in ("static", "wrist") if v in store_meta["views"])
     views = views or tuple(store_meta["views"])
     tokenizer = store_meta["tokenizer"]
@@ -325,16 +358,16 @@ def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
         remat=cfg.remat or bb.remat,
         scan_unroll=bb.scan_unroll if cfg.scan_unroll < 0 else cfg.scan_unroll,
     )
-    want = cfg.grid or base.grid
-    if grid != want:
+    if cfg.grid and grid != cfg.grid:
         raise ConfigError(
-            f"the token store has {grid}x{grid} codes per view, preset {cfg.preset!r} "
-            f"expects {want}x{want}: pass grid={grid} to train on these codes, or use a "
-            f"tokenizer with downsample image_size/{want}"
+            f"the token store has {grid}x{grid} codes per view, this run asks for grid="
+            f"{cfg.grid}: leave grid= out to train on the store's codes, or use a tokenizer "
+            f"with downsample image_size/{cfg.grid}"
         )
-    if grid % cfg.code_patch:
+    code_patch = cfg.code_patch or auto_code_patch(grid, base.grid, pre_model)
+    if grid % code_patch:
         raise ConfigError(
-            f"code_patch={cfg.code_patch} does not divide the token store's {grid}x{grid} code "
+            f"code_patch={code_patch} does not divide the token store's {grid}x{grid} code "
             f"grid: each image token takes a code_patch x code_patch block of codes"
         )
     head = {}  # fine-tuning's action-head options (pre-training has no action head)
@@ -347,7 +380,7 @@ def model_config(cfg: JobConfig, store_meta: dict, grid: int) -> GR2Config:
         **head,
         backbone=bb,
         grid=grid,
-        code_patch=cfg.code_patch,
+        code_patch=code_patch,
         codebook_size=tokenizer["codebook_size"],
         views=views,
         per_view_codes=not tokenizer["config"].get("shared_views", True),
@@ -557,9 +590,12 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     else:
         token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step, ds.episode_lengths)
     tmeta, codes, grid = _load_tokens(token_store)
-    model_cfg = model_config(cfg, tmeta, grid)
+    model_cfg = model_config(cfg, tmeta, grid, pre_model)
     if pre_model is not None:  # before the text cache, the samplers and the restore
         check_pretrained_compatible(pre_model, model_cfg, cfg.init)
+    notice = grid_notice(cfg, model_cfg)
+    if notice:
+        print(notice, file=sys.stderr)
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     text_table = _text_table(ds, run_dir)

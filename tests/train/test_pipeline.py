@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gr2jax import checkpoint
-from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset
+from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
 from gr2jax.data.store import DatasetWriter
 from gr2jax.train.pipeline import FinetuneConfig, PretrainConfig, run_finetune, run_pretrain
 
@@ -333,7 +333,6 @@ def test_finetune_variants_and_fraction_select_episodes(tiny_runs, tmp_path):
 def test_pretrained_compatibility_ignores_execution_settings_only():
     """Fine-tuning may compute the pre-trained weights another way (remat, unroll, dtype), and
     a checkpoint saved before a field existed still loads; another shape is refused."""
-    from gr2jax.config import to_dict
     from gr2jax.train.pipeline import check_pretrained_compatible
 
     cfg = get_preset("gr2", "tiny")
@@ -361,7 +360,7 @@ def test_pretrained_compatibility_ignores_execution_settings_only():
 
 
 def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
-    from gr2jax.train.pipeline import model_config
+    from gr2jax.train.pipeline import auto_code_patch, grid_notice, model_config
 
     def store(shared, views=("wrist", "static", "top")):
         tokenizer = {"codebook_size": 512, "config": {"shared_views": shared}}
@@ -373,18 +372,34 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
     assert not shared.per_view_codes
     assert model_config(job, store(False), 8).per_view_codes  # per-view tokenizers
     assert model_config(job, store(True, views=("top",)), 8).views == ("top",)
-    with pytest.raises(ConfigError, match="16x16 codes per view, preset 'tiny' expects 8x8"):
-        model_config(job, store(True), 16)
-    assert model_config(PretrainConfig(preset="tiny", grid=16), store(True), 16).grid == 16
+    assert (shared.grid, shared.code_patch) == (8, 1) and grid_notice(job, shared) is None
+    # A 16x16 store (a 4x-downsampling tokenizer): by default 2x2 codes per image token, the
+    # tokens of the 8x8 preset, with a note saying so and how to change it.
+    auto = model_config(job, store(True), 16)
+    assert (auto.grid, auto.code_patch, auto.tokens_per_view) == (16, 2, 64)
+    assert "2x2 codes per image token (chosen by code_patch=0), 64 image tokens" in grid_notice(
+        job, auto
+    )
+    assert model_config(PretrainConfig(preset="tiny", grid=16), store(True), 16) == auto
+    per_code = PretrainConfig(preset="tiny", code_patch=1)
+    assert model_config(per_code, store(True), 16).tokens_per_view == 256  # a token per code
+    assert "(as asked), 256 image tokens" in grid_notice(
+        per_code, model_config(per_code, store(True), 16)
+    )
+    # A fine-tune keeps its pre-training's block, also one saved before code blocks existed.
+    pre = to_dict(model_config(per_code, store(True), 16))
+    assert model_config(job, store(True), 16, pre_model=pre).code_patch == 1
+    assert model_config(job, store(True), 16, pre_model={"grid": 16}).code_patch == 1
+    assert model_config(job, store(True), 8, pre_model=pre).code_patch == 1  # other grid
+    assert auto_code_patch(12, 8) == 1 and auto_code_patch(32, 8) == 4
+    with pytest.raises(ConfigError, match="16x16 codes per view, this run asks for grid=8"):
+        model_config(PretrainConfig(preset="tiny", grid=8), store(True), 16)
     with pytest.raises(ConfigError, match="grid must be >= 0"):
         PretrainConfig(grid=-1)
-    # 16x16 codes in 2x2 blocks: the tokens of the 8x8 default.
-    patched = model_config(PretrainConfig(preset="tiny", grid=16, code_patch=2), store(True), 16)
-    assert (patched.grid, patched.code_patch, patched.tokens_per_view) == (16, 2, 64)
     with pytest.raises(ConfigError, match="code_patch=3 does not divide the token store's 16x16"):
-        model_config(PretrainConfig(preset="tiny", grid=16, code_patch=3), store(True), 16)
-    with pytest.raises(ConfigError, match="code_patch must be >= 1"):
-        PretrainConfig(code_patch=0)
+        model_config(PretrainConfig(preset="tiny", code_patch=3), store(True), 16)
+    with pytest.raises(ConfigError, match="code_patch must be >= 0"):
+        PretrainConfig(code_patch=-1)
 
 
 def _tokenizer_copy(root, dest, *, perturb: bool):
