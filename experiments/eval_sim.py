@@ -3,7 +3,7 @@
     python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune] [n=8]
         [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
         [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...] [attention=...]
-        [policy_batch=256] [wall_contacts=false]
+        [policy_batch=256] [wall_contacts=false] [worlds=0] [max_seconds=0]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
         gr2 (a GR-2 fine-tuning checkpoint `ckpt=`; its tokenizer comes from the checkpoint's
@@ -17,9 +17,15 @@ dtype, attention   GR-2 inference overrides of the checkpoint's backbone (e.g. d
         attention=cudnn on a GPU; parameters stay as saved). Default: as trained.
 policy_batch   worlds per GR-2 transformer pass (bounds memory at n=1000; 0 = all at once).
 wall_contacts  blocks also collide with the drawer walls and door (EnvConfig.wall_contacts).
+worlds  sequences run as parallel worlds at once (0 = all n). With fewer than n the evaluation
+        runs in parts, each saved to out/parts/ as it finishes (gr2jax/eval/parts.py): the same
+        command resumes at the first missing part, and another evaluation's parts are refused.
+max_seconds    stop after the part that ends past this much wall-clock (0 = no limit), with
+        exit status 75; run the same command again to go on (time-limited slots).
 
 Writes out/results.json and out/results.md and prints the results table. Exit status 2: an
-option, path or checkpoint that is wrong (the message says what was expected).
+option, path or checkpoint that is wrong (the message says what was expected); 75: paused by
+max_seconds (the finished parts are kept).
 """
 
 from __future__ import annotations
@@ -49,6 +55,8 @@ KEYS = {
     "attention": str,
     "policy_batch": int,
     "wall_contacts": bool,
+    "worlds": int,
+    "max_seconds": float,
 }
 POLICIES = ("expert", "random", "gr2")
 BACKBONE_KEYS = ("dtype", "attention")  # GR-2 inference overrides of TransformerConfig fields
@@ -74,6 +82,8 @@ def parse(argv: list[str]) -> dict:
         "attention": "",
         "policy_batch": 256,
         "wall_contacts": False,
+        "worlds": 0,
+        "max_seconds": 0.0,
     }
     for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
         if text == "" and key in ("ckpt", "tokenizer", "out", *BACKBONE_KEYS):
@@ -97,6 +107,16 @@ def parse(argv: list[str]) -> dict:
         raise ConfigError(f"variant={args['variant']!r}; expected one of {', '.join(VARIANTS)}")
     if not 0 <= args["record"] <= args["n"]:
         raise ConfigError(f"record={args['record']} must be in 0..n={args['n']}")
+    if args["worlds"] < 0 or args["max_seconds"] < 0:
+        raise ConfigError(
+            f"worlds={args['worlds']} and max_seconds={args['max_seconds']:g} must be >= 0 "
+            "(0 = all n at once / no time limit)"
+        )
+    if args["worlds"] and args["record"] > args["worlds"]:
+        raise ConfigError(
+            f"record={args['record']} must be <= worlds={args['worlds']}: the recorded "
+            "sequences are the first part's"
+        )
     if not args["out"]:
         args["out"] = f"runs/eval/{args['policy']}_{args['variant']}_n{args['n']}"
     return args
@@ -142,29 +162,15 @@ def main(argv: list[str]) -> int:
 def run(args: dict) -> int:
     import jax
 
-    from gr2jax.eval import benchmark, report
+    from gr2jax.errors import PAUSED_EXIT_STATUS
+    from gr2jax.eval import benchmark, parts, report
     from gr2jax.eval.rollout import ExecRule
+    from gr2jax.eval.sequences import evaluation_sequences
     from gr2jax.sim.instructions import EVAL_INSTRUCTION
 
     t0 = time.perf_counter()
     rule = ExecRule.parse(args["exec"])
-    env, policy, params, info = build(args)
-    record = tuple(range(args["record"]))
-    out = benchmark.evaluate(
-        policy,
-        params,
-        env,
-        n=args["n"],
-        variant=args["variant"],
-        rule=rule,
-        max_steps=args["max_steps"],
-        chunk_steps=args["chunk_steps"],
-        record=record,
-        seed=args["seed"],
-        progress=args["progress"],
-    )
-    timing = dict(out["timing"], total_s=round(time.perf_counter() - t0, 3))
-    devices = jax.devices()
+    plan = parts.plan_parts(args["n"], args["worlds"])
     config = {
         "policy": args["policy"],
         "n": args["n"],
@@ -175,27 +181,75 @@ def run(args: dict) -> int:
         "seed": args["seed"],
         "ckpt": args["ckpt"] or None,
         "wall_contacts": args["wall_contacts"],
-        "device": f"{devices[0].platform}:{devices[0].device_kind}",
     }
+    store, done = None, {}
+    if len(plan) > 1:  # checked before the policy is built: a refusal costs nothing
+        manifest = dict(config, tokenizer=args["tokenizer"] or None, parts=plan)
+        store = parts.PartStore(f"{args['out']}/parts", manifest)
+        done = store.done()
+        if done:
+            print(f"resuming {args['out']}: {len(done)} of {len(plan)} parts done")
+    env, policy, params, info = build(args)
+    sequences = evaluation_sequences(args["n"])
+    programs = {}  # the compiled rollout, shared by the parts (one shape: `worlds` worlds)
+    records = dict(done)
+    for k, (start, stop) in enumerate(plan):
+        if k in records:
+            continue
+        record = tuple(range(args["record"])) if k == 0 else ()
+        out = benchmark.evaluate(
+            policy,
+            params,
+            env,
+            sequences=sequences[start:stop],
+            pad_to=plan[0][1],
+            rule=rule,
+            max_steps=args["max_steps"],
+            chunk_steps=args["chunk_steps"],
+            record=record,
+            seed=parts.part_seed(args["seed"], k),
+            progress=args["progress"],
+            programs=programs,
+        )
+        for s in out["sequences"]:
+            s["index"] += start
+        records[k] = {"sequences": out["sequences"], "timing": out["timing"]}
+        if store is not None:
+            store.write(k, records[k])
+        if record:
+            rrd = report.write_recording(
+                f"{args['out']}/recording.rrd",
+                out["result"].recording,
+                record,
+                [s["tasks"] for s in out["sequences"]],
+                EVAL_INSTRUCTION,
+                imagined_ahead=info.get("delta_t") or 0,
+            )
+            print(f"recording: {rrd}")
+        left = len(plan) - len(records)
+        if left and args["max_seconds"] and time.perf_counter() - t0 >= args["max_seconds"]:
+            print(
+                f"evaluation paused after part {k + 1} of {len(plan)} (max_seconds="
+                f"{args['max_seconds']:g}): {args['out']}/parts; run the same command again "
+                "to resume"
+            )
+            return PAUSED_EXIT_STATUS
+    metrics, timing, per_seq = parts.merge_parts([records[k] for k in range(len(plan))])
+    timing = dict(timing, total_s=round(time.perf_counter() - t0, 3))
+    if len(plan) == 1:
+        timing.pop("parts")  # one batch, as before parts existed
+    devices = jax.devices()
+    config["device"] = f"{devices[0].platform}:{devices[0].device_kind}"
+    if len(plan) > 1:
+        config["worlds"] = plan[0][1]
     results = {
         "config": config,
         "policy_info": info,
-        "metrics": out["metrics"],
+        "metrics": metrics,
         "timing": timing,
-        "sequences": out["sequences"],
+        "sequences": per_seq,
     }
     js, md = report.write_results(args["out"], results)
-    if record:
-        tasks = [s["tasks"] for s in out["sequences"]]
-        rrd = report.write_recording(
-            f"{args['out']}/recording.rrd",
-            out["result"].recording,
-            record,
-            tasks,
-            EVAL_INSTRUCTION,
-            imagined_ahead=info.get("delta_t") or 0,
-        )
-        print(f"recording: {rrd}")
     print(report.results_markdown(results))
     print(f"wrote {js} and {md}")
     return 0

@@ -19,9 +19,8 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, apply_overrides, get_preset, parse_value, preset_names
-from gr2jax.errors import report_errors
+from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
 from gr2jax.tokenizer.train import train
-from gr2jax.train.loop import PAUSED_EXIT_STATUS
 
 
 def parse(argv: list[str]):

@@ -6,6 +6,7 @@
   is an OSError (a path that is missing, unreadable or already taken).
 - `JobFailed`: the input was fine but the job could not finish (a loss gone non-finite, no
   successful rollout to write); the command exits 1 and the message says what was kept.
+- A job paused by its time limit exits `PAUSED_EXIT_STATUS` (75) with its work saved.
 
 Anything else is a bug and keeps its traceback. No imports: every module can raise these.
 """
@@ -15,6 +16,9 @@ from collections.abc import Callable
 
 INPUT_ERROR_STATUS = 2
 JOB_FAILED_STATUS = 1
+# A time-boxed job (max_seconds=) that stopped with its work saved; the same command resumes.
+# 75 is EX_TEMPFAIL in sysexits.h: "try again later".
+PAUSED_EXIT_STATUS = 75
 
 
 class InputError(ValueError):

@@ -34,7 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # run as a script from anywhere
-from gr2jax.train.loop import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
+from gr2jax.errors import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
 
 PY = sys.executable
 

@@ -68,6 +68,7 @@ def evaluate(
     max_total_steps: int | None = None,
     table: np.ndarray | None = None,
     mesh: Mesh | None = None,
+    programs: dict | None = None,
 ) -> dict:
     """Run the benchmark; returns {"metrics", "timing", "sequences", "result"}.
 
@@ -75,6 +76,8 @@ def evaluate(
     for n < 1000 not a prefix of the 1000, nor a random sample of them).
     `table`: [34, D] instruction embeddings per task id (default: `instruction_table`).
     `mesh`: split the worlds across its devices (module docstring); None: the default device.
+    `programs`: compiled programs kept across calls of one evaluation in parts (see
+    `rollout.run_rollout`).
     """
     seqs = evaluation_sequences(n) if sequences is None else list(sequences)
     if not seqs:
@@ -110,6 +113,7 @@ def evaluate(
         progress=progress,
         max_total_steps=max_total_steps,
         mesh=mesh,
+        programs=programs,
     )
     scores = result.scores[:num]
     steps = result.subtask_steps[:num]

@@ -537,12 +537,16 @@ def run_rollout(
     progress: bool = True,
     max_total_steps: int | None = None,
     mesh: Mesh | None = None,
+    programs: dict | None = None,
 ) -> RolloutResult:
     """Roll every world through its sequence; stops when all are over (or after `scan_budget`).
 
     task_ids int [W, L]; instruction_table [num_tasks, D] (row = task id); env_state: the
     reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks). `mesh`:
     split the worlds over its devices (W must divide by its size).
+    `programs`: a dict the caller keeps across calls with the same world, policy and rule (an
+    evaluation in parts, gr2jax/eval/parts.py): the compiled programs are kept in it and reused
+    for inputs of the same shapes, so only the first part compiles.
     """
     rule = ExecRule() if rule is None else rule
     task_ids = jnp.asarray(task_ids, jnp.int32)
@@ -556,15 +560,23 @@ def run_rollout(
         # Parameters and the table on every device of the mesh, wherever they were committed.
         whole = NamedSharding(mesh, PartitionSpec())
         params, instruction_table = jax.device_put((params, instruction_table), whole)
-    rs = jax.jit(lambda e, k: rollout_init(world, policy, e, k, done))(env_state, key)
+    done = jnp.zeros(num_worlds, bool) if done is None else jnp.asarray(done, bool)
+    programs = {} if programs is None else programs
+    shapes = (num_worlds, length, tuple(record), chunk_steps, max_steps, rule, mesh)
+    if ("init", shapes) not in programs:  # done is an argument: one program for every part
+        programs["init", shapes] = jax.jit(lambda e, k, d: rollout_init(world, policy, e, k, d))
+    rs = programs["init", shapes](env_state, key, done)
     carry_sharding = None
     if mesh is not None:
         carry_sharding = world_shardings(rs, mesh, num_worlds)
         rs = jax.device_put(rs, carry_sharding)
-    donate = jax.default_backend() != "cpu"
-    step = make_step(world, policy, rule, max_steps=max_steps, record=record)
-    chunk_fn = make_chunk_fn(step, chunk_steps, donate=donate, carry_sharding=carry_sharding)
-    compiled = chunk_fn.lower(params, rs, task_ids, instruction_table).compile()
+    if ("chunk", shapes) not in programs:
+        donate = jax.default_backend() != "cpu"
+        step = make_step(world, policy, rule, max_steps=max_steps, record=record)
+        chunk_fn = make_chunk_fn(step, chunk_steps, donate=donate, carry_sharding=carry_sharding)
+        lowered = chunk_fn.lower(params, rs, task_ids, instruction_table)
+        programs["chunk", shapes] = lowered.compile()
+    compiled = programs["chunk", shapes]
     compile_s = time.perf_counter() - t0
 
     total = scan_budget(length, max_steps, rule) if max_total_steps is None else max_total_steps

@@ -27,11 +27,8 @@ from tqdm.auto import tqdm
 
 from gr2jax import checkpoint
 from gr2jax.config import config_differences, weight_config
-from gr2jax.errors import JobFailed
+from gr2jax.errors import PAUSED_EXIT_STATUS, JobFailed  # noqa: F401  (the jobs' paused status)
 from gr2jax.parallel import cached_data_parallel, make_mesh
-
-# Exit status of a job that max_seconds stopped with a checkpoint (EX_TEMPFAIL: run it again).
-PAUSED_EXIT_STATUS = 75
 
 
 class TrainingDiverged(JobFailed):

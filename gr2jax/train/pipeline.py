@@ -34,12 +34,12 @@ from gr2jax.config import (
 )
 from gr2jax.data.store import open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
-from gr2jax.errors import report_errors
+from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
 from gr2jax.parallel import DATA_AXIS, check_divisible
 from gr2jax.train import plots
 from gr2jax.train.batches import model_batch
-from gr2jax.train.loop import PAUSED_EXIT_STATUS, LoopConfig, train
+from gr2jax.train.loop import LoopConfig, train
 from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
 
 

@@ -35,6 +35,9 @@ def test_defaults_and_overrides():
         (["n=0"], "must be >= 1"),
         (["variant=E"], "variant='E'; expected one of A, B, C, D"),
         (["wall_contacts=maybe"], "wall_contacts"),
+        (["worlds=-1"], "worlds=-1 and max_seconds=0 must be >= 0"),
+        (["max_seconds=-5"], "max_seconds=-5 must be >= 0"),
+        (["n=8", "worlds=2", "record=3"], "record=3 must be <= worlds=2"),
     ],
 )
 def test_bad_values_are_refused_with_the_expected_ones(argv, match):
