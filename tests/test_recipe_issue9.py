@@ -17,6 +17,11 @@ def test_every_scale_builds_every_stage_with_its_ablation_settings(tmp_path):
         assert "init=" in todo["ft_abcd_scratch"]
         assert "data_fraction=0.1" in todo["ft_10"] and "variants=ABC" in todo["ft_abc"]
         assert "variant=D" in todo["eval_ft_abc"] and "policy=random" in todo["eval_random"]
+    # At S scale GR-2's 1000 sequences run in parts (resumable), the bounds in one batch.
+    todo = issue9.stages(issue9.SCALES["S"], tmp_path)
+    assert "worlds=250" in todo["eval_ft_abcd"] and not any(
+        a.startswith("worlds=") for a in todo["eval_expert"]
+    )
 
 
 def test_bad_arguments_are_refused(capsys):

@@ -16,8 +16,8 @@ and is skipped on the next call, a training stage resumes from its checkpoint):
     eval_*          CALVIN protocol on D (n sequences) for every fine-tuned run, the scripted
                     expert and a random policy (the bounds)
 
-budget_s bounds this call: training stages get `max_seconds` for what is left and a stage that
-pauses ends the call with exit status 75 (run the same command again to go on); later stages
+budget_s bounds this call: training stages (and GR-2 evaluations in parts, `worlds=`) get
+`max_seconds` for what is left and a stage that pauses ends the call with exit status 75 (run the same command again to go on); later stages
 wait for the next call. only=stage,stage runs a subset. At the end (and after every eval) the
 table root/results.md + results.json lists every run with its data, steps, device and
 wall-clock next to the published GR-1 / GR-2 CALVIN figures (a different simulator, the same
@@ -72,6 +72,9 @@ SCALES = {
         "pretrain_steps": 3000,
         "finetune_steps": 3000,
         "eval": ["n=1000", "dtype=bfloat16", "attention=cudnn"],
+        # GR-2 at n=1000 may outlast a slot (449-831 s projected on an H100): 4 parts of 250,
+        # each saved as it ends, so a paused evaluation resumes where it stopped.
+        "eval_worlds": 250,
     },
 }
 
@@ -124,6 +127,8 @@ def stages(scale: dict, root: Path) -> dict[str, list[str]]:
     evals |= {f"eval_{name}": ["policy=gr2", f"ckpt={root / name}"] for name in FINETUNES}
     for name, policy in evals.items():
         extra = scale["eval"] if "policy=gr2" in policy else scale["eval"][:1]
+        if "policy=gr2" in policy and scale.get("eval_worlds"):
+            extra = [*extra, f"worlds={scale['eval_worlds']}"]
         out[name] = [
             PY,
             "experiments/eval_sim.py",
@@ -140,7 +145,9 @@ TRAINING = {"tokenizer", "pretrain", *FINETUNES}
 
 
 def run_stage(name: str, cmd: list[str], root: Path, remaining: float | None) -> int:
-    if remaining is not None and name in TRAINING:
+    # Training stages and evaluations in parts stop in time and resume on the next call.
+    resumable = name in TRAINING or any(a.startswith("worlds=") for a in cmd)
+    if remaining is not None and resumable:
         cmd = [*cmd, f"max_seconds={max(remaining - 30.0, 1.0):.0f}"]
     print(f"== {name}: {' '.join(cmd[1:])}", flush=True)
     t0 = time.time()
