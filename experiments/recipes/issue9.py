@@ -17,8 +17,9 @@ and is skipped on the next call, a training stage resumes from its checkpoint):
                     expert and a random policy (the bounds)
 
 budget_s bounds this call: training stages (and GR-2 evaluations in parts, `worlds=`) get
-`max_seconds` for what is left and a stage that pauses ends the call with exit status 75 (run the same command again to go on); later stages
-wait for the next call. only=stage,stage runs a subset. At the end (and after every eval) the
+`max_seconds` for what is left and a stage that pauses ends the call with exit status 75 (run
+the same command again to go on); later stages wait for the next call. only=stage,stage runs
+a subset. At the end (and after every eval) the
 table root/results.md + results.json lists every run with its data, steps, device and
 wall-clock next to the published GR-1 / GR-2 CALVIN figures (a different simulator, the same
 protocol).
