@@ -8,8 +8,8 @@
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
         gr2 (a GR-2 fine-tuning checkpoint `ckpt=`; its tokenizer comes from the checkpoint's
         metadata unless `tokenizer=` is given).
-n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), all run as
-        parallel worlds.
+n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), run as
+        parallel worlds (all at once, or `worlds` at a time).
 exec    first | chunk:M | stride:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only
         matters; stride:M predicts every M-th step only, docs/eval.md).
 record  how many sequences (the first ones) to record into out/recording.rrd (rerun).
@@ -20,8 +20,9 @@ wall_contacts  blocks also collide with the drawer walls and door (EnvConfig.wal
 worlds  sequences run as parallel worlds at once (0 = all n). With fewer than n the evaluation
         runs in parts, each saved to out/parts/ as it finishes (gr2jax/eval/parts.py): the same
         command resumes at the first missing part, and another evaluation's parts are refused.
-max_seconds    stop after the part that ends past this much wall-clock (0 = no limit), with
-        exit status 75; run the same command again to go on (time-limited slots).
+max_seconds    do not start a part that would end past this much wall-clock of the call (the
+        last part's time as its estimate; 0 = no limit): stop with exit status 75 and run the
+        same command again to go on (time-limited slots).
 
 Writes out/results.json and out/results.md and prints the results table. Exit status 2: an
 option, path or checkpoint that is wrong (the message says what was expected); 75: paused by
@@ -33,6 +34,7 @@ from __future__ import annotations
 import sys
 import time
 import typing
+from pathlib import Path
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
@@ -181,21 +183,47 @@ def run(args: dict) -> int:
         "seed": args["seed"],
         "ckpt": args["ckpt"] or None,
         "wall_contacts": args["wall_contacts"],
+        "dtype": args["dtype"] or None,  # GR-2 inference overrides (None: as trained)
+        "attention": args["attention"] or None,
     }
-    store, done = None, {}
-    if len(plan) > 1:  # checked before the policy is built: a refusal costs nothing
-        manifest = dict(config, tokenizer=args["tokenizer"] or None, parts=plan)
-        store = parts.PartStore(f"{args['out']}/parts", manifest)
-        done = store.done()
-        if done:
-            print(f"resuming {args['out']}: {len(done)} of {len(plan)} parts done")
     env, policy, params, info = build(args)
+    store, records = None, {}
+    if len(plan) > 1:
+        # Everything that changes a part's results: the options, the checkpoint step and
+        # tokenizer the policy loaded, the transformer's batch (GPU numerics), the plan.
+        manifest = dict(
+            config,
+            checkpoint_step=info.get("step"),
+            tokenizer=info.get("tokenizer"),
+            policy_batch=args["policy_batch"],
+            parts=plan,
+        )
+        store = parts.PartStore(f"{args['out']}/parts", manifest)
+        records = store.done()
+        if records:
+            print(f"resuming {args['out']}: {len(records)} of {len(plan)} parts done")
+        rrd_path = Path(args["out"]) / "recording.rrd"
+        if args["record"] and 0 in records and not rrd_path.exists():
+            print(
+                f"warning: part 1 was run before and {rrd_path} is missing: no recording "
+                "this time (use another out= to record)",
+                file=sys.stderr,
+            )
     sequences = evaluation_sequences(args["n"])
-    programs = {}  # the compiled rollout, shared by the parts (one shape: `worlds` worlds)
-    records = dict(done)
+    programs = {}  # the compiled rollout, shared by the parts (record=: part 0 has its own)
+    last_part_s = 0.0
     for k, (start, stop) in enumerate(plan):
         if k in records:
             continue
+        elapsed = time.perf_counter() - t0
+        if args["max_seconds"] and last_part_s and elapsed + last_part_s > args["max_seconds"]:
+            print(
+                f"evaluation paused before part {k + 1} of {len(plan)} (max_seconds="
+                f"{args['max_seconds']:g}; a part takes about {last_part_s:.0f} s): "
+                f"{args['out']}/parts; run the same command again to resume"
+            )
+            return PAUSED_EXIT_STATUS
+        t_part = time.perf_counter()
         record = tuple(range(args["record"])) if k == 0 else ()
         out = benchmark.evaluate(
             policy,
@@ -213,10 +241,7 @@ def run(args: dict) -> int:
         )
         for s in out["sequences"]:
             s["index"] += start
-        records[k] = {"sequences": out["sequences"], "timing": out["timing"]}
-        if store is not None:
-            store.write(k, records[k])
-        if record:
+        if record:  # before the part is saved: a saved part 0 always has its recording
             rrd = report.write_recording(
                 f"{args['out']}/recording.rrd",
                 out["result"].recording,
@@ -226,15 +251,13 @@ def run(args: dict) -> int:
                 imagined_ahead=info.get("delta_t") or 0,
             )
             print(f"recording: {rrd}")
-        left = len(plan) - len(records)
-        if left and args["max_seconds"] and time.perf_counter() - t0 >= args["max_seconds"]:
-            print(
-                f"evaluation paused after part {k + 1} of {len(plan)} (max_seconds="
-                f"{args['max_seconds']:g}): {args['out']}/parts; run the same command again "
-                "to resume"
-            )
-            return PAUSED_EXIT_STATUS
+        records[k] = {"sequences": out["sequences"], "timing": out["timing"]}
+        if store is not None:
+            store.write(k, records[k])
+        last_part_s = time.perf_counter() - t_part
     metrics, timing, per_seq = parts.merge_parts([records[k] for k in range(len(plan))])
+    # total_s: this call's wall-clock (a resumed evaluation's earlier calls are in the parts'
+    # summed compile_s / run_s).
     timing = dict(timing, total_s=round(time.perf_counter() - t0, 3))
     if len(plan) == 1:
         timing.pop("parts")  # one batch, as before parts existed

@@ -4,9 +4,9 @@ crash) resumes at its first missing part, and the finished parts merge into one 
 
     parts = plan_parts(n, worlds)                      # [(start, stop), ...]
     store = PartStore(out / "parts", manifest)         # refuses another evaluation's parts
-    store.done()                                       # {k: record} of the parts already run
+    done = store.done()                                # {k: record} of the parts already run
     store.write(k, record)                             # after part k
-    metrics, timing, sequences = merge_parts([store.read(k) for k in range(len(parts))])
+    metrics, timing, sequences = merge_parts([records[k] for k in range(len(parts))])
 
 Part k uses seed `part_seed(seed, k)` (part 0 the run's own), so one part of n is exactly the
 evaluation in one batch; `worlds` is part of the manifest, as every part's seed depends on it.
@@ -55,7 +55,9 @@ def _write_json(path: Path, record: Mapping) -> None:
 
 
 class PartStore:
-    """The parts directory: manifest.json (what is evaluated) and part_XXXX.json per part."""
+    """The parts directory: manifest.json (what is evaluated) and part_XXXX.json per part.
+    Parts saved under another manifest are refused; a manifest without parts (a run that
+    failed before its first part ended) is replaced."""
 
     def __init__(self, path: str | Path, manifest: Mapping):
         self.path = Path(path)
@@ -68,14 +70,13 @@ class PartStore:
                 for k in sorted(set(saved) | set(self.manifest))
                 if saved.get(k) != self.manifest.get(k)
             ]
-            if diff:
+            if diff and any(self.path.glob("part_*.json")):
                 raise ConfigError(
                     f"{self.path} holds the parts of another evaluation ({'; '.join(diff)}; "
                     "saved -> this run): use another out= or the same options"
                 )
-        else:
-            self.path.mkdir(parents=True, exist_ok=True)
-            _write_json(where, self.manifest)
+        self.path.mkdir(parents=True, exist_ok=True)
+        _write_json(where, self.manifest)
 
     def _part(self, k: int) -> Path:
         return self.path / f"part_{k:04d}.json"

@@ -545,8 +545,9 @@ def run_rollout(
     reset worlds [W]. `max_total_steps` truncates the scan (debugging / benchmarks). `mesh`:
     split the worlds over its devices (W must divide by its size).
     `programs`: a dict the caller keeps across calls with the same world, policy and rule (an
-    evaluation in parts, gr2jax/eval/parts.py): the compiled programs are kept in it and reused
-    for inputs of the same shapes, so only the first part compiles.
+    evaluation in parts, gr2jax/eval/parts.py): the compiled programs are kept in it, keyed by
+    the shapes and options, and reused by later parts (a part that records has its own). The
+    world and policy are not in the key: a dict serves one world, policy and parameter tree.
     """
     rule = ExecRule() if rule is None else rule
     task_ids = jnp.asarray(task_ids, jnp.int32)

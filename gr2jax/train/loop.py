@@ -63,15 +63,19 @@ def _append_jsonl(path: Path, record: dict) -> None:
 
 def truncate_log(path: Path, from_step: int) -> None:
     """On resume, drop log lines past the checkpoint (a run killed between a log point and its
-    next checkpoint wrote them, and will again), so the curve has no duplicate steps. Written
-    to a temporary file and renamed, so a kill here loses no line."""
+    next checkpoint wrote them, and will again), so the curve has no duplicate steps, and a
+    line a kill cut short. Written to a temporary file and renamed, so a kill here loses no
+    line."""
     if not path.exists():
         return
-    kept = [
-        line
-        for line in path.read_text().splitlines()
-        if line and json.loads(line)["step"] <= from_step
-    ]
+
+    def step_of(line: str) -> float:
+        try:
+            return json.loads(line)["step"]
+        except (ValueError, KeyError, TypeError):  # torn by a kill mid-write
+            return math.inf
+
+    kept = [line for line in path.read_text().splitlines() if line and step_of(line) <= from_step]
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text("".join(line + "\n" for line in kept))
     os.replace(tmp, path)

@@ -199,6 +199,16 @@ def recorded_tokenizer(run: str | Path) -> str | None:
     return checkpoint.read_meta(step_dir).get("metadata", {}).get("tokenizer") or None
 
 
+def saved_run_model(run_dir: str | Path) -> dict | None:
+    """The model config (a GR2Config dict) of `run_dir`'s latest checkpoint, or None for a
+    fresh run (no checkpoint)."""
+    try:
+        step_dir = checkpoint.resolve_step_dir(run_dir)
+    except checkpoint.CheckpointError:
+        return None
+    return checkpoint.read_meta(step_dir).get("config", {}).get("model")
+
+
 def _keep_codes_hint(recorded: str, role: str) -> str:
     return f"Pass tokenizer=<the run dir of {recorded}> (a copy of it will do), or " + (
         "another run_dir to start afresh." if role == "run_dir" else "init= another run."
@@ -311,12 +321,13 @@ def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
     return str(store)
 
 
-def auto_code_patch(grid: int, preset_grid: int, pre_model: dict | None = None) -> int:
-    """code_patch=0's choice: the pre-trained model's block (a fine-tune keeps its
-    pre-training's tokens), else the one that gives the preset's image tokens per view on this
-    code grid (16 on an 8x8 preset: 2), else 1 (a token per code)."""
-    if pre_model is not None and pre_model.get("grid", preset_grid) == grid:
-        return int(pre_model.get("code_patch", 1))  # saved before code blocks existed: 1
+def auto_code_patch(grid: int, preset_grid: int, saved_model: dict | None = None) -> int:
+    """code_patch=0's choice: a saved model's block (the run's own checkpoint when resuming,
+    else the pre-trained model a fine-tune starts from) on the same grid, else the block that
+    gives the preset's image tokens per view on this code grid (16 on an 8x8 preset: 2), else
+    1 (a token per code)."""
+    if saved_model is not None and saved_model.get("grid", preset_grid) == grid:
+        return int(saved_model.get("code_patch", 1))  # saved before code blocks existed: 1
     if grid > preset_grid and grid % preset_grid == 0:
         return grid // preset_grid
     return 1
@@ -330,7 +341,10 @@ def grid_notice(cfg: JobConfig, model_cfg: GR2Config) -> str | None:
         return None
     p, n = model_cfg.code_patch, model_cfg.tokens_per_view
     how = "chosen by code_patch=0" if cfg.code_patch == 0 else "as asked"
-    other = "code_patch=1 gives a token per code" if p > 1 else "code_patch=0 picks the block"
+    if p > 1:
+        other = "code_patch=1 gives a token per code"
+    else:
+        other = f"code_patch=P gives each token a PxP block (P dividing {model_cfg.grid})"
     return (
         f"note: the token store has {model_cfg.grid}x{model_cfg.grid} codes per view (preset "
         f"{cfg.preset!r}: {preset_grid}x{preset_grid}); {p}x{p} codes per image token ({how}), "
@@ -339,13 +353,13 @@ def grid_notice(cfg: JobConfig, model_cfg: GR2Config) -> str | None:
 
 
 def model_config(
-    cfg: JobConfig, store_meta: dict, grid: int, pre_model: dict | None = None
+    cfg: JobConfig, store_meta: dict, grid: int, saved_model: dict | None = None
 ) -> GR2Config:
     """The job's preset fitted to its token store: its views (static and wrist where it has
     them, else all), its codebook size, one code table per view when each view has its own
     tokenizer, and its code grid (checked against the job's `grid` if one is given), with
-    `code_patch` codes per image token (0: `auto_code_patch`, given the pre-trained model's
-    config `pre_model` when fine-tuning from one)."""
+    `code_patch` codes per image token (0: `auto_code_patch`, given `saved_model`: the model
+    config of the checkpoint being resumed, or of the pre-trained one a fine-tune starts from)."""
     views = tuple(v for v in ("static", "wrist") if v in store_meta["views"])
     views = views or tuple(store_meta["views"])
     tokenizer = store_meta["tokenizer"]
@@ -364,7 +378,7 @@ def model_config(
             f"{cfg.grid}: leave grid= out to train on the store's codes, or use a tokenizer "
             f"with downsample image_size/{cfg.grid}"
         )
-    code_patch = cfg.code_patch or auto_code_patch(grid, base.grid, pre_model)
+    code_patch = cfg.code_patch or auto_code_patch(grid, base.grid, saved_model)
     if grid % code_patch:
         raise ConfigError(
             f"code_patch={code_patch} does not divide the token store's {grid}x{grid} code "
@@ -440,11 +454,16 @@ def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: st
     for field in SHARED_FIELDS:
         have = pre_model.get(field, defaults[field])
         if have != want[field]:
-            # grid and code_patch are job options: name the one to repeat.
-            fix = f"pass {field}={have}" if field in JOB_MODEL_FIELDS else "use the same preset"
+            # The grid comes from the token store; code_patch is a job option to repeat.
+            if field == "grid":
+                fix = f"use the tokenizer it was pre-trained on (a {have}x{have} code grid)"
+            elif field in JOB_MODEL_FIELDS:
+                fix = f"pass {field}={have} and use the same tokenizer"
+            else:
+                fix = "use the same preset and tokenizer"
             raise ConfigError(
                 f"{where} was pre-trained with {field}={have}, this fine-tuning run "
-                f"has {field}={want[field]}; {fix} and the same tokenizer"
+                f"has {field}={want[field]}; {fix}"
             )
 
 
@@ -590,7 +609,8 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     else:
         token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step, ds.episode_lengths)
     tmeta, codes, grid = _load_tokens(token_store)
-    model_cfg = model_config(cfg, tmeta, grid, pre_model)
+    # code_patch=0 follows the run's own checkpoint when resuming, else the pre-trained model.
+    model_cfg = model_config(cfg, tmeta, grid, saved_run_model(cfg.run_dir) or pre_model)
     if pre_model is not None:  # before the text cache, the samplers and the restore
         check_pretrained_compatible(pre_model, model_cfg, cfg.init)
     notice = grid_notice(cfg, model_cfg)

@@ -63,6 +63,9 @@ def test_merge_equals_the_metrics_of_all_sequences_and_sums_the_timing():
 
 def test_part_store_keeps_parts_and_refuses_another_evaluation(tmp_path):
     manifest = {"policy": "expert", "n": 4, "seed": 0, "parts": parts.plan_parts(4, 2)}
+    # A run that failed before its first part ended (a wrong ckpt=) leaves only a manifest:
+    # the corrected command replaces it.
+    parts.PartStore(tmp_path / "parts", dict(manifest, ckpt="runs/typo"))
     store = parts.PartStore(tmp_path / "parts", manifest)
     assert store.done() == {}
     store.write(1, _record(2, [1, 1]))
@@ -121,7 +124,7 @@ def test_a_paused_evaluation_resumes_at_its_first_missing_part(tmp_path, fake_ev
     out = tmp_path / "eval"
     argv = ["policy=random", "n=10", "worlds=4", f"out={out}", "progress=false"]
     paused = eval_sim.run(eval_sim.parse([*argv, "max_seconds=1e-9"]))
-    assert paused == PAUSED_EXIT_STATUS and "paused after part 1 of 3" in capsys.readouterr().out
+    assert paused == PAUSED_EXIT_STATUS and "paused before part 2 of 3" in capsys.readouterr().out
     assert sorted(p.name for p in (out / "parts").iterdir()) == ["manifest.json", "part_0000.json"]
     assert not (out / "results.json").exists()
     assert eval_sim.run(eval_sim.parse(argv)) == 0

@@ -1,6 +1,7 @@
 """The loop: exact resume, NaN stop keeping the last good checkpoint, config mismatch refused."""
 
 import functools
+import json
 
 import jax
 import numpy as np
@@ -141,3 +142,16 @@ def test_resume_fills_fields_a_checkpoint_predates_from_the_defaults(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="new_flag: False -> True"):
         _run(tmp_path, 6, model=dict(same, new_flag=True), model_defaults=defaults)
     assert _run(tmp_path, 6, model=same, model_defaults=defaults)["resumed_from"] == 4
+
+
+def test_truncate_log_drops_steps_past_the_checkpoint_and_a_torn_line(tmp_path):
+    from gr2jax.train.loop import truncate_log
+
+    log = tmp_path / "metrics.jsonl"
+    lines = [json.dumps({"step": s, "loss": 1.0}) for s in (10, 20, 30)]
+    log.write_text("\n".join(lines) + '\n{"step": 40, "lo')  # a kill mid-write
+    truncate_log(log, 20)
+    assert log.read_text() == lines[0] + "\n" + lines[1] + "\n"
+    assert not (tmp_path / "metrics.jsonl.tmp").exists()
+    truncate_log(tmp_path / "absent.jsonl", 20)  # a fresh run has none
+    assert not (tmp_path / "absent.jsonl").exists()

@@ -386,11 +386,12 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
     assert "(as asked), 256 image tokens" in grid_notice(
         per_code, model_config(per_code, store(True), 16)
     )
-    # A fine-tune keeps its pre-training's block, also one saved before code blocks existed.
+    # A resumed run or a fine-tune keeps its saved model's block, also one saved before code
+    # blocks existed.
     pre = to_dict(model_config(per_code, store(True), 16))
-    assert model_config(job, store(True), 16, pre_model=pre).code_patch == 1
-    assert model_config(job, store(True), 16, pre_model={"grid": 16}).code_patch == 1
-    assert model_config(job, store(True), 8, pre_model=pre).code_patch == 1  # other grid
+    assert model_config(job, store(True), 16, saved_model=pre).code_patch == 1
+    assert model_config(job, store(True), 16, saved_model={"grid": 16}).code_patch == 1
+    assert model_config(job, store(True), 8, saved_model=pre).code_patch == 1  # other grid
     assert auto_code_patch(12, 8) == 1 and auto_code_patch(32, 8) == 4
     with pytest.raises(ConfigError, match="16x16 codes per view, this run asks for grid=8"):
         model_config(PretrainConfig(preset="tiny", grid=8), store(True), 16)
@@ -400,6 +401,15 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
         model_config(PretrainConfig(preset="tiny", code_patch=3), store(True), 16)
     with pytest.raises(ConfigError, match="code_patch must be >= 0"):
         PretrainConfig(code_patch=-1)
+
+
+def test_a_resumed_run_reads_its_saved_model_config(tmp_path):
+    from gr2jax.train.pipeline import saved_run_model
+
+    assert saved_run_model(tmp_path / "fresh") is None
+    model = {"grid": 16, "code_patch": 1}
+    checkpoint.save(tmp_path / "run", 5, {"w": np.zeros(2)}, config={"model": model})
+    assert saved_run_model(tmp_path / "run") == model
 
 
 def _tokenizer_copy(root, dest, *, perturb: bool):
