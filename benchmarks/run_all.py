@@ -64,6 +64,7 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
         ],
         "control": [sys.executable, "-m", "gr2jax.control.bench", f"out={out('control')}"],
         "tokenizer": [sys.executable, "benchmarks/bench_tokenizer.py", f"out={out('tokenizer')}"],
+        "text": [sys.executable, "benchmarks/text_reference.py", f"out={out('text_encoder')}"],
         "eval_gr2": [
             sys.executable,
             "benchmarks/bench_eval_gr2.py",
