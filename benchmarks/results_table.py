@@ -616,6 +616,7 @@ OWN_REPORT = {
     "state_wrap_cpu": "fine-tune with plain vs wrapped euler-angle stats, state_wrap_cpu.md",
     "gripper_cpu": "does a short fine-tune learn the gripper? loss weight, state in the head",
     "gripper_long_cpu": "the reference gripper run of gripper_cpu.md, five times as long",
+    "gripper_long_hs_cpu": "state in the head + weight 1 for 1,500 steps, gripper_long_hs_cpu.md",
     "gripper_seed1_cpu": "gripper_cpu.md reference and head_state_w1, seed 1: gripper_seeds_cpu.md",
     "gripper_seed2_cpu": "the same at seed 2; the three seeds side by side in gripper_seeds_cpu.md",
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
