@@ -59,6 +59,11 @@ def results_markdown(results: Mapping) -> str:
             f"A world-step is one physics step of one world ({timing['substeps']} per control "
             "step); 'active' counts only worlds whose sequence was not over yet.",
         ]
+        if timing.get("parts", 1) > 1:
+            lines.append(
+                f"Run in {timing['parts']} parts of {timing['worlds']} worlds, one after "
+                "another: times and steps are their sums."
+            )
     per_task = m.get("per_task", {})
     if per_task:
         lines += [

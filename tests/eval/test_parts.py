@@ -139,6 +139,7 @@ def test_a_paused_evaluation_resumes_at_its_first_missing_part(tmp_path, fake_ev
     assert [s["score"] for s in results["sequences"]] == [i % 6 for i in range(10)]
     assert results["metrics"]["n"] == 10 and results["timing"]["parts"] == 3
     assert results["config"]["worlds"] == 4
+    assert "Run in 3 parts of 4 worlds" in (out / "results.md").read_text()
     with pytest.raises(ConfigError, match="another evaluation"):
         eval_sim.run(eval_sim.parse([*argv, "seed=1"]))
 
