@@ -34,7 +34,6 @@ from __future__ import annotations
 import sys
 import time
 import typing
-from pathlib import Path
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
@@ -165,14 +164,12 @@ def run(args: dict) -> int:
     import jax
 
     from gr2jax.errors import PAUSED_EXIT_STATUS
-    from gr2jax.eval import benchmark, parts, report
+    from gr2jax.eval import parts, report
     from gr2jax.eval.rollout import ExecRule
-    from gr2jax.eval.sequences import evaluation_sequences
-    from gr2jax.sim.instructions import EVAL_INSTRUCTION
 
     t0 = time.perf_counter()
     rule = ExecRule.parse(args["exec"])
-    plan = parts.plan_parts(args["n"], args["worlds"])
+    parts.plan_parts(args["n"], args["worlds"])  # a bad worlds= before the policy is built
     config = {
         "policy": args["policy"],
         "n": args["n"],
@@ -187,90 +184,46 @@ def run(args: dict) -> int:
         "attention": args["attention"] or None,
     }
     env, policy, params, info = build(args)
-    store, records = None, {}
-    if len(plan) > 1:
-        # Everything that changes a part's results: the options, the checkpoint step and
-        # tokenizer the policy loaded, the transformer's batch (GPU numerics), the plan.
-        manifest = dict(
+    out = parts.evaluate_in_parts(
+        policy,
+        params,
+        env,
+        n=args["n"],
+        worlds=args["worlds"],
+        out_dir=args["out"],
+        # Everything besides the plan that changes a part's results: the options, the
+        # checkpoint step and tokenizer the policy loaded, the transformer's batch.
+        manifest=dict(
             config,
             checkpoint_step=info.get("step"),
             tokenizer=info.get("tokenizer"),
             policy_batch=args["policy_batch"],
-            parts=plan,
-        )
-        store = parts.PartStore(f"{args['out']}/parts", manifest)
-        records = store.done()
-        if records:
-            print(f"resuming {args['out']}: {len(records)} of {len(plan)} parts done")
-        rrd_path = Path(args["out"]) / "recording.rrd"
-        if args["record"] and 0 in records and not rrd_path.exists():
-            print(
-                f"warning: part 1 was run before and {rrd_path} is missing: no recording "
-                "this time (use another out= to record)",
-                file=sys.stderr,
-            )
-    sequences = evaluation_sequences(args["n"])
-    programs = {}  # the compiled rollout, shared by the parts (record=: part 0 has its own)
-    last_part_s = 0.0
-    for k, (start, stop) in enumerate(plan):
-        if k in records:
-            continue
-        elapsed = time.perf_counter() - t0
-        if args["max_seconds"] and last_part_s and elapsed + last_part_s > args["max_seconds"]:
-            print(
-                f"evaluation paused before part {k + 1} of {len(plan)} (max_seconds="
-                f"{args['max_seconds']:g}; a part takes about {last_part_s:.0f} s): "
-                f"{args['out']}/parts; run the same command again to resume"
-            )
-            return PAUSED_EXIT_STATUS
-        t_part = time.perf_counter()
-        record = tuple(range(args["record"])) if k == 0 else ()
-        out = benchmark.evaluate(
-            policy,
-            params,
-            env,
-            sequences=sequences[start:stop],
-            pad_to=plan[0][1],
-            rule=rule,
-            max_steps=args["max_steps"],
-            chunk_steps=args["chunk_steps"],
-            record=record,
-            seed=parts.part_seed(args["seed"], k),
-            progress=args["progress"],
-            programs=programs,
-        )
-        for s in out["sequences"]:
-            s["index"] += start
-        if record:  # before the part is saved: a saved part 0 always has its recording
-            rrd = report.write_recording(
-                f"{args['out']}/recording.rrd",
-                out["result"].recording,
-                record,
-                [s["tasks"] for s in out["sequences"]],
-                EVAL_INSTRUCTION,
-                imagined_ahead=info.get("delta_t") or 0,
-            )
-            print(f"recording: {rrd}")
-        records[k] = {"sequences": out["sequences"], "timing": out["timing"]}
-        if store is not None:
-            store.write(k, records[k])
-        last_part_s = time.perf_counter() - t_part
-    metrics, timing, per_seq = parts.merge_parts([records[k] for k in range(len(plan))])
+        ),
+        seed=args["seed"],
+        record=args["record"],
+        max_seconds=args["max_seconds"],
+        started=t0,
+        imagined_ahead=info.get("delta_t") or 0,
+        rule=rule,
+        max_steps=args["max_steps"],
+        chunk_steps=args["chunk_steps"],
+        progress=args["progress"],
+    )
+    if out is None:
+        return PAUSED_EXIT_STATUS
     # total_s: this call's wall-clock (a resumed evaluation's earlier calls are in the parts'
     # summed compile_s / run_s).
-    timing = dict(timing, total_s=round(time.perf_counter() - t0, 3))
-    if len(plan) == 1:
-        timing.pop("parts")  # one batch, as before parts existed
+    timing = dict(out["timing"], total_s=round(time.perf_counter() - t0, 3))
     devices = jax.devices()
     config["device"] = f"{devices[0].platform}:{devices[0].device_kind}"
-    if len(plan) > 1:
-        config["worlds"] = plan[0][1]
+    if "parts" in timing:
+        config["worlds"] = timing["worlds"]
     results = {
         "config": config,
         "policy_info": info,
-        "metrics": metrics,
+        "metrics": out["metrics"],
         "timing": timing,
-        "sequences": per_seq,
+        "sequences": out["sequences"],
     }
     js, md = report.write_results(args["out"], results)
     print(report.results_markdown(results))

@@ -2,11 +2,12 @@
 results saved atomically as it finishes, so a stopped evaluation (a time-limited GPU slot, a
 crash) resumes at its first missing part, and the finished parts merge into one result.
 
-    parts = plan_parts(n, worlds)                      # [(start, stop), ...]
-    store = PartStore(out / "parts", manifest)         # refuses another evaluation's parts
-    done = store.done()                                # {k: record} of the parts already run
-    store.write(k, record)                             # after part k
-    metrics, timing, sequences = merge_parts([records[k] for k in range(len(parts))])
+    out = evaluate_in_parts(policy, params, env, n=1000, worlds=250, out_dir="runs/eval/x",
+                            manifest={...options...}, max_seconds=540)
+    out["metrics"]["avg_len"]         # or None: paused by max_seconds, run it again to go on
+
+Its pieces: `plan_parts(n, worlds)` -> [(start, stop), ...]; `PartStore(out/"parts",
+manifest)` (refuses another evaluation's parts; `done()`, `write(k, record)`); `merge_parts`.
 
 Part k uses seed `part_seed(seed, k)` (part 0 the run's own), so one part of n is exactly the
 evaluation in one batch; `worlds` is part of the manifest, as every part's seed depends on it.
@@ -16,11 +17,15 @@ from __future__ import annotations
 
 import json
 import os
+import sys
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from gr2jax.config import ConfigError
-from gr2jax.eval import metrics
+from gr2jax.eval import benchmark, metrics, report
+from gr2jax.eval.sequences import evaluation_sequences
+from gr2jax.sim.instructions import EVAL_INSTRUCTION
 
 PART_SEED_STRIDE = 1_000_003  # a prime: parts' seeds never meet for seeds below it
 SUMMED_TIMING = (
@@ -123,3 +128,95 @@ def merge_parts(records: Sequence[Mapping]) -> tuple[dict, dict, list[dict]]:
         [s["subtask_steps"] for s in sequences],
     )
     return summary, merge_timing([r["timing"] for r in records]), sequences
+
+
+def evaluate_in_parts(
+    policy,
+    params,
+    env,
+    *,
+    n: int,
+    worlds: int,
+    out_dir: str | Path,
+    manifest: Mapping,
+    seed: int = 0,
+    record: int = 0,
+    max_seconds: float = 0.0,
+    started: float | None = None,
+    imagined_ahead: int = 0,
+    **evaluate_kw,
+) -> dict | None:
+    """CALVIN's n sequences, `worlds` at a time (0: all at once, nothing saved), resumable.
+
+    Returns {"metrics", "timing", "sequences"} of all n (timing["parts"] when more than one),
+    or None when `max_seconds` (counted from `started`, default now) stopped it before a part
+    the last one's time says would overrun. `manifest`: what besides the plan changes the
+    results (saved in out_dir/parts/manifest.json with the plan; see PartStore). `record`: the
+    first `record` sequences go to out_dir/recording.rrd (rerun), written with part 0 before it
+    is saved; GR-2's predicted frames sit `imagined_ahead` steps on. `evaluate_kw`: the rest of
+    `benchmark.evaluate`'s options (rule, max_steps, chunk_steps, progress, mesh, ...).
+    """
+    started = time.perf_counter() if started is None else started
+    plan = plan_parts(n, worlds)
+    if record > plan[0][1]:
+        raise ConfigError(f"record={record} must be <= worlds={worlds}: part 1 is recorded")
+    store, records = None, {}
+    if len(plan) > 1:
+        store = PartStore(Path(out_dir) / "parts", dict(manifest, parts=plan))
+        records = store.done()
+        if records:
+            print(f"resuming {out_dir}: {len(records)} of {len(plan)} parts done")
+        rrd = Path(out_dir) / "recording.rrd"
+        if record and 0 in records and not rrd.exists():
+            print(
+                f"warning: part 1 was run before and {rrd} is missing: no recording this time "
+                "(use another out_dir to record)",
+                file=sys.stderr,
+            )
+    sequences = evaluation_sequences(n)
+    programs = {}  # the compiled rollout, shared by the parts (the recorded part has its own)
+    last_part_s = 0.0
+    for k, (start, stop) in enumerate(plan):
+        if k in records:
+            continue
+        elapsed = time.perf_counter() - started
+        if max_seconds and last_part_s and elapsed + last_part_s > max_seconds:
+            print(
+                f"evaluation paused before part {k + 1} of {len(plan)} (max_seconds="
+                f"{max_seconds:g}; a part takes about {last_part_s:.0f} s): {out_dir}/parts; "
+                "run the same command again to resume"
+            )
+            return None
+        t_part = time.perf_counter()
+        recorded = tuple(range(record)) if k == 0 else ()
+        out = benchmark.evaluate(
+            policy,
+            params,
+            env,
+            sequences=sequences[start:stop],
+            pad_to=plan[0][1],  # every part the same shape: one compiled rollout
+            record=recorded,
+            seed=part_seed(seed, k),
+            programs=programs,
+            **evaluate_kw,
+        )
+        for s in out["sequences"]:
+            s["index"] += start
+        if recorded:  # before the part is saved: a saved part 0 always has its recording
+            rrd = report.write_recording(
+                f"{out_dir}/recording.rrd",
+                out["result"].recording,
+                recorded,
+                [s["tasks"] for s in out["sequences"]],
+                EVAL_INSTRUCTION,
+                imagined_ahead=imagined_ahead,
+            )
+            print(f"recording: {rrd}")
+        records[k] = {"sequences": out["sequences"], "timing": out["timing"]}
+        if store is not None:
+            store.write(k, records[k])
+        last_part_s = time.perf_counter() - t_part
+    summary, timing, per_seq = merge_parts([records[k] for k in range(len(plan))])
+    if len(plan) == 1:
+        timing.pop("parts")  # one batch, as before parts existed
+    return {"metrics": summary, "timing": timing, "sequences": per_seq}
