@@ -619,6 +619,7 @@ OWN_REPORT = {
     "gripper_long_hs_cpu": "state in the head + weight 1 for 1,500 steps, gripper_long_hs_cpu.md",
     "gripper_seed1_cpu": "gripper_cpu.md reference and head_state_w1, seed 1: gripper_seeds_cpu.md",
     "gripper_seed2_cpu": "the same at seed 2; the three seeds side by side in gripper_seeds_cpu.md",
+    "eval_parts_cpu": "eval-sim in parts, paused and resumed, against one batch: eval_parts_cpu.md",
     "gr2_grid_cost_analytic": "GR-2 tokens and FLOPs per sample: 8x8, 16x16, 16x16 in 2x2 codes",
     "video_yield_cpu": "video corpus yield of the default preset, fixed vs achievement clips",
     "user_pass_cpu": "pretrain, finetune and eval-sim from a fresh clone, in user_pass_cpu.md",
@@ -674,7 +675,7 @@ def markdown(files: list[tuple[str, dict]]) -> str:
     for title, prefix, header, rows_of in TABLES:
         rows = []
         for name, d in files:
-            if prefix != table_prefix(name):
+            if prefix != table_prefix(name) or name in OWN_REPORT:  # its own report, below
                 continue
             try:
                 rows += rows_of(name, d)
