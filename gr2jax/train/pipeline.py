@@ -74,8 +74,9 @@ class JobConfig:
     # Image codes per side per view: 0 takes the token store's (8 from the default tokenizer,
     # downsample 8 on 64x64 frames; 16 from downsample 4); a number is checked against it.
     grid: int = 0
-    # Codes per image token along each side (GR2Config.code_patch). 0 (auto): the pre-trained
-    # model's when fine-tuning from one, else the block that keeps the preset's tokens per view
+    # Codes per image token along each side (GR2Config.code_patch). 0 (auto): the run's own
+    # checkpoint's when resuming, the pre-trained model's when fine-tuning from one, else the
+    # block that keeps the preset's tokens per view
     # (2 on a 16x16 store for the 8x8 presets: each token carries 2x2 codes). 1: a token per
     # code (a 16x16 store then costs four times the image tokens of every step).
     code_patch: int = 0
