@@ -169,7 +169,6 @@ def run(args: dict) -> int:
 
     t0 = time.perf_counter()
     rule = ExecRule.parse(args["exec"])
-    parts.plan_parts(args["n"], args["worlds"])  # a bad worlds= before the policy is built
     config = {
         "policy": args["policy"],
         "n": args["n"],

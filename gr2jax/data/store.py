@@ -43,6 +43,7 @@ import numpy as np
 
 from gr2jax.angles import wrap_pi
 from gr2jax.errors import InputError
+from gr2jax.fileio import atomic_write_text
 
 FORMAT_VERSION = 1
 KINDS = ("demonstrations", "video")
@@ -109,20 +110,6 @@ class DatasetError(InputError):
 
 
 # --- small helpers
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Temp file in the same folder, fsync, rename: readers see the old or new file, never half."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -769,7 +756,7 @@ class DatasetWriter:
                 )
             shutil.rmtree(self.staging)
         self._episodes.mkdir(parents=True)
-        _atomic_write_text(tfile, json.dumps(self.template, indent=1))
+        atomic_write_text(tfile, json.dumps(self.template, indent=1))
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -930,7 +917,7 @@ class DatasetWriter:
         meta = self._build_meta()
         meta["info"] = {**meta["info"], **(info or {})}
         validate_meta(meta, self.staging / META)
-        _atomic_write_text(self.staging / META, json.dumps(meta, indent=1))
+        atomic_write_text(self.staging / META, json.dumps(meta, indent=1))
         (self.staging / TEMPLATE).unlink()
         self._swap_into_place()
         self._finalized = True

@@ -16,7 +16,6 @@ evaluation in one batch; `worlds` is part of the manifest, as every part's seed 
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -25,6 +24,7 @@ from pathlib import Path
 from gr2jax.config import ConfigError
 from gr2jax.eval import benchmark, metrics, report
 from gr2jax.eval.sequences import evaluation_sequences
+from gr2jax.fileio import atomic_write_text
 from gr2jax.sim.instructions import EVAL_INSTRUCTION
 
 PART_SEED_STRIDE = 1_000_003  # a prime: parts' seeds never meet for seeds below it
@@ -54,9 +54,7 @@ def part_seed(seed: int, k: int) -> int:
 
 
 def _write_json(path: Path, record: Mapping) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, path)  # a part is there whole or not at all
+    atomic_write_text(path, json.dumps(record, indent=1) + "\n")  # a part whole or not at all
 
 
 class PartStore:

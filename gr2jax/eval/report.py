@@ -15,20 +15,13 @@ subtask start), `events` (success / timeout marks), and the scalars `subtask` an
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from gr2jax.fileio import atomic_write_text
 from gr2jax.sim.task_catalog import TASK_NAMES
-
-
-def _write_text(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a reader never sees half a file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def results_markdown(results: Mapping) -> str:
@@ -86,8 +79,8 @@ def write_results(out_dir: str | Path, results: Mapping) -> tuple[Path, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     js, md = out / "results.json", out / "results.md"
-    _write_text(js, json.dumps(results, indent=1, default=_jsonable) + "\n")
-    _write_text(md, results_markdown(results))
+    atomic_write_text(js, json.dumps(results, indent=1, default=_jsonable) + "\n")
+    atomic_write_text(md, results_markdown(results))
     return js, md
 
 

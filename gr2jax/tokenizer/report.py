@@ -7,8 +7,6 @@ Reconstructions are what a consumer of the tokens gets: encode -> uint16 codes -
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax.config import to_dict
+from gr2jax.fileio import atomic_write_text
 from gr2jax.tokenizer import metrics
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
 from gr2jax.tokenizer.image_io import comparison_grid, stack_vertically, write_png
@@ -130,17 +129,6 @@ def psnr_by_group(frames: np.ndarray, recons: np.ndarray, group: np.ndarray) -> 
         str(g): {"psnr_db": float(np.mean(db[group == g])), "frames": int(np.sum(group == g))}
         for g in sorted(set(group.tolist()))
     }
-
-
-def _write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _markdown(report: dict) -> str:
@@ -280,6 +268,6 @@ def write_report(
         "grid": "recon_grid.png",
         "curve": curve,
     }
-    _write_text(run_dir / "report.json", json.dumps(report, indent=1))
-    _write_text(run_dir / "report.md", _markdown(report))
+    atomic_write_text(run_dir / "report.json", json.dumps(report, indent=1))
+    atomic_write_text(run_dir / "report.md", _markdown(report))
     return report

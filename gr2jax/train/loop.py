@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +27,7 @@ from tqdm.auto import tqdm
 from gr2jax import checkpoint
 from gr2jax.config import config_differences, weight_config
 from gr2jax.errors import PAUSED_EXIT_STATUS, JobFailed  # noqa: F401  (the jobs' paused status)
+from gr2jax.fileio import atomic_write_text
 from gr2jax.parallel import cached_data_parallel, make_mesh
 
 
@@ -76,9 +76,7 @@ def truncate_log(path: Path, from_step: int) -> None:
             return math.inf
 
     kept = [line for line in path.read_text().splitlines() if line and step_of(line) <= from_step]
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(line + "\n" for line in kept))
-    os.replace(tmp, path)
+    atomic_write_text(path, "".join(line + "\n" for line in kept))
 
 
 def restore_or_init(

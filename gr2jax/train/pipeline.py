@@ -190,24 +190,26 @@ def tokenizer_checkpoint(tokenizer: str) -> Path:
     return checkpoint.resolve_step_dir(tokenizer, "tokenizer checkpoint").resolve()
 
 
-def recorded_tokenizer(run: str | Path) -> str | None:
-    """The tokenizer step dir a GR-2 checkpoint in `run` (run dir or step dir) records, or None
-    where `run` holds no checkpoint (a fresh run; `init` errors are restore's) or no record."""
+def _latest_meta(run: str | Path) -> dict:
+    """meta.json of the checkpoint in `run` (run dir: its latest step; or a step dir), or {}
+    where `run` holds none (a fresh run; `init` errors are restore's)."""
     try:
         step_dir = checkpoint.resolve_step_dir(run)
     except checkpoint.CheckpointError:
-        return None
-    return checkpoint.read_meta(step_dir).get("metadata", {}).get("tokenizer") or None
+        return {}
+    return checkpoint.read_meta(step_dir)
+
+
+def recorded_tokenizer(run: str | Path) -> str | None:
+    """The tokenizer step dir a GR-2 checkpoint in `run` (run dir or step dir) records, or None
+    where `run` holds no checkpoint or no record."""
+    return _latest_meta(run).get("metadata", {}).get("tokenizer") or None
 
 
 def saved_run_model(run_dir: str | Path) -> dict | None:
     """The model config (a GR2Config dict) of `run_dir`'s latest checkpoint, or None for a
     fresh run (no checkpoint)."""
-    try:
-        step_dir = checkpoint.resolve_step_dir(run_dir)
-    except checkpoint.CheckpointError:
-        return None
-    return checkpoint.read_meta(step_dir).get("config", {}).get("model")
+    return _latest_meta(run_dir).get("config", {}).get("model")
 
 
 def _keep_codes_hint(recorded: str, role: str) -> str:

@@ -152,6 +152,6 @@ def test_truncate_log_drops_steps_past_the_checkpoint_and_a_torn_line(tmp_path):
     log.write_text("\n".join(lines) + '\n{"step": 40, "lo')  # a kill mid-write
     truncate_log(log, 20)
     assert log.read_text() == lines[0] + "\n" + lines[1] + "\n"
-    assert not (tmp_path / "metrics.jsonl.tmp").exists()
+    assert not list(tmp_path.glob("*.tmp"))  # written whole, then renamed
     truncate_log(tmp_path / "absent.jsonl", 20)  # a fresh run has none
     assert not (tmp_path / "absent.jsonl").exists()
