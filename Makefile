@@ -13,6 +13,8 @@ export PYTHONUNBUFFERED := 1
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
 PRESET ?= default
+# the tokenizer's presets (tiny, default, default_gan) are not the data's (default, large)
+TOKENIZER_PRESET ?= default
 TOKENIZER_DATA ?= data/video_default
 TOKENIZER_RUN ?= runs/tokenizer_default
 POLICY ?= expert
@@ -24,12 +26,13 @@ help:
 	@echo "make pretrain   main job: data -> tokenizer -> GR-2 video pre-training (CPU default, minutes)"
 	@echo "make finetune   video + action fine-tuning from the pre-trained run (init= for scratch)"
 	@echo "make data       generate the default demonstration and video datasets (PRESET=large on GPU)"
-	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report"
-	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=1000 VARIANT=D)"
+	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report (TOKENIZER_PRESET=default|default_gan|tiny)"
+	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
 	@echo "make test-slow  run the slow tests too"
 	@echo "make lint       ruff check + format check"
+	@echo "make format     ruff format + ruff check --fix"
 	@echo "make install    create .venv with the pinned stack (done automatically by other targets)"
 
 $(STAMP): pyproject.toml
@@ -70,7 +73,7 @@ data: $(STAMP)
 	$(PY) experiments/make_data.py preset=$(PRESET) $(ARGS)
 
 tokenizer: $(STAMP)
-	$(PY) experiments/train_tokenizer.py preset=$(PRESET) data=$(TOKENIZER_DATA) run_dir=$(TOKENIZER_RUN) $(ARGS)
+	$(PY) experiments/train_tokenizer.py preset=$(TOKENIZER_PRESET) data=$(TOKENIZER_DATA) run_dir=$(TOKENIZER_RUN) $(ARGS)
 
 eval-sim: $(STAMP)
 	$(PY) experiments/eval_sim.py policy=$(if $(CKPT),gr2,$(POLICY)) n=$(N) variant=$(VARIANT) $(if $(CKPT),ckpt=$(CKPT),) $(ARGS)

@@ -18,6 +18,8 @@ names shift / flip / colour), on the same frames, so the table shows what augmen
 With `variants`, each named set of TokenizerTrainConfig overrides (`model.downsample=4
 model.channel_mult=[1,1,2]`, `model.shared_views=false`, ...) is trained on the `spread` frames
 instead, so the table compares model levers on one split; an empty set is the preset itself.
+Every run starts with augmentation off (the `default` preset's is on), so only `augment=` or a
+variant's own `augment_*` overrides turn it on.
 Writes the JSON and a Markdown table beside it (.md).
 """
 
@@ -105,6 +107,11 @@ def main(argv: list[str]) -> None:
         batch_size=int(opts["batch"]),
         warmup_steps=min(base.warmup_steps, int(opts["steps"]) // 10),
         holdout_frames=1,  # train()'s own split; judged below on the shared held-out scenes
+        # the `default` preset augments: the plain runs must not, or `augment=` compares
+        # augmented with augmented (a variant can still turn it on with its overrides)
+        augment_shift=0,
+        augment_flip=False,
+        augment_colour=0.0,
         checkpoint_every=10**6,
         keep_checkpoints=1,
     )

@@ -10,7 +10,7 @@
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view,
-# TOK_EXTRA="augment_shift=4 ..." more overrides, TOK_RUN its run dir under /tmp/results; then its report),
+# TOK_EXTRA="model.downsample=4 model.channel_mult=[1,2,4] ..." more overrides, TOK_RUN its run dir under /tmp/results; then its report),
 # tokenizer_par (TOK_RUNS="name:overrides;..." trained side by side, same settings), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation), profile (kernel
@@ -18,6 +18,10 @@
 # ..."), model_flags (MODEL_FLAG_CONFIGS under each XLA_FLAGS set of MODEL_FLAG_SETS, ";"
 # separated). DEADLINE (s) bounds
 # the whole call. WALLS=true: sim4096, eval_expert and experts_* with EnvConfig.wall_contacts.
+# More knobs (defaults in the case below): EXPERT_N starts per task; EVAL_STEPS, POLICY_BATCH,
+# EVAL_EXEC (e.g. stride:5) for eval_gr2_*; WHAT, DEMOS, CHAINS, VIDEO, VIDEO_STEPS for data;
+# SCALING_PRESETS; MODEL_LATENCY=0 skips the latency; MODEL_LIMIT, DATA_LIMIT,
+# TOK_LIMIT, EVAL_LIMIT, EXPERT_LIMIT, SCALING_LIMIT, BENCH_DATA_LIMIT cap a step (s); TAIL: log lines shown
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1

@@ -2,11 +2,13 @@
 
     python benchmarks/run_all.py                 # all that apply on this machine
     python benchmarks/run_all.py only=model,sim  # a subset
-    python benchmarks/run_all.py quick=1         # smaller sizes (CPU smoke run)
+    python benchmarks/run_all.py quick=1         # smoke run: fewer sim steps on a GPU, fewer
+                                                 # expert starts on the CPU; files tagged _quick
 
-Each benchmark runs in its own process and writes <name>_<device>.json (the device is named in
-the file and in its name); SUMMARY_<device>.md lists what ran, how long it took and where the
-numbers are. A benchmark whose module is missing or that fails is reported, not fatal. Last,
+Each benchmark runs in its own process and writes <name>_<device>[_quick].json, or a directory
+for the evaluation (the device is named in the file and in its name); SUMMARY_<device>[_quick].md
+lists what ran, how long it took and where the numbers are. A benchmark that fails is reported
+and the others still run; an unknown `only=` name is refused before any runs. Last,
 benchmarks/results_table.py gathers every results file into benchmarks/RESULTS.md (device,
 versions, date, and the ratio to the ceilings of shared/reference/h100.md).
 """
@@ -36,10 +38,15 @@ def device_tag() -> str:
     return "cpu" if kind == "cpu" else kind.replace(" ", "_").lower()
 
 
+def result_tag(dev: str, quick: bool) -> str:
+    """The device tag in every file name; quick (smoke) runs never overwrite the full-size
+    results of the same device."""
+    return f"{dev}_quick" if quick else dev
+
+
 def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
     gpu = dev != "cpu"
-    # quick (smoke) runs never overwrite the full-size results of the same device
-    tag = f"{dev}_quick" if quick else dev
+    tag = result_tag(dev, quick)
     out = lambda name: str(RESULTS / f"{name}_{tag}.json")  # noqa: E731
     worlds = ["1", "64"] if not gpu else ["1024", "4096"]
     todo = {
@@ -62,7 +69,14 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             "--out",
             out("sim"),
         ],
-        "control": [sys.executable, "-m", "gr2jax.control.bench", f"out={out('control')}"],
+        # control.bench takes --out without the extension (it writes .json and .md beside)
+        "control": [
+            sys.executable,
+            "-m",
+            "gr2jax.control.bench",
+            "--out",
+            str(RESULTS / f"control_{tag}"),
+        ],
         "tokenizer": [sys.executable, "benchmarks/bench_tokenizer.py", f"out={out('tokenizer')}"],
         "text": [sys.executable, "benchmarks/text_reference.py", f"out={out('text_encoder')}"],
         "eval_gr2": [
@@ -122,8 +136,12 @@ def main(argv: list[str]) -> None:
     opts = dict(a.split("=", 1) for a in argv)
     dev = device_tag()
     RESULTS.mkdir(parents=True, exist_ok=True)
-    todo = benchmarks(dev, bool(int(opts.get("quick", "0"))))
+    quick = bool(int(opts.get("quick", "0")))
+    todo = benchmarks(dev, quick)
     only = opts.get("only", "").split(",") if opts.get("only") else list(todo)
+    if unknown := [name for name in only if name not in todo]:
+        raise SystemExit(f"only={opts['only']}: unknown {unknown}; on {dev}: {', '.join(todo)}")
+    tag = result_tag(dev, quick)
     rows = []
     for name in only:
         cmd = todo[name]
@@ -137,9 +155,9 @@ def main(argv: list[str]) -> None:
         rows.append(
             {"benchmark": name, "status": status, "seconds": round(dt, 1), "command": " ".join(cmd)}
         )
-    summary = RESULTS / f"SUMMARY_{dev}.md"
+    summary = RESULTS / f"SUMMARY_{tag}.md"
     lines = [
-        f"# Benchmarks on {dev}",
+        f"# Benchmarks on {dev}" + (" (quick)" if quick else ""),
         "",
         "| benchmark | status | wall-clock s | command |",
         "|---|---|---|---|",
@@ -148,7 +166,7 @@ def main(argv: list[str]) -> None:
         f"| {r['benchmark']} | {r['status']} | {r['seconds']} | `{r['command']}` |" for r in rows
     ]
     summary.write_text("\n".join(lines) + "\n")
-    (RESULTS / f"SUMMARY_{dev}.json").write_text(json.dumps(rows, indent=1))
+    (RESULTS / f"SUMMARY_{tag}.json").write_text(json.dumps(rows, indent=1))
     print(f"wrote {summary}")
     subprocess.run([sys.executable, "benchmarks/results_table.py"], cwd=ROOT, check=False)
 

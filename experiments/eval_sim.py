@@ -1,6 +1,6 @@
 """CALVIN-protocol evaluation in the MJX desk world (`make eval-sim`).
 
-    python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune] [n=8]
+    python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune_tiny] [n=8]
         [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
         [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...] [attention=...]
         [policy_batch=256] [wall_contacts=false] [worlds=0] [max_seconds=0]

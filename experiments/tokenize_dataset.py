@@ -1,7 +1,7 @@
 """Encode every frame of a dataset with a trained tokenizer into a token store.
 
     python experiments/tokenize_dataset.py data=<store dir | frames.npz> checkpoint=runs/tokenizer \
-        out=corpus/tokens [views=static,gripper] [batch=256] [overwrite=false] [dtype=bfloat16]
+        out=corpus/tokens [views=static,wrist] [batch=256] [overwrite=false] [dtype=bfloat16]
 
 Writes out/meta.json (tokenizer checkpoint path, step and config; per-view image and code shapes;
 episode lengths) and out/<view>/episode_XXXXXX.npy (uint16 [T, h, w]), all into a temporary

@@ -1,8 +1,8 @@
 """Frozen dataclass configs, a registry of named presets, and `key=value` overrides.
 
-    cfg = get_preset("transformer", "S")
-    cfg = apply_overrides(cfg, ["depth=4", "attention=cudnn"])   # from the command line
-    cfg = from_dict(TransformerConfig, json.load(f))               # from a checkpoint
+    cfg = get_preset("gr2", "S")                  # registered by gr2jax.model.config
+    cfg = apply_overrides(cfg, ["backbone.depth=4", "backbone.attention=cudnn"])  # command line
+    cfg = from_dict(GR2Config, json.load(f))      # from a checkpoint
 
 Unknown keys, wrong types and invalid values are rejected with the valid choices listed.
 Nested dataclasses are addressed with dots (`model.width=256`). Configs are hashable, so they
@@ -11,10 +11,13 @@ can be passed to `jax.jit` as static arguments.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import functools
+import inspect
 import json
 import sys
+import textwrap
 import types
 import typing
 from typing import Any, Literal, TypeVar
@@ -169,19 +172,6 @@ def get_preset(kind: str, name: str) -> Any:
             f"unknown {kind} preset {name!r}; choose one of {', '.join(_PRESETS[kind])}"
         )
     return _PRESETS[kind][name]
-
-
-# GPT-2-like shapes that fit GR-2's published trainable counts (shared/reference/gr_models.md).
-for _name, _depth, _width, _heads in (
-    ("tiny", 2, 64, 4),
-    ("S", 10, 512, 8),
-    ("B", 12, 768, 12),
-    ("L", 24, 1024, 16),
-    ("XL", 36, 1280, 20),
-):
-    register_preset(
-        "transformer", _name, TransformerConfig(depth=_depth, width=_width, heads=_heads)
-    )
 
 
 # --- parsing and overrides
@@ -348,3 +338,54 @@ def from_dict(cls: type[T], data: dict, *, where: str | None = None) -> T:
         )
     values = {k: _check_value(v, hints[k], where=f"{where}.{k}") for k, v in data.items()}
     return cls(**values)
+
+
+def describe_fields(config) -> str:
+    """`key=default` per field of a (nested) config, each with the comment its source gives
+    (the lines above the field and the one beside it): the `-h` text of the job commands."""
+    lines, comments = [], {}
+    for cls in reversed(type(config).__mro__):  # a subclass's comment wins over its base's
+        if dataclasses.is_dataclass(cls):
+            comments.update(_field_comments(cls))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            lines.append(f"{f.name}.<key>=...  (see {type(value).__name__})")
+            continue
+        lines.append(f"{f.name}={_format_default(value)}")
+        if comments.get(f.name):
+            lines += textwrap.wrap(
+                comments[f.name], 96, initial_indent="    ", subsequent_indent="    "
+            )
+    return "\n".join(lines)
+
+
+def _format_default(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple):
+        return "[" + ",".join(str(v) for v in value) + "]"
+    return str(value)
+
+
+@functools.cache
+def _field_comments(cls) -> dict[str, str]:
+    """{field: its source comment}; {} where the source can't be read (an installed zip)."""
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    text = source.splitlines()
+    out = {}
+    body = ast.parse(source).body[0].body
+    for node in body:
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        above, row = [], node.lineno - 2  # the lines just above, up to a blank or code line
+        while row >= 0 and text[row].strip().startswith("#"):
+            above.insert(0, text[row].strip().lstrip("#").strip())
+            row -= 1
+        line = text[node.end_lineno - 1]
+        beside = line[line.index("#") + 1 :].strip() if "  #" in line else ""
+        out[node.target.id] = " ".join(part for part in (*above, beside) if part)
+    return out

@@ -7,6 +7,7 @@ from gr2jax.config import (
     ConfigError,
     TransformerConfig,
     apply_overrides,
+    describe_fields,
     from_dict,
     get_preset,
     preset_names,
@@ -26,10 +27,12 @@ class _Train:
 
 
 def test_presets_exist_and_unknown_is_listed():
-    assert preset_names("transformer") == ("tiny", "S", "B", "L", "XL")
-    assert get_preset("transformer", "B").width == 768
+    import gr2jax.model.config  # noqa: F401  (registers the gr2 presets)
+
+    assert preset_names("gr2") == ("tiny", "S", "B", "L", "XL")
+    assert get_preset("gr2", "B").width == 768
     with pytest.raises(ConfigError, match="choose one of tiny, S, B, L, XL"):
-        get_preset("transformer", "M")
+        get_preset("gr2", "M")
     with pytest.raises(ConfigError, match="known kinds"):
         get_preset("nothing", "S")
 
@@ -118,3 +121,21 @@ def test_dict_round_trip_and_validation():
         from_dict(TransformerConfig, {"bogus": 1})
     with pytest.raises(ConfigError, match="TransformerConfig.depth: expected int"):
         from_dict(TransformerConfig, {"depth": "2"})
+
+
+@dataclasses.dataclass(frozen=True)
+class _Commented:
+    # Two lines above
+    # the field.
+    steps: int = 10  # and one beside
+    views: tuple[str, ...] = ("static", "wrist")
+    model: TransformerConfig = TransformerConfig()
+
+
+def test_describe_fields_gives_defaults_with_their_source_comments():
+    assert describe_fields(_Commented()).splitlines() == [
+        "steps=10",
+        "    Two lines above the field. and one beside",
+        "views=[static,wrist]",
+        "model.<key>=...  (see TransformerConfig)",
+    ]

@@ -219,14 +219,23 @@ def _md(res: dict) -> str:
     return "\n".join(rows)
 
 
-def main(argv=None) -> dict:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=8.0)
-    ap.add_argument("--out", default="benchmarks/results/control_cpu")
-    args = ap.parse_args(argv)
+    ap.add_argument(
+        "--out", default="benchmarks/results/control_cpu", help="path without .json / .md"
+    )
+    return ap
+
+
+def main(argv=None) -> dict:
+    args = parser().parse_args(argv)
+    import jax  # after gr2jax, which sets the XLA flags jax must start with
+
     res = {
         "device": f"this {os.cpu_count()}-core CPU ({platform.processor() or platform.machine()}), "
-        "shared machine, CPU MuJoCo + mink + daqp, jax on CPU for the smoothing",
+        "shared machine, CPU MuJoCo + mink + daqp, "
+        f"jax on {jax.default_backend()} for the smoothing",
         "sim_seconds": args.seconds,
         "deploy": {
             "smoothing": run_deploy(True, args.seconds),

@@ -79,7 +79,7 @@ class SmoothingConfig:
     # Cartesian limits of the commanded TCP (Gen3: 0.5 m/s is Kinova's published top speed).
     max_lin_vel: float = 0.5  # m/s
     max_lin_acc: float = 4.0  # m/s^2
-    max_ang_vel: float = 1.5  # rad/s (norm of euler rates)
+    max_ang_vel: float = 1.5  # rad/s (norm of the angular velocity, not of the euler rates)
     max_ang_acc: float = 20.0  # rad/s^2
     max_scale: float = 4.0
     scale_iters: int = 3

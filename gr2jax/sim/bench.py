@@ -105,7 +105,7 @@ def bench(worlds: list[int], steps: int, resolution: int, wall_contacts: bool = 
     return results
 
 
-def main(argv=None) -> None:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--worlds", type=int, nargs="+", default=[1, 64])
     p.add_argument("--steps", type=int, default=5, help="control steps per timed rollout")
@@ -114,6 +114,11 @@ def main(argv=None) -> None:
     p.add_argument(
         "--wall-contacts", action="store_true", help="blocks also collide with drawer walls, door"
     )
+    return p
+
+
+def main(argv=None) -> None:
+    p = parser()
     args = p.parse_args(argv)
     if any(n < 1 for n in args.worlds) or args.steps < 1 or args.resolution < 8:
         p.error("--worlds and --steps must be >= 1 and --resolution >= 8")

@@ -14,7 +14,7 @@ import math
 from typing import Literal
 
 from gr2jax import optim
-from gr2jax.config import ConfigError, check_at_least, register_preset
+from gr2jax.config import ConfigError, check_at_least, check_choices, register_preset
 
 SHARED = "shared"  # parameter group name when all views share one tokenizer
 
@@ -40,6 +40,7 @@ class TokenizerConfig:
     dtype: Literal["float32", "bfloat16", "float16"] = "float32"  # compute; params stay fp32
 
     def __post_init__(self):
+        check_choices(self)  # dtype / quantizer set by `dataclasses.replace` (load_tokenizer)
         for name in ("channels", "downsample", "num_res_blocks", "groups", "vq_dim"):
             if getattr(self, name) <= 0:
                 raise ConfigError(

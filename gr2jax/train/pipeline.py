@@ -28,6 +28,7 @@ from gr2jax.config import (
     apply_overrides,
     check_at_least,
     check_choices,
+    describe_fields,
     get_preset,
     to_dict,
     weight_config,
@@ -50,7 +51,7 @@ class JobConfig:
     # A tokenizer run dir, trained on `data` (tokenizer_preset, tokenizer_steps) if it holds no
     # checkpoint. Named for the preset, so `make tokenizer` (preset default) has its own.
     tokenizer: str = "runs/tokenizer_tiny"
-    tokenizer_preset: str = "tiny"
+    tokenizer_preset: str = "tiny"  # the tokenizer_train preset of a tokenizer trained here
     tokenizer_steps: int = 400
     run_dir: str = "runs/pretrain_tiny"
     # A token store built beforehand (experiments/tokenize_dataset.py, e.g. on a GPU) from `data`
@@ -176,6 +177,12 @@ def ensure_tokenizer(cfg: JobConfig, keep_codes_of: list[tuple[str, str]]) -> st
     if checkpoint.latest_step(cfg.tokenizer) is not None:
         return cfg.tokenizer
     refuse_new_tokenizer(cfg.tokenizer, keep_codes_of)
+    # Said out loud: a mistyped tokenizer= path lands here too, and trains a small tokenizer.
+    print(
+        f"tokenizer: {cfg.tokenizer} holds no checkpoint; training one (preset "
+        f"{cfg.tokenizer_preset}, {cfg.tokenizer_steps} steps) on {cfg.data}",
+        file=sys.stderr,
+    )
     tcfg = get_preset("tokenizer_train", cfg.tokenizer_preset)
     tcfg = dataclasses.replace(
         tcfg, data=cfg.data, run_dir=cfg.tokenizer, steps=cfg.tokenizer_steps
@@ -725,6 +732,10 @@ def job_main(name: str, noun: str, config: JobConfig, run, argv: list[str]) -> i
 
 
 def _run_job(noun: str, config: JobConfig, run, argv: list[str]) -> int:
+    if "-h" in argv or "--help" in argv:
+        print(f"{noun}: key=value overrides of {type(config).__name__} (defaults shown)\n")
+        print(describe_fields(config))
+        return 0
     cfg = apply_overrides(config, argv)
     out = run(cfg)
     if not out["complete"]:

@@ -106,6 +106,9 @@ def test_config_validation_names_the_field():
         TokenizerConfig(downsample=16)
     with pytest.raises(ConfigError, match="uint16"):
         TokenizerConfig(quantizer="vq", vq_codebook_size=70000)
+    # load_tokenizer(dtype=) goes through dataclasses.replace, which the command line never checks
+    with pytest.raises(ConfigError, match=r"TokenizerConfig.dtype: 'bf16' is not valid.*bfloat16"):
+        dataclasses.replace(TINY, dtype="bf16")
     cfg = apply_overrides(
         get_preset("tokenizer_train", "default"), ["model.fsq_levels=8,8,8,5,5,5", "steps=10"]
     )

@@ -55,3 +55,14 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
     monkeypatch.setattr(cli, "run_finetune", bug)
     with pytest.raises(RuntimeError, match="not an input error"):
         cli.main([])
+
+
+@pytest.mark.parametrize("name", ["pretrain", "finetune"])
+def test_help_lists_every_option_with_its_default_and_comment(name, monkeypatch, capsys):
+    cli = load_cli(name)
+    monkeypatch.setattr(cli, f"run_{name}", lambda cfg: pytest.fail("-h must not run the job"))
+    assert cli.main(["-h"]) == 0
+    out = capsys.readouterr().out
+    assert "preset=tiny" in out and "max_seconds=0.0" in out and "record=true" in out
+    assert "0: all visible devices" in out  # num_devices' comment, beside its field
+    assert ("init=runs/pretrain_tiny" in out) == (name == "finetune")
