@@ -6,8 +6,10 @@
         [policy_batch=256] [wall_contacts=false] [worlds=0] [max_seconds=0]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
-        gr2 (a GR-2 fine-tuning checkpoint `ckpt=`; its tokenizer comes from the checkpoint's
-        metadata unless `tokenizer=` is given).
+        gr2 (a GR-2 fine-tuning checkpoint `ckpt=`, which alone implies policy=gr2; its
+        tokenizer comes from the checkpoint's metadata unless `tokenizer=` is given).
+out     default runs/eval/<policy>_<variant>_n<n>; for gr2 with the run's name (and step dir)
+        after the policy, e.g. runs/eval/gr2_finetune_tiny_D_n8.
 n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), run as
         parallel worlds (all at once, or `worlds` at a time).
 exec    first | chunk:M | stride:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only
@@ -34,6 +36,7 @@ from __future__ import annotations
 import sys
 import time
 import typing
+from pathlib import Path
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
@@ -86,10 +89,14 @@ def parse(argv: list[str]) -> dict:
         "worlds": 0,
         "max_seconds": 0.0,
     }
+    given = set()
     for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
         if text == "" and key in ("ckpt", "tokenizer", "out", *BACKBONE_KEYS):
             continue  # `make eval-sim CKPT=` passes an empty value: keep the default
         args[key] = parse_value(text, KEYS[key], where=key)
+        given.add(key)
+    if "ckpt" in given and "policy" not in given:
+        args["policy"] = "gr2"  # a checkpoint is a GR-2 policy's
     if args["policy"] not in POLICIES:
         raise ConfigError(f"policy={args['policy']!r}; expected one of {', '.join(POLICIES)}")
     if args["policy"] == "gr2" and not args["ckpt"]:
@@ -102,6 +109,10 @@ def parse(argv: list[str]) -> dict:
         choices = typing.get_args(typing.get_type_hints(TransformerConfig)[key])
         if args[key] not in ("", *choices):
             raise ConfigError(f"{key}={args[key]!r}; expected one of {', '.join(choices)}")
+    if args["policy"] != "gr2" and (stray := sorted(given & {"ckpt", "tokenizer", *BACKBONE_KEYS})):
+        raise ConfigError(
+            f"{', '.join(stray)}: GR-2 options, but policy={args['policy']}; use policy=gr2"
+        )
     from gr2jax.sim.scene import VARIANTS
 
     if args["variant"] not in VARIANTS:
@@ -119,8 +130,22 @@ def parse(argv: list[str]) -> dict:
             "sequences are the first part's"
         )
     if not args["out"]:
-        args["out"] = f"runs/eval/{args['policy']}_{args['variant']}_n{args['n']}"
+        args["out"] = default_out(args)
     return args
+
+
+def default_out(args: dict) -> str:
+    """runs/eval/<policy>_<variant>_n<n>; a GR-2 policy's also names its run (and step), so
+    two checkpoints' evaluations never overwrite each other's results."""
+    name = args["policy"]
+    if name == "gr2":
+        ckpt = Path(args["ckpt"]).resolve()
+        name += (
+            f"_{ckpt.parent.name}_{ckpt.name}"
+            if ckpt.name.startswith("step_")
+            else (f"_{ckpt.name}")
+        )
+    return f"runs/eval/{name}_{args['variant']}_n{args['n']}"
 
 
 def build(args: dict):
@@ -188,6 +213,7 @@ def run(args: dict) -> int:
         params,
         env,
         n=args["n"],
+        variant=args["variant"],
         worlds=args["worlds"],
         out_dir=args["out"],
         # Everything besides the plan that changes a part's results: the options, the

@@ -36,6 +36,8 @@ def parse(argv: list[str]) -> dict:
     missing = [k for k in REQUIRED if k not in args]
     if missing:
         raise ConfigError(f"missing {', '.join(f'{k}=...' for k in missing)}")
+    if args["batch"] < 1:
+        raise ConfigError(f"batch={args['batch']} must be >= 1 (frames per encode call)")
     return args
 
 

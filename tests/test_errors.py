@@ -81,6 +81,8 @@ def test_cli_messages_for_bad_values(capsys):
     assert "ExecRule.m must be >= 1, got 0" in capsys.readouterr().err
     assert load_cli("tokenize_dataset").main(["data=x", "checkpoint=/no/such/run", "out=y"]) == 2
     assert "/no/such/run" in capsys.readouterr().err
+    assert load_cli("tokenize_dataset").main(["data=x", "checkpoint=c", "out=y", "batch=0"]) == 2
+    assert "batch=0 must be >= 1" in capsys.readouterr().err
 
 
 def test_make_data_generation_failure_is_status_1(monkeypatch, capsys):

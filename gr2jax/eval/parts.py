@@ -2,8 +2,8 @@
 results saved atomically as it finishes, so a stopped evaluation (a time-limited GPU slot, a
 crash) resumes at its first missing part, and the finished parts merge into one result.
 
-    out = evaluate_in_parts(policy, params, env, n=1000, worlds=250, out_dir="runs/eval/x",
-                            manifest={...options...}, max_seconds=540)
+    out = evaluate_in_parts(policy, params, env, n=1000, variant="D", worlds=250,
+                            out_dir="runs/eval/x", manifest={...options...}, max_seconds=540)
     out["metrics"]["avg_len"]         # or None: paused by max_seconds, run it again to go on
 
 Its pieces: `plan_parts(n, worlds)` -> [(start, stop), ...]; `PartStore(out/"parts",
@@ -134,6 +134,7 @@ def evaluate_in_parts(
     env,
     *,
     n: int,
+    variant: str,
     worlds: int,
     out_dir: str | Path,
     manifest: Mapping,
@@ -144,7 +145,9 @@ def evaluate_in_parts(
     imagined_ahead: int = 0,
     **evaluate_kw,
 ) -> dict | None:
-    """CALVIN's n sequences, `worlds` at a time (0: all at once, nothing saved), resumable.
+    """CALVIN's n sequences on desk `variant`, `worlds` at a time (0: all at once, nothing
+    saved), resumable. `variant` has no default: the desk is the one option every caller must
+    name (it once went missing here, and every evaluation silently ran on D).
 
     Returns {"metrics", "timing", "sequences"} of all n (timing["parts"] when more than one),
     or None when `max_seconds` (counted from `started`, default now) stopped it before a part
@@ -192,6 +195,7 @@ def evaluate_in_parts(
             params,
             env,
             sequences=sequences[start:stop],
+            variant=variant,
             pad_to=plan[0][1],  # every part the same shape: one compiled rollout
             record=recorded,
             seed=part_seed(seed, k),

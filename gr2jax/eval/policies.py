@@ -304,7 +304,13 @@ def load_gr2(
     if backbone:
         cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, **backbone))
     metadata = meta.get("metadata", {})
-    if "stats" not in metadata or not all(k in metadata["stats"] for k in ("robot_obs", "actions")):
+    stats = metadata.get("stats")
+    if stats is None and meta.get("config", {}).get("kind") == "pretrain":
+        raise checkpoint.CheckpointError(
+            f"{ckpt} is a video pre-training run (no action head trained, no state or action "
+            "statistics): evaluate a fine-tuned run (make finetune) instead"
+        )
+    if not isinstance(stats, dict) or not all(k in stats for k in ("robot_obs", "actions")):
         raise checkpoint.CheckpointError(
             f"{where}: metadata.stats.robot_obs / metadata.stats.actions are missing (the "
             "normalisation statistics of the fine-tuning data)"

@@ -243,7 +243,7 @@ def execute(rule: ExecRule, state: ExecState, chunk) -> tuple[jax.Array, ExecSta
         action = chunk[:, 0]
     elif rule.mode in ("chunk", "stride"):
         if rule.m > k:
-            raise ValueError(
+            raise ConfigError(
                 f"ExecRule {rule.describe()} needs chunks of >= {rule.m} actions, got {k}"
             )
         r = state.since % rule.m  # the chunk predicted r steps ago (at a multiple of m)
@@ -363,12 +363,12 @@ def make_step(
     record = tuple(int(i) for i in record)
     stride = rule.mode == "stride"
     if stride and policy.observe is None:
-        raise ValueError(
+        raise ConfigError(
             f"execution rule {rule.describe()}: policy {policy.name!r} has no observe function "
             "(needed between predictions); use chunk:M"
         )
     if stride and rule.m > policy.chunk:
-        raise ValueError(
+        raise ConfigError(
             f"execution rule {rule.describe()} needs chunks of >= {rule.m} actions; policy "
             f"{policy.name!r} predicts {policy.chunk}"
         )

@@ -238,10 +238,29 @@ def pad_to_even(q: Array, k: Array, v: Array, lengths: Array | None, bias: Array
     return q, k, v, lengths, bias
 
 
+def check_cudnn(dtype) -> None:
+    """cuDNN's fused kernel needs a CUDA GPU and fp16 / bf16 inputs: refused as a ConfigError
+    (one line at the command line) instead of jax's RuntimeError / NotImplementedError from
+    deep inside the first traced step."""
+    from gr2jax.config import ConfigError
+
+    if jax.default_backend() != "gpu":
+        raise ConfigError(
+            f"attention=cudnn needs a CUDA GPU (this backend is {jax.default_backend()}); "
+            "use attention=xla"
+        )
+    if jnp.dtype(dtype) not in (jnp.bfloat16, jnp.float16):
+        raise ConfigError(
+            f"attention=cudnn runs in bfloat16 or float16, not {jnp.dtype(dtype).name}; "
+            "add dtype=bfloat16"
+        )
+
+
 def _cudnn_attention(
     q: Array, k: Array, v: Array, *, lengths=None, bias=None, causal: bool = False
 ) -> Array:
     """jax's fused cuDNN kernel at any T and S (see pad_to_even) -> [B, T, H, Dh]."""
+    check_cudnn(q.dtype)
     t = q.shape[1]
     q, k, v, lengths, bias = pad_to_even(q, k, v, lengths, bias)
     y = jax.nn.dot_product_attention(

@@ -46,8 +46,12 @@ def tokenize_dataset(
     """
     tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
     out_dir = Path(out_dir)
-    if out_dir.exists() and not overwrite:
-        raise FileExistsError(f"token store {out_dir} exists; pass overwrite=true to replace it")
+    if out_dir.exists():
+        if not overwrite:
+            raise FileExistsError(
+                f"token store {out_dir} exists; pass overwrite=true to replace it"
+            )
+        check_replaceable(out_dir, source, tok.path)
     available = dataset_views(source)
     views = list(views) or [v for v in tok.cfg.views if v in available] or available
     if not tok.cfg.shared_views:
@@ -102,13 +106,65 @@ def tokenize_dataset(
     return out_dir
 
 
+def check_replaceable(out_dir: Path, source: str, checkpoint: str | Path) -> None:
+    """overwrite=true deletes out_dir: only an old token store, never the dataset, the
+    tokenizer checkpoint or a folder holding either (a mistyped out=)."""
+    out = out_dir.resolve()
+    for name, path in (("data", source), ("checkpoint", checkpoint)):
+        if is_synthetic(str(path)):
+            continue
+        path = Path(path).resolve()
+        if out == path or out in path.parents:
+            raise ConfigError(f"out={out_dir} is or holds {name}={path}: it would be deleted")
+    try:
+        read_store_meta(out_dir)
+    except DataError:
+        raise ConfigError(
+            f"out={out_dir} exists and is not a token store; overwrite=true replaces only a "
+            "token store (name a new out=)"
+        ) from None
+
+
+# What every token store's meta.json holds (and what readers index without a check).
+STORE_KEYS = ("format", "source", "tokenizer", "views", "episodes", "lengths")
+
+
+def read_store_meta(path: str | Path) -> dict:
+    """A token store's meta.json, checked: a DataError names the path and what is missing or
+    malformed (a dataset dir, a checkpoint, a truncated file) instead of a KeyError later."""
+    meta_file = Path(path) / "meta.json"
+    if not meta_file.is_file():
+        raise DataError(
+            f"{path} is not a token store ({meta_file} is missing; build one with "
+            "experiments/tokenize_dataset.py)"
+        )
+    try:
+        meta = json.loads(meta_file.read_text())
+    except json.JSONDecodeError as e:
+        raise DataError(f"{meta_file}: not valid JSON ({e}); rebuild the token store") from None
+    missing = [k for k in STORE_KEYS if not isinstance(meta, dict) or k not in meta]
+    if (
+        missing
+        or not isinstance(meta.get("tokenizer"), dict)
+        or "checkpoint" not in meta.get("tokenizer")
+    ):
+        raise DataError(
+            f"{meta_file} is not a token store's meta.json (missing "
+            f"{', '.join(missing) or 'tokenizer.checkpoint'}); expected the keys "
+            f"{', '.join(STORE_KEYS)} that experiments/tokenize_dataset.py writes"
+        )
+    if meta["format"] != STORE_FORMAT:
+        raise DataError(
+            f"{meta_file}: token store format {meta['format']}, this version reads "
+            f"{STORE_FORMAT}; rebuild it"
+        )
+    return meta
+
+
 def load_token_store(path: str | Path) -> tuple[dict, dict[str, list[np.ndarray]]]:
     """(meta, {view: [uint16 [T, h, w] per episode]}) - memory-mapped."""
     path = Path(path)
-    meta_file = path / "meta.json"
-    if not meta_file.is_file():
-        raise FileNotFoundError(f"{path} is not a token store ({meta_file} is missing)")
-    meta = json.loads(meta_file.read_text())
+    meta = read_store_meta(path)
     codes = {
         v: [np.load(path / episode_file(v, i), mmap_mode="r") for i in range(meta["episodes"])]
         for v in meta["views"]

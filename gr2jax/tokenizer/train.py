@@ -38,6 +38,7 @@ from gr2jax.tokenizer.data import (
 )
 from gr2jax.tokenizer.model import (
     autoencode,
+    check_frame_shape,
     decode,
     encode,
     frames_to_float,
@@ -500,6 +501,11 @@ def train(
         )
     cfg = resolve_views(cfg, frames)
     frames = {v: frames[v] for v in cfg.model.views}
+    for view, f in frames.items():  # before the first step's shape error deep in the decoder
+        try:
+            check_frame_shape(f.shape, cfg.model)
+        except DataError as e:
+            raise DataError(f"{cfg.data or 'frames'} view {view!r}: {e}") from None
     train_frames, holdout, held_scenes = split_holdout(
         frames, cfg.holdout_frames, scene, every=cfg.holdout_every
     )

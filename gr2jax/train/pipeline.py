@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import json
+import shutil
 import sys
 from pathlib import Path
 from typing import Literal
@@ -37,6 +37,7 @@ from gr2jax.data.store import open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
 from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
+from gr2jax.nn.attention import check_cudnn
 from gr2jax.parallel import DATA_AXIS, check_divisible
 from gr2jax.train import plots
 from gr2jax.train.batches import model_batch
@@ -90,6 +91,11 @@ class JobConfig:
 
     def __post_init__(self):
         check_choices(self)
+        if self.attention == "cudnn" and self.dtype in ("", "float32"):
+            raise ConfigError(
+                "attention=cudnn needs dtype=bfloat16 (or float16): cuDNN's fused attention "
+                f"has no float32 kernel (dtype={self.dtype or 'the preset float32'})"
+            )
         check_at_least(
             self,
             (
@@ -153,15 +159,19 @@ class FinetuneConfig(JobConfig):
 
 
 # --- stages ---------------------------------------------------------------------------------
-def ensure_dataset(path: str, kind: str) -> None:
-    """Generate the small default corpus when the default path is missing; else insist it exists."""
+DEFAULT_DATASETS = {"video_default": "video", "demos_default": "demos"}  # dir name: what= kind
+
+
+def ensure_dataset(path: str) -> None:
+    """Generate the small default corpus that a missing default path names (video_default or
+    demos_default, whichever the job reads); else insist the dataset exists."""
     p = Path(path)
     if (p / "meta.json").is_file():
         return
-    if p.name in ("video_default", "demos_default"):
+    if p.name in DEFAULT_DATASETS:
         from gr2jax.data import generate  # lazy: pulls in the simulator
 
-        generate.generate_default(kind, out=str(p.parent))
+        generate.generate_default(DEFAULT_DATASETS[p.name], out=str(p.parent))
         return
     raise FileNotFoundError(
         f"dataset {p} not found (no meta.json); run `make data` or pass data=<dir>"
@@ -281,12 +291,17 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths)
     """The token store of `data` under this tokenizer checkpoint, built if it is missing, holds
     other codes, or was built from the dataset as it was before (its episode `lengths` differ):
     a dataset regenerated at the same path must not keep the old codes."""
-    from gr2jax.tokenizer.store import tokenize_dataset
+    from gr2jax.tokenizer.data import DataError
+    from gr2jax.tokenizer.store import read_store_meta, tokenize_dataset
 
     out = token_store_path(data, tokenizer_step)
-    meta_file = out / "meta.json"
-    if meta_file.is_file():
-        meta = json.loads(meta_file.read_text())
+    if (out / "meta.json").is_file():
+        try:
+            meta = read_store_meta(out)
+        except DataError as e:  # ours (the automatic path, by its name): rebuilt, not refused
+            print(f"{e}: rebuilding it", file=sys.stderr)
+            shutil.rmtree(out)  # tokenize_dataset's overwrite replaces only a readable store
+            meta = {"tokenizer": {"checkpoint": None}}
         if meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
             if _built_from_these_episodes(meta, lengths):
                 return str(out)
@@ -303,13 +318,10 @@ def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
     """A token store the user names (`token_store=`), refused unless it holds the codes of this
     tokenizer checkpoint (or a byte-equal copy) for every episode of the open dataset `ds` as it
     is now."""
+    from gr2jax.tokenizer.store import read_store_meta
+
     where = f"token_store={store}"
-    meta_file = Path(store) / "meta.json"
-    if not meta_file.is_file():
-        raise ConfigError(
-            f"{where}: no meta.json there (build one with experiments/tokenize_dataset.py)"
-        )
-    meta = json.loads(meta_file.read_text())
+    meta = read_store_meta(store)
     recorded = meta["tokenizer"]["checkpoint"]
     if not checkpoint.same_checkpoint(recorded, tokenizer_step):
         raise ConfigError(
@@ -593,12 +605,18 @@ def training_stats(ds, run_dir: str | Path) -> dict:
 
 
 def _run(cfg: JobConfig, *, finetune: bool) -> dict:
-    kind = "demos" if finetune else "video"
     get_preset("gr2", cfg.preset)  # unknown preset: refuse before any work
+    if cfg.attention == "cudnn":
+        check_cudnn(cfg.dtype)  # a CUDA GPU: refused here, not at the first traced step
     ndev = cfg.num_devices or jax.device_count()
     check_divisible(cfg.batch_size, ndev)
-    ensure_dataset(cfg.data, kind)
+    ensure_dataset(cfg.data)
     ds = open_dataset(cfg.data)
+    if finetune and ds.kind != "demonstrations":  # pre-training reads either kind's frames
+        raise ConfigError(
+            f"data={cfg.data} is a {ds.kind} dataset; fine-tuning needs demonstrations (states "
+            "and actions): make data, or data=data/demos_default"
+        )
     # A resumed or fine-tuned model must keep its codes: checked before a tokenizer is trained
     # and before the token store is (re)built.
     runs = [(cfg.run_dir, "run_dir")]

@@ -16,7 +16,9 @@ _spec.loader.exec_module(eval_sim)
 def test_defaults_and_overrides():
     args = eval_sim.parse(["policy=gr2", "ckpt=runs/ft", "dtype=bfloat16", "attention=cudnn"])
     assert (args["dtype"], args["attention"], args["policy_batch"]) == ("bfloat16", "cudnn", 256)
-    assert args["out"] == "runs/eval/gr2_D_n8"
+    assert args["out"] == "runs/eval/gr2_ft_D_n8"  # the run's name: no two runs share an out
+    step = eval_sim.parse(["ckpt=runs/ft/step_00000150", "variant=A"])  # ckpt= means gr2
+    assert step["policy"] == "gr2" and step["out"] == "runs/eval/gr2_ft_step_00000150_A_n8"
     # `make eval-sim CKPT= ...` passes empty values: they keep the defaults
     args = eval_sim.parse(["policy=random", "ckpt=", "dtype=", "attention="])
     assert (args["ckpt"], args["dtype"], args["attention"]) == ("", "", "")
@@ -31,6 +33,8 @@ def test_defaults_and_overrides():
         (["attention=flash"], "attention='flash'"),
         (["policy_batch=-1"], "policy_batch=-1"),
         (["policy=gr2"], "needs ckpt="),
+        (["policy=expert", "ckpt=runs/ft"], "ckpt: GR-2 options, but policy=expert"),
+        (["policy=random", "dtype=bfloat16"], "dtype: GR-2 options, but policy=random"),
         (["policy=sac"], "expected one of"),
         (["n=0"], "must be >= 1"),
         (["variant=E"], "variant='E'; expected one of A, B, C, D"),

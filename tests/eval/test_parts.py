@@ -91,14 +91,20 @@ def test_a_cached_program_serves_the_next_part_with_its_own_padding():
 @pytest.fixture
 def fake_eval(monkeypatch):
     """eval_sim.run with a stand-in policy and evaluation: a sequence's score is its index
-    mod 6; `calls` lists (first index, seed, worlds padded to) of each part run."""
+    mod 6; `calls` lists (first index, seed, worlds padded to, recorded) of each part run and
+    `calls.variants` the desk variant each was given."""
     from gr2jax.eval import benchmark
 
-    calls = []
+    class Calls(list):
+        variants: list
 
-    def evaluate(policy, params, env, *, sequences, pad_to, seed, record, programs, **kw):
+    calls = Calls()
+    calls.variants = []
+
+    def evaluate(policy, params, env, *, sequences, variant, pad_to, seed, record, programs, **kw):
         start = [s for s, _ in eval_sim_sequences].index(sequences[0][0])
         calls.append((start, seed, pad_to, record))
+        calls.variants.append(variant)
         programs["seen"] = programs.get("seen", 0) + 1
         seqs = [
             {
@@ -149,3 +155,11 @@ def test_one_part_writes_no_parts(tmp_path, fake_eval):
     assert eval_sim.run(eval_sim.parse(["policy=random", "n=3", f"out={out}"])) == 0
     assert not (out / "parts").exists() and fake_eval == [(0, 0, 3, ())]
     assert "parts" not in json.loads((out / "results.json").read_text())["timing"]
+
+
+@pytest.mark.parametrize("worlds", [0, 2])
+def test_the_desk_variant_reaches_every_part(tmp_path, fake_eval, worlds):
+    argv = ["policy=random", "n=3", "variant=A", f"worlds={worlds}", f"out={tmp_path / 'e'}"]
+    assert eval_sim.run(eval_sim.parse(argv)) == 0
+    assert fake_eval.variants == ["A"] * (1 if worlds == 0 else 2)
+    assert json.loads((tmp_path / "e" / "results.json").read_text())["config"]["variant"] == "A"

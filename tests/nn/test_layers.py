@@ -133,6 +133,11 @@ def test_attention_rejects_bad_arguments():
         nn.attention(params, jnp.ones((1, 2, 8)), heads=2, implementation="flash")
     with pytest.raises(ValueError, match="divisible"):
         nn.attention(params, jnp.ones((1, 2, 8)), heads=3)
+    if jax.default_backend() != "gpu":  # one line at the command line, not jax's RuntimeError
+        from gr2jax.config import ConfigError
+
+        with pytest.raises(ConfigError, match="attention=cudnn needs a CUDA GPU"):
+            nn.attention(params, jnp.ones((1, 2, 8), jnp.bfloat16), heads=2, implementation="cudnn")
 
 
 def test_kv_cache_decoding_equals_full_causal_pass():

@@ -3,13 +3,14 @@ the report, and the token store."""
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
 from gr2jax import checkpoint
-from gr2jax.config import apply_overrides, get_preset
+from gr2jax.config import ConfigError, apply_overrides, get_preset
 from gr2jax.tokenizer import (
     frames_from_dataset,
     load_frames,
@@ -19,6 +20,7 @@ from gr2jax.tokenizer import (
     tokenize_dataset,
     train,
 )
+from gr2jax.tokenizer.data import DataError
 from gr2jax.tokenizer.report import psnr_by_group
 from gr2jax.tokenizer.train import init_state, restore_state, sample_batch, train_step
 
@@ -111,6 +113,14 @@ def test_data_parallel_refuses_a_batch_that_does_not_split():
 
     with pytest.raises(ValueError, match="does not divide by the 2 devices"):
         data_parallel_steps(_small_cfg("", batch_size=3), make_mesh(2))
+
+
+def test_frames_the_tokenizer_cannot_halve_evenly_are_refused_before_training(tmp_path):
+    # e.g. CALVIN's 84x84 wrist camera at downsample 8: the decoder would return 88x88
+    frames = {"wrist": synthetic_frames(8, size=36, seed=0)}  # 36 = 4.5 x 8
+    with pytest.raises(DataError, match="view 'wrist': frame size 36x36 is not divisible"):
+        train(_small_cfg(tmp_path / "run"), frames, progress=False)
+    assert not (tmp_path / "run").exists()
 
 
 def test_runs_that_differ_only_in_bookkeeping_share_the_compiled_steps():
@@ -239,7 +249,26 @@ def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, t
     )
     with pytest.raises(FileExistsError):
         tokenize_dataset(str(npz), run_dir, out, progress=False)
+    # overwrite=true replaces an old token store only: never the tokenizer run (a mistyped
+    # out=), a folder holding the dataset, or a folder that is not a token store.
+    assert tokenize_dataset(str(npz), run_dir, out, overwrite=True, progress=False) == out
+    for wrong, message in (
+        (run_dir, "is or holds checkpoint="),
+        (tmp_path, "is or holds data="),
+        (npz.parent / "other", "is not a token store"),
+    ):
+        Path(wrong).mkdir(exist_ok=True)
+        with pytest.raises(ConfigError, match=message):
+            tokenize_dataset(str(npz), run_dir, wrong, overwrite=True, progress=False)
+    assert load_tokenizer(run_dir).step == 6 and npz.is_file()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp")]
+    # A meta.json that is not a token store's is named, not a KeyError.
+    (tmp_path / "other" / "meta.json").write_text('{"kind": "video"}')
+    with pytest.raises(DataError, match="not a token store's meta.json .missing format"):
+        load_token_store(tmp_path / "other")
+    (tmp_path / "other" / "meta.json").write_text('{"format": 1, "sour')
+    with pytest.raises(DataError, match="not valid JSON"):
+        load_token_store(tmp_path / "other")
 
 
 def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, trained):

@@ -208,8 +208,12 @@ def test_a_named_token_store_is_used_only_for_its_tokenizer_and_dataset(tiny_run
         PretrainConfig(run_dir=str(tmp_path / "run"), token_store=str(store), **common)
     )
     assert done["complete"]
-    with pytest.raises(ConfigError, match="no meta.json"):
+    from gr2jax.tokenizer.data import DataError
+
+    with pytest.raises(DataError, match="is not a token store .*meta.json is missing"):
         check_token_store(str(tmp_path / "nothing"), video, step)
+    with pytest.raises(DataError, match="not a token store's meta.json"):
+        check_token_store(str(root / "video"), video, step)  # the dataset itself
     with pytest.raises(ConfigError, match="was built from .*video, this job's data is .*demos"):
         check_token_store(str(store), demos, step)
     meta = json.loads((store / "meta.json").read_text())
@@ -253,6 +257,13 @@ def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
                 **_job_settings(root),
             )
         )
+    # Fine-tuning needs states and actions: a video corpus is refused before any token store.
+    with pytest.raises(ConfigError, match="is a video dataset; fine-tuning needs demonstrations"):
+        run_finetune(
+            FinetuneConfig(
+                data=str(root / "video"), run_dir=str(tmp_path / "ft"), **_job_settings(root)
+            )
+        )
     assert not (tmp_path / "ft").exists()
 
 
@@ -283,6 +294,8 @@ def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs,
         ({"scan_unroll": -2}, "scan_unroll must be >= -1"),
         ({"dtype": "fp8"}, "PretrainConfig.dtype: 'fp8' is not valid; expected one of ''"),
         ({"attention": "flash"}, "expected one of '', 'xla', 'cudnn'"),
+        ({"attention": "cudnn"}, "attention=cudnn needs dtype=bfloat16"),
+        ({"attention": "cudnn", "dtype": "float32"}, "no float32 kernel"),
         ({"backend": "pjit"}, "expected one of 'shard_map', 'pmap'"),
     ],
 )
@@ -456,6 +469,8 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
     assert load_gr2(root / "fine", tokenizer=tmp_path / "copy")[2]["tokenizer"] == str(copy)
     with pytest.raises(checkpoint.CheckpointError, match="trained on the codes of tokenizer"):
         load_gr2(root / "fine", tokenizer=tmp_path / "other")
+    with pytest.raises(checkpoint.CheckpointError, match="is a video pre-training run"):
+        load_gr2(root / "pre")  # no action head trained, no statistics
     # End to end: resuming pre-training and fine-tuning from it with the other tokenizer are
     # both refused before the dataset's token store is rebuilt for it.
     from gr2jax.train.pipeline import token_store_path
