@@ -134,6 +134,15 @@ def parse(argv: list[str]) -> dict:
     return args
 
 
+def check_writable(out: str) -> None:
+    """out= as a directory this process can write (an OSError names it: one line, exit 2)."""
+    import tempfile
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryFile(dir=out):
+        pass
+
+
 def default_out(args: dict) -> str:
     """runs/eval/<policy>_<variant>_n<n>; a GR-2 policy's also names its run (and step), so
     two checkpoints' evaluations never overwrite each other's results."""
@@ -207,6 +216,7 @@ def run(args: dict) -> int:
         "dtype": args["dtype"] or None,  # GR-2 inference overrides (None: as trained)
         "attention": args["attention"] or None,
     }
+    check_writable(args["out"])  # before minutes of rollouts, not after them
     env, policy, params, info = build(args)
     out = parts.evaluate_in_parts(
         policy,

@@ -26,6 +26,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from gr2jax.errors import InputError
@@ -250,6 +251,18 @@ def _check_fits(restored: Any, target: Any, source: Path) -> None:
         )
 
 
+def read_arrays(step_dir: Path) -> dict[str, np.ndarray]:
+    """The step's arrays file; a truncated or foreign one (an interrupted copy of a run) is a
+    CheckpointError naming it, not safetensors' own exception."""
+    try:
+        return load_file(str(step_dir / ARRAYS))
+    except SafetensorError as e:
+        raise CheckpointError(
+            f"{step_dir / ARRAYS}: not a readable safetensors file ({e}); the checkpoint is "
+            "damaged (an interrupted copy?): restore it, or use an earlier step_* directory"
+        ) from None
+
+
 def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:
     """Load a checkpoint directory (a `step_*` dir, or a run dir: its latest step).
 
@@ -258,7 +271,7 @@ def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:
     """
     path = resolve_step_dir(path)
     meta = read_meta(path)
-    arrays = load_file(str(path / ARRAYS))
+    arrays = read_arrays(path)
     state = _decode_structure(meta["structure"], arrays, "")
     if target is not None:
         _check_fits(state, target, path)

@@ -98,3 +98,11 @@ def test_bad_paths_and_malformed_meta_give_clear_errors(tmp_path):
     (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="format_version 99"):
         checkpoint.restore(path)
+
+
+def test_a_truncated_arrays_file_is_named(tmp_path):
+    path = checkpoint.save(tmp_path, 1, {"x": jnp.ones(64)})
+    arrays = path / "arrays.safetensors"
+    arrays.write_bytes(arrays.read_bytes()[:40])  # an interrupted copy
+    with pytest.raises(checkpoint.CheckpointError, match="arrays.safetensors: not a readable"):
+        checkpoint.restore(tmp_path)

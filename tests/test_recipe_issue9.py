@@ -29,6 +29,21 @@ def test_bad_arguments_are_refused(capsys):
     assert issue9.main(["bogus"]) == 2
     assert issue9.main(["only=nothing", "root=/tmp/issue9_args_test"]) == 2
     assert "unknown stages" in capsys.readouterr().out
+    assert issue9.main(["budget_s=9m"]) == 2
+    assert "budget_s='9m': expected seconds" in capsys.readouterr().err
+
+
+def test_a_root_of_another_scale_is_refused(tmp_path, capsys):
+    issue9.check_root_scale(tmp_path, "tiny")  # a fresh root records its scale
+    issue9.check_root_scale(tmp_path, "tiny")
+    (tmp_path / "data.done").write_text("")
+    assert issue9.main([f"root={tmp_path}", "scale=S", "only=data"]) == 2
+    assert "holds the stages of scale=tiny, not scale=S" in capsys.readouterr().err
+    # A root from before the marker is taken at the scale asked for, and says so.
+    (tmp_path / "recipe.json").unlink()
+    issue9.check_root_scale(tmp_path, "S")
+    assert "its finished stages count as S" in capsys.readouterr().out
+    assert json.loads((tmp_path / "recipe.json").read_text()) == {"scale": "S"}
 
 
 def test_results_table_reads_eval_and_training_summaries(tmp_path):

@@ -36,6 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # run as a script from anywhere
 from gr2jax.errors import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
+from gr2jax.errors import InputError, report_errors  # noqa: E402
 
 PY = sys.executable
 
@@ -230,7 +231,32 @@ def results_table(root: Path, scale_name: str) -> dict:
     return report
 
 
+def check_root_scale(root: Path, scale_name: str) -> None:
+    """root/recipe.json records the scale its stages ran at: a root of another scale's stages
+    is refused (their .done markers would be trusted, and tiny models relabelled S). Default
+    roots are per scale (runs/issue9_<scale>); this guards an explicit root=."""
+    marker = root / "recipe.json"
+    if marker.is_file():
+        try:
+            had = json.loads(marker.read_text()).get("scale")
+        except (json.JSONDecodeError, AttributeError):
+            had = None
+        if had != scale_name:
+            raise InputError(
+                f"root={root} holds the stages of scale={had}, not scale={scale_name}: name "
+                "another root= (or the same scale)"
+            )
+    else:  # a root from before the marker: its stages are taken to be of this scale
+        if any(root.glob("*.done")):
+            print(f"note: {root} has no recipe.json; its finished stages count as {scale_name}")
+        marker.write_text(json.dumps({"scale": scale_name}) + "\n")
+
+
 def main(argv: list[str]) -> int:
+    return report_errors("issue9", lambda: _main(argv))
+
+
+def _main(argv: list[str]) -> int:
     opts = dict(a.split("=", 1) for a in argv if "=" in a)
     bad = [a for a in argv if "=" not in a] + [
         k for k in opts if k not in ("scale", "root", "budget_s", "only")
@@ -241,14 +267,18 @@ def main(argv: list[str]) -> int:
         return 2
     scale_name = opts.get("scale", "tiny")
     root = Path(opts.get("root", f"runs/issue9_{scale_name}")).resolve()
-    root.mkdir(parents=True, exist_ok=True)
-    budget = float(opts.get("budget_s", 0)) or None
+    try:
+        budget = float(opts.get("budget_s", 0)) or None
+    except ValueError:
+        raise InputError(f"budget_s={opts['budget_s']!r}: expected seconds, e.g. 540") from None
     todo = stages(SCALES[scale_name], root)
     only = opts["only"].split(",") if opts.get("only") else list(todo)
     unknown = [s for s in only if s not in todo]
     if unknown:
         print(f"error: unknown stages {unknown}; stages: {', '.join(todo)}")
         return 2
+    root.mkdir(parents=True, exist_ok=True)
+    check_root_scale(root, scale_name)
     t0 = time.time()
     for name in only:
         if (root / f"{name}.done").is_file():

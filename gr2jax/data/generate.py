@@ -44,7 +44,7 @@ import numpy as np
 
 from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
 from gr2jax.data.hindsight import achievement_clips, achievement_cuts
-from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset
+from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset, read_json_object
 from gr2jax.errors import JobFailed
 from gr2jax.eval import sequences
 from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
@@ -786,11 +786,23 @@ def _train_texts() -> list[str]:
     return [s for t in TASK_NAMES for s in TRAIN_INSTRUCTIONS[t]]
 
 
+def _read_progress(progress_file: Path) -> dict | None:
+    """The resume record of a staging write; None (start the staging again) where it is missing
+    or was torn by a kill: it is ours, and the episodes it vouched for are rewritten."""
+    try:
+        stored = json.loads(progress_file.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return stored if isinstance(stored, dict) and isinstance(stored.get("episodes"), int) else None
+
+
 def _open_writer(path: Path, template: dict, h: str, overwrite: bool, say) -> tuple:
     """(writer, progress) for a fresh or resumed write; (None, dataset) when skipping."""
     progress_file = _progress_file(path)
     if (path / META).is_file():
-        meta = json.loads((path / META).read_text())
+        meta = read_json_object(
+            path / META, "dataset meta.json"
+        )  # a damaged one: named, not a traceback
         if meta.get("info", {}).get("config_hash") == h and not overwrite:
             progress_file.unlink(missing_ok=True)
             return None, open_dataset(path)
@@ -803,7 +815,7 @@ def _open_writer(path: Path, template: dict, h: str, overwrite: bool, say) -> tu
     staging = path.with_name(path.name + ".partial")
     progress = {"config_hash": h, "done": [], "episodes": 0, "counters": {}}
     if staging.is_dir() and not overwrite:
-        stored = json.loads(progress_file.read_text()) if progress_file.is_file() else None
+        stored = _read_progress(progress_file)
         if stored is not None and stored.get("config_hash") == h:
             episodes = staging / "episodes"
             for d in episodes.iterdir() if episodes.is_dir() else ():

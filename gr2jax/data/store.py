@@ -112,7 +112,9 @@ class DatasetError(InputError):
 # --- small helpers
 
 
-def _read_json(path: Path, what: str) -> dict:
+def read_json_object(path: Path, what: str) -> dict:
+    """A JSON object file of the store (or beside it); a DatasetError names a missing,
+    unreadable or non-object one."""
     if not path.is_file():
         raise DatasetError(path, None, f"missing {what}", f"a JSON file at {path}")
     try:
@@ -350,7 +352,7 @@ def _check_info(info: Mapping, kind: str, file: Path) -> None:
 def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict:
     """Read and validate one episode folder against `meta` (cameras, kind, layouts)."""
     info_file = folder / EPISODE_INFO
-    info = _read_json(info_file, "episode info")
+    info = read_json_object(info_file, "episode info")
     _check_info(info, meta["kind"], info_file)
     specs = _array_specs(meta)
     known = set(meta["cameras"])
@@ -627,7 +629,7 @@ def open_dataset(path: str | Path) -> Dataset:
             f"missing meta.json; an unfinished write is in {_staging_path(path)}",
             "a finalized dataset (resume the writer with resume=True and call finalize())",
         )
-    meta = validate_meta(_read_json(meta_file, "dataset meta"), meta_file)
+    meta = validate_meta(read_json_object(meta_file, "dataset meta"), meta_file)
     present = {p.name for p in _list_episode_dirs(path / EPISODES)}
     for i, rec in enumerate(meta["episodes"]):
         _expect(
@@ -735,7 +737,7 @@ class DatasetWriter:
     def _open_staging(self, overwrite: bool, resume: bool) -> None:
         tfile = self.staging / TEMPLATE
         if self.staging.exists() and resume:
-            stored = _read_json(tfile, "writer template")
+            stored = read_json_object(tfile, "writer template")
             if stored != json.loads(json.dumps(self.template)):
                 raise DatasetError(
                     tfile,
@@ -860,7 +862,7 @@ class DatasetWriter:
         out = []
         for folder in _list_episode_dirs(self._episodes):
             info_file = folder / EPISODE_INFO
-            info = _read_json(info_file, "episode info")
+            info = read_json_object(info_file, "episode info")
             _check_info(info, self.template["kind"], info_file)
             out.append((folder, info))
         return out

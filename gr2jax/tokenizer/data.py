@@ -12,6 +12,7 @@ Everything downstream sees `{view: uint8 [N, H, W, 3]}` (frames) or, per episode
 from __future__ import annotations
 
 import itertools
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -79,8 +80,17 @@ def _select_views(
 
 
 def _npz_views(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path) as f:
-        out = {k: f[k] for k in f.files if f[k].dtype == np.uint8 and f[k].ndim == 4}
+    try:
+        f = np.load(path, allow_pickle=False)
+    except (ValueError, EOFError, zipfile.BadZipFile) as e:  # truncated, pickled, not numpy
+        raise DataError(f"{path}: not a readable .npz of frames ({e})") from None
+    if not isinstance(f, np.lib.npyio.NpzFile):  # a bare .npy under an .npz name
+        raise DataError(f"{path}: one array, not an .npz archive (save with np.savez)")
+    with f:
+        try:
+            out = {k: f[k] for k in f.files if f[k].dtype == np.uint8 and f[k].ndim == 4}
+        except (ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise DataError(f"{path}: a damaged array in the archive ({e})") from None
     if not out:
         raise DataError(f"{path}: no uint8 [N, H, W, 3] array (expected e.g. key 'frames')")
     return {k: _check_frames(v, f"{path}[{k!r}]") for k, v in out.items()}

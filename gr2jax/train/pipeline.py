@@ -207,6 +207,26 @@ def tokenizer_checkpoint(tokenizer: str) -> Path:
     return checkpoint.resolve_step_dir(tokenizer, "tokenizer checkpoint").resolve()
 
 
+def dataset_fingerprint(ds) -> str:
+    """The dataset's kind and episode lengths, hashed: another dataset at the same path (or the
+    same one at another path) is told apart without reading any frame."""
+    lengths = [int(n) for n in ds.episode_lengths]
+    return hashlib.sha1(f"{ds.kind}:{lengths}".encode()).hexdigest()[:16]
+
+
+def check_same_dataset(run_dir: str, ds, data: str) -> None:
+    """Resuming `run_dir` on another dataset than its checkpoint's would silently continue (or,
+    finished, do nothing) on other data: refused before any token store is built. Checkpoints
+    from before the fingerprint was saved are not checked."""
+    saved = _latest_meta(run_dir).get("metadata", {})
+    had = saved.get("dataset_fingerprint")
+    if had is not None and had != dataset_fingerprint(ds):
+        raise ConfigError(
+            f"run_dir={run_dir} was trained on dataset {saved.get('dataset')}; data={data} holds "
+            "other episodes: name another run_dir= for a run on this dataset"
+        )
+
+
 def _latest_meta(run: str | Path) -> dict:
     """meta.json of the checkpoint in `run` (run dir: its latest step; or a step dir), or {}
     where `run` holds none (a fresh run; `init` errors are restore's)."""
@@ -617,6 +637,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
             f"data={cfg.data} is a {ds.kind} dataset; fine-tuning needs demonstrations (states "
             "and actions): make data, or data=data/demos_default"
         )
+    check_same_dataset(cfg.run_dir, ds, cfg.data)
     # A resumed or fine-tuned model must keep its codes: checked before a tokenizer is trained
     # and before the token store is (re)built.
     runs = [(cfg.run_dir, "run_dir")]
@@ -700,6 +721,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         "tokenizer": tmeta["tokenizer"]["checkpoint"],
         "token_store": token_store,
         "dataset": str(cfg.data),
+        "dataset_fingerprint": dataset_fingerprint(ds),
         "train_episodes": n_train,
     }
     from gr2jax.model.gr2 import make_layout

@@ -315,6 +315,21 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
     assert not gen._progress_file(path).exists()
 
 
+def test_a_damaged_meta_is_named_and_a_torn_progress_file_restarts_the_staging(tmp_path):
+    from gr2jax.data.store import DatasetError
+
+    path = tmp_path / "demos"
+    path.mkdir()
+    (path / "meta.json").write_text('{"kind": "demonstr')  # a hand edit gone wrong
+    with pytest.raises(DatasetError, match="unreadable dataset meta.json"):
+        gen._open_writer(path, {}, "hash", False, print)
+    progress = tmp_path / "progress.json"
+    progress.write_text('{"config_hash": "h", "done": [1], "epis')  # torn by a kill
+    assert gen._read_progress(progress) is None
+    progress.write_text('{"config_hash": "h", "done": [1], "episodes": 1}')
+    assert gen._read_progress(progress)["episodes"] == 1
+
+
 # ---- video --------------------------------------------------------------------------------------
 
 

@@ -163,3 +163,10 @@ def test_the_desk_variant_reaches_every_part(tmp_path, fake_eval, worlds):
     assert eval_sim.run(eval_sim.parse(argv)) == 0
     assert fake_eval.variants == ["A"] * (1 if worlds == 0 else 2)
     assert json.loads((tmp_path / "e" / "results.json").read_text())["config"]["variant"] == "A"
+
+
+def test_an_out_that_cannot_be_written_is_refused_before_the_evaluation(tmp_path, fake_eval):
+    taken = tmp_path / "a_file"
+    taken.write_text("not a directory")
+    assert eval_sim.main(["policy=random", "n=3", f"out={taken}"]) == 2
+    assert fake_eval == []  # nothing evaluated

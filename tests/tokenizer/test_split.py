@@ -64,6 +64,22 @@ def test_a_missing_or_empty_source_is_named():
         load_frames("/nonexistent/corpus")
 
 
+def test_a_damaged_or_mislabelled_npz_is_named(tmp_path):
+    from gr2jax.tokenizer.data import load_frames
+
+    frames = np.zeros((4, 8, 8, 3), np.uint8)
+    good = tmp_path / "good.npz"
+    np.savez(good, frames=frames)
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good.read_bytes()[:60])
+    bare = tmp_path / "bare.npz"
+    with open(bare, "wb") as f:
+        np.save(f, frames)  # a .npy under an .npz name
+    for path, message in ((truncated, "not a readable .npz"), (bare, "one array, not an .npz")):
+        with pytest.raises(DataError, match=message):
+            load_frames(str(path))
+
+
 def test_without_episode_ids_the_last_frames_are_held_out():
     frames, _ = _scenes([6, 6])
     train, held, held_scenes = split_holdout(frames, 4, None)

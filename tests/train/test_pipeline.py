@@ -257,6 +257,10 @@ def test_bad_input_is_refused_before_training(tiny_runs, tmp_path):
                 **_job_settings(root),
             )
         )
+    # Resuming a run on another dataset (the default run_dir, a new data=) is refused before
+    # a token store is built for it.
+    with pytest.raises(ConfigError, match="was trained on dataset .*video; data=.*demos holds"):
+        run_pretrain(PretrainConfig(data=demos, run_dir=str(root / "pre"), **_job_settings(root)))
     # Fine-tuning needs states and actions: a video corpus is refused before any token store.
     with pytest.raises(ConfigError, match="is a video dataset; fine-tuning needs demonstrations"):
         run_finetune(
