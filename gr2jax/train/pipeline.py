@@ -752,6 +752,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         "model": model_cfg,
         "complete": out["complete"],
         "step": out["step"],
+        "resumed_from": out["resumed_from"],
     }
 
 
@@ -784,5 +785,10 @@ def _run_job(noun: str, config: JobConfig, run, argv: list[str]) -> int:
             f"{cfg.max_seconds:g}): {out['run_dir']}; run the same command again to resume"
         )
         return PAUSED_EXIT_STATUS
+    if out.get("resumed_from", 0) >= cfg.steps:
+        print(
+            f"{noun}: {out['run_dir']} had already reached step {out['step']}; nothing trained "
+            f"(raise steps= to train on, or name another run_dir=)"
+        )
     print(f"{noun} done: {out['run_dir']}  summary: {out['summary']}")
     return 0

@@ -66,3 +66,14 @@ def test_help_lists_every_option_with_its_default_and_comment(name, monkeypatch,
     assert "preset=tiny" in out and "max_seconds=0.0" in out and "record=true" in out
     assert "0: all visible devices" in out  # num_devices' comment, beside its field
     assert ("init=runs/pretrain_tiny" in out) == (name == "finetune")
+
+
+def test_a_finished_run_says_nothing_was_trained(monkeypatch, capsys):
+    cli = load_cli("pretrain")
+    done = {"complete": True, "step": 150, "resumed_from": 150, "run_dir": "r", "summary": "s"}
+    monkeypatch.setattr(cli, "run_pretrain", lambda cfg: done)
+    assert cli.main([]) == 0
+    assert "had already reached step 150; nothing trained" in capsys.readouterr().out
+    monkeypatch.setattr(cli, "run_pretrain", lambda cfg: dict(done, resumed_from=100))
+    assert cli.main([]) == 0
+    assert "nothing trained" not in capsys.readouterr().out
