@@ -181,12 +181,18 @@ def test_joint_limits_hold_on_unreachable_targets(tracker):
         assert tracker.failures == 0
 
 
+ROT_TOLERANCE_RAD = 0.02
+
+
 def test_jax_ik_and_mink_agree_on_the_same_trajectories():
     for name, (pos, euler) in compare.reference_trajectories(seconds=1.5).items():
         r = compare.compare(pos, euler)
         assert r["jax_pos_err_max"] < compare.TOLERANCE_M, (name, r["jax_pos_err_max"])
         assert r["mink_pos_err_max"] < compare.TOLERANCE_M, (name, r["mink_pos_err_max"])
         assert r["jax_vs_mink_pos_max"] < compare.TOLERANCE_M, (name, r["jax_vs_mink_pos_max"])
+        # orientation too: yaw_roll_sweep holds its position, so only this checks it
+        assert r["jax_rot_err_max"] < ROT_TOLERANCE_RAD, (name, r["jax_rot_err_max"])
+        assert r["mink_rot_err_max"] < ROT_TOLERANCE_RAD, (name, r["mink_rot_err_max"])
 
 
 def test_manipulability_gradient_matches_finite_differences():

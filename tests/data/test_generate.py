@@ -161,7 +161,7 @@ def test_config_overrides_and_hash():
     assert cfg.demos.action_noise == 0.1 and cfg.video.unachieved == "generic"
     with pytest.raises(ConfigError, match="valid keys"):
         gen.get_data_config("default", ["demos.bogus=1"])
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"DemoConfig.tasks: unknown \['not_a_task'\]"):
         gen.get_data_config("default", ["demos.tasks=not_a_task"])
     h = gen.config_hash(cfg, "demos", "p")
     assert (
@@ -191,7 +191,7 @@ def test_cli_parses_keys_and_overrides(tmp_path, capsys):
     spec.loader.exec_module(mod)
     args, cfg = mod.parse(["preset=default", "out=/tmp/x", "what=demos", "batch=2"])
     assert args["out"] == "/tmp/x" and args["what"] == ("demos",) and cfg.batch == 2
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="what=pictures: expected demos and/or video"):
         mod.parse(["what=pictures"])
     # A dataset that would plan no rollout is refused (exit 2) before any compile or write.
     out = tmp_path / "out"
@@ -443,7 +443,7 @@ def test_clip_caption_prefers_the_executed_task():
         gen.clip_caption(["turn_on_led", "push_red_block_left"], set(), rng)[0] for _ in range(40)
     }
     assert seen == {"turn_on_led", "push_red_block_left"}
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="no achieved task"):
         gen.clip_caption([], set(), rng)
 
 

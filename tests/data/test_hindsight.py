@@ -86,7 +86,7 @@ def test_tail_and_unachieved_footage():
 def test_bad_arguments():
     a = flags(10, [])
     for kw in ({"min_len": 0}, {"min_len": 20, "max_len": 10}, {"settle": 100}, {"settle": -1}):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match="need 1 <= min_len <= max_len and 0 <= settle"):
             clips(a, **kw)
     with pytest.raises(ValueError, match="unachieved"):
         clips(a, unachieved="keep")

@@ -170,3 +170,31 @@ def test_an_out_that_cannot_be_written_is_refused_before_the_evaluation(tmp_path
     taken.write_text("not a directory")
     assert eval_sim.main(["policy=random", "n=3", f"out={taken}"]) == 2
     assert fake_eval == []  # nothing evaluated
+
+
+def test_evaluate_lays_out_the_variant_and_pads_to_whole_parts(monkeypatch):
+    """benchmark.evaluate up to the world reset (the rollout itself is the slow tests'): the
+    desk variant reaches the layouts, and n=3 sequences padded to 4 worlds repeat the last."""
+    from gr2jax.eval import benchmark
+    from gr2jax.eval.sequences import evaluation_sequences
+
+    seen = {}
+
+    class Reset(Exception):
+        pass
+
+    def layout_specs(states, variant):
+        seen.update(states=list(states), variant=variant)
+        return {"x": np.zeros(len(states))}
+
+    class Env:
+        def reset_batch(self, keys, specs):
+            seen["worlds"] = len(keys)
+            raise Reset
+
+    monkeypatch.setattr(benchmark.layout, "layout_specs", layout_specs)
+    seqs = evaluation_sequences(3)
+    with pytest.raises(Reset):
+        benchmark.evaluate(None, None, Env(), sequences=seqs, variant="B", pad_to=4)
+    assert seen["variant"] == "B" and seen["worlds"] == 4
+    assert seen["states"] == [s for s, _ in seqs] + [seqs[-1][0]]

@@ -262,7 +262,7 @@ def test_first_and_chunk_rules():
     assert _execute_all(ExecRule("chunk", m=3), _chunks(5, 3), reset_at=(2,)) == [0, 1, 20, 21, 22]
     assert ExecRule.parse("chunk:4") == ExecRule("chunk", m=4)
     assert ExecRule.parse("ensemble") == ExecRule("ensemble")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="execution rule 'sometimes'; expected first"):
         ExecRule.parse("sometimes")
 
 
@@ -572,7 +572,6 @@ def test_mjx_random_rollout_chunked_equals_unchunked(small_env):
 
 @pytest.mark.slow
 def test_expert_on_two_sequences(small_env):
-    pytest.importorskip("gr2jax.sim.experts")
     from gr2jax.eval import benchmark
 
     out = benchmark.evaluate(policies.expert_policy(small_env), None, small_env, n=2)

@@ -135,7 +135,7 @@ def test_push_into_drawer_needs_the_other_blocks_in_the_slider():
     )
     assert apply_task(alone, "push_into_drawer")["red_block"] == "drawer"
     crowded = dict(alone, pink_block="table")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="exactly one precondition branch .* but 0 do"):
         apply_task(crowded, "push_into_drawer")
 
 

@@ -414,6 +414,23 @@ def test_predict_frames_rolls_forward():
     frames = predict_frames(params, CFG, obs, batch["text"], steps=3)
     assert frames.shape == (4, 3, 2, CFG.codes_per_view) and frames.dtype == jnp.int32
     assert int(frames.max()) < CFG.codebook_size
+    # Reference roll, by hand: the greedy codes of the newest step's frame queries become the
+    # newest observed step, the oldest step drops out, and the model is asked again.
+    layout = make_layout(CFG, finetune=False)
+    codes, mask, expected = np.asarray(obs["codes"]), np.asarray(obs["step_mask"]), []
+    for _ in range(3):
+        window = {
+            "codes": jnp.asarray(codes),
+            "step_mask": jnp.asarray(mask),
+            "text": batch["text"],
+        }
+        logits = video_logits(params, CFG, forward(params, CFG, window, layout), layout)
+        step = np.asarray(jnp.argmax(logits[:, -1], -1))
+        expected.append(step)
+        codes = np.concatenate([codes[:, 1:], step[:, None].astype(codes.dtype)], 1)
+        mask = np.concatenate([mask[:, 1:], np.ones_like(mask[:, :1])], 1)
+    np.testing.assert_array_equal(frames, np.stack(expected, 1))
+    assert not np.array_equal(expected[0], expected[1])  # the roll moved: a real check
 
 
 def test_transfer_keeps_every_pretrained_weight():

@@ -193,7 +193,7 @@ def test_upsample_nearest():
     x = jnp.arange(4.0).reshape(1, 2, 2, 1)
     y = nn.upsample_nearest(x)
     assert y.shape == (1, 4, 4, 1)
-    np.testing.assert_array_equal(y[0, :2, :2, 0], jnp.zeros((2, 2)))
+    np.testing.assert_array_equal(y, np.repeat(np.repeat(np.asarray(x), 2, 1), 2, 2))
 
 
 def test_stack_scan_equals_python_loop_and_remat_policies():

@@ -56,6 +56,11 @@ def test_vq_ema_moves_used_codes_toward_their_inputs():
     before = float(state["codebook"][0] @ target)
     after = float(new["codebook"][0] @ target)
     assert after > before + 0.01
+    # the EMA in closed form (NumPy): code 0 = unit(0.9 * old sum + 0.1 * sum of its latents)
+    ema_sum = 0.9 * np.asarray(state["ema_sum"][0]) + 0.1 * np.asarray(z).sum(0)
+    np.testing.assert_allclose(
+        np.asarray(new["codebook"][0]), ema_sum / np.linalg.norm(ema_sum), rtol=1e-5, atol=1e-6
+    )
     np.testing.assert_allclose(float(jnp.linalg.norm(new["codebook"][0])), 1.0, rtol=1e-5)
     # unused but alive codes only decay their count; their direction stays
     np.testing.assert_allclose(np.asarray(new["codebook"][1:]), np.asarray(state["codebook"][1:]))
@@ -80,6 +85,16 @@ def test_vq_quantize_straight_through_and_commitment():
     z = jax.random.normal(jax.random.PRNGKey(5), (4, 3, 2))
     zq, idx, aux = q.vq_quantize(state, z, commitment=0.25)
     np.testing.assert_allclose(np.asarray(zq), np.asarray(state["codebook"][idx]), atol=1e-6)
-    assert float(aux["commit"]) > 0
+    # commitment in closed form (NumPy): 0.25 * mean squared distance of unit z to its code
+    zn = np.asarray(z) / np.linalg.norm(np.asarray(z), axis=-1, keepdims=True)
+    book = np.asarray(state["codebook"])
+    nearest = book[np.argmax(zn @ book.T, -1)]  # unit vectors: nearest = largest dot product
+    np.testing.assert_array_equal(np.asarray(idx), np.argmax(zn @ book.T, -1))
+    np.testing.assert_allclose(
+        float(aux["commit"]), 0.25 * np.mean(np.sum((zn - nearest) ** 2, -1)), rtol=1e-5
+    )
+    # straight through: the gradient is that of the unit latents, as if z_q were l2n(z)
     g = jax.grad(lambda z: jnp.sum(q.vq_quantize(state, z, commitment=0.0)[0] * 3.0))(z)
+    want = jax.grad(lambda z: jnp.sum(q.l2_normalize(z) * 3.0))(z)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(want), rtol=1e-5, atol=1e-6)
     assert float(jnp.sum(jnp.abs(g))) > 0

@@ -272,7 +272,8 @@ def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, t
 
 
 def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, trained):
-    store = pytest.importorskip("gr2jax.data.store")
+    from gr2jax.data import store
+
     run_dir, _ = trained
     path = tmp_path / "videos"
     cams = {"static": [32, 32], "gripper": [32, 32]}
@@ -301,7 +302,7 @@ def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):
     """A corpus of rollouts cycling variants A-D: the held-out scenes sample every variant
     (scenes are numbered variant by variant) and the report breaks the held-out PSNR down by
     variant; the per-variant figures average back to the view's."""
-    store = pytest.importorskip("gr2jax.data.store")
+    from gr2jax.data import store
     from gr2jax.tokenizer.metrics import psnr
 
     path = tmp_path / "videos"

@@ -44,7 +44,17 @@ def test_model_batch_layout_and_normalisation():
     np.testing.assert_allclose(
         batch["state"][..., :6], (w["robot_obs"][..., :6] - np.arange(6)) / 2.0, rtol=1e-6
     )
-    assert set(np.unique(batch["state"][..., 6])) <= {-1.0, 1.0}
+    # the gripper as a sign: of the last gripper action in robot_obs[14], and of the command
+    np.testing.assert_array_equal(
+        batch["state"][..., 6], np.where(w["robot_obs"][..., 14] > 0, 1, -1)
+    )
+    # closed forms of STATS (actions: mean 0.1, std 0.5), not the functions under test
+    np.testing.assert_allclose(
+        batch["actions"][..., :6], (w["actions"][..., :6] - 0.1) / 0.5, rtol=1e-6, atol=1e-6
+    )
+    np.testing.assert_array_equal(
+        batch["actions"][..., 6], np.where(w["actions"][..., 6] > 0, 1, -1)
+    )
     back = denormalize_actions(batch["actions"], STATS)
     np.testing.assert_allclose(back[..., :6], w["actions"][..., :6], atol=1e-6)
     np.testing.assert_allclose(

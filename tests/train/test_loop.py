@@ -94,7 +94,9 @@ def test_time_budget_pauses_with_a_checkpoint_and_the_rerun_finishes_identically
 def test_pretrain_loss_falls_in_the_loop(tmp_path):
     out = _run(tmp_path, 12, loss_fn=pretrain_loss, batch_fn=lambda s: window_batch(0))
     train_losses = [r["loss"] for r in out["history"] if r["split"] == "train"]
-    assert train_losses[-1] < train_losses[0]
+    # a steady fall at every log point (noise would not be monotone over six), not one dip
+    assert all(b < a for a, b in zip(train_losses, train_losses[1:])), train_losses
+    assert train_losses[-1] < train_losses[0] - 0.05, train_losses
 
 
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):

@@ -78,9 +78,14 @@ def tiny_runs(tmp_path_factory):
     pre = run_pretrain(
         PretrainConfig(data=str(root / "video"), run_dir=str(root / "pre"), **common)
     )
+    # seed 1: a fresh fine-tuning initialisation then differs from the pre-training one, so
+    # test_finetune_starts_from_the_pretrained_backbone can tell a transfer from none
     fine = run_finetune(
         FinetuneConfig(
-            data=str(root / "demos"), run_dir=str(root / "fine"), init=str(root / "pre"), **common
+            data=str(root / "demos"),
+            run_dir=str(root / "fine"),
+            init=str(root / "pre"),
+            **{**common, "seed": 1},
         )
     )
     return root, pre, fine
@@ -104,16 +109,25 @@ def test_pretrain_then_finetune_writes_what_a_user_reads(tiny_runs):
 def test_finetune_starts_from_the_pretrained_backbone(tiny_runs):
     root, _, _ = tiny_runs
     pre, _ = checkpoint.restore(checkpoint.step_dir(root / "pre", 4))
-    # A fresh initialisation differs from the pre-trained weights by ~0.1 per entry (init std);
-    # four small fine-tuning steps from the transferred weights stay far closer than that.
-    fine, _ = checkpoint.restore(checkpoint.step_dir(root / "fine", 4))
-    for a, b in zip(
+    fine, meta = checkpoint.restore(checkpoint.step_dir(root / "fine", 4))
+    # What fine-tuning (seed 1) would have started from without the transfer.
+    from gr2jax.config import from_dict
+    from gr2jax.model import GR2Config, init_params
+
+    model = from_dict(GR2Config, meta["config"]["model"])
+    fresh = init_params(jax.random.key(1), model, finetune=True)["backbone"]
+    for a, b, c in zip(
         jax.tree.leaves(pre["params"]["backbone"]),
         jax.tree.leaves(fine["params"]["backbone"]),
+        jax.tree.leaves(fresh),
         strict=True,
     ):
-        assert a.shape == b.shape
-        assert np.abs(a - b).max() < 0.05, "fine-tuning must start from the pre-trained weights"
+        assert a.shape == b.shape == c.shape
+        # only weights drawn at random (norm scales, biases and zero-init projections start
+        # equal in every run, so a transfer is not visible in them)
+        if np.asarray(c).std() > 1e-3:
+            moved, apart = np.abs(b - a).max(), np.abs(np.asarray(c) - a).max()
+            assert moved < 0.2 * apart, "fine-tuning must start from the pre-trained weights"
 
 
 def test_a_frozen_backbone_keeps_the_pretrained_weights(tiny_runs, tmp_path):
@@ -309,7 +323,7 @@ def test_invalid_job_values_are_refused_before_any_work(overrides, message):
     val_episodes=-1, train on a silently different split."""
     with pytest.raises(ConfigError, match=message):
         PretrainConfig(**overrides)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=message.replace("PretrainConfig.", "")):
         apply_overrides(FinetuneConfig(), [f"{k}={v}" for k, v in overrides.items()])
 
 
