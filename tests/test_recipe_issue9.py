@@ -26,7 +26,9 @@ def test_every_scale_builds_every_stage_with_its_ablation_settings(tmp_path):
 
 def test_bad_arguments_are_refused(capsys):
     assert issue9.main(["scale=M"]) == 2
+    assert "or scale (choose tiny" in capsys.readouterr().out
     assert issue9.main(["bogus"]) == 2
+    assert "unknown arguments ['bogus']" in capsys.readouterr().out
     assert issue9.main(["only=nothing", "root=/tmp/issue9_args_test"]) == 2
     assert "unknown stages" in capsys.readouterr().out
     assert issue9.main(["budget_s=9m"]) == 2

@@ -187,6 +187,24 @@ def test_resblock_is_identity_at_init_and_projects_width():
     np.testing.assert_allclose(nn.resblock(same, x, groups=4), x, atol=1e-5)
     wider = nn.init_resblock(jax.random.key(7), 8, 16)
     assert nn.resblock(wider, x, groups=4).shape == (1, 4, 4, 16)
+    # Trained (a random second conv), the whole block against NumPy: GN-swish-conv twice plus
+    # the 1x1 skip projection.
+    wider["conv2"]["w"] = jax.random.normal(jax.random.key(8), wider["conv2"]["w"].shape) * 0.1
+    p = jax.tree.map(np.asarray, wider)
+
+    def swish(v):
+        return v / (1 + np.exp(-v))
+
+    xn = np.asarray(x, np.float64)
+    norm1, norm2 = p["norm1"], p["norm2"]
+    h = _np_conv_same(swish(_np_groupnorm(xn, 4, norm1["scale"], norm1["bias"])), *_wb(p["conv1"]))
+    h = _np_conv_same(swish(_np_groupnorm(h, 4, norm2["scale"], norm2["bias"])), *_wb(p["conv2"]))
+    want = _np_conv_same(xn, *_wb(p["skip"])) + h
+    np.testing.assert_allclose(nn.resblock(wider, x, groups=4), want, rtol=1e-4, atol=1e-4)
+
+
+def _wb(conv):
+    return conv["w"], conv.get("b", 0.0)
 
 
 def test_upsample_nearest():
