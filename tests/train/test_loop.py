@@ -95,7 +95,9 @@ def test_pretrain_loss_falls_in_the_loop(tmp_path):
     out = _run(tmp_path, 12, loss_fn=pretrain_loss, batch_fn=lambda s: window_batch(0))
     train_losses = [r["loss"] for r in out["history"] if r["split"] == "train"]
     # a steady fall at every log point (noise would not be monotone over six), not one dip
-    assert all(b < a for a, b in zip(train_losses[:-1], train_losses[1:], strict=True)), train_losses
+    assert all(b < a for a, b in zip(train_losses[:-1], train_losses[1:], strict=True)), (
+        train_losses
+    )
     assert train_losses[-1] < train_losses[0] - 0.05, train_losses
 
 
