@@ -145,7 +145,8 @@ def check_writable(out: str) -> None:
 
 def default_out(args: dict) -> str:
     """runs/eval/<policy>_<variant>_n<n>; a GR-2 policy's also names its run (and step), so
-    two checkpoints' evaluations never overwrite each other's results."""
+    runs of different names do not overwrite each other's results (two runs of one name in
+    different folders still would: name out= for those)."""
     name = args["policy"]
     if name == "gr2":
         ckpt = Path(args["ckpt"]).resolve()
@@ -216,8 +217,8 @@ def run(args: dict) -> int:
         "dtype": args["dtype"] or None,  # GR-2 inference overrides (None: as trained)
         "attention": args["attention"] or None,
     }
+    env, policy, params, info = build(args)  # a wrong ckpt= is refused before out= is made
     check_writable(args["out"])  # before minutes of rollouts, not after them
-    env, policy, params, info = build(args)
     out = parts.evaluate_in_parts(
         policy,
         params,

@@ -15,9 +15,11 @@ import ast
 import dataclasses
 import functools
 import inspect
+import io
 import json
 import sys
 import textwrap
+import tokenize
 import types
 import typing
 from typing import Any, Literal, TypeVar
@@ -370,22 +372,32 @@ def _format_default(value: Any) -> str:
 
 @functools.cache
 def _field_comments(cls) -> dict[str, str]:
-    """{field: its source comment}; {} where the source can't be read (an installed zip)."""
+    """{field: its source comment} for the fields that have one; {} where the source can't be
+    read or parsed (an installed zip, a class built at run time)."""
     try:
         source = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
+        body = ast.parse(source).body[0].body
+        tokens = list(tokenize.generate_tokens(io.StringIO(source).readline))
+    except (OSError, TypeError, SyntaxError, tokenize.TokenError):
         return {}
-    text = source.splitlines()
+    code_lines = {t.start[0] for t in tokens if t.type not in _NON_CODE}
+    comment_of = {
+        t.start[0]: t.string.lstrip("#").strip() for t in tokens if t.type == tokenize.COMMENT
+    }
     out = {}
-    body = ast.parse(source).body[0].body
     for node in body:
         if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
             continue
-        above, row = [], node.lineno - 2  # the lines just above, up to a blank or code line
-        while row >= 0 and text[row].strip().startswith("#"):
-            above.insert(0, text[row].strip().lstrip("#").strip())
+        above, row = [], node.lineno - 1  # comment-only lines just above, up to anything else
+        while row in comment_of and row not in code_lines:
+            above.insert(0, comment_of[row])
             row -= 1
-        line = text[node.end_lineno - 1]
-        beside = line[line.index("#") + 1 :].strip() if "  #" in line else ""
-        out[node.target.id] = " ".join(part for part in (*above, beside) if part)
+        beside = [comment_of[r] for r in range(node.lineno, node.end_lineno + 1) if r in comment_of]
+        text = " ".join(part for part in (*above, *beside) if part)
+        if text:
+            out[node.target.id] = text
     return out
+
+
+# Tokens that do not make a line a line of code (a comment-only line has just these).
+_NON_CODE = (tokenize.COMMENT, tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT)

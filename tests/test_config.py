@@ -132,6 +132,12 @@ class _Commented:
     model: TransformerConfig = TransformerConfig()
 
 
+@dataclasses.dataclass(frozen=True)
+class _Redefined(_Commented):
+    steps: int = 20  # a subclass's own default, no comment of its own above
+    colour: str = "#fff"  # a '#' in the default is not the comment
+
+
 def test_describe_fields_gives_defaults_with_their_source_comments():
     assert describe_fields(_Commented()).splitlines() == [
         "steps=10",
@@ -139,3 +145,6 @@ def test_describe_fields_gives_defaults_with_their_source_comments():
         "views=[static,wrist]",
         "model.<key>=...  (see TransformerConfig)",
     ]
+    lines = describe_fields(_Redefined()).splitlines()
+    assert lines[:2] == ["steps=20", "    a subclass's own default, no comment of its own above"]
+    assert lines[-2:] == ["colour=#fff", "    a '#' in the default is not the comment"]

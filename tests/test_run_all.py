@@ -46,7 +46,9 @@ def test_every_benchmark_command_is_runnable(dev, quick):
             assert (ROOT / program).is_file(), f"{name}: {program} missing"
             if name != "attention_check":  # it takes the output path alone
                 assert all("=" in a for a in args), (name, args)
-            assert any(tag in a for a in args), f"{name}: output not tagged {tag}: {args}"
+            outs = [a.split("=", 1)[1] for a in args if a.startswith("out=")] or args[-1:]
+            stem = Path(outs[0]).name.removesuffix(".json")
+            assert stem.endswith(f"_{tag}"), f"{name}: output {outs[0]} not tagged _{tag}"
         else:
             assert importlib.util.find_spec(program) is not None, f"{name}: {program} missing"
 

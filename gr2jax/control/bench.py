@@ -153,18 +153,10 @@ NOTES = """\
 - The tracking rows compare the IK solution and the simulated TCP with the *commanded*
   trajectory sample. They mix the collision limit stopping the arm short of targets near the
   door and the desk top (on purpose), the tracker's one solve per tick, and servo lag in
-  physics. On free-space trajectories the kinematic error is 0.3 mm (table above).
-- The machine was shared. The p99 and max figures include other engineers' load.
-- Before the re-plan fix of 2026-12-17 (session 17), same script and policy: a re-plan started
-  the new chunk at v0 / s (s the chunk's time scaling, often 2-4), so the commanded speed
-  dropped at every re-plan. The smoothed row then read: commanded jerk RMS 2.57e3 m/s^3, peak
-  commanded acceleration 112 m/s^2 (28x the 4 m/s^2 limit, at the re-plans; measured with this
-  script's new row on the old code), mink command vs target 13.68 / 67.16 mm, simulated TCP
-  22.79 / 65.34 mm. The fit now pins s * v0, so the output leaves at exactly v0: jerk RMS 121,
-  peak acceleration 5.6 m/s^2. The command no longer brakes at each re-plan, so it moves faster
-  on average and the tracker follows it 3-4 mm less closely (17.03 mm mean). The peak speed
-  (0.72 m/s) and acceleration (5.6 m/s^2) still exceed the limits where a chunk hits the
-  max_scale cap of 4 (`within_limits` False): the noisy policy asks for more than the arm may do.
+  physics. The kinematic error on free-space trajectories is the table above.
+- p99 and max times include whatever else the machine ran meanwhile.
+- The peak speed and acceleration can exceed the limits where a chunk hits the max_scale cap
+  (`within_limits` False): the noisy policy asks for more than the arm may do.
 """
 
 

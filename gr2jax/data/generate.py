@@ -799,19 +799,16 @@ def _read_progress(progress_file: Path) -> dict | None:
 def _open_writer(path: Path, template: dict, h: str, overwrite: bool, say) -> tuple:
     """(writer, progress) for a fresh or resumed write; (None, dataset) when skipping."""
     progress_file = _progress_file(path)
-    if (path / META).is_file():
-        meta = read_json_object(
-            path / META, "dataset meta.json"
-        )  # a damaged one: named, not a traceback
-        if meta.get("info", {}).get("config_hash") == h and not overwrite:
+    if (path / META).is_file() and not overwrite:  # overwrite=true replaces even a damaged one
+        meta = read_json_object(path / META, "dataset meta.json")  # damaged: named, no traceback
+        if meta.get("info", {}).get("config_hash") == h:
             progress_file.unlink(missing_ok=True)
             return None, open_dataset(path)
-        if not overwrite:
-            raise ConfigError(
-                f"{path} holds a dataset of another config (hash "
-                f"{meta.get('info', {}).get('config_hash')}, this one {h}); pass overwrite=true "
-                "or choose another out="
-            )
+        raise ConfigError(
+            f"{path} holds a dataset of another config (hash "
+            f"{meta.get('info', {}).get('config_hash')}, this one {h}); pass overwrite=true "
+            "or choose another out="
+        )
     staging = path.with_name(path.name + ".partial")
     progress = {"config_hash": h, "done": [], "episodes": 0, "counters": {}}
     if staging.is_dir() and not overwrite:

@@ -244,15 +244,15 @@ def check_cudnn(dtype) -> None:
     deep inside the first traced step."""
     from gr2jax.config import ConfigError
 
-    if jax.default_backend() != "gpu":
-        raise ConfigError(
-            f"attention=cudnn needs a CUDA GPU (this backend is {jax.default_backend()}); "
-            "use attention=xla"
-        )
     if jnp.dtype(dtype) not in (jnp.bfloat16, jnp.float16):
         raise ConfigError(
             f"attention=cudnn runs in bfloat16 or float16, not {jnp.dtype(dtype).name}; "
             "add dtype=bfloat16"
+        )
+    if jax.default_backend() != "gpu":
+        raise ConfigError(
+            f"attention=cudnn needs a CUDA GPU (this backend is {jax.default_backend()}); "
+            "use attention=xla"
         )
 
 

@@ -12,7 +12,9 @@ Everything downstream sees `{view: uint8 [N, H, W, 3]}` (frames) or, per episode
 from __future__ import annotations
 
 import itertools
+import tokenize
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -79,17 +81,31 @@ def _select_views(
     return list(views)
 
 
+# What numpy raises on a corrupt member of an .npz: a bad zip entry, a bad deflate stream, a
+# garbled .npy header (parsed with Python's tokenizer), a short read, an unknown compression.
+_DAMAGED_MEMBER = (
+    ValueError,
+    EOFError,
+    OSError,
+    zipfile.BadZipFile,
+    zlib.error,
+    tokenize.TokenError,
+    SyntaxError,
+    NotImplementedError,
+)
+
+
 def _npz_views(path: Path) -> dict[str, np.ndarray]:
     try:
         f = np.load(path, allow_pickle=False)
-    except (ValueError, EOFError, zipfile.BadZipFile) as e:  # truncated, pickled, not numpy
+    except _DAMAGED_MEMBER as e:  # truncated, pickled, not numpy
         raise DataError(f"{path}: not a readable .npz of frames ({e})") from None
     if not isinstance(f, np.lib.npyio.NpzFile):  # a bare .npy under an .npz name
         raise DataError(f"{path}: one array, not an .npz archive (save with np.savez)")
     with f:
         try:
             out = {k: f[k] for k in f.files if f[k].dtype == np.uint8 and f[k].ndim == 4}
-        except (ValueError, EOFError, zipfile.BadZipFile) as e:
+        except _DAMAGED_MEMBER as e:
             raise DataError(f"{path}: a damaged array in the archive ({e})") from None
     if not out:
         raise DataError(f"{path}: no uint8 [N, H, W, 3] array (expected e.g. key 'frames')")

@@ -116,13 +116,24 @@ def check_replaceable(out_dir: Path, source: str, checkpoint: str | Path) -> Non
         path = Path(path).resolve()
         if out == path or out in path.parents:
             raise ConfigError(f"out={out_dir} is or holds {name}={path}: it would be deleted")
-    try:
-        read_store_meta(out_dir)
-    except DataError:
+    if not looks_like_token_store(out_dir):
         raise ConfigError(
             f"out={out_dir} exists and is not a token store; overwrite=true replaces only a "
             "token store (name a new out=)"
-        ) from None
+        )
+
+
+def looks_like_token_store(path: Path) -> bool:
+    """Whether `path` was written as a token store, readable by this version or not: its
+    meta.json names a format and a tokenizer, or (torn, an older format) it sits beside
+    <view>/episode_*.npy files. What overwrite=true may delete."""
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        meta = None
+    if isinstance(meta, dict):
+        return "format" in meta and "tokenizer" in meta
+    return any(path.glob("*/episode_*.npy"))
 
 
 # What every token store's meta.json holds (and what readers index without a check).
@@ -140,8 +151,8 @@ def read_store_meta(path: str | Path) -> dict:
         )
     try:
         meta = json.loads(meta_file.read_text())
-    except json.JSONDecodeError as e:
-        raise DataError(f"{meta_file}: not valid JSON ({e}); rebuild the token store") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DataError(f"{meta_file}: not readable JSON ({e}); rebuild the token store") from None
     missing = [k for k in STORE_KEYS if not isinstance(meta, dict) or k not in meta]
     if (
         missing

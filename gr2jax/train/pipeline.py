@@ -315,12 +315,12 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths)
     from gr2jax.tokenizer.store import read_store_meta, tokenize_dataset
 
     out = token_store_path(data, tokenizer_step)
-    if (out / "meta.json").is_file():
+    if out.exists():
         try:
             meta = read_store_meta(out)
         except DataError as e:  # ours (the automatic path, by its name): rebuilt, not refused
             print(f"{e}: rebuilding it", file=sys.stderr)
-            shutil.rmtree(out)  # tokenize_dataset's overwrite replaces only a readable store
+            shutil.rmtree(out)  # torn or foreign: tokenize_dataset's overwrite would refuse it
             meta = {"tokenizer": {"checkpoint": None}}
         if meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
             if _built_from_these_episodes(meta, lengths):

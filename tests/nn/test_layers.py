@@ -138,6 +138,10 @@ def test_attention_rejects_bad_arguments():
 
         with pytest.raises(ConfigError, match="attention=cudnn needs a CUDA GPU"):
             nn.attention(params, jnp.ones((1, 2, 8), jnp.bfloat16), heads=2, implementation="cudnn")
+    from gr2jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match="runs in bfloat16 or float16, not float32"):
+        nn.attention(params, jnp.ones((1, 2, 8)), heads=2, implementation="cudnn")
 
 
 def test_kv_cache_decoding_equals_full_causal_pass():

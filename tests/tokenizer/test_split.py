@@ -78,6 +78,21 @@ def test_a_damaged_or_mislabelled_npz_is_named(tmp_path):
     for path, message in ((truncated, "not a readable .npz"), (bare, "one array, not an .npz")):
         with pytest.raises(DataError, match=message):
             load_frames(str(path))
+    # Random damage to a compressed archive: always one of our errors, never numpy's or zlib's
+    # (a bad deflate stream, a garbled header, an unknown compression method, ...).
+    packed = tmp_path / "packed.npz"
+    np.savez_compressed(packed, frames=np.arange(4 * 8 * 8 * 3, dtype=np.uint8).reshape(4, 8, 8, 3))
+    raw = packed.read_bytes()
+    rng = np.random.default_rng(0)
+    for trial in range(60):
+        damaged = np.frombuffer(raw, np.uint8).copy()
+        damaged[rng.integers(0, len(raw), 8)] = rng.integers(0, 256, 8, dtype=np.uint8)
+        path = tmp_path / f"damaged_{trial}.npz"
+        path.write_bytes(damaged.tobytes())
+        try:
+            load_frames(str(path))
+        except DataError:
+            pass  # anything else propagates and fails the test
 
 
 def test_without_episode_ids_the_last_frames_are_held_out():

@@ -267,8 +267,13 @@ def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, t
     with pytest.raises(DataError, match="not a token store's meta.json .missing format"):
         load_token_store(tmp_path / "other")
     (tmp_path / "other" / "meta.json").write_text('{"format": 1, "sour')
-    with pytest.raises(DataError, match="not valid JSON"):
+    with pytest.raises(DataError, match="not readable JSON"):
         load_token_store(tmp_path / "other")
+    # A torn store of ours (its episode files beside a cut meta.json) is still replaceable:
+    # the error says "rebuild", and overwrite=true is how.
+    (out / "meta.json").write_text('{"format": 1, "sour')
+    assert tokenize_dataset(str(npz), run_dir, out, overwrite=True, progress=False) == out
+    assert load_token_store(out)[0]["episodes"] == 1
 
 
 def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, trained):

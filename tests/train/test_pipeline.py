@@ -202,6 +202,10 @@ def test_the_automatic_token_store_is_rebuilt_when_the_dataset_changed(tiny_runs
     assert ensure_token_store(str(root / "video"), str(root / "tok"), step, lengths) == str(store)
     assert "changed since its token store" in capsys.readouterr().err
     assert json.loads(meta_file.read_text())["lengths"] == [int(n) for n in lengths]
+    # Its meta.json lost (an interrupted copy, a hand "reset"): rebuilt, not refused.
+    meta_file.unlink()
+    assert ensure_token_store(str(root / "video"), str(root / "tok"), step, lengths) == str(store)
+    assert "is not a token store" in capsys.readouterr().err and meta_file.is_file()
 
 
 def test_a_named_token_store_is_used_only_for_its_tokenizer_and_dataset(tiny_runs, tmp_path):
