@@ -150,11 +150,8 @@ def default_out(args: dict) -> str:
     name = args["policy"]
     if name == "gr2":
         ckpt = Path(args["ckpt"]).resolve()
-        name += (
-            f"_{ckpt.parent.name}_{ckpt.name}"
-            if ckpt.name.startswith("step_")
-            else (f"_{ckpt.name}")
-        )
+        run = f"{ckpt.parent.name}_{ckpt.name}" if ckpt.name.startswith("step_") else ckpt.name
+        name += f"_{run}"
     return f"runs/eval/{name}_{args['variant']}_n{args['n']}"
 
 

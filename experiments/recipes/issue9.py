@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # run as a script from anywhere
 from gr2jax.errors import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
 from gr2jax.errors import InputError, report_errors  # noqa: E402
+from gr2jax.fileio import atomic_write_text  # noqa: E402
 
 PY = sys.executable
 
@@ -249,7 +250,7 @@ def check_root_scale(root: Path, scale_name: str) -> None:
     else:  # a root from before the marker: its stages are taken to be of this scale
         if any(root.glob("*.done")):
             print(f"note: {root} has no recipe.json; its finished stages count as {scale_name}")
-        marker.write_text(json.dumps({"scale": scale_name}) + "\n")
+        atomic_write_text(marker, json.dumps({"scale": scale_name}) + "\n")
 
 
 def main(argv: list[str]) -> int:

@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 from gr2jax.checkpoint import replace_dir
 from gr2jax.config import ConfigError, to_dict
 from gr2jax.tokenizer.data import DataError, dataset_views, is_synthetic, iter_episodes
+from gr2jax.tokenizer.model import check_frame_shape
 from gr2jax.tokenizer.report import encode_frames
 from gr2jax.tokenizer.train import Tokenizer, load_tokenizer
 
@@ -70,12 +71,10 @@ def tokenize_dataset(
         bar = tqdm(desc="tokenize", unit="episode", disable=not progress)
         for index, episode in iter_episodes(source, views):
             for v, frames in episode.items():
-                check = tok.cfg.downsample
-                if frames.shape[1] % check or frames.shape[2] % check:
-                    raise DataError(
-                        f"{source} episode {index} view {v!r}: frames {frames.shape[1:3]} not "
-                        f"divisible by the tokenizer's downsample={check}"
-                    )
+                try:
+                    check_frame_shape(frames.shape, tok.cfg)
+                except DataError as e:
+                    raise DataError(f"{source} episode {index} view {v!r}: {e}") from None
                 codes = encode_frames(tok.params, frames, tok.cfg, v, batch)
                 np.save(tmp / episode_file(v, index), codes)
                 shapes[v] = {"image": list(frames.shape[1:3]), "codes": list(codes.shape[1:])}

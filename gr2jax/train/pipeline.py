@@ -315,21 +315,21 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths)
     from gr2jax.tokenizer.store import read_store_meta, tokenize_dataset
 
     out = token_store_path(data, tokenizer_step)
+    meta = None
     if out.exists():
         try:
             meta = read_store_meta(out)
         except DataError as e:  # ours (the automatic path, by its name): rebuilt, not refused
             print(f"{e}: rebuilding it", file=sys.stderr)
             shutil.rmtree(out)  # torn or foreign: tokenize_dataset's overwrite would refuse it
-            meta = {"tokenizer": {"checkpoint": None}}
-        if meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
-            if _built_from_these_episodes(meta, lengths):
-                return str(out)
-            print(
-                f"{data} changed since its token store {out} was built (episode lengths "
-                f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
-                file=sys.stderr,
-            )
+    if meta is not None and meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
+        if _built_from_these_episodes(meta, lengths):
+            return str(out)
+        print(
+            f"{data} changed since its token store {out} was built (episode lengths "
+            f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
+            file=sys.stderr,
+        )
     tokenize_dataset(data, tokenizer, out, overwrite=True)
     return str(out)
 
