@@ -7,9 +7,10 @@
     python experiments/train_tokenizer.py data=frames.npz model.quantizer=vq model.dtype=float32
 
 Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for the
-TokenizerConfig); presets: tiny, default, default_gan. Extra keys: stop_at=N (stop after step N),
-max_seconds=S (stop with a checkpoint after S seconds; exit status 75, run again to resume),
-report_on_pause=1 (a paused run still writes its report at the step it reached).
+TokenizerConfig); presets: tiny, default, default_gan, f4 (16 x 16 codes per 64 x 64 frame).
+Extra keys: stop_at=N (stop after step N), max_seconds=S (stop with a checkpoint after S
+seconds; exit status 75, run again to resume), report_on_pause=1 (a paused run still writes its
+report at the step it reached).
 Exit status 2: an option, path, dataset or checkpoint that is wrong (the message says what was
 expected); 1: a loss or state gone non-finite (the last good checkpoint is kept).
 """

@@ -201,9 +201,15 @@ TINY = TokenizerConfig(
     vq_dim=8,
 )
 DEFAULT = TokenizerConfig(dtype="bfloat16")
+# 16 x 16 codes per 64 x 64 frame instead of 8 x 8: of every lever tried, the only one that moved
+# the static view on held-out scenes (+2.3 dB with augmentation on the CPU,
+# tokenizer_levers_augment_cpu.md). GR-2 embeds its store's codes in 2 x 2 blocks
+# (code_patch=0 picks it), so a step costs about what the default's 8 x 8 codes cost.
+F4 = dataclasses.replace(DEFAULT, downsample=4, channel_mult=(1, 2, 4))
 
 register_preset("tokenizer", "tiny", TINY)
 register_preset("tokenizer", "default", DEFAULT)
+register_preset("tokenizer", "f4", F4)
 register_preset(
     "tokenizer_train",
     "tiny",
@@ -228,9 +234,20 @@ register_preset(
 # trained on few scenes, whose gap to its own frames fell from 6.0 to 1.1 dB on the static view
 # (benchmarks/results/tokenizer_augment_cpu.md).
 AUGMENTED = dict(augment_shift=4, augment_flip=True, augment_colour=0.1)
-register_preset("tokenizer_train", "default", TokenizerTrainConfig(model=DEFAULT, **AUGMENTED))
+# L2 weighed 4x: PSNR measures L2 alone, and near convergence L1's gradient (the error's sign)
+# is about 4x L2's, so equal weights mostly minimise L1. +0.40 / +0.68 dB held out (static /
+# wrist) over two seeds on the CPU (tokenizer_levers_loss{,_seed1}_cpu.md).
+PSNR_LOSS = dict(l1_weight=1.0, l2_weight=4.0)
+register_preset(
+    "tokenizer_train", "default", TokenizerTrainConfig(model=DEFAULT, **AUGMENTED, **PSNR_LOSS)
+)
 register_preset(
     "tokenizer_train",
     "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
-    TokenizerTrainConfig(model=DEFAULT, steps=30000, adv_weight=0.1, adv_start=10000, **AUGMENTED),
+    TokenizerTrainConfig(
+        model=DEFAULT, steps=30000, adv_weight=0.1, adv_start=10000, **AUGMENTED, **PSNR_LOSS
+    ),
+)
+register_preset(  # the default run with 16 x 16 codes (F4 above)
+    "tokenizer_train", "f4", TokenizerTrainConfig(model=F4, **AUGMENTED, **PSNR_LOSS)
 )

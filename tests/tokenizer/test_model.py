@@ -131,3 +131,16 @@ def test_training_values_are_refused_naming_the_field(override, message):
         apply_overrides(get_preset("tokenizer_train", "tiny"), [override])
     with pytest.raises(ConfigError, match="l1_weight and l2_weight are both 0"):
         apply_overrides(get_preset("tokenizer_train", "tiny"), ["l1_weight=0", "l2_weight=0"])
+
+
+def test_f4_preset_is_the_default_run_with_16x16_codes_per_64x64_frame():
+    f4, default = get_preset("tokenizer_train", "f4"), get_preset("tokenizer_train", "default")
+    # only the code grid differs: the same steps, augmentation, loss weights and optimiser
+    assert dataclasses.replace(f4, model=default.model) == default
+    assert dataclasses.replace(f4.model, downsample=8, channel_mult=(1, 2, 2, 4)) == default.model
+    params = jax.eval_shape(lambda k: init_tokenizer(k, f4.model), jax.random.PRNGKey(0))
+    frames = jax.ShapeDtypeStruct((2, 64, 64, 3), jnp.uint8)
+    codes = jax.eval_shape(lambda p, x: encode(p, x, f4.model), params, frames)
+    assert codes.shape == (2, 16, 16) and codes.dtype == jnp.uint16
+    out = jax.eval_shape(lambda p, c: decode(p, c, f4.model), params, codes)
+    assert out.shape == (2, 64, 64, 3) and out.dtype == jnp.uint8
