@@ -238,9 +238,8 @@ AUGMENTED = dict(augment_shift=4, augment_flip=True, augment_colour=0.1)
 # is about 4x L2's, so equal weights mostly minimise L1. +0.40 / +0.68 dB held out (static /
 # wrist) over two seeds on the CPU (tokenizer_levers_loss{,_seed1}_cpu.md).
 PSNR_LOSS = dict(l1_weight=1.0, l2_weight=4.0)
-register_preset(
-    "tokenizer_train", "default", TokenizerTrainConfig(model=DEFAULT, **AUGMENTED, **PSNR_LOSS)
-)
+DEFAULT_TRAIN = TokenizerTrainConfig(model=DEFAULT, **AUGMENTED, **PSNR_LOSS)
+register_preset("tokenizer_train", "default", DEFAULT_TRAIN)
 register_preset(
     "tokenizer_train",
     "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
@@ -249,5 +248,5 @@ register_preset(
     ),
 )
 register_preset(  # the default run with 16 x 16 codes (F4 above)
-    "tokenizer_train", "f4", TokenizerTrainConfig(model=F4, **AUGMENTED, **PSNR_LOSS)
+    "tokenizer_train", "f4", dataclasses.replace(DEFAULT_TRAIN, model=F4)
 )
