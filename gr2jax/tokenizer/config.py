@@ -243,9 +243,7 @@ register_preset("tokenizer_train", "default", DEFAULT_TRAIN)
 register_preset(
     "tokenizer_train",
     "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
-    TokenizerTrainConfig(
-        model=DEFAULT, steps=30000, adv_weight=0.1, adv_start=10000, **AUGMENTED, **PSNR_LOSS
-    ),
+    dataclasses.replace(DEFAULT_TRAIN, steps=30000, adv_weight=0.1, adv_start=10000),
 )
 register_preset(  # the default run with 16 x 16 codes (F4 above)
     "tokenizer_train", "f4", dataclasses.replace(DEFAULT_TRAIN, model=F4)
