@@ -3,7 +3,7 @@
     python benchmarks/ablate_tokenizer_split.py data=data/video_default frames=1200 steps=800 \
         [preset=default] [batch=16] [holdout=128] [every=10] [dtype=float32] \
         [runs=prefix,spread] [augment=shift:4,flip:1,colour:0.1] \
-        ["variants=name:key=value key=value;name:..."] \
+        ["variants=name:key=value key=value [stop_at=N];name:..."] \
         out=benchmarks/results/tokenizer_split_cpu.json
 
 Two runs with the same model, steps, batch and number of training frames, judged on the same
@@ -93,6 +93,16 @@ def parse_variants(spec: str) -> dict[str, list[str]]:
     return out
 
 
+def split_stop_at(overrides: list[str]) -> tuple[list[str], int | None]:
+    """A variant's `stop_at=N` (not a config field) stops its run at step N, as a time box
+    would: the schedule still spans `steps`, so the run ends mid-cosine."""
+    rest = [o for o in overrides if not o.startswith("stop_at=")]
+    stops = [o.split("=", 1)[1] for o in overrides if o.startswith("stop_at=")]
+    if len(stops) > 1 or (stops and not (stops[0].isdigit() and int(stops[0]) > 0)):
+        raise SystemExit(f"stop_at: expected one whole number > 0, got {stops}")
+    return rest, int(stops[0]) if stops else None
+
+
 def main(argv: list[str]) -> None:
     opts = {**DEFAULTS, **dict(a.split("=", 1) for a in argv)}
     n, every, holdout = int(opts["frames"]), int(opts["every"]), int(opts["holdout"])
@@ -127,13 +137,14 @@ def main(argv: list[str]) -> None:
         plans = [(name, name, {}) for name in wanted]
         plans += [(f"{name}+augment", name, augment) for name in wanted if augment]
     # Every run's config first, so a bad variant is refused before any run trains.
-    configs = {}
+    configs, stop_at = {}, {}
     for name, _, extra in plans:
+        overrides, stop_at[name] = split_stop_at(variants.get(name, []))
         cfg = dataclasses.replace(
             base, data=opts["data"], run_dir=f"{opts['run_dir']}/{name}", **extra
         )
         try:
-            configs[name] = apply_overrides(cfg, variants.get(name, []))
+            configs[name] = apply_overrides(cfg, overrides)
         except ConfigError as e:
             raise SystemExit(f"variant {name}: {e}") from None
     runs = {}
@@ -141,7 +152,7 @@ def main(argv: list[str]) -> None:
         train_frames, ts = sets[pick]
         cfg = configs[name]
         t0 = time.perf_counter()
-        train(cfg, train_frames, progress=True, report=False)
+        train(cfg, train_frames, stop_at=stop_at[name], progress=True, report=False)
         seconds = time.perf_counter() - t0
         tok = load_tokenizer(cfg.run_dir)
         # Frames it trained on: all but the last, which train()'s own split held out.

@@ -28,6 +28,17 @@ def test_a_variant_without_a_new_name_is_refused(spec):
         ablate.parse_variants(spec)
 
 
+def test_a_variants_stop_at_is_taken_out_of_its_config_overrides():
+    assert ablate.split_stop_at(["l2_weight=4", "steps=1700", "stop_at=1200"]) == (
+        ["l2_weight=4", "steps=1700"],
+        1200,
+    )
+    assert ablate.split_stop_at(["l2_weight=4"]) == (["l2_weight=4"], None)
+    for bad in (["stop_at=x"], ["stop_at=1", "stop_at=2"], ["stop_at=-3"], ["stop_at=0"]):
+        with pytest.raises(SystemExit, match="stop_at: expected one whole number > 0"):
+            ablate.split_stop_at(bad)
+
+
 def test_the_levers_table_lists_each_variant_and_a_row_per_view():
     view = {"train_psnr_db": 23.0, "holdout_psnr_db": 21.5, "holdout_ssim": 0.6}
     runs = {
@@ -95,7 +106,9 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
             "batch=2",
             "holdout=4",
             "every=5",
-            "variants=f4:model.downsample=4 model.channel_mult=[1,1,2];pv:model.shared_views=false",
+            # f4's schedule spans 3 steps and its stop_at ends it at 2, as a time box would.
+            "variants=f4:model.downsample=4 model.channel_mult=[1,1,2] steps=3 stop_at=2;"
+            "pv:model.shared_views=false",
             f"run_dir={tmp_path / 'runs'}",
             f"out={out}",
         ]
@@ -105,6 +118,7 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
     assert list(runs) == ["f4", "pv"]
     assert [(r["downsample"], r["shared_views"]) for r in runs.values()] == [(4, True), (8, False)]
     assert all(r["step"] == 2 and r["train_scenes"] == 8 for r in runs.values())
+    assert runs["f4"]["overrides"][-2:] == ["steps=3", "stop_at=2"]
     assert result["holdout_scenes"] == [4, 9]
     md = out.with_suffix(".md").read_text()
     assert md.startswith("# Tokenizer levers") and md.count("| pv |") == 2
