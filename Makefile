@@ -13,7 +13,7 @@ export PYTHONUNBUFFERED := 1
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
 PRESET ?= default
-# the tokenizer's presets (tiny, default, default_gan, f4) are not the data's (default, large)
+# the tokenizer's presets (tiny, default, default_gan, f8; f4 = default) are not the data's (default, large)
 TOKENIZER_PRESET ?= default
 TOKENIZER_DATA ?= data/video_default
 TOKENIZER_RUN ?= runs/tokenizer_default
@@ -26,7 +26,7 @@ help:
 	@echo "make pretrain   main job: data -> tokenizer -> GR-2 video pre-training (CPU default, minutes)"
 	@echo "make finetune   video + action fine-tuning from the pre-trained run (init= for scratch)"
 	@echo "make data       generate the default demonstration and video datasets (PRESET=large on GPU)"
-	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report (TOKENIZER_PRESET=default|default_gan|f4|tiny)"
+	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report (TOKENIZER_PRESET=default|default_gan|f8|tiny)"
 	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
 	@echo "make test       run the default test suite (CPU, < 20 min)"

@@ -26,6 +26,7 @@ import gr2jax  # noqa: F401  (XLA flags before jax)
 import gr2jax.model.config  # noqa: F401  (registers presets)
 import gr2jax.tokenizer.config  # noqa: F401
 from gr2jax.config import get_preset, key_value_pairs, parse_value
+from gr2jax.data.generate import DataConfig
 from gr2jax.eval import benchmark, policies
 from gr2jax.eval.rollout import ExecRule, scan_budget
 from gr2jax.model import gr2 as gr2_model
@@ -33,6 +34,7 @@ from gr2jax.sim import env as sim_env
 from gr2jax.sim import render
 from gr2jax.sim.task_catalog import TASK_NAMES
 from gr2jax.tokenizer import model as tok_model
+from gr2jax.train.pipeline import auto_code_patch
 
 KEYS = {"preset": str, "tokenizer": str, "n": int, "chunk_steps": int, "exec": str, "out": str}
 KEYS["policy_batch"] = int  # worlds per transformer pass (0 = all at once)
@@ -53,7 +55,10 @@ def main(argv: list[str]) -> None:
             cfg, backbone=dataclasses.replace(cfg.backbone, dtype="bfloat16", attention="cudnn")
         )
     tok_cfg = dataclasses.replace(get_preset("tokenizer", args["tokenizer"]), views=cfg.views)
-    size = cfg.grid * tok_cfg.downsample
+    # The preset fitted to the tokenizer's code grid as the jobs fit it (16x16: 2x2 per token).
+    size = DataConfig().image_size  # the cameras of `make data`
+    grid = size // tok_cfg.downsample
+    cfg = dataclasses.replace(cfg, grid=grid, code_patch=auto_code_patch(grid, cfg.grid))
     key = jax.random.PRNGKey(0)
     params = {
         "model": gr2_model.init_params(key, cfg),
@@ -92,6 +97,9 @@ def main(argv: list[str]) -> None:
         "params_M": round(sum(x.size for x in jax.tree.leaves(params["model"])) / 1e6, 2),
         "n": args["n"],
         "image_size": size,
+        "tokenizer": args["tokenizer"],
+        "code_grid": grid,  # codes per side of each view; code_patch x code_patch per token
+        "code_patch": cfg.code_patch,
         "views": list(cfg.views),
         "exec": args["exec"],
         "backbone": {"dtype": cfg.backbone.dtype, "attention": cfg.backbone.attention},

@@ -123,14 +123,14 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
     md = out.with_suffix(".md").read_text()
     assert md.startswith("# Tokenizer levers") and md.count("| pv |") == 2
     # A bad variant is refused before any run trains, the good one named before it included.
-    with pytest.raises(SystemExit, match="variant f4: .*channel_mult"):
+    with pytest.raises(SystemExit, match="variant f2: .*channel_mult"):
         ablate.main(
             [
                 f"data={data}",
                 "frames=12",
                 "holdout=4",
                 "every=5",
-                "variants=ok:;f4:model.downsample=4",
+                "variants=ok:;f2:model.downsample=2",  # the default's (1,2,4) needs 4
                 f"run_dir={tmp_path / 'bad'}",
                 f"out={out}",
             ]

@@ -82,7 +82,7 @@ def test_bad_overrides_name_the_problem():
 def test_fields_that_change_together_are_validated_once():
     import gr2jax.tokenizer.config  # noqa: F401  (registers the tokenizer presets)
 
-    cfg = get_preset("tokenizer_train", "default")
+    cfg = get_preset("tokenizer_train", "f8")  # 8x8 codes: downsample 8, four levels
     # downsample and channel_mult must agree: applied one by one, either order is invalid.
     for order in (
         ["model.channel_mult=[1,2,4]", "model.downsample=4"],

@@ -70,7 +70,8 @@ SCALES = {
             "video.rollouts=2048",
         ],
         "data_name": "large",
-        "tokenizer": ["preset=default", "steps=4000", "batch_size=64"],
+        # the preset is the H100 run that met issue 5's targets: 8,000 steps x 64, ~7 min there
+        "tokenizer": ["preset=default"],
         "model": ["preset=S", "batch_size=64", "dtype=bfloat16", "attention=cudnn"],
         "pretrain_steps": 3000,
         "finetune_steps": 3000,

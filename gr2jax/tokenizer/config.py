@@ -200,16 +200,23 @@ TINY = TokenizerConfig(
     vq_codebook_size=64,
     vq_dim=8,
 )
-DEFAULT = TokenizerConfig(dtype="bfloat16")
-# 16 x 16 codes per 64 x 64 frame instead of 8 x 8: of every lever tried, the only one that moved
-# the static view on held-out scenes (+2.3 dB with augmentation on the CPU,
-# tokenizer_levers_augment_cpu.md). GR-2 embeds its store's codes in 2 x 2 blocks
-# (code_patch=0 picks it), so a step costs about what the default's 8 x 8 codes cost.
-F4 = dataclasses.replace(DEFAULT, downsample=4, channel_mult=(1, 2, 4))
+# 8 x 8 codes per 64 x 64 frame: the default until session 25. On an H100 it stayed at
+# 24.5 dB on the static view of held-out scenes (tokenizer_default_h100_video_2048x120_by_variant).
+F8 = TokenizerConfig(dtype="bfloat16")
+# 16 x 16 codes per 64 x 64 frame: of every lever tried, the only one that moved the static view
+# on held-out scenes (+2.3 dB with augmentation on the CPU, tokenizer_levers_augment_cpu.md). On
+# an H100 (DEFAULT_TRAIN below, two seeds) held-out PSNR is 30.24 / 30.28 dB static and
+# 38.81 / 38.97 dB wrist with 98.7-99.6% of codes used: issue 5's targets, in both views
+# (tokenizer_f4_h100_video_2048x120_8000steps{,_seed1}/). GR-2 embeds a 16 x 16 store's codes in
+# 2 x 2 blocks (code_patch=0 picks it), so a step costs about what 8 x 8 codes cost
+# (B: 42.4% vs 42.7% MFU on an H100, model_h100_b32_loop.json).
+DEFAULT = dataclasses.replace(F8, downsample=4, channel_mult=(1, 2, 4))
+F4 = DEFAULT  # its name before it became the default
 
 register_preset("tokenizer", "tiny", TINY)
 register_preset("tokenizer", "default", DEFAULT)
 register_preset("tokenizer", "f4", F4)
+register_preset("tokenizer", "f8", F8)
 register_preset(
     "tokenizer_train",
     "tiny",
@@ -238,13 +245,18 @@ AUGMENTED = dict(augment_shift=4, augment_flip=True, augment_colour=0.1)
 # is about 4x L2's, so equal weights mostly minimise L1. +0.40 / +0.68 dB held out (static /
 # wrist) over two seeds on the CPU (tokenizer_levers_loss{,_seed1}_cpu.md).
 PSNR_LOSS = dict(l1_weight=1.0, l2_weight=4.0)
-DEFAULT_TRAIN = TokenizerTrainConfig(model=DEFAULT, **AUGMENTED, **PSNR_LOSS)
+# The H100 run that met issue 5's targets: 8,000 steps x 64 frames per view, up to 60,000 frames
+# per view in host memory (1.5 GB for two views), about 6 minutes on an H100.
+DEFAULT_TRAIN = TokenizerTrainConfig(
+    model=DEFAULT, steps=8000, batch_size=64, max_frames=60000, **AUGMENTED, **PSNR_LOSS
+)
 register_preset("tokenizer_train", "default", DEFAULT_TRAIN)
 register_preset(
     "tokenizer_train",
     "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
     dataclasses.replace(DEFAULT_TRAIN, steps=30000, adv_weight=0.1, adv_start=10000),
 )
-register_preset(  # the default run with 16 x 16 codes (F4 above)
-    "tokenizer_train", "f4", dataclasses.replace(DEFAULT_TRAIN, model=F4)
+register_preset("tokenizer_train", "f4", DEFAULT_TRAIN)  # the default's name before session 25
+register_preset(  # the default run with 8 x 8 codes (F8 above)
+    "tokenizer_train", "f8", dataclasses.replace(DEFAULT_TRAIN, model=F8)
 )
