@@ -246,7 +246,7 @@ AUGMENTED = dict(augment_shift=4, augment_flip=True, augment_colour=0.1)
 # wrist) over two seeds on the CPU (tokenizer_levers_loss{,_seed1}_cpu.md).
 PSNR_LOSS = dict(l1_weight=1.0, l2_weight=4.0)
 # The H100 run that met issue 5's targets: 8,000 steps x 64 frames per view, up to 60,000 frames
-# per view in host memory (1.5 GB for two views), about 6 minutes on an H100.
+# per view in host memory (1.5 GB for two views), 6.5-7 minutes on an H100.
 DEFAULT_TRAIN = TokenizerTrainConfig(
     model=DEFAULT, steps=8000, batch_size=64, max_frames=60000, **AUGMENTED, **PSNR_LOSS
 )
