@@ -1,7 +1,7 @@
 """Does the tokenizer generalise better when its training frames span the corpus?
 
     python benchmarks/ablate_tokenizer_split.py data=data/video_default frames=1200 steps=800 \
-        [preset=default] [batch=16] [holdout=128] [every=10] [dtype=float32] \
+        [preset=tiny] [batch=16] [holdout=128] [every=10] [dtype=float32] \
         [runs=prefix,spread] [augment=shift:4,flip:1,colour:0.1] \
         ["variants=name:key=value key=value [stop_at=N];name:..."] \
         out=benchmarks/results/tokenizer_split_cpu.json
@@ -45,7 +45,7 @@ DEFAULTS = {
     "data": "data/video_default",
     "frames": "1200",
     "steps": "800",
-    "preset": "default",
+    "preset": "tiny",  # every recorded ablation (8x8 codes; variants change the grid)
     "batch": "16",
     "holdout": "128",
     "every": "10",

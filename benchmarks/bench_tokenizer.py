@@ -25,11 +25,12 @@ from gr2jax.tokenizer.model import decode, encode, init_tokenizer
 
 
 def host_batch_ms(pool: int = 4096, iters: int = 50) -> dict:
-    """Median ms per training batch of the `default` tokenizer preset (2 views, 64x64)."""
+    """Median ms per training batch of the `default` tokenizer preset's augmentation (2 views,
+    64x64), at 32 frames per view as recorded in tokenizer_cpu_host_batch.json."""
     from gr2jax.tokenizer.augment import augment_frames
     from gr2jax.tokenizer.train import sample_batch
 
-    cfg = get_preset("tokenizer_train", "default")
+    cfg = dataclasses.replace(get_preset("tokenizer_train", "default"), batch_size=32)
     rng = np.random.default_rng(0)
     frames = {v: rng.integers(0, 255, (pool, 64, 64, 3), np.uint8) for v in ("static", "wrist")}
     plain = dataclasses.replace(cfg, augment_shift=0, augment_flip=False, augment_colour=0.0)

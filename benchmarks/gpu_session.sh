@@ -10,7 +10,7 @@
 # data (make_data large with DEMOS/CHAINS/VIDEO counts), bench_data (demonstrations/s: DEMOS
 # singles per variant, CHAINS, REPEAT runs), tokenizer_train
 # (the default tokenizer on that video corpus, TOK_STEPS or TOK_SECONDS, TOK_FRAMES per view,
-# TOK_EXTRA="model.downsample=4 model.channel_mult=[1,2,4] ..." more overrides, TOK_RUN its run dir under /tmp/results; then its report),
+# TOK_EXTRA="model.downsample=8 model.channel_mult=[1,2,2,4] ..." more overrides (that pair: f8), TOK_RUN its run dir under /tmp/results; then its report),
 # tokenizer_par (TOK_RUNS="name:overrides;..." trained side by side, same settings), attention_check
 # (cuDNN vs XLA attention, incl. the StepCausal pattern), scaling (bench_scaling.py on every
 # visible GPU: the data-parallel steps, loss agreement and the split evaluation), profile (kernel

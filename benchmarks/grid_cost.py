@@ -4,9 +4,10 @@ figure) on parameter shapes from jax.eval_shape. No device work: runs anywhere i
 
     python benchmarks/grid_cost.py out=benchmarks/results/gr2_grid_cost_analytic.json
 
-Rows: presets S and B, pre-training and fine-tuning, at 8x8 codes per view (the default
-tokenizer, downsample 8 on 64x64 frames), 16x16 codes (downsample 4) with one token per code,
-and 16x16 codes in 2x2 blocks per token (`code_patch=2`: the 8x8 default's tokens).
+Rows: presets S and B, pre-training and fine-tuning, at 8x8 codes per view (the `f8`
+tokenizer, downsample 8 on 64x64 frames), 16x16 codes (downsample 4, the `default` tokenizer)
+with one token per code, and 16x16 codes in 2x2 blocks per token (`code_patch=2`: the 8x8 grid's
+tokens, what the jobs pick on a 16x16 store).
 """
 
 from __future__ import annotations

@@ -7,7 +7,8 @@
     python experiments/train_tokenizer.py data=frames.npz model.quantizer=vq model.dtype=float32
 
 Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for the
-TokenizerConfig); presets: tiny, default, default_gan, f4 (16 x 16 codes per 64 x 64 frame).
+TokenizerConfig); presets: tiny, default (16 x 16 codes per 64 x 64 frame; f4 is its old
+name), default_gan, f8 (8 x 8 codes).
 Extra keys: stop_at=N (stop after step N), max_seconds=S (stop with a checkpoint after S
 seconds; exit status 75, run again to resume), report_on_pause=1 (a paused run still writes its
 report at the step it reached).

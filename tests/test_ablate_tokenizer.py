@@ -130,7 +130,7 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
                 "frames=12",
                 "holdout=4",
                 "every=5",
-                "variants=ok:;f2:model.downsample=2",  # the default's (1,2,4) needs 4
+                "variants=ok:;f2:model.downsample=2",  # tiny's four levels need 8
                 f"run_dir={tmp_path / 'bad'}",
                 f"out={out}",
             ]

@@ -70,7 +70,8 @@ SCALES = {
             "video.rollouts=2048",
         ],
         "data_name": "large",
-        # the preset is the H100 run that met issue 5's targets: 8,000 steps x 64, ~7 min there
+        # the preset: 8,000 steps x 64, the settings that met issue 5's targets on an H100
+        # (on 2,048 rollouts of 120 steps; these are of 240), about 7 min there
         "tokenizer": ["preset=default"],
         "model": ["preset=S", "batch_size=64", "dtype=bfloat16", "attention=cudnn"],
         "pretrain_steps": 3000,

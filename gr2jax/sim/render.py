@@ -13,7 +13,7 @@ cost, no seams at depth discontinuities, and correct on one-pixel-wide objects a
 No shadows or reflections. Emissive geoms (the LED and lightbulb when on) skip shading.
 
 Rays only see geom group 1 (the renderable group in scene.py): cost grows with pixels x geoms.
-At 64 x 64 the tokenizer's 8x downsampling gives 8 x 8 tokens per view.
+At 64 x 64 the default tokenizer's 4x downsampling gives 16 x 16 codes per view (8 x 8 GR-2 tokens).
 
 Domain randomisation enters through `RenderParams` (per world, a pytree): colour gains per
 geom, the light direction, and a per-camera position offset and rotation (axis-angle).

@@ -2,10 +2,10 @@
 
     from gr2jax.tokenizer import load_tokenizer
     tok = load_tokenizer("runs/tokenizer")
-    codes = tok.encode(frames)             # uint8 [..., H, W, 3] -> uint16 [..., H/8, W/8]
+    codes = tok.encode(frames)             # uint8 [..., H, W, 3] -> uint16 [..., H/f, W/f]
     frames = tok.decode(codes)             # -> uint8 [..., H, W, 3]
 
-See docs/tokenizer.md.
+f = `downsample` (4 in the default preset). See docs/tokenizer.md.
 """
 
 from gr2jax.tokenizer.config import SHARED, TokenizerConfig, TokenizerTrainConfig

@@ -5,7 +5,7 @@ rather than to code pictures. The static camera sees one background per scene (r
 colours, light and camera pose), and on held-out scenes PSNR falls several dB below what the
 same tokenizer reaches on frames it trained on (docs/tokenizer.md). Every augmented frame is
 still a valid picture to code, so each one is a new "scene" for free:
-- a shift by a few pixels (edges reflected) moves the picture against the 8x8 code grid, as a
+- a shift by a few pixels (edges reflected) moves the picture against the code grid, as a
   camera-pose change does;
 - a mirror flip swaps the scene's layout left to right;
 - per-channel gains recolour it, as the simulator's colour jitter does per object.

@@ -2,7 +2,7 @@
 
 Encoder: conv_in -> per resolution [num_res_blocks resblocks, stride-2 conv] -> 2 mid resblocks
 -> GN, swish, conv to code_dim. Decoder mirrors it with nearest upsampling + conv. No attention:
-an 8x8 latent of a 64x64 frame is covered by the receptive field of the conv stack.
+an 8x8 or 16x16 latent of a 64x64 frame is covered by the receptive field of the conv stack.
 
 Parameters: {group: {"encoder", "quantizer", "decoder"}} with group "shared" (all views share one
 tokenizer) or one group per view (cfg.shared_views=False). The "quantizer" subtree holds the VQ

@@ -73,8 +73,8 @@ class JobConfig:
     attention: Literal["", "xla", "cudnn"] = ""  # "" keeps the preset's (xla); cudnn on GPU
     remat: Literal["", "none", "full", "dots", "dots_no_batch"] = ""  # "": the preset's
     scan_unroll: int = -1  # -1 keeps the preset's (0 = auto: every layer on a GPU); see nn.stack
-    # Image codes per side per view: 0 takes the token store's (8 from the default tokenizer,
-    # downsample 8 on 64x64 frames; 16 from downsample 4); a number is checked against it.
+    # Image codes per side per view: 0 takes the token store's (16 from the default tokenizer,
+    # downsample 4 on 64x64 frames; 8 from tiny or f8, downsample 8); a number is checked.
     grid: int = 0
     # Codes per image token along each side (GR2Config.code_patch). 0 (auto): the run's own
     # checkpoint's when resuming, the pre-trained model's when fine-tuning from one, else the
