@@ -212,11 +212,10 @@ F8 = TokenizerConfig(dtype="bfloat16")
 # 2 x 2 blocks (code_patch=0 picks it), so a step costs about what 8 x 8 codes cost
 # (B: 42.4% vs 42.7% MFU on an H100, model_h100_b32_loop.json).
 DEFAULT = dataclasses.replace(F8, downsample=4, channel_mult=(1, 2, 4))
-F4 = DEFAULT  # its name before it became the default
 
 register_preset("tokenizer", "tiny", TINY)
 register_preset("tokenizer", "default", DEFAULT)
-register_preset("tokenizer", "f4", F4)
+register_preset("tokenizer", "f4", DEFAULT)  # the default's name before session 25
 register_preset("tokenizer", "f8", F8)
 register_preset(
     "tokenizer_train",
