@@ -13,7 +13,8 @@ export PYTHONUNBUFFERED := 1
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
 PRESET ?= default
-# the tokenizer's presets (tiny, default, default_gan, f8; f4 = default) are not the data's (default, large)
+# the tokenizer's presets (tiny, default = the shipped checkpoints/tokenizer_default, default_gan, f4, f8)
+# are not the data's (default, large)
 TOKENIZER_PRESET ?= default
 TOKENIZER_DATA ?= data/video_default
 TOKENIZER_RUN ?= runs/tokenizer_default

@@ -1,8 +1,12 @@
 """Generate the simulated datasets (`make data`): demonstrations and captioned video.
 
     python experiments/make_data.py preset=default out=data what=demos,video \
-        [overwrite=false] [progress=true] [any DataConfig key, e.g. demos.singles_per_variant=4
-        batch=16 video.unachieved=generic]
+        [overwrite=false] [progress=true] [demos=N] [any DataConfig key, e.g.
+        demos.singles_per_variant=4 batch=16 video.unachieved=generic]
+
+demos=N asks for about N demonstrations (episodes) over the config's variants: 80% of them from
+single-task rollouts, 20% from 5-task chains (which also teach the chain-only tasks), e.g.
+`make data PRESET=large ARGS="demos=20000 what=demos"` (gr2jax.data.generate.demo_counts).
 
 Writes <out>/demos_<preset>/ and <out>/video_<preset>/ (gr2jax/data/generate.py; format in
 docs/data_format.md). A finalized dataset of the same config hash is skipped; an interrupted
@@ -15,10 +19,17 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, parse_value
-from gr2jax.data.generate import DataConfig, get_data_config, make_data
+from gr2jax.data.generate import DataConfig, demo_counts, get_data_config, make_data
 from gr2jax.errors import report_errors
 
-KEYS = {"preset": str, "out": str, "what": tuple[str, ...], "overwrite": bool, "progress": bool}
+KEYS = {
+    "preset": str,
+    "out": str,
+    "what": tuple[str, ...],
+    "overwrite": bool,
+    "progress": bool,
+    "demos": int,
+}
 DEFAULTS = {
     "preset": "default",
     "out": "data",
@@ -45,7 +56,18 @@ def parse(argv: list[str]) -> tuple[dict, DataConfig]:
     bad = [w for w in args["what"] if w not in ("demos", "video")]
     if bad or not args["what"]:
         raise ConfigError(f"what={','.join(args['what'])}: expected demos and/or video")
-    return args, get_data_config(args["preset"], overrides)
+    cfg = get_data_config(args["preset"], overrides)
+    if "demos" in args:  # a size: about N demonstrations, split as demo_counts says
+        singles, chains = demo_counts(args["demos"], len(cfg.variants))
+        cfg = get_data_config(
+            args["preset"],
+            [
+                *overrides,
+                f"demos.singles_per_variant={singles}",
+                f"demos.chains_per_variant={chains}",
+            ],
+        )
+    return args, cfg
 
 
 def main(argv: list[str]) -> int:

@@ -31,6 +31,7 @@ import functools
 import hashlib
 import itertools
 import json
+import math
 import shutil
 import time
 from collections import deque
@@ -177,6 +178,22 @@ register_preset(
         video=VideoConfig(rollouts=8192, steps=240),
     ),
 )
+
+
+# Successful episodes per rollout, as the experts' 100% single-task and ~90% per-subtask chain
+# success make them: a single gives ~1, a 5-task chain its successful prefix, ~4.
+EPISODES_PER_CHAIN = 4
+SINGLES_SHARE = 0.8
+
+
+def demo_counts(demos: int, variants: int) -> tuple[int, int]:
+    """(singles_per_variant, chains_per_variant) for about `demos` demonstrations over
+    `variants` variants: SINGLES_SHARE of them from singles, the rest from chains."""
+    if demos < 1 or variants < 1:
+        raise ConfigError(f"demos={demos}: expected a number of demonstrations >= 1")
+    singles = math.ceil(demos * SINGLES_SHARE / variants)
+    chains = math.ceil(demos * (1 - SINGLES_SHARE) / (EPISODES_PER_CHAIN * variants))
+    return singles, chains
 
 
 def get_data_config(preset: str = "default", overrides: Sequence[str] = ()) -> DataConfig:
@@ -734,9 +751,11 @@ def run_rollouts(
     on_done: Callable[[_Track], None],
     *,
     progress: Callable[[], None] | None = None,
+    on_chunk: Callable[[], None] | None = None,
 ) -> None:
     """Roll out every plan entry on `cfg.batch` worlds; `on_done(track)` per rollout, in
-    completion order. Finished worlds are refilled between chunks."""
+    completion order, then `on_chunk()` once per chunk that finished any. Finished worlds are
+    refilled between chunks."""
     check_runner(runner, cfg)
     batch = cfg.batch
     queue = deque(rollouts)
@@ -758,12 +777,16 @@ def run_rollouts(
             slots = fresh if slots is None else runner.merge(jnp.asarray(mask), fresh, slots)
         slots, rec = runner.chunk(slots)
         rec = jax.device_get(rec)
+        finished = 0
         for b, track in enumerate(tracks):
             if track is not None and track.add(rec, b):
                 on_done(track)
                 tracks[b] = None
+                finished += 1
                 if progress is not None:
                     progress()
+        if finished and on_chunk is not None:
+            on_chunk()
 
 
 # ------------------------------------------------------------------------------------------
@@ -897,12 +920,18 @@ def _generate(
     def on_done(track: _Track) -> None:
         handle(track, writer, counters)
         state["done"].append(track.rollout.rid)
+
+    def on_chunk() -> None:
+        # Once per chunk, not per rollout: the record lists every finished rollout, so saving
+        # it per rollout grew quadratically (20k rollouts: ~2.4 GB of JSON). A kill before the
+        # save loses only this chunk's rollouts: their episodes (numbered past the saved
+        # count) are dropped on resume and the rollouts run again.
         state["episodes"] = writer.num_episodes
         _save_progress(path, state)
         bar.set_postfix(episodes=writer.num_episodes)
 
     try:
-        run_rollouts(runner, cfg, todo, on_done, progress=bar.update)
+        run_rollouts(runner, cfg, todo, on_done, progress=bar.update, on_chunk=on_chunk)
     finally:
         bar.close()
     if writer.num_episodes == 0:

@@ -36,9 +36,9 @@ def instruction_table(embed: bool) -> np.ndarray:
     id); `embed=False` gives a [34, 1] zero table for policies that ignore language."""
     if not embed:
         return np.zeros((len(TASK_NAMES), 1), np.float32)
-    from gr2jax.text import embed_sentences
+    from gr2jax.text.table import instruction_embeddings
 
-    return embed_sentences([EVAL_INSTRUCTION[t] for t in TASK_NAMES])
+    return instruction_embeddings([EVAL_INSTRUCTION[t] for t in TASK_NAMES])
 
 
 def task_id_array(sequences) -> np.ndarray:

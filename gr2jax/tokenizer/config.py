@@ -211,11 +211,18 @@ F8 = TokenizerConfig(dtype="bfloat16")
 # (tokenizer_f4_h100_video_2048x120_8000steps{,_seed1}/). GR-2 embeds a 16 x 16 store's codes in
 # 2 x 2 blocks (code_patch=0 picks it), so a step costs about what 8 x 8 codes cost
 # (B: 42.4% vs 42.7% MFU on an H100, model_h100_b32_loop.json).
-DEFAULT = dataclasses.replace(F8, downsample=4, channel_mult=(1, 2, 4))
+F4 = dataclasses.replace(F8, downsample=4, channel_mult=(1, 2, 4))
+# The shipped tokenizer (checkpoints/tokenizer_default): F4 with the coarsest level half as wide,
+# 5.0M parameters instead of 13.3M, so its bf16 weights (10.0 MB) fit the 16 MB a tokenizer may
+# take of the 64 MiB that travel to a GPU with every call. On an H200 (DEFAULT_TRAIN, 8,000
+# steps, a 2,048 x 120 corpus) held-out PSNR 29.61 / 37.89 dB (static / wrist) in bf16, 98.4% /
+# 96.8% of codes used; F4 scored 30.24 / 38.81 dB on an H100, (1, 1, 2) 29.07 / 37.55 dB
+# (tokenizer_default_h200_w122_video_2048x120/, tokenizer_h200_w112_video_2048x120/).
+DEFAULT = dataclasses.replace(F4, channel_mult=(1, 2, 2))
 
 register_preset("tokenizer", "tiny", TINY)
 register_preset("tokenizer", "default", DEFAULT)
-register_preset("tokenizer", "f4", DEFAULT)  # the default's name before session 25
+register_preset("tokenizer", "f4", F4)  # the default of session 25 (13.3M parameters)
 register_preset("tokenizer", "f8", F8)
 register_preset(
     "tokenizer_train",
@@ -256,7 +263,9 @@ register_preset(
     "default_gan",  # sharper frames: hinge + LeCam patch discriminator after 10k steps
     dataclasses.replace(DEFAULT_TRAIN, steps=30000, adv_weight=0.1, adv_start=10000),
 )
-register_preset("tokenizer_train", "f4", DEFAULT_TRAIN)  # the default's name before session 25
+register_preset(  # session 25's default: the wider F4 (30.24 / 38.81 dB, 26.6 MB in bf16)
+    "tokenizer_train", "f4", dataclasses.replace(DEFAULT_TRAIN, model=F4)
+)
 register_preset(  # the default run with 8 x 8 codes (F8 above)
     "tokenizer_train", "f8", dataclasses.replace(DEFAULT_TRAIN, model=F8)
 )

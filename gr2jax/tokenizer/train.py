@@ -421,8 +421,28 @@ def load_tokenizer(path: str | Path, *, dtype: str | None = None) -> Tokenizer:
     cfg = from_dict(TokenizerTrainConfig, meta["config"], where=f"{step_path}/meta.json config")
     if dtype is not None:
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, dtype=dtype))
-    state, meta = restore_state(step_path, cfg)
-    return Tokenizer(cfg.model, state["params"], int(meta["step"]), str(step_path.resolve()))
+    if "opt" in meta["structure"].get("dict", {}):
+        state, meta = restore_state(step_path, cfg)
+        params = state["params"]
+    else:  # an exported checkpoint (gr2jax.tokenizer.export): parameters only, maybe bf16
+        params = restore_params(step_path, cfg)
+    return Tokenizer(cfg.model, params, int(meta["step"]), str(step_path.resolve()))
+
+
+def restore_params(step_path: Path, cfg: TokenizerTrainConfig) -> dict:
+    """The parameters of an exported (parameters-only) checkpoint, as float32 (bf16 widens
+    exactly); refused, naming the parameter, if they do not fit `cfg`'s model."""
+    diffs = config_differences(
+        checkpoint.read_meta(step_path)["config"].get("model", {}), cfg.model
+    )
+    target = jax.eval_shape(lambda: init_state(jax.random.PRNGKey(0), cfg))["params"]
+    raw, _ = checkpoint.restore(step_path)
+    problem = first_mismatch(raw.get("params", {}), target, "params")
+    if problem or diffs:
+        why = problem or f"config differs: {'; '.join(diffs)}"
+        raise checkpoint.CheckpointError(f"incompatible tokenizer checkpoint {step_path}: {why}")
+    as_float = lambda have, want: jnp.asarray(have, jnp.float32)  # noqa: E731
+    return jax.tree_util.tree_map(as_float, raw["params"], target)
 
 
 # --- the loop ------------------------------------------------------------------------------------

@@ -39,6 +39,7 @@ from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
 from gr2jax.nn.attention import check_cudnn
 from gr2jax.parallel import DATA_AXIS, check_divisible
+from gr2jax.text.table import text_hashes
 from gr2jax.train import plots
 from gr2jax.train.batches import model_batch
 from gr2jax.train.loop import LoopConfig, train
@@ -49,9 +50,10 @@ from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
 class JobConfig:
     preset: str = "tiny"
     data: str = "data/video_default"
-    # A tokenizer run dir, trained on `data` (tokenizer_preset, tokenizer_steps) if it holds no
-    # checkpoint. Named for the preset, so `make tokenizer` (preset default) has its own.
-    tokenizer: str = "runs/tokenizer_tiny"
+    # A tokenizer checkpoint dir: by default the shipped one (checkpoints/tokenizer_default,
+    # 16x16 codes per 64x64 frame, bf16 weights), so no job trains a tokenizer first. A dir that
+    # holds no checkpoint is trained on `data` (tokenizer_preset, tokenizer_steps) first.
+    tokenizer: str = "checkpoints/tokenizer_default"
     tokenizer_preset: str = "tiny"  # the tokenizer_train preset of a tokenizer trained here
     tokenizer_steps: int = 400
     run_dir: str = "runs/pretrain_tiny"
@@ -523,8 +525,13 @@ def _load_tokens(token_store: str):
 
 
 def _text_table(ds, run_dir: Path) -> np.ndarray:
+    """The dataset's instruction embeddings: computed (and cached in the run) where the MiniLM
+    weights package is installed, else read from the committed table (a GPU machine)."""
     from gr2jax.text import embed_instructions_cached
+    from gr2jax.text.table import encoder_available, load_table
 
+    if not encoder_available():
+        return load_table().lookup(ds.instructions)
     return embed_instructions_cached(ds.instructions, run_dir / "text_embeddings.npz")
 
 
@@ -717,6 +724,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     metadata = {
         "stats": stats,
         "instructions": ds.instructions,
+        "instruction_sha256": text_hashes(ds.instructions),  # the texts, not the table file
         "views": list(model_cfg.views),
         "tokenizer": tmeta["tokenizer"]["checkpoint"],
         "token_store": token_store,

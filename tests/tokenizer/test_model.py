@@ -136,15 +136,18 @@ def test_training_values_are_refused_naming_the_field(override, message):
 def test_default_preset_codes_a_64x64_frame_as_16x16_and_f8_as_8x8():
     f4, f8 = get_preset("tokenizer_train", "f4"), get_preset("tokenizer_train", "f8")
     default = get_preset("tokenizer_train", "default")
-    assert f4 == default  # the name it had before it became the default
-    # f8 differs only in its code grid: the same steps, augmentation, loss weights and optimiser
+    # f4 and f8 differ from the default only in the model: the same steps, augmentation, loss
+    # weights and optimiser
     assert dataclasses.replace(f8, model=default.model) == default
-    assert dataclasses.replace(f8.model, downsample=4, channel_mult=(1, 2, 4)) == default.model
+    assert dataclasses.replace(f4, model=default.model) == default
+    assert dataclasses.replace(f8.model, downsample=4, channel_mult=(1, 2, 4)) == f4.model
+    # the shipped tokenizer (checkpoints/tokenizer_default): f4 with a narrower coarsest level
+    assert dataclasses.replace(f4.model, channel_mult=(1, 2, 2)) == default.model
     # the run that met issue 5's targets on an H100 (tokenizer_f4_h100_video_2048x120_8000steps)
     assert (default.steps, default.batch_size, default.max_frames) == (8000, 64, 60000)
     assert (default.l1_weight, default.l2_weight, default.augment_shift) == (1.0, 4.0, 4)
     frames = jax.ShapeDtypeStruct((2, 64, 64, 3), jnp.uint8)
-    for cfg, side in ((default.model, 16), (f8.model, 8)):
+    for cfg, side in ((default.model, 16), (f4.model, 16), (f8.model, 8)):
         params = jax.eval_shape(lambda k, c=cfg: init_tokenizer(k, c), jax.random.PRNGKey(0))
         codes = jax.eval_shape(lambda p, x, c=cfg: encode(p, x, c), params, frames)
         assert codes.shape == (2, side, side) and codes.dtype == jnp.uint16

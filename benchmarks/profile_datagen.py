@@ -1,0 +1,117 @@
+"""Where demonstration generation spends its time: one batched Runner, timed per phase.
+
+    python benchmarks/profile_datagen.py batch=1024 chunks=6 out=profile_datagen.json
+
+Phases of one refill loop (gr2jax/data/generate.py run_rollouts): reset + merge of refilled
+worlds, the jitted chunk (device), copying its records to the host, and the host's cutting of
+them into episodes (_Track.add). Then each per-step piece of the chunk alone, vmapped over the
+same worlds: observe (render both cameras), the expert's act, the oracle's task_state, env.step.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import gr2jax  # noqa: F401  (XLA flags before jax)
+from gr2jax.config import key_value_pairs, parse_value
+from gr2jax.data import generate as gen
+
+KEYS = {"batch": int, "chunks": int, "chunk": int, "out": str, "reps": int}
+
+
+def _timed(fn, *args, reps: int):
+    out = jax.block_until_ready(fn(*args))  # compile
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        out = jax.block_until_ready(fn(*args))
+    return (time.perf_counter() - t0) / reps, out
+
+
+def main(argv):
+    args = {"batch": 1024, "chunks": 6, "chunk": 32, "out": "profile_datagen.json", "reps": 5}
+    for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
+        args[k] = parse_value(v, KEYS[k], where=k)
+    b = args["batch"]
+    cfg = gen.get_data_config(
+        "large",
+        [
+            f"batch={b}",
+            f"chunk={args['chunk']}",
+            f"demos.singles_per_variant={b}",
+            "demos.chains_per_variant=0",
+        ],
+    )
+    t0 = time.perf_counter()
+    runner = gen.Runner(cfg)
+    plan = gen.plan_demos(cfg)[:b]
+    tracks = [gen._Track(r, cfg.video) for r in plan]
+    t_build = time.perf_counter() - t0
+    rows = []
+    slots = None
+    for i in range(args["chunks"]):
+        t0 = time.perf_counter()
+        if slots is None:
+            slots = runner.reset(*runner.reset_inputs(cfg, plan))
+            jax.block_until_ready(slots)
+        t1 = time.perf_counter()
+        slots, rec = runner.chunk(slots)
+        jax.block_until_ready(rec)
+        t2 = time.perf_counter()
+        rec = jax.device_get(rec)
+        t3 = time.perf_counter()
+        finished = sum(bool(t.add(rec, j)) for j, t in enumerate(tracks) if not t.finished)
+        t4 = time.perf_counter()
+        live = int(np.asarray(rec["live"]).sum())
+        rows.append(
+            {
+                "chunk": i,
+                "reset_s": t1 - t0,
+                "device_chunk_s": t2 - t1,
+                "device_get_s": t3 - t2,
+                "host_cut_s": t4 - t3,
+                "live_steps": live,
+                "finished": finished,
+            }
+        )
+        print(json.dumps(rows[-1]), flush=True)
+    from gr2jax.sim import tasks
+
+    env, pol = runner.env, runner.policy
+    s = slots
+    task = s.params.tasks[:, 0]
+    reps = args["reps"]
+    pieces = {}
+    pieces["observe_s"], _ = _timed(jax.jit(jax.vmap(env.observe)), s.env, reps=reps)
+    act = jax.jit(jax.vmap(lambda e, x, t: pol.act(env, e, x, t)))
+    pieces["expert_act_s"], _ = _timed(act, s.env, s.expert, task, reps=reps)
+    pieces["task_state_s"], _ = _timed(
+        jax.jit(jax.vmap(lambda e: tasks.task_state(env, e))), s.env, reps=reps
+    )
+    zero = jnp.zeros((b, 7), jnp.float32)
+    pieces["env_step_s"], _ = _timed(jax.jit(jax.vmap(env.step)), s.env, zero, reps=reps)
+    pieces["one_step_all_s"], _ = _timed(jax.jit(jax.vmap(runner._step_one)), s, reps=reps)
+    device = jax.devices()[0]
+    report = {
+        "device": f"{device.platform}:{device.device_kind}",
+        "jax": jax.__version__,
+        "batch": b,
+        "chunk": args["chunk"],
+        "runner_build_s": t_build,
+        "chunks": rows,
+        "per_step_pieces": pieces,
+        "note": "chunk 0 includes compiling reset and the chunk; per-step pieces are one vmapped "
+        "call over all worlds (mean of reps after a compile)",
+    }
+    print(json.dumps(pieces))
+    with open(args["out"], "w") as f:
+        json.dump(report, f, indent=1)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
