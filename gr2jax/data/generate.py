@@ -755,12 +755,35 @@ def run_rollouts(
 ) -> None:
     """Roll out every plan entry on `cfg.batch` worlds; `on_done(track)` per rollout, in
     completion order, then `on_chunk()` once per chunk that finished any. Finished worlds are
-    refilled between chunks."""
+    refilled between chunks.
+
+    The host's work overlaps the device's: after a chunk only its worlds' `done` flags (a few
+    bytes) are read, the finished worlds are refilled and the next chunk is dispatched, and
+    only then are the chunk's records copied and cut into episodes, while the device runs the
+    next one (on an H200 at 4,096 worlds the copy and the cutting took 3.7 s of each 6.5 s
+    chunk, one after the other; profile_datagen_h200_4096.json)."""
     check_runner(runner, cfg)
     batch = cfg.batch
     queue = deque(rollouts)
     tracks: list[_Track | None] = [None] * batch
-    slots = None
+    slots, pending = None, None  # pending: (records, their tracks, done flags) of a chunk
+
+    def cut(rec, chunk_tracks, done) -> None:
+        rec = jax.device_get(rec)
+        finished = 0
+        for b, track in enumerate(chunk_tracks):
+            if track is None:
+                continue
+            if track.add(rec, b) != bool(done[b]):
+                raise RuntimeError(f"world {b}: the records and the done flags disagree")
+            if done[b]:
+                on_done(track)
+                finished += 1
+                if progress is not None:
+                    progress()
+        if finished and on_chunk is not None:
+            on_chunk()
+
     while True:
         fill = []
         for b in range(batch):
@@ -775,18 +798,16 @@ def run_rollouts(
             mask = np.zeros(batch, bool)
             mask[fill] = True
             slots = fresh if slots is None else runner.merge(jnp.asarray(mask), fresh, slots)
-        slots, rec = runner.chunk(slots)
-        rec = jax.device_get(rec)
-        finished = 0
-        for b, track in enumerate(tracks):
-            if track is not None and track.add(rec, b):
-                on_done(track)
-                tracks[b] = None
-                finished += 1
-                if progress is not None:
-                    progress()
-        if finished and on_chunk is not None:
-            on_chunk()
+        slots, rec = runner.chunk(slots)  # dispatched: runs while the host cuts the last one
+        jax.tree.map(lambda x: x.copy_to_host_async(), rec)
+        if pending is not None:
+            cut(*pending)
+        done = np.asarray(jax.device_get(slots.done))
+        pending = (rec, list(tracks), done)
+        for b in np.nonzero(done)[0]:
+            tracks[b] = None
+    if pending is not None:
+        cut(*pending)
 
 
 # ------------------------------------------------------------------------------------------

@@ -205,6 +205,21 @@ def test_cli_parses_keys_and_overrides(tmp_path, capsys):
     assert cfg.video.rollouts == 0
     with pytest.raises(ConfigError, match="video.rollouts"):
         gen.make_data(cfg, "/nonexistent", what=("video",))
+    # demos=N: a size, split into singles and chains per variant (the config's variants).
+    _, cfg = mod.parse(["preset=large", "demos=20000"])
+    assert (cfg.demos.singles_per_variant, cfg.demos.chains_per_variant) == (4000, 250)
+    _, cfg = mod.parse(["demos=100", "variants=D"])
+    assert (cfg.demos.singles_per_variant, cfg.demos.chains_per_variant) == (80, 5)
+    assert mod.main(["demos=0"]) == 2
+    assert "demos=0: expected a number of demonstrations >= 1" in capsys.readouterr().err
+
+
+def test_demo_counts_give_about_the_asked_number_of_demonstrations():
+    for n, variants in ((20000, 4), (1000, 3), (7, 1)):
+        singles, chains = gen.demo_counts(n, variants)
+        expected = variants * (singles + gen.EPISODES_PER_CHAIN * chains)
+        assert n <= expected <= n + variants * (1 + gen.EPISODES_PER_CHAIN)
+        assert singles * variants >= gen.SINGLES_SHARE * n
 
 
 # ---- demonstrations -----------------------------------------------------------------------------
