@@ -625,6 +625,9 @@ OWN_REPORT = {
     "user_pass_cpu": "pretrain, finetune and eval-sim from a fresh clone, in user_pass_cpu.md",
     "text_encoder_cpu": "our MiniLM-L6 against sentence-transformers' stored vectors",
     "test_suite_cpu": "`make test` wall-clock by XLA optimization level, in test_suite_cpu.md",
+    "learn_open_drawer_cpu": "does GR-2 learn a task? tiny on open_drawer, 20 starts: results.md",
+    "profile_datagen_h200_1024": "data generation by phase, 1,024 worlds: data_h200_b4096.md",
+    "profile_datagen_h200_4096": "the same at 4,096 worlds, in data_h200_b4096.md",
 }
 
 
