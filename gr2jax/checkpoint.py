@@ -32,6 +32,9 @@ from safetensors.numpy import load_file, save_file
 from gr2jax.errors import InputError
 
 FORMAT_VERSION = 1
+# The repository's shipped artifacts (the tokenizer, the instruction-embedding table): found
+# beside the package, so a job started from another directory still uses them.
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 ARRAYS = "arrays.safetensors"
 META = "meta.json"
 _STEP_DIR = re.compile(r"^step_(\d{8,})$")

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gr2jax.checkpoint import SHIPPED_DIR
 from gr2jax.errors import InputError
 from gr2jax.text.minilm import (
     EMBED_DIM,
@@ -49,9 +50,7 @@ from gr2jax.text.minilm import (
 TABLE_FORMAT = 1
 TABLE_FILE = "instruction_embeddings.safetensors"
 REBUILD_COMMAND = "python -m gr2jax.text.table"
-# checkpoints/ beside the package: the repository's shipped artifacts (tokenizer, table, policy).
-CHECKPOINTS_DIR = Path(__file__).resolve().parents[2] / "checkpoints"
-DEFAULT_TABLE = CHECKPOINTS_DIR / TABLE_FILE
+DEFAULT_TABLE = SHIPPED_DIR / TABLE_FILE
 
 
 class TableError(InputError):

@@ -53,7 +53,7 @@ class JobConfig:
     # A tokenizer checkpoint dir: by default the shipped one (checkpoints/tokenizer_default,
     # 16x16 codes per 64x64 frame, bf16 weights), so no job trains a tokenizer first. A dir that
     # holds no checkpoint is trained on `data` (tokenizer_preset, tokenizer_steps) first.
-    tokenizer: str = "checkpoints/tokenizer_default"
+    tokenizer: str = str(checkpoint.SHIPPED_DIR / "tokenizer_default")
     tokenizer_preset: str = "tiny"  # the tokenizer_train preset of a tokenizer trained here
     tokenizer_steps: int = 400
     run_dir: str = "runs/pretrain_tiny"
