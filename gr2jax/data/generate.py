@@ -55,6 +55,7 @@ from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
 # changes for the same config. Video 2: achievement segmentation (VideoConfig.segment).
 GENERATOR_VERSIONS = {"demos": 1, "video": 2}
 PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a write is unfinished
+PROGRESS_LINE_SECONDS = 30.0  # progress=false: a plain progress line at most this often
 EXPERT_NAME = "sim.experts"
 GENERIC_CAPTION = "the robot arm moves above the desk"
 # Independent RNG streams (numpy SeedSequence entropy), never CALVIN's legacy evaluation draw.
@@ -938,6 +939,8 @@ def _generate(
         disable=not progress,
     )
 
+    last_line = [time.time()]
+
     def on_done(track: _Track) -> None:
         handle(track, writer, counters)
         state["done"].append(track.rollout.rid)
@@ -950,6 +953,13 @@ def _generate(
         state["episodes"] = writer.num_episodes
         _save_progress(path, state)
         bar.set_postfix(episodes=writer.num_episodes)
+        if not progress and time.time() - last_line[0] >= PROGRESS_LINE_SECONDS:
+            # No bar (a log file, a detached GPU job): a plain line now and then instead.
+            last_line[0] = time.time()
+            say(
+                f"{path.name}: {len(state['done'])}/{len(rollouts)} rollouts, "
+                f"{writer.num_episodes} episodes, {time.time() - t0:.0f} s"
+            )
 
     try:
         run_rollouts(runner, cfg, todo, on_done, progress=bar.update, on_chunk=on_chunk)

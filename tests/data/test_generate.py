@@ -318,8 +318,10 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
     progress = json.loads(gen._progress_file(path).read_text())
     assert progress["done"] == [1] and progress["episodes"] == 1
     assert len(list((path.with_name("resume.partial") / "episodes").iterdir())) == 2
+    monkeypatch.setattr(gen, "PROGRESS_LINE_SECONDS", 0.0)  # progress=false: plain lines
     result, said = _run(cfg, path, runner, rollouts=plan)
     assert any("resuming" in s for s in said)
+    assert any(s.startswith("resume: 2/2 rollouts, 3 episodes") for s in said), said
     ds = open_dataset(path)
     assert [ds.record(i)["source"] for i in range(len(ds))] == [
         "single:r000001",
