@@ -279,6 +279,23 @@ def data_rows(name: str, d: dict) -> list[list[str]]:
     ]
 
 
+def datagen_rows(name: str, d: dict) -> list[list[str]]:
+    return [
+        [
+            name,
+            d["device"],
+            str(d["batch"]),
+            _fmt(d["demos"]),
+            _fmt(d["demos_per_s"], 1),
+            _fmt(d["demos_per_s_steady"], 1),
+            _fmt(d["clips"]),
+            _fmt(d["clips_per_s"], 1),
+            _fmt(d["clips_per_s_steady"], 1),
+            _fmt(d["compile_s"], 0),
+        ]
+    ]
+
+
 def tokenizer_report_rows(name: str, d: dict) -> list[list[str]]:
     if "views" not in d:
         return []  # a throughput file
@@ -596,6 +613,23 @@ TABLES: list[tuple[str, str, list[str], Callable]] = [
         "data_",
         ["file", "device", "run", "asked", "episodes kept", "wall s", "demos/s", "frames/s"],
         data_rows,
+    ),
+    (
+        "Data engine: demonstrations and video clips per second (bench_datagen.py)",
+        "datagen_",
+        [
+            "file",
+            "device",
+            "worlds",
+            "demos",
+            "demos/s",
+            "demos/s steady",
+            "clips",
+            "clips/s",
+            "clips/s steady",
+            "compile s",
+        ],
+        datagen_rows,
     ),
     (
         "Scripted experts, single-task starts",

@@ -123,6 +123,16 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
         f"eval={1 if gpu else 0}",
         f"out={out('scaling')}",
     ]
+    if gpu:  # the data engine at issue 37's size: 20,000 demonstrations (49 GB of frames; the
+        # 64 GB disk holds one set at a time, so the bench deletes each once measured)
+        todo["datagen"] = [
+            sys.executable,
+            "benchmarks/bench_datagen.py",
+            f"demos={2000 if quick else 20000}",
+            f"video={1024 if quick else 4096}",
+            "batch=4096",
+            f"out={out('datagen')}",
+        ]
     if gpu:  # cuDNN against our XLA attention, the StepCausal pattern included
         todo["attention_check"] = [
             sys.executable,

@@ -1,0 +1,105 @@
+"""Issue 37's data-engine figure: demonstrations and video clips per second, whole process and
+steady, from one process that a user would run.
+
+    python benchmarks/bench_datagen.py demos=20000 video=4096 batch=4096 \
+        out=benchmarks/results/datagen_h200.json
+
+One Runner (the large preset's execution settings, `batch` worlds) serves three generations in
+a row, into a temporary folder: a warm-up of one single-task rollout per variant (compiles the
+reset and the chunk: `compile_s`), then `demos` demonstrations (`make_data demos=N`'s split) and
+`video` video rollouts. Each set is deleted once measured (20,000 demonstrations with two 64x64
+cameras are about 49 GB of frames) unless `keep=DIR` keeps them there. `*_per_s` divide by the
+wall-clock from the process start to that set's end (the warm-up, and for clips the
+demonstrations too, included: what a user waits for); `*_per_s_steady` by that set's own
+wall-clock (compiled, refilled worlds).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+T_START = time.perf_counter()
+
+import jax  # noqa: E402
+
+import gr2jax  # noqa: E402, F401  (XLA flags before jax work)
+from gr2jax.config import apply_overrides, key_value_pairs, parse_value  # noqa: E402
+from gr2jax.data import generate as gen  # noqa: E402
+from gr2jax.fileio import atomic_write_text  # noqa: E402
+
+KEYS = {"demos": int, "video": int, "batch": int, "variants": str, "out": str, "keep": str}
+
+
+def config(args: dict, demos: int, video: int) -> gen.DataConfig:
+    variants = args["variants"].replace(",", "")
+    singles, chains = gen.demo_counts(demos, len(variants)) if demos else (0, 0)
+    return gen.get_data_config(
+        "large",
+        [
+            f"batch={args['batch']}",
+            f"variants={','.join(variants)}",
+            f"demos.singles_per_variant={singles}",
+            f"demos.chains_per_variant={chains}",
+            f"video.rollouts={max(video, 1)}",
+        ],
+    )
+
+
+def main(argv: list[str]) -> None:
+    gpu = jax.default_backend() == "gpu"
+    args = {"demos": 20000 if gpu else 8, "video": 4096 if gpu else 4, "batch": 4096 if gpu else 8}
+    args |= {"variants": "ABCD", "out": "datagen.json", "keep": ""}
+    for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
+        args[k] = parse_value(v, KEYS[k], where=k)
+    cfg = config(args, args["demos"], args["video"])
+    root = Path(args["keep"] or tempfile.mkdtemp(prefix="datagen_"))
+    say = lambda s: print(s, flush=True)  # noqa: E731
+    runner = gen.Runner(cfg)
+    warm = apply_overrides(  # one single-task rollout per variant: the compiles
+        cfg, ["demos.singles_per_variant=1", "demos.chains_per_variant=0"]
+    )
+    gen.generate_demos(warm, root / "warm_demos", runner=runner, progress=False, say=say)
+    compile_s = time.perf_counter() - T_START
+    t0 = time.perf_counter()
+    demos = gen.generate_demos(cfg, root / "demos", runner=runner, progress=False, say=say)
+    demos_s, demos_end = time.perf_counter() - t0, time.perf_counter() - T_START
+    if not args["keep"]:  # 20k demonstrations' frames are ~49 GB: free the disk for the video
+        shutil.rmtree(root, ignore_errors=True)
+    t0 = time.perf_counter()
+    clips = gen.generate_video(cfg, root / "video", runner=runner, progress=False, say=say)
+    clips_s, clips_end = time.perf_counter() - t0, time.perf_counter() - T_START
+    device = jax.devices()[0]
+    report = {
+        "device": f"{device.platform}:{device.device_kind}",
+        "jax": jax.__version__,
+        "batch": cfg.batch,
+        "chunk": cfg.chunk,
+        "variants": "".join(cfg.variants),
+        "asked": {"demos": args["demos"], "video_rollouts": args["video"]},
+        "demos": demos.num_episodes,
+        "demos_per_s": demos.num_episodes / demos_end,
+        "demos_per_s_steady": demos.num_episodes / demos_s,
+        "compile_s": compile_s,
+        "demos_s": demos_s,
+        "clips": clips.num_episodes,
+        "clips_per_s": clips.num_episodes / clips_end,
+        "clips_per_s_steady": clips.num_episodes / clips_s,
+        "clips_s": clips_s,
+        "generation": {"demos": demos.info, "video": clips.info},
+        "note": "compile_s: process start to the end of a one-rollout-per-variant warm-up "
+        "(imports, env build, reset and chunk compiles); *_per_s from the process start, "
+        "*_per_s_steady over the set's own generation",
+    }
+    atomic_write_text(Path(args["out"]), json.dumps(report, indent=1))
+    print(json.dumps({k: v for k, v in report.items() if k != "generation"}, indent=1))
+    if not args["keep"]:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
