@@ -37,17 +37,17 @@ KEYS = {"demos": int, "video": int, "batch": int, "variants": str, "out": str, "
 
 def config(args: dict, demos: int, video: int) -> gen.DataConfig:
     variants = args["variants"].replace(",", "")
-    singles, chains = gen.demo_counts(demos, len(variants)) if demos else (0, 0)
-    return gen.get_data_config(
+    cfg = gen.get_data_config(
         "large",
         [
             f"batch={args['batch']}",
             f"variants={','.join(variants)}",
-            f"demos.singles_per_variant={singles}",
-            f"demos.chains_per_variant={chains}",
+            "demos.singles_per_variant=0",
+            "demos.chains_per_variant=0",
             f"video.rollouts={max(video, 1)}",
         ],
     )
+    return gen.with_demo_count(cfg, demos) if demos else cfg
 
 
 def main(argv: list[str]) -> None:

@@ -19,7 +19,7 @@ import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, parse_value
-from gr2jax.data.generate import DataConfig, demo_counts, get_data_config, make_data
+from gr2jax.data.generate import DataConfig, get_data_config, make_data, with_demo_count
 from gr2jax.errors import report_errors
 
 KEYS = {
@@ -58,15 +58,7 @@ def parse(argv: list[str]) -> tuple[dict, DataConfig]:
         raise ConfigError(f"what={','.join(args['what'])}: expected demos and/or video")
     cfg = get_data_config(args["preset"], overrides)
     if "demos" in args:  # a size: about N demonstrations, split as demo_counts says
-        singles, chains = demo_counts(args["demos"], len(cfg.variants))
-        cfg = get_data_config(
-            args["preset"],
-            [
-                *overrides,
-                f"demos.singles_per_variant={singles}",
-                f"demos.chains_per_variant={chains}",
-            ],
-        )
+        cfg = with_demo_count(cfg, args["demos"])
     return args, cfg
 
 

@@ -197,6 +197,14 @@ def demo_counts(demos: int, variants: int) -> tuple[int, int]:
     return singles, chains
 
 
+def with_demo_count(cfg: DataConfig, demos: int) -> DataConfig:
+    """`cfg` with rollout counts for about `demos` demonstrations over its variants
+    (`demo_counts`): `make_data demos=N`."""
+    singles, chains = demo_counts(demos, len(cfg.variants))
+    counts = dict(singles_per_variant=singles, chains_per_variant=chains)
+    return dataclasses.replace(cfg, demos=dataclasses.replace(cfg.demos, **counts))
+
+
 def get_data_config(preset: str = "default", overrides: Sequence[str] = ()) -> DataConfig:
     """A preset ("default", "large") with `key=value` overrides (dotted for demos./video.)."""
     return apply_overrides(get_preset("data", preset), list(overrides))
@@ -939,13 +947,14 @@ def _generate(
         disable=not progress,
     )
 
-    last_line = [time.time()]
+    last_line = time.time()
 
     def on_done(track: _Track) -> None:
         handle(track, writer, counters)
         state["done"].append(track.rollout.rid)
 
     def on_chunk() -> None:
+        nonlocal last_line
         # Once per chunk, not per rollout: the record lists every finished rollout, so saving
         # it per rollout grew quadratically (20k rollouts: ~2.4 GB of JSON). A kill before the
         # save loses only this chunk's rollouts: their episodes (numbered past the saved
@@ -953,9 +962,9 @@ def _generate(
         state["episodes"] = writer.num_episodes
         _save_progress(path, state)
         bar.set_postfix(episodes=writer.num_episodes)
-        if not progress and time.time() - last_line[0] >= PROGRESS_LINE_SECONDS:
+        if not progress and time.time() - last_line >= PROGRESS_LINE_SECONDS:
             # No bar (a log file, a detached GPU job): a plain line now and then instead.
-            last_line[0] = time.time()
+            last_line = time.time()
             say(
                 f"{path.name}: {len(state['done'])}/{len(rollouts)} rollouts, "
                 f"{writer.num_episodes} episodes, {time.time() - t0:.0f} s"
