@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # only where the installed jaxlib knows them, so nothing is exported here.
 export PYTHONUNBUFFERED := 1
 
-.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim bench clean
+.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease bench clean
 
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
@@ -29,6 +29,7 @@ help:
 	@echo "make data       generate the default demonstration and video datasets (PRESET=large on GPU)"
 	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report (TOKENIZER_PRESET=default|default_gan|f8|tiny)"
 	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
+	@echo "make one-lease  data -> codes -> GR-2 from scratch -> CALVIN on D in one GPU lease (ARGS=\"scale=cpu\" on a CPU)"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
 	@echo "make test-slow  run the slow tests too"
@@ -75,6 +76,9 @@ data: $(STAMP)
 
 tokenizer: $(STAMP)
 	$(PY) experiments/train_tokenizer.py preset=$(TOKENIZER_PRESET) data=$(TOKENIZER_DATA) run_dir=$(TOKENIZER_RUN) $(ARGS)
+
+one-lease: $(STAMP)
+	$(PY) experiments/recipes/one_lease.py $(ARGS)
 
 eval-sim: $(STAMP)
 	$(PY) experiments/eval_sim.py policy=$(if $(CKPT),gr2,$(POLICY)) n=$(N) variant=$(VARIANT) $(if $(CKPT),ckpt=$(CKPT),) $(ARGS)

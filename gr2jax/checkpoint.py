@@ -114,6 +114,19 @@ def _file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def arrays_digest(step_dir: str | Path) -> str:
+    """sha256 of a step dir's arrays file: a checkpoint's identity wherever it was copied."""
+    return _file_digest(Path(step_dir) / ARRAYS)
+
+
+def find_shipped(digest: str) -> Path | None:
+    """The step dir under SHIPPED_DIR whose arrays have this sha256, if any."""
+    for arrays in sorted(SHIPPED_DIR.glob(f"*/step_*/{ARRAYS}")):
+        if _file_digest(arrays) == digest:
+            return arrays.parent
+    return None
+
+
 def same_checkpoint(a: str | Path, b: str | Path) -> bool:
     """Whether two step dirs hold one checkpoint: the same path, or byte-equal arrays (a copied
     or moved run)."""

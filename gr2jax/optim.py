@@ -87,6 +87,29 @@ def warmup_cosine(
     return schedule
 
 
+def warmup_cosine_to(
+    peak: float, warmup_steps: int, final_fraction: float = 0.01
+) -> Callable[[jax.Array, jax.Array], jax.Array]:
+    """`warmup_cosine` whose total steps (the horizon) is an argument, `schedule(step, horizon)`:
+    a run that learns its length only once it runs (a time budget divided by the measured step
+    time) keeps the horizon in its optimizer state (`adamw(horizon=...)`) and sets it there,
+    without compiling the step again."""
+    if warmup_steps < 0:
+        raise ValueError(f"need warmup_steps >= 0, got {warmup_steps}")
+
+    def schedule(step, horizon):
+        step = jnp.asarray(step, jnp.float32)
+        total = jnp.maximum(jnp.asarray(horizon, jnp.float32), warmup_steps + 1)
+        warm = peak * step / max(warmup_steps, 1)
+        progress = jnp.clip((step - warmup_steps) / (total - warmup_steps), 0.0, 1.0)
+        cosine = final_fraction * peak + (1 - final_fraction) * peak * 0.5 * (
+            1 + jnp.cos(math.pi * progress)
+        )
+        return jnp.where(step < warmup_steps, warm, cosine)
+
+    return schedule
+
+
 # --- gradient clipping
 def global_norm(tree: Params) -> jax.Array:
     leaves = [x for x in jax.tree_util.tree_leaves(tree) if x is not None]
@@ -121,21 +144,27 @@ def adamw(
     decay_mask: Params | Callable[[Params], Params] | None = default_decay_mask,
     trainable: Params | None = None,
     max_grad_norm: float | None = None,
+    horizon: int | None = None,
 ) -> Optimizer:
     """AdamW (Loshchilov & Hutter) with bias correction and decoupled, masked weight decay.
 
     update = -lr * (m_hat / (sqrt(v_hat) + eps) + wd * p * decay_mask), m_hat = m / (1 - b1^t).
-    `max_grad_norm` clips the global norm of the trainable gradients first.
+    `max_grad_norm` clips the global norm of the trainable gradients first. With `horizon`,
+    `learning_rate` is a `schedule(step, horizon)` (`warmup_cosine_to`) and the state holds the
+    horizon (int32 "horizon", initially `horizon`), which a training loop may change.
     """
     lr_fn = _as_schedule(learning_rate)
 
     def init(params):
         mask = _trainable_or_all(params, trainable)
-        return {
+        state = {
             "count": jnp.zeros((), jnp.int32),
             "mu": _zeros_where_trainable(params, mask),
             "nu": _zeros_where_trainable(params, mask),
         }
+        if horizon is not None:
+            state["horizon"] = jnp.asarray(horizon, jnp.int32)
+        return state
 
     def update(grads, state, params):
         mask = _trainable_or_all(params, trainable)
@@ -145,7 +174,11 @@ def adamw(
         decay = decay_mask(params) if callable(decay_mask) else decay_mask
         decay = jax.tree_util.tree_map(lambda _: False, params) if decay is None else decay
         count = state["count"] + 1
-        lr = lr_fn(state["count"])
+        lr = (
+            lr_fn(state["count"], state["horizon"])
+            if horizon is not None
+            else lr_fn(state["count"])
+        )
         c1 = 1 - b1 ** count.astype(jnp.float32)
         c2 = 1 - b2 ** count.astype(jnp.float32)
         mu = _map(
@@ -170,7 +203,10 @@ def adamw(
             return (-lr * direction).astype(p.dtype)
 
         updates = _map(step, mu, nu, params, decay)
-        return updates, {"count": count, "mu": mu, "nu": nu}
+        new_state = {"count": count, "mu": mu, "nu": nu}
+        if horizon is not None:
+            new_state["horizon"] = state["horizon"]
+        return updates, new_state
 
     return Optimizer(init, update)
 

@@ -29,9 +29,9 @@ class _Train:
 def test_presets_exist_and_unknown_is_listed():
     import gr2jax.model.config  # noqa: F401  (registers the gr2 presets)
 
-    assert preset_names("gr2") == ("tiny", "S", "B", "L", "XL")
+    assert preset_names("gr2") == ("tiny", "XS", "S", "B", "L", "XL")
     assert get_preset("gr2", "B").width == 768
-    with pytest.raises(ConfigError, match="choose one of tiny, S, B, L, XL"):
+    with pytest.raises(ConfigError, match="choose one of tiny, XS, S, B, L, XL"):
         get_preset("gr2", "M")
     with pytest.raises(ConfigError, match="known kinds"):
         get_preset("nothing", "S")

@@ -317,6 +317,10 @@ def load_gr2(
         )
     stats = {k: stats_arrays(metadata, k) for k in ("robot_obs", "actions")}
     tok_path = tokenizer or metadata.get("tokenizer")
+    if not tokenizer and tok_path and not Path(tok_path).is_dir():
+        # Trained elsewhere (a GPU) on a tokenizer this checkout ships: found by content.
+        shipped = checkpoint.find_shipped(metadata.get("tokenizer_sha256", ""))
+        tok_path = str(shipped) if shipped is not None else tok_path
     if tok_path is None:
         raise checkpoint.CheckpointError(
             f"{where}: no tokenizer: pass tokenizer=<checkpoint> or store metadata.tokenizer"
@@ -339,6 +343,10 @@ def load_gr2(
         return tok_model.decode(p, codes, tok_cfg, view)
 
     params = state["params"] if isinstance(state, dict) and "params" in state else state
+    # An export stores bf16 (gr2jax.model.export); inference widens it (exactly) to float32.
+    params = jax.tree_util.tree_map(
+        lambda x: np.asarray(x, np.float32) if x.dtype == jnp.bfloat16 else x, params
+    )
     policy = gr2_policy(cfg, encode_fn, stats, decode_fn=decode_fn, max_batch=max_batch)
     info = {
         "ckpt": str(ckpt),

@@ -88,13 +88,16 @@ class GR2Config:
 
 _SHAPES = {  # name: (depth, width, heads, cvae_width, cvae_depth, cvae_heads)
     "tiny": (4, 100, 4, 64, 2, 4),
+    # The shipped policy's size: <= 20 MB in bf16 on the 16x16 store (about 9.5M parameters with
+    # code_patch=2 and the state in the action head), so it travels to a GPU with every call.
+    "XS": (7, 256, 4, 128, 4, 8),
     "S": (8, 512, 8, 128, 4, 8),
     "B": (13, 768, 12, 128, 4, 8),
     "L": (24, 1024, 16, 128, 4, 8),
     "XL": (36, 1280, 20, 128, 4, 8),
 }
 # Approximate trainable parameter targets the presets must hit within 5%.
-PRESET_TARGETS = {"tiny": 1e6, "S": 30e6, "B": 95e6, "L": 312e6, "XL": 719e6}
+PRESET_TARGETS = {"tiny": 1e6, "XS": 8e6, "S": 30e6, "B": 95e6, "L": 312e6, "XL": 719e6}
 
 for _name, (_d, _w, _h, _cw, _cd, _ch) in _SHAPES.items():
     register_preset(

@@ -14,14 +14,15 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
 from gr2jax.checkpoint import replace_dir
 from gr2jax.config import ConfigError, to_dict
 from gr2jax.tokenizer.data import DataError, dataset_views, is_synthetic, iter_episodes
-from gr2jax.tokenizer.model import check_frame_shape
-from gr2jax.tokenizer.report import encode_frames
+from gr2jax.tokenizer.model import check_frame_shape, encode
+from gr2jax.tokenizer.report import _call_size, _padded
 from gr2jax.tokenizer.train import Tokenizer, load_tokenizer
 
 STORE_FORMAT = 1
@@ -69,17 +70,27 @@ def tokenize_dataset(
             (tmp / v).mkdir()
         lengths, shapes = [], {}
         bar = tqdm(desc="tokenize", unit="episode", disable=not progress)
+        packers = {v: PackedEncoder(tok, v, batch) for v in views}
+
+        def save(v, index, codes):
+            np.save(tmp / episode_file(v, index), codes)
+
         for index, episode in iter_episodes(source, views):
             for v, frames in episode.items():
                 try:
                     check_frame_shape(frames.shape, tok.cfg)
                 except DataError as e:
                     raise DataError(f"{source} episode {index} view {v!r}: {e}") from None
-                codes = encode_frames(tok.params, frames, tok.cfg, v, batch)
-                np.save(tmp / episode_file(v, index), codes)
-                shapes[v] = {"image": list(frames.shape[1:3]), "codes": list(codes.shape[1:])}
+                shapes[v] = {"image": list(frames.shape[1:3])}
+                for done_index, codes in packers[v].add(index, frames):
+                    save(v, done_index, codes)
             lengths.append(int(len(next(iter(episode.values())))))
             bar.update(1)
+        for v, packer in packers.items():
+            for done_index, codes in packer.flush():
+                save(v, done_index, codes)
+            if v in shapes:
+                shapes[v]["codes"] = list(packer.code_shape)
         bar.close()
         meta = {
             "format": STORE_FORMAT,
@@ -103,6 +114,64 @@ def tokenize_dataset(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
+
+
+class PackedEncoder:
+    """Encodes the frames of many episodes of one view in full batches of one shape.
+
+    An episode of ~100 frames encoded alone is one small call (padded, synchronous); here frames
+    are packed across episodes into calls of exactly `batch` frames (the last one padded), so
+    the device runs full batches, compiles once, and encodes one batch while the host reads the
+    next episode. `add` and `flush` return the episodes whose codes are complete, in order."""
+
+    def __init__(self, tok: Tokenizer, view: str, batch: int):
+        self.tok, self.view, self.batch = tok, view, batch
+        self.frames: list[np.ndarray] = []  # frames not yet sent, in order
+        self.queued = 0  # their count
+        self.owners: list[tuple[int, int]] = []  # (episode, frames) of every frame not yet back
+        self.in_flight = None  # (device codes, number of real frames) of the last call
+        self.parts: list[np.ndarray] = []  # codes back but not yet cut into episodes
+        self.code_shape: tuple[int, ...] = ()
+
+    def add(self, index: int, frames: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        self.frames.append(frames)
+        self.queued += len(frames)
+        self.owners.append((index, len(frames)))
+        done = []
+        while self.queued >= self.batch:
+            done += self._send(self.batch)
+        return done
+
+    def flush(self) -> list[tuple[int, np.ndarray]]:
+        done = self._send(self.queued) if self.queued else []
+        return done + self._collect()
+
+    def _send(self, n: int) -> list[tuple[int, np.ndarray]]:
+        flat = np.concatenate(self.frames) if len(self.frames) > 1 else self.frames[0]
+        take, rest = flat[:n], flat[n:]
+        self.frames, self.queued = ([rest] if len(rest) else []), len(rest)
+        # The last call of a dataset is padded to a power of two only (report._call_size).
+        x = _padded(take, self.batch if n == self.batch else _call_size(n, self.batch))
+        codes = encode(self.tok.params, jnp.asarray(x), self.tok.cfg, self.view)
+        done = self._collect()  # the previous call's codes, while this one runs
+        self.in_flight = (codes, n)
+        return done
+
+    def _collect(self) -> list[tuple[int, np.ndarray]]:
+        if self.in_flight is None:
+            return []
+        codes, n = self.in_flight
+        self.in_flight = None
+        self.parts.append(np.asarray(codes)[:n])
+        have = sum(len(p) for p in self.parts)
+        done = []
+        while self.owners and self.owners[0][1] <= have:
+            index, length = self.owners.pop(0)
+            flat = np.concatenate(self.parts) if len(self.parts) > 1 else self.parts[0]
+            done.append((index, flat[:length]))
+            self.parts, have = [flat[length:]], have - length
+            self.code_shape = flat.shape[1:]
+        return done
 
 
 def check_replaceable(out_dir: Path, source: str, checkpoint: str | Path) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -50,6 +51,31 @@ class LoopConfig:
     # the loop (data, restore) and the one step + save that overshoot are not counted: leave a
     # margin when the slot is a hard limit.
     max_seconds: float | None = None
+    # With max_seconds and a state whose optimizer keeps its schedule's horizon
+    # (optim.adamw(horizon=...)): after the first step (the compile) and `fit_steps` more, the
+    # loop divides the time left by the measured step time and ends the schedule there (never
+    # past total_steps), so a time-boxed run decays its learning rate to the end instead of
+    # stopping at a high one. 0 = off.
+    fit_steps: int = 0
+
+
+# Of the time left when the schedule is fitted, the share given to training steps: the rest
+# covers validation passes and checkpoint writes.
+FIT_SHARE = 0.95
+
+
+def fitted_total(done: int, steps_per_s: float, elapsed: float, loop: LoopConfig) -> int:
+    """The step at which a time-boxed run's schedule should end: `done` steps after `elapsed`
+    seconds, `steps_per_s` from here on, `loop.max_seconds` in all, at most `loop.total_steps`."""
+    left = max(loop.max_seconds - elapsed, 0.0) * FIT_SHARE
+    return int(min(loop.total_steps, max(done + 1, done + math.floor(steps_per_s * left))))
+
+
+def _horizon(state) -> int | None:
+    opt = state.get("opt") if isinstance(state, dict) else None
+    if isinstance(opt, dict) and "horizon" in opt:
+        return int(np.asarray(opt["horizon"]))
+    return None
 
 
 def _jsonable(metrics: dict) -> dict:
@@ -134,6 +160,11 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     log_path = run_dir / "metrics.jsonl"
     state, start = restore_or_init(run_dir, init_state, config, model_defaults)
+    horizon = _horizon(state)
+    fit = bool(loop.fit_steps and loop.max_seconds and horizon is not None)
+    if horizon is not None and start > 0 and horizon < loop.total_steps:
+        loop = dataclasses.replace(loop, total_steps=horizon)  # fitted before: end there
+        fit = False
     truncate_log(log_path, start)
     mesh = make_mesh(loop.num_devices)
     dp = cached_data_parallel(train_step, mesh, loop.backend, donate_state=True)
@@ -159,11 +190,31 @@ def train(
     t_start = t_last = time.perf_counter()
     steps_since, done = 0, start
     all_finite = 1.0  # a device scalar, multiplied every step, read only at log/save points
-    for step in range(start, loop.total_steps):
+    t_fit = None
+    step = start
+    while step < loop.total_steps:
         state, metrics = dp.step(state, dp.put_batch(batch_fn(step)))
         all_finite = all_finite * metrics["finite"]
         steps_since += 1
-        done = step + 1
+        step = done = step + 1
+        if fit and done == start + 1:
+            jax.block_until_ready(metrics)
+            t_fit = time.perf_counter()  # compiled: time the next fit_steps
+        elif fit and done == start + 1 + loop.fit_steps:
+            jax.block_until_ready(metrics)
+            now = time.perf_counter()
+            rate = loop.fit_steps / (now - t_fit)
+            total = fitted_total(done, rate, now - t_start, loop)
+            host = jax.device_get(dp.get_state(state))
+            host["opt"]["horizon"] = np.asarray(total, np.int32)
+            state = dp.put_state(host)
+            print(
+                f"{desc}: {rate:.2f} steps/s; the schedule ends at step {total} of "
+                f"{loop.total_steps} (max_seconds={loop.max_seconds:g})",
+                file=sys.stderr,
+            )
+            loop, fit = dataclasses.replace(loop, total_steps=total), False
+            bar.total = total
         if done % loop.log_every == 0 or done == loop.total_steps:
             m = _jsonable(metrics)
             check_finite(done, m)

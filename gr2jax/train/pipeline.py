@@ -90,6 +90,10 @@ class JobConfig:
     # Stop with a checkpoint after this many seconds of the training loop (0 = no limit; see
     # LoopConfig.max_seconds); the same command resumes. For time-limited GPU slots.
     max_seconds: float = 0.0
+    # With max_seconds: measure the step time once compiled and end the learning-rate schedule
+    # where the time runs out (at most `steps`), so the run finishes decayed in this one call
+    # (LoopConfig.fit_steps). Off, a paused run keeps the schedule of `steps` and resumes.
+    fit_schedule: bool = False
 
     def __post_init__(self):
         check_choices(self)
@@ -159,6 +163,8 @@ class FinetuneConfig(JobConfig):
         if not 0 < self.data_fraction <= 1:
             raise ConfigError(f"data_fraction must be in (0, 1], got {self.data_fraction}")
 
+
+FIT_STEPS = 50  # steps timed (after the compiling one) before a time budget sets the schedule
 
 # --- stages ---------------------------------------------------------------------------------
 DEFAULT_DATASETS = {"video_default": "video", "demos_default": "demos"}  # dir name: what= kind
@@ -332,7 +338,9 @@ def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths)
             f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
             file=sys.stderr,
         )
-    tokenize_dataset(data, tokenizer, out, overwrite=True)
+    # Frames per encode call: a GPU runs 4,096 at once (packed across episodes), a CPU 256.
+    batch = 256 if jax.default_backend() == "cpu" else 4096
+    tokenize_dataset(data, tokenizer, out, overwrite=True, batch=batch)
     return str(out)
 
 
@@ -579,6 +587,7 @@ def job_steps(
     weight_decay: float,
     frozen: tuple[str, ...],
     seed: int,
+    fit_schedule: bool = False,
 ):
     """(optimizer, train step, eval step) of a job, from exactly the settings they read.
 
@@ -592,8 +601,17 @@ def job_steps(
             lambda: init_params(jax.random.key(0), model_cfg, finetune=finetune)
         )
         trainable = optim.mask_by_prefix(shapes, frozen)
-    schedule = optim.warmup_cosine(lr, warmup_steps, steps)
-    opt = optim.adamw(schedule, b2=0.999, weight_decay=weight_decay, trainable=trainable)
+    if fit_schedule:  # the horizon lives in the optimizer state, set once the step is timed
+        schedule = optim.warmup_cosine_to(lr, warmup_steps)
+    else:
+        schedule = optim.warmup_cosine(lr, warmup_steps, steps)
+    opt = optim.adamw(
+        schedule,
+        b2=0.999,
+        weight_decay=weight_decay,
+        trainable=trainable,
+        horizon=steps if fit_schedule else None,
+    )
     loss_fn = finetune_loss if finetune else pretrain_loss
     step = make_train_step(loss_fn, model_cfg, opt, seed=seed, axis_name=DATA_AXIS)
     evaluate = make_eval_step(loss_fn, model_cfg, axis_name=DATA_AXIS)
@@ -706,6 +724,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         weight_decay=cfg.weight_decay,
         frozen=frozen,
         seed=cfg.seed,
+        fit_schedule=bool(cfg.fit_schedule and cfg.max_seconds),
     )
     loop = LoopConfig(
         total_steps=cfg.steps,
@@ -715,6 +734,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         backend=cfg.backend,
         num_devices=cfg.num_devices or None,
         max_seconds=cfg.max_seconds or None,
+        fit_steps=FIT_STEPS if cfg.fit_schedule and cfg.max_seconds else 0,
     )
     config = {
         "model": to_dict(model_cfg),

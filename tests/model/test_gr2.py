@@ -130,7 +130,7 @@ def test_padded_history_steps_do_not_leak():
     )
 
 
-@pytest.mark.parametrize("name", ["tiny", "S", "B", "L", "XL"])
+@pytest.mark.parametrize("name", ["tiny", "XS", "S", "B", "L", "XL"])
 def test_preset_parameter_counts_and_shapes_without_allocation(name):
     cfg = get_preset("gr2", name)
     shapes = jax.eval_shape(lambda k: init_params(k, cfg), jax.random.key(0))

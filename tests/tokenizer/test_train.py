@@ -301,6 +301,13 @@ def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, t
     meta, codes = load_token_store(out)
     assert meta["episodes"] == 3 and meta["lengths"] == [5, 5, 5]
     assert set(codes) == {"static", "gripper"} and codes["gripper"][2].shape == (5, 4, 4)
+    # Frames are packed across episodes (calls of 4 here: 5 + 5 + 5 frames in 4 calls), and
+    # every episode gets exactly its own frames' codes back.
+    tok = load_tokenizer(run_dir)
+    for e in range(3):
+        f = synthetic_frames(5, size=32, seed=10 + e)
+        np.testing.assert_array_equal(codes["static"][e], np.asarray(tok.encode(f)))
+        np.testing.assert_array_equal(codes["gripper"][e], np.asarray(tok.encode(f[::-1].copy())))
 
 
 def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):

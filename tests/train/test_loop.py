@@ -4,6 +4,7 @@ import functools
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from tiny_gr2 import CFG, window_batch
@@ -159,3 +160,64 @@ def test_truncate_log_drops_steps_past_the_checkpoint_and_a_torn_line(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))  # written whole, then renamed
     truncate_log(tmp_path / "absent.jsonl", 20)  # a fresh run has none
     assert not (tmp_path / "absent.jsonl").exists()
+
+
+def _quadratic_loss(params, cfg, batch, keys, axis_name=None):
+    loss = jnp.mean((params["w"] - batch["target"]) ** 2)
+    return loss, {"loss": loss}
+
+
+def test_a_time_budget_sets_the_schedule_and_the_run_ends_decayed(tmp_path):
+    """fit_steps: the step time measured after the compile divides the time left, the
+    optimizer's horizon moves there (no recompile), and the run ends complete with its learning
+    rate decayed, not paused at a high one; run again, it stays finished."""
+    import time
+
+    schedule = optim.warmup_cosine_to(1e-2, 2)
+    opt = optim.adamw(schedule, horizon=100_000)
+    step = make_train_step(_quadratic_loss, None, opt, axis_name=DATA_AXIS)
+
+    def batch_fn(i):
+        time.sleep(0.01)  # a host-bound step: ~100 steps/s at most
+        return {"target": np.ones((2, 3), np.float32)}
+
+    def run():
+        params = {"w": jnp.zeros((3,), jnp.float32)}
+        loop = LoopConfig(
+            total_steps=100_000,
+            log_every=10,
+            ckpt_every=10_000,
+            val_every=10_000,
+            num_devices=1,
+            max_seconds=1.5,
+            fit_steps=5,
+        )
+        return train(
+            run_dir=tmp_path,
+            init_state=init_train_state(params, opt),
+            train_step=step,
+            batch_fn=batch_fn,
+            loop=loop,
+            config={},
+        )
+
+    out = run()
+    horizon = int(out["state"]["opt"]["horizon"])
+    assert out["complete"] and out["step"] == horizon and 6 < horizon < 150
+    assert int(out["state"]["opt"]["count"]) == horizon
+    assert float(schedule(horizon - 1, horizon)) < 1e-2 * 0.02  # decayed to ~1% of the peak
+    again = run()
+    assert again["resumed_from"] == horizon and again["step"] == horizon and again["complete"]
+
+
+def test_fitted_total_divides_the_time_left_and_never_passes_total_steps():
+    from gr2jax.train.loop import FIT_SHARE, fitted_total
+
+    loop = LoopConfig(total_steps=10_000, max_seconds=100.0, fit_steps=50)
+    assert fitted_total(51, 20.0, 40.0, loop) == 51 + int(20.0 * 60.0 * FIT_SHARE)
+    assert fitted_total(51, 1e6, 40.0, loop) == 10_000  # fast: the steps asked for, no more
+    assert fitted_total(51, 20.0, 150.0, loop) == 52  # out of time already: one more step
+    s = optim.warmup_cosine_to(1.0, 10)
+    ref = optim.warmup_cosine(1.0, 10, 500)
+    for t in (0, 5, 10, 200, 499, 600):
+        np.testing.assert_allclose(float(s(t, 500)), float(ref(t)), rtol=1e-6)

@@ -1,0 +1,293 @@
+"""GR-2 trained end to end inside one GPU lease: data -> codes -> fine-tuning -> CALVIN on D.
+
+    python experiments/recipes/one_lease.py root=/tmp/one_lease            # GPU, ~15 minutes
+    python experiments/recipes/one_lease.py scale=cpu root=runs/one_lease  # the mechanics, CPU
+    make one-lease ARGS="root=... demos=20000 ft_seconds=420"
+
+Stages, in order (each one a command of this repo; a finished stage leaves root/<stage>.done
+and is skipped when the recipe is run again, so a stopped lease resumes on a warm machine):
+
+    data      demonstrations of variants A-D (make_data demos=N, the large preset's world)
+    tokens    every frame encoded with the shipped tokenizer (checkpoints/tokenizer_default),
+              packed across episodes into full batches
+    finetune  GR-2 from scratch on the codes, actions and states (video + action losses),
+              `steps` steps or `ft_seconds` of training, whichever ends first
+    export    the weights alone in bf16 (no optimizer state): root/policy, what a lease brings back
+    eval      CALVIN's protocol on D: the first `eval_n` of its 1000 sequences, `exec` rule
+
+Every stage's wall-clock is logged to root/stages.jsonl; root/report.json (and report.md) hold
+the stage seconds, `device_seconds_total` (first stage's start to the evaluation's end, the
+stages' sum), the model, its training throughput and the evaluation's result, beside the
+evaluation's own results.json. On a GPU run it detached (scripts/gpu_job.sh, docs/gpu.md).
+Options: key=value as below; any other key of the finetune job goes through as `ft.KEY=VALUE`.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))  # run as a script from anywhere
+from gr2jax.errors import InputError, report_errors  # noqa: E402
+from gr2jax.fileio import atomic_write_text  # noqa: E402
+
+PY = sys.executable
+TOKENIZER = ROOT / "checkpoints" / "tokenizer_default"
+STAGES = ("data", "tokens", "finetune", "export", "eval")
+
+# The base recipe per scale; every entry can be overridden on the command line.
+SCALES = {
+    # One H100: the figures of benchmarks/results/one_lease_<card>/ (data ~4 min, codes ~1,
+    # training 7, evaluation ~3).
+    "gpu": {
+        "data_preset": "large",
+        "data_batch": 4096,
+        "demos": 12000,
+        "preset": "XS",
+        "batch": 64,
+        "steps": 30000,
+        "ft_seconds": 420,
+        "lr": 1e-3,
+        "eval_n": 1000,
+        "exec": "stride:5",
+        "tokens_batch": 4096,
+        "gpu": True,
+    },
+    # The same stages on a 2-core CPU in a few minutes; the numbers mean nothing.
+    "cpu": {
+        "data_preset": "default",
+        "data_batch": 0,
+        "demos": 40,
+        "preset": "tiny",
+        "batch": 4,
+        "steps": 20,
+        "ft_seconds": 0,
+        "lr": 1e-3,
+        "eval_n": 2,
+        "exec": "stride:5",
+        "tokens_batch": 256,
+        "gpu": False,
+    },
+}
+OPTIONS = {k: type(v) for k, v in SCALES["gpu"].items()} | {"scale": str, "root": str}
+
+
+def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
+    data = root / "data" / f"demos_{o['data_preset']}"
+    fast = ["dtype=bfloat16", "attention=cudnn"] if o["gpu"] else []
+    every = (
+        ["log_every=100", "val_every=1000", "ckpt_every=2000"]
+        if o["gpu"]
+        else ["log_every=5", "val_every=10", "ckpt_every=10"]
+    )
+    return {
+        "data": [
+            *[PY, "experiments/make_data.py", f"preset={o['data_preset']}"],
+            *[f"out={root / 'data'}", "what=demos", "progress=false", f"demos={o['demos']}"],
+            *([f"batch={o['data_batch']}"] if o["data_batch"] else []),
+        ],
+        "tokens": [
+            *[PY, "experiments/tokenize_dataset.py", f"data={data}", f"checkpoint={TOKENIZER}"],
+            *[f"out={root / 'tokens'}", f"batch={o['tokens_batch']}", "overwrite=true"],
+        ],
+        "finetune": [
+            *[PY, "experiments/finetune.py", f"preset={o['preset']}", f"data={data}"],
+            *[f"token_store={root / 'tokens'}", f"tokenizer={TOKENIZER}", "init="],
+            *[f"run_dir={root / 'ft'}", f"steps={o['steps']}", f"batch_size={o['batch']}"],
+            *[f"lr={o['lr']}", f"max_seconds={o['ft_seconds']}", "gripper_weight=1"],
+            *[
+                "state_in_action_head=true",
+                "record=false",
+                "fit_schedule=true",
+                *fast,
+                *every,
+                *o["ft_extra"],
+            ],
+        ],
+        "export": [
+            *[PY, "-m", "gr2jax.model.export", f"run={root / 'ft'}"],
+            *[f"out={root / 'policy'}", "dtype=bfloat16"],
+        ],
+        "eval": [
+            *[PY, "experiments/eval_sim.py", "policy=gr2", f"ckpt={root / 'ft'}", "variant=D"],
+            *[f"n={o['eval_n']}", f"exec={o['exec']}", f"out={root / 'eval'}", "progress=false"],
+            *fast,
+        ],
+    }
+
+
+def run_stage(name: str, cmd: list[str], root: Path) -> int:
+    print(f"== {name}: {' '.join(cmd[1:])}", flush=True)
+    t0 = time.time()
+    rc = subprocess.run(cmd, cwd=ROOT).returncode
+    seconds = time.time() - t0
+    with open(root / "stages.jsonl", "a") as f:
+        f.write(json.dumps({"stage": name, "rc": rc, "seconds": round(seconds, 1)}) + "\n")
+    print(f"== {name} ended: exit status {rc} after {seconds:.0f} s", flush=True)
+    if rc == 0:
+        atomic_write_text(root / f"{name}.done", json.dumps({"seconds": seconds}) + "\n")
+    return rc
+
+
+def _read_json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def stage_seconds(root: Path) -> dict[str, float]:
+    """Seconds per stage: the successful run of each (a resumed stage's earlier tries count)."""
+    out: dict[str, float] = {}
+    log = root / "stages.jsonl"
+    for line in log.read_text().splitlines() if log.is_file() else []:
+        r = json.loads(line)
+        out[r["stage"]] = round(out.get(r["stage"], 0.0) + r["seconds"], 1)
+    return out
+
+
+def training_summary(run_dir: Path) -> dict:
+    """Steps, parameters and median training throughput from the run's metrics.jsonl."""
+    rows = []
+    log = run_dir / "metrics.jsonl"
+    for line in log.read_text().splitlines() if log.is_file() else []:
+        rows.append(json.loads(line))
+    train = [r for r in rows if r.get("split") == "train"]
+    val = [r for r in rows if r.get("split") == "val"]
+    tps = sorted(r["tokens_per_s"] for r in train[1:] if "tokens_per_s" in r)
+    return {
+        "steps": train[-1]["step"] if train else None,
+        "tokens_per_s": tps[len(tps) // 2] if tps else None,
+        "final_train": {k: v for k, v in (train[-1] if train else {}).items() if k != "split"},
+        "final_val": {k: v for k, v in (val[-1] if val else {}).items() if k != "split"},
+    }
+
+
+def exported_params(policy_dir: Path) -> tuple[int | None, int | None]:
+    """(parameters, bytes) of the bf16 export, read from its safetensors file."""
+    files = sorted(policy_dir.glob("step_*/arrays.safetensors"))
+    if not files:
+        return None, None
+    from gr2jax.checkpoint import read_arrays
+
+    arrays = read_arrays(files[-1].parent)
+    return sum(int(a.size) for a in arrays.values()), files[-1].stat().st_size
+
+
+def write_report(root: Path, o: dict, setup_seconds: float | None) -> dict:
+    seconds = stage_seconds(root)
+    results = _read_json(root / "eval" / "results.json")
+    m = results.get("metrics", {})
+    train = training_summary(root / "ft")
+    params, size = exported_params(root / "policy")
+    report = {
+        "device": results.get("config", {}).get("device") or _device(),
+        "device_seconds_total": round(sum(seconds.get(s, 0.0) for s in STAGES), 1),
+        "setup_seconds": setup_seconds,
+        "stages": seconds,
+        "preset": o["preset"],
+        "params": params,
+        "policy_bytes_bf16": size,
+        "steps": train["steps"],
+        "tokens_per_s": train["tokens_per_s"],
+        "demos": o["demos"],
+        "episodes": _read_json(root / "data" / f"demos_{o['data_preset']}" / "meta.json").get(
+            "num_episodes"
+        ),
+        "training": {"final_train": train["final_train"], "final_val": train["final_val"]},
+        "eval": {
+            "avg_len": m.get("avg_len"),
+            "success": [m.get("success_rates", {}).get(str(i)) for i in range(1, 6)],
+            "n": m.get("n"),
+            "variant": "D",
+            "exec": o["exec"],
+        },
+        "options": o,
+    }
+    atomic_write_text(root / "report.json", json.dumps(report, indent=1) + "\n")
+    lines = [
+        f"# One lease: GR-2 {o['preset']} from scratch, {o['demos']} demonstrations (A-D)",
+        "",
+        f"Device: {report['device']}. Stages (s): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
+        + f"; total {report['device_seconds_total']:.0f} s.",
+        "",
+        "| n | 1 | 2 | 3 | 4 | 5 | avg len |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    if m:
+        rates = " | ".join(f"{x:.3f}" for x in report["eval"]["success"])
+        lines.append(f"| {m['n']} | {rates} | {m['avg_len']:.2f} |")
+    atomic_write_text(root / "report.md", "\n".join(lines) + "\n")
+    return report
+
+
+def _device() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '?')}"
+
+
+def parse(argv: list[str]) -> tuple[dict, Path, float | None]:
+    opts, extra, setup = {}, [], None
+    for a in argv:
+        key, eq, text = a.partition("=")
+        if not eq:
+            raise InputError(f"{a!r}: expected key=value (see the docstring)")
+        if key.startswith("ft."):
+            extra.append(f"{key[3:]}={text}")
+        elif key == "setup_seconds":
+            setup = float(text)
+        elif key not in OPTIONS:
+            raise InputError(f"unknown option {key!r}; options: {', '.join(sorted(OPTIONS))}")
+        else:
+            opts[key] = text
+    scale = opts.pop("scale", "gpu")
+    if scale not in SCALES:
+        raise InputError(f"scale={scale!r}: expected one of {', '.join(SCALES)}")
+    root = Path(opts.pop("root", f"runs/one_lease_{scale}")).resolve()
+    o = dict(SCALES[scale])
+    for key, text in opts.items():
+        kind = OPTIONS[key]
+        try:
+            o[key] = text.lower() in ("1", "true") if kind is bool else kind(text)
+        except ValueError:
+            raise InputError(f"{key}={text!r}: expected a {kind.__name__}") from None
+    o["ft_extra"], o["scale"] = extra, scale
+    return o, root, setup
+
+
+def _main(argv: list[str]) -> int:
+    o, root, setup = parse(argv)
+    root.mkdir(parents=True, exist_ok=True)
+    saved = root / "recipe.json"
+    if saved.is_file() and json.loads(saved.read_text()) != o:
+        raise InputError(
+            f"root={root} holds the stages of another recipe ({saved}): name another root="
+        )
+    atomic_write_text(saved, json.dumps(o, indent=1) + "\n")
+    commands = stage_commands(o, root)
+    for name in STAGES:
+        if (root / f"{name}.done").is_file():
+            continue
+        rc = run_stage(name, commands[name], root)
+        if rc and not (name == "finetune" and rc == 75):  # 75: stopped by ft_seconds, saved
+            write_report(root, o, setup)
+            print(f"{name} failed with exit status {rc}; see the output above")
+            return rc
+        if rc == 75:
+            atomic_write_text(root / "finetune.done", json.dumps({"paused": True}) + "\n")
+    report = write_report(root, o, setup)
+    print(json.dumps({k: report[k] for k in ("device_seconds_total", "stages", "eval")}))
+    print(f"report: {root / 'report.json'}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    return report_errors("one_lease", lambda: _main(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
