@@ -3,6 +3,7 @@ finetune (transfer), with the outputs a user reads; and bad input refused before
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import jax
@@ -559,3 +560,41 @@ def test_training_stats_upgrade_old_dataset_and_keep_a_resumed_runs_own(tmp_path
     )
     assert training_stats(open_dataset(data), run) == own
     assert "was trained on elsewhere" in capsys.readouterr().err
+
+
+def test_a_bf16_export_loads_for_evaluation_and_finds_its_tokenizer_by_content(
+    tiny_runs, tmp_path, monkeypatch
+):
+    """gr2jax.model.export: the parameters alone in bf16 (no optimizer state), widened to
+    float32 by load_gr2; trained elsewhere (its tokenizer path gone here), the export finds a
+    shipped tokenizer with the same arrays by their sha256."""
+    import ml_dtypes
+
+    from gr2jax.eval.policies import load_gr2
+    from gr2jax.model import export
+    from gr2jax.train.pipeline import tokenizer_checkpoint
+
+    root, _, _ = tiny_runs
+    step = export.export_params(root / "fine", tmp_path / "policy")
+    state, meta = checkpoint.restore(step)
+    assert list(state) == ["params"] and meta["metadata"]["exported"]["dtype"] == "bfloat16"
+    assert all(x.dtype == ml_dtypes.bfloat16 for x in jax.tree.leaves(state["params"]))
+    full = checkpoint.restore(root / "fine")[0]["params"]
+    _, params, _ = load_gr2(step)
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(params["model"]), strict=True):
+        assert b.dtype == np.float32
+        np.testing.assert_array_equal(
+            np.asarray(a).astype(ml_dtypes.bfloat16).astype(np.float32), b
+        )
+    # The recorded tokenizer path does not exist here; a shipped copy of it does.
+    tok = tokenizer_checkpoint(root / "tok")
+    shipped = tmp_path / "shipped"
+    shutil.copytree(tok, shipped / "tokenizer_x" / tok.name)
+    monkeypatch.setattr(checkpoint, "SHIPPED_DIR", shipped)
+    meta_file = step / "meta.json"
+    m = json.loads(meta_file.read_text())
+    m["metadata"]["tokenizer"] = "/elsewhere/tokenizer/step_00000004"
+    meta_file.write_text(json.dumps(m))
+    assert load_gr2(step)[2]["tokenizer"] == str((shipped / "tokenizer_x" / tok.name).resolve())
+    assert export.main(["run=/nowhere", f"out={tmp_path / 'x'}"]) == 2
+    assert export.main([f"run={root / 'fine'}", f"out={tmp_path / 'x'}", "dtype=int8"]) == 2
