@@ -4,7 +4,8 @@ Layout of a checkpoint directory:
 
     run_dir/
       step_00001000/
-        arrays.safetensors   every array leaf, keyed by its "a/b/c" path in the state tree
+        arrays.safetensors   every array leaf, keyed by its "a/b/c" path in the state tree (or
+                             arrays-00001-of-00002.safetensors, ... when saved in shards)
         meta.json            format version, step, config, metadata, and the tree's structure
 
 A state is any pytree of dicts, lists/tuples, arrays, Python scalars and None (frozen optimizer
@@ -36,7 +37,9 @@ FORMAT_VERSION = 1
 # beside the package, so a job started from another directory still uses them.
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
 ARRAYS = "arrays.safetensors"
+SHARDS = re.compile(r"^arrays-(\d{5})-of-(\d{5})\.safetensors$")
 META = "meta.json"
+SHARD_HEADER_BYTES = 1 << 16  # room left in a shard for its safetensors header
 _STEP_DIR = re.compile(r"^step_(\d{8,})$")
 
 
@@ -106,24 +109,58 @@ def step_dir(run_dir: str | Path, step: int) -> Path:
     return Path(run_dir) / f"step_{step:08d}"
 
 
-def _file_digest(path: Path) -> str:
+def _file_digest(*paths: Path) -> str:
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
+    for path in paths:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 22), b""):
+                h.update(block)
     return h.hexdigest()
 
 
+def array_files(step_dir: str | Path) -> list[Path]:
+    """The step's arrays file, or its shards in order; a missing shard is a CheckpointError."""
+    step_dir = Path(step_dir)
+    if (step_dir / ARRAYS).is_file():
+        return [step_dir / ARRAYS]
+    shards = sorted(p for p in step_dir.glob("arrays-*.safetensors") if SHARDS.match(p.name))
+    if not shards:
+        return []
+    total = int(SHARDS.match(shards[0].name).group(2))
+    have = {int(SHARDS.match(p.name).group(1)) for p in shards}
+    missing = sorted(set(range(1, total + 1)) - have)
+    if missing:
+        raise CheckpointError(
+            f"{step_dir}: shard {missing[0]} of {total} is missing "
+            f"(arrays-{missing[0]:05d}-of-{total:05d}.safetensors); restore the copy"
+        )
+    return shards
+
+
+def _shards(arrays: dict[str, np.ndarray], max_bytes: int) -> list[dict[str, np.ndarray]]:
+    """Arrays in key order, cut into groups of at most `max_bytes` of data (less a header's
+    room); an array larger than that gets a shard of its own."""
+    out, size = [{}], 0
+    for k, a in arrays.items():
+        if out[-1] and size + a.nbytes > max_bytes - SHARD_HEADER_BYTES:
+            out.append({})
+            size = 0
+        out[-1][k] = a
+        size += a.nbytes
+    return out
+
+
 def arrays_digest(step_dir: str | Path) -> str:
-    """sha256 of a step dir's arrays file: a checkpoint's identity wherever it was copied."""
-    return _file_digest(Path(step_dir) / ARRAYS)
+    """sha256 of a step dir's arrays (its shards in order): a checkpoint's identity wherever
+    it was copied."""
+    return _file_digest(*array_files(step_dir))
 
 
 def find_shipped(digest: str) -> Path | None:
     """The step dir under SHIPPED_DIR whose arrays have this sha256, if any."""
-    for arrays in sorted(SHIPPED_DIR.glob(f"*/step_*/{ARRAYS}")):
-        if _file_digest(arrays) == digest:
-            return arrays.parent
+    for step in sorted(p for p in SHIPPED_DIR.glob("*/step_*") if p.is_dir()):
+        if array_files(step) and arrays_digest(step) == digest:
+            return step
     return None
 
 
@@ -133,10 +170,20 @@ def same_checkpoint(a: str | Path, b: str | Path) -> bool:
     a, b = Path(a), Path(b)
     if a.resolve() == b.resolve():
         return True
-    fa, fb = a / ARRAYS, b / ARRAYS
-    if not (fa.is_file() and fb.is_file()) or fa.stat().st_size != fb.stat().st_size:
+    try:
+        fa, fb = array_files(a), array_files(b)
+    except CheckpointError:
         return False
-    return _file_digest(fa) == _file_digest(fb)
+    sizes = lambda files: [f.stat().st_size for f in files]  # noqa: E731
+    if not fa or sizes(fa) != sizes(fb):
+        return False
+    return _file_digest(*fa) == _file_digest(*fb)
+
+
+def _has_arrays(step: Path) -> bool:
+    return (step / ARRAYS).is_file() or any(
+        SHARDS.match(p.name) for p in step.glob("arrays-*.safetensors")
+    )
 
 
 def list_steps(run_dir: str | Path) -> list[int]:
@@ -147,7 +194,7 @@ def list_steps(run_dir: str | Path) -> list[int]:
     steps = []
     for child in run_dir.iterdir():
         match = _STEP_DIR.match(child.name)
-        if match and (child / META).is_file() and (child / ARRAYS).is_file():
+        if match and (child / META).is_file() and _has_arrays(child):
             steps.append(int(match.group(1)))
     return sorted(steps)
 
@@ -192,8 +239,11 @@ def save(
     config: dict | None = None,
     metadata: dict | None = None,
     keep: int | None = 3,
+    max_shard_bytes: int | None = None,
 ) -> Path:
-    """Write `state` as step `step` atomically; keep the newest `keep` steps (None keeps all)."""
+    """Write `state` as step `step` atomically; keep the newest `keep` steps (None keeps all).
+    `max_shard_bytes`: write the arrays in shards of at most that size (files a size-limited
+    transfer or repository can hold), one file if they fit."""
     if step < 0:
         raise CheckpointError(f"step must be >= 0, got {step}")
     run_dir = Path(run_dir)
@@ -201,7 +251,12 @@ def save(
     final = step_dir(run_dir, step)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp_{final.name}_", dir=run_dir))
     try:
-        save_file(_flatten_arrays(state), str(tmp / ARRAYS))
+        arrays = _flatten_arrays(state)
+        groups = [arrays] if max_shard_bytes is None else _shards(arrays, max_shard_bytes)
+        if len(groups) == 1:
+            save_file(groups[0], str(tmp / ARRAYS))
+        for i, group in enumerate(groups if len(groups) > 1 else []):
+            save_file(group, str(tmp / f"arrays-{i + 1:05d}-of-{len(groups):05d}.safetensors"))
         meta = {
             "format_version": FORMAT_VERSION,
             "step": step,
@@ -270,13 +325,17 @@ def _check_fits(restored: Any, target: Any, source: Path) -> None:
 def read_arrays(step_dir: Path) -> dict[str, np.ndarray]:
     """The step's arrays file; a truncated or foreign one (an interrupted copy of a run) is a
     CheckpointError naming it, not safetensors' own exception."""
-    try:
-        return load_file(str(step_dir / ARRAYS))
-    except SafetensorError as e:
-        raise CheckpointError(
-            f"{step_dir / ARRAYS}: not a readable safetensors file ({e}); the checkpoint is "
-            "damaged (an interrupted copy?): restore it, or use an earlier step_* directory"
-        ) from None
+    files = array_files(step_dir) or [step_dir / ARRAYS]
+    arrays = {}
+    for f in files:
+        try:
+            arrays.update(load_file(str(f)))
+        except (SafetensorError, FileNotFoundError) as e:
+            raise CheckpointError(
+                f"{f}: not a readable safetensors file ({e}); the checkpoint is damaged (an "
+                "interrupted copy?): restore it, or use an earlier step_* directory"
+            ) from None
+    return arrays
 
 
 def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:

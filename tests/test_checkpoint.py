@@ -106,3 +106,29 @@ def test_a_truncated_arrays_file_is_named(tmp_path):
     arrays.write_bytes(arrays.read_bytes()[:40])  # an interrupted copy
     with pytest.raises(checkpoint.CheckpointError, match="arrays.safetensors: not a readable"):
         checkpoint.restore(tmp_path)
+
+
+def test_shards_keep_each_file_under_the_limit_and_restore_whole(tmp_path):
+    """max_shard_bytes: files a size-limited transfer or repository holds; restore, the digest
+    and same_checkpoint read all shards; a missing one is named."""
+    import shutil
+
+    state = {f"w{i}": np.full((64, 1024), i, np.float32) for i in range(6)}  # 256 KiB each
+    limit = 600 << 10
+    path = checkpoint.save(tmp_path / "run", 3, state, max_shard_bytes=limit)
+    files = checkpoint.array_files(path)
+    assert [f.name for f in files] == [f"arrays-{i:05d}-of-00003.safetensors" for i in (1, 2, 3)]
+    assert all(f.stat().st_size <= limit for f in files)
+    restored, _ = checkpoint.restore(tmp_path / "run")
+    for k, v in state.items():
+        np.testing.assert_array_equal(restored[k], v)
+    copy = tmp_path / "copy" / path.name
+    shutil.copytree(path, copy)
+    assert checkpoint.same_checkpoint(path, copy)
+    assert checkpoint.arrays_digest(path) == checkpoint.arrays_digest(copy)
+    one = checkpoint.save(tmp_path / "one", 3, state)  # unsharded: the same arrays, one file
+    assert [f.name for f in checkpoint.array_files(one)] == ["arrays.safetensors"]
+    assert not checkpoint.same_checkpoint(path, one)  # other bytes: compared by their files
+    (copy / "arrays-00002-of-00003.safetensors").unlink()
+    with pytest.raises(checkpoint.CheckpointError, match="shard 2 of 3 is missing"):
+        checkpoint.restore(copy)

@@ -166,13 +166,14 @@ def training_summary(run_dir: Path) -> dict:
 
 def exported_params(policy_dir: Path) -> tuple[int | None, int | None]:
     """(parameters, bytes) of the bf16 export, read from its safetensors file."""
-    files = sorted(policy_dir.glob("step_*/arrays.safetensors"))
-    if not files:
-        return None, None
-    from gr2jax.checkpoint import read_arrays
+    from gr2jax import checkpoint
 
-    arrays = read_arrays(files[-1].parent)
-    return sum(int(a.size) for a in arrays.values()), files[-1].stat().st_size
+    steps = sorted(policy_dir.glob("step_*"))
+    if not steps:
+        return None, None
+    arrays = checkpoint.read_arrays(steps[-1])
+    size = sum(f.stat().st_size for f in checkpoint.array_files(steps[-1]))
+    return sum(int(a.size) for a in arrays.values()), size
 
 
 def write_report(root: Path, o: dict, setup_seconds: float | None) -> dict:
