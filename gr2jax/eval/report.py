@@ -106,6 +106,44 @@ def steps_to_show(recording: dict, r: int) -> list[int]:
     return shown
 
 
+def write_strip(
+    path: str | Path, recording: Mapping, r: int, imagined_ahead: int, rows: int = 6
+) -> Path | None:
+    """A labelled PNG of world r's recording: `rows` steps spread over its sequence, per camera
+    the real frame and, where the policy imagines frames (GR-2), the frame it predicted for
+    that step (made `imagined_ahead` steps earlier). None when nothing was recorded."""
+    from gr2jax.train.plots import labelled_strip
+
+    shown = steps_to_show(recording, r)
+    imagined = recording.get("imagined", {})
+    # A prediction made at step s is of step s + ahead: pair it with that step's real frame.
+    by_t = {int(recording["t"][s]): s for s in shown}
+    pairs = [(s, by_t.get(int(recording["t"][s]) + imagined_ahead)) for s in shown]
+    pairs = [(s, real) for s, real in pairs if real is not None or not imagined]
+    if not pairs:
+        return None
+    pick = [pairs[int(i)] for i in np.linspace(0, len(pairs) - 1, min(rows, len(pairs)))]
+    cams = list(recording["rgb"])
+    labels, frames, names = [], [], []
+    for cam in cams:
+        labels += [f"{cam} real"] + ([f"{cam} predicted"] if cam in imagined else [])
+    for made, real in pick:
+        row = []
+        for cam in cams:
+            if cam in imagined:
+                row += [recording["rgb"][cam][real, r], np.asarray(imagined[cam][made, r])]
+            else:
+                row.append(recording["rgb"][cam][made, r])
+        frames.append(row)
+        at = int(recording["t"][real if imagined else made])
+        names.append(f"step {at}")
+    from PIL import Image
+
+    path = Path(path)
+    Image.fromarray(labelled_strip(frames, labels, names)).save(path)
+    return path
+
+
 def write_recording(
     path: str | Path,
     recording: Mapping,
@@ -158,4 +196,5 @@ def write_recording(
                     rr.TextLog(f"failed: {task} (timeout)", level=rr.TextLogLevel.WARN),
                 )
     rec.flush()
+    write_strip(path.with_name("predicted_vs_real.png"), recording, 0, imagined_ahead)
     return path

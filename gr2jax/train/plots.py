@@ -96,6 +96,35 @@ def samples_to_show(target_mask, n: int = 4) -> np.ndarray:
     return has_target[:n] if len(has_target) else np.arange(min(n, len(target_mask)))
 
 
+STRIP_SCALE = 2  # 64-pixel frames are shown at twice their size
+LABEL_HEIGHT = 14
+
+
+def labelled_strip(
+    rows: list[list[np.ndarray]], labels: list[str], row_labels: list[str] | None = None
+) -> np.ndarray:
+    """uint8 [H, W, 3]: equally sized frames in rows (each column titled by `labels`, each row
+    by `row_labels`), scaled by STRIP_SCALE, white gaps between views' column pairs."""
+    h, w = rows[0][0].shape[:2]
+    th, tw = h * STRIP_SCALE, w * STRIP_SCALE
+    left = 70 if row_labels else 0
+    cols = len(labels)
+    img = Image.new(
+        "RGB", (left + cols * tw + (cols - 1) * 2, LABEL_HEIGHT + len(rows) * th), "white"
+    )
+    draw = ImageDraw.Draw(img)
+    for c, label in enumerate(labels):
+        draw.text((left + c * (tw + 2) + 3, 1), label, fill="black")
+    for r, row in enumerate(rows):
+        y = LABEL_HEIGHT + r * th
+        if row_labels:
+            draw.text((3, y + th // 2 - 5), row_labels[r], fill="black")
+        for c, frame in enumerate(row):
+            tile = Image.fromarray(np.asarray(frame, np.uint8)).resize((tw, th), Image.NEAREST)
+            img.paste(tile, (left + c * (tw + 2), y))
+    return np.asarray(img)
+
+
 def record_predictions(
     run_dir: Path, params, model_cfg, batch: dict, tokenizer: str, *, finetune: bool
 ) -> Path:
@@ -116,16 +145,16 @@ def record_predictions(
     real = np.asarray(batch["target_codes"][:, -1])  # [B, V, N]
     shown = samples_to_show(batch["target_mask"])
     g = model_cfg.grid
-    tiles = []
+    rows = []
     for i in shown:
         row = []
         for v, view in enumerate(model_cfg.views):
             for codes in (real[i, v], pred[i, v]):
                 row.append(np.asarray(tok.decode(codes.reshape(g, g).astype(np.uint16), view)))
-        tiles.append(np.concatenate(row, axis=1))
-    grid = np.concatenate(tiles, axis=0)
+        rows.append(row)
+    labels = [f"{view} {kind}" for view in model_cfg.views for kind in ("real", "predicted")]
     png = Path(run_dir) / "predicted_vs_real.png"
-    Image.fromarray(grid).save(png)
+    Image.fromarray(labelled_strip(rows, labels, [f"sample {i}" for i in shown])).save(png)
     try:
         import rerun as rr
 

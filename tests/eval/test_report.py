@@ -89,3 +89,25 @@ def test_a_policy_without_imagined_frames_logs_none(stream, tmp_path):
     )
     assert not [e for _, e in stream[0].logged if "imagined" in e]
     assert len([e for _, e in stream[0].logged if e == "seq_0000/static"]) == 4
+
+
+def test_the_strip_pairs_each_prediction_with_the_real_frame_it_predicts(tmp_path):
+    from PIL import Image
+
+    from gr2jax.train.plots import LABEL_HEIGHT, STRIP_SCALE
+
+    rec = _recording(steps=8)
+    rec["rgb"]["static"] = np.arange(8, dtype=np.uint8)[:, None, None, None, None] * np.ones(
+        (8, 1, 8, 8, 3), np.uint8
+    )
+    rec["imagined"] = {"static": rec["rgb"]["static"] + 100}
+    png = report.write_strip(tmp_path / "s.png", rec, 0, imagined_ahead=3, rows=3)
+    img = np.asarray(Image.open(png))
+    t = 8 * STRIP_SCALE
+    # predictions made at steps 0..4 (of steps 3..7); rows at made = 0, 2, 4
+    for row, made in enumerate((0, 2, 4)):
+        y = LABEL_HEIGHT + row * t + t // 2
+        assert img[y, 70 + t // 2, 0] == made + 3  # the real frame of the predicted step
+        assert img[y, 70 + t + 2 + t // 2, 0] == made + 100  # the prediction made at `made`
+    plain = report.write_strip(tmp_path / "p.png", _recording(imagined=False), 0, 3)
+    assert np.asarray(Image.open(plain)).shape[1] == 70 + t  # one column: real frames only
