@@ -6,7 +6,8 @@
         [policy_batch=256] [wall_contacts=false] [worlds=0] [max_seconds=0]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
-        gr2 (a GR-2 fine-tuning checkpoint `ckpt=`, which alone implies policy=gr2; its
+        gr2 (a GR-2 fine-tuning checkpoint `ckpt=`, which alone implies policy=gr2; without
+        ckpt= the shipped checkpoints/gr2_calvin_abcd; its
         tokenizer comes from the checkpoint's metadata unless `tokenizer=` is given).
 out     default runs/eval/<policy>_<variant>_n<n>; for gr2 with the run's name (and step dir)
         after the policy, e.g. runs/eval/gr2_finetune_tiny_D_n8.
@@ -42,6 +43,8 @@ import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
 from gr2jax.errors import report_errors
 
+# The policy this repository ships (issue 38): what policy=gr2 evaluates without ckpt=.
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "gr2_calvin_abcd"
 KEYS = {
     "policy": str,
     "ckpt": str,
@@ -100,7 +103,12 @@ def parse(argv: list[str]) -> dict:
     if args["policy"] not in POLICIES:
         raise ConfigError(f"policy={args['policy']!r}; expected one of {', '.join(POLICIES)}")
     if args["policy"] == "gr2" and not args["ckpt"]:
-        raise ConfigError("policy=gr2 needs ckpt=<GR-2 fine-tuning run or step directory>")
+        if not (SHIPPED_POLICY / "meta.json").is_file() and not any(SHIPPED_POLICY.glob("step_*")):
+            raise ConfigError(
+                f"policy=gr2 needs ckpt=<GR-2 fine-tuning run or step directory> (this checkout "
+                f"ships none at {SHIPPED_POLICY})"
+            )
+        args["ckpt"] = str(SHIPPED_POLICY)  # the shipped policy, trained on ABCD
     if args["n"] < 1 or args["chunk_steps"] < 1 or args["max_steps"] < 1:
         raise ConfigError("n, chunk_steps and max_steps must be >= 1")
     if args["policy_batch"] < 0:
