@@ -61,7 +61,7 @@ SCALES = {
     "cpu": {
         "data_preset": "default",
         "data_batch": 0,
-        "demos": 40,
+        "demos": 16,
         "preset": "tiny",
         "batch": 4,
         "steps": 20,
