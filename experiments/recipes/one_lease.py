@@ -53,6 +53,7 @@ SCALES = {
         "ft_seconds": 420,
         "lr": 1e-3,
         "eval_n": 1000,
+        "eval_worlds": 500,  # the 1000 sequences in two parts, each saved as it ends
         "exec": "stride:5",
         "tokens_batch": 4096,
         "gpu": True,
@@ -68,6 +69,7 @@ SCALES = {
         "ft_seconds": 0,
         "lr": 1e-3,
         "eval_n": 2,
+        "eval_worlds": 0,
         "exec": "stride:5",
         "tokens_batch": 256,
         "gpu": False,
@@ -115,6 +117,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
         "eval": [
             *[PY, "experiments/eval_sim.py", "policy=gr2", f"ckpt={root / 'ft'}", "variant=D"],
             *[f"n={o['eval_n']}", f"exec={o['exec']}", f"out={root / 'eval'}", "progress=false"],
+            *([f"worlds={o['eval_worlds']}"] if o["eval_worlds"] else []),
             *fast,
         ],
     }
