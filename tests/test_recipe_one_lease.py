@@ -81,3 +81,15 @@ def test_the_report_sums_the_stages_and_reads_training_export_and_evaluation(tmp
     assert r["params"] == 12 and r["training"]["final_val"]["loss"] == 0.7
     assert r["eval"]["avg_len"] == 1.25 and r["eval"]["success"][1] == 0.5
     assert "| 4 | 1.000 | 0.500 |" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_the_cpu_scale_runs_every_stage_and_reports(tmp_path):
+    """The recipe as a user runs it on a CPU (~8 minutes): every stage, the export, the report."""
+    root = tmp_path / "one_lease"
+    assert one_lease.main(["scale=cpu", f"root={root}"]) == 0
+    r = json.loads((root / "report.json").read_text())
+    assert set(r["stages"]) == set(one_lease.STAGES) and r["device_seconds_total"] > 0
+    assert r["eval"]["n"] == 2 and 0.0 <= r["eval"]["avg_len"] <= 5.0
+    assert r["params"] > 1e6 and r["steps"] == 20 and r["episodes"] >= 16
+    assert checkpoint.latest_step(root / "policy") == 20
