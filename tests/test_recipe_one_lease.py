@@ -85,7 +85,7 @@ def test_the_report_sums_the_stages_and_reads_training_export_and_evaluation(tmp
 
 @pytest.mark.slow
 def test_the_cpu_scale_runs_every_stage_and_reports(tmp_path):
-    """The recipe as a user runs it on a CPU (~8 minutes): every stage, the export, the report."""
+    """The recipe as a user runs it on a CPU (~13 minutes): every stage, the export, the report."""
     root = tmp_path / "one_lease"
     assert one_lease.main(["scale=cpu", f"root={root}"]) == 0
     r = json.loads((root / "report.json").read_text())
