@@ -3,7 +3,7 @@
     python benchmarks/results_table.py        # (also the last step of `make bench`)
 
 One table per benchmark kind, one row per results file, each row naming the device the file
-says it ran on. Where shared/reference/h100.md measured a ceiling for the same kind of work, a
+says it ran on. Where an H100 ceiling was measured for the same kind of work (CEILINGS), a
 column gives our figure as a fraction of it. Files of unknown shape are listed, not fatal.
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
-# shared/reference/h100.md (jax 0.11.2, one H100 80 GB)
+# Ceilings measured on one H100 80 GB with jax 0.11.2 (and its datasheet peak)
 CEILINGS = {
     "bf16_peak_tflops": 989.0,  # datasheet dense bf16, the MFU denominator
     "bf16_matmul_tflops": 768.0,  # 8192^3 through jax.jit
@@ -704,7 +704,7 @@ def markdown(files: list[tuple[str, dict]]) -> str:
         f"Collected {now} by `benchmarks/results_table.py` on {platform.node()} (Python "
         f"{platform.python_version()}) from the files in `benchmarks/results/`; each row names "
         "the device and the file it comes from (the file holds the versions). Ceilings: "
-        "`shared/reference/h100.md` (matmul 768 TFLOP/s, MJX 375k world-steps/s, render 486k "
+        "one H100 80 GB with jax 0.11.2 (matmul 768 TFLOP/s, MJX 375k world-steps/s, render 486k "
         "frames/s, cuDNN causal attention 248 TFLOP/s; MFU is against the 989 TFLOP/s datasheet).",
         "",
     ]

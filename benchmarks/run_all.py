@@ -10,7 +10,7 @@ for the evaluation (the device is named in the file and in its name); SUMMARY_<d
 lists what ran, how long it took and where the numbers are. A benchmark that fails is reported
 and the others still run; an unknown `only=` name is refused before any runs. Last,
 benchmarks/results_table.py gathers every results file into benchmarks/RESULTS.md (device,
-versions, date, and the ratio to the ceilings of shared/reference/h100.md).
+versions, date, and the ratio to the H100 ceilings of results_table.CEILINGS).
 """
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ from gr2jax.fileio import atomic_write_text  # noqa: E402
 
 PY = sys.executable
 
-# Published CALVIN figures (shared/reference/gr_models.md); PyBullet CALVIN, not our MJX desk.
+# Published CALVIN figures (the GR-1 and GR-2 papers); PyBullet CALVIN, not our MJX desk.
 PUBLISHED = [
     ("GR-2 (paper), ABCD -> D", "0.986 / - / - / - / 0.859", 4.64),
     ("GR-1 (paper), ABCD -> D", "0.949 / - / - / - / 0.731", 4.21),

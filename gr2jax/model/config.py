@@ -1,7 +1,7 @@
-"""GR2Config and the tiny / S / B / L / XL presets.
+"""GR2Config and the tiny / XS / S / B / L / XL presets (XS: the shipped policy's size).
 
 Widths and depths of GR-2 are not published; GPT-2-like shapes fit its trainable counts of
-30M / 95M / 312M / 719M (shared/reference/gr_models.md). Depths below were picked so that the
+30M / 95M / 312M / 719M (the GR-2 paper, Cheang et al. 2024). Depths below were picked so that the
 whole fine-tuning model (backbone + embeddings + video head + cVAE action head + state encoder)
 lands within 5% of those counts; `tests/model/test_presets.py` counts them.
 """

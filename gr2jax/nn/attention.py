@@ -6,7 +6,7 @@ is accepted and broadcast over heads). Softmax runs in fp32 whatever the compute
 
 `implementation="xla"` is our own einsum path (runs everywhere, fp32 logits); `"cudnn"` calls
 `jax.nn.dot_product_attention(implementation="cudnn")`, the fused kernel that is the largest
-single win on an H100 (see shared/reference/h100.md); it needs bf16/fp16 and Dh % 8 == 0.
+single win on an H100 (measured with jax 0.11.2); it needs bf16/fp16 and Dh % 8 == 0.
 
 `StepCausal` describes a step-causal ("block-causal") pattern without a mask tensor: the tokens
 come in T steps of S, a query sees the key slots of its own and earlier valid steps. Every query

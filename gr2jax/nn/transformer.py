@@ -1,7 +1,7 @@
 """Pre-LN GPT blocks and a stack of them run with `lax.scan` over stacked layer parameters.
 
 Stacking layer parameters along a leading [L] axis and scanning keeps compile time flat in depth
-(5-13 s on an H100 whatever the layer count, shared/reference/h100.md); `remat` picks a
+(5-13 s on an H100 whatever the layer count, measured with jax 0.11.2); `remat` picks a
 `jax.checkpoint` policy that trades recompute for activation memory (it pays when it buys a
 larger batch).
 """

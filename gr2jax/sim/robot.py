@@ -1,9 +1,9 @@
 """Our Kinova Gen3 7-DoF arm with a 2F-85-style parallel gripper, as MJCF built in Python.
 
 Figures (link offsets, inertias, joint ranges, actuator gains, wrist camera) are the published
-Gen3 kinematics as collected in ../shared/reference/menagerie and sim.md; the shapes are ours:
-every link is a capsule from its joint to the next joint, the gripper a box palm with two sliding
-fingers and box pads. No mesh is loaded, so MJX never runs a mesh collision.
+Gen3 kinematics (Kinova's Gen3 user guide, as MuJoCo Menagerie's kinova_gen3 model has them);
+the shapes are ours: every link is a capsule from its joint to the next joint, the gripper a box
+palm with two sliding fingers and box pads. No mesh is loaded, so MJX never runs a mesh collision.
 
 Choices, and what they trade:
 - Arm links do not collide with anything (contype = conaffinity = 0, no <pair> names them): the
