@@ -43,8 +43,9 @@ import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
 from gr2jax.errors import report_errors
 
-# The policy this repository ships (issue 38): what policy=gr2 evaluates without ckpt=.
-SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "gr2_calvin_abcd"
+# The policy this repository ships (issue 38, under checkpoint.SHIPPED_DIR): what policy=gr2
+# evaluates without ckpt=.
+SHIPPED_POLICY = "gr2_calvin_abcd"
 KEYS = {
     "policy": str,
     "ckpt": str,
@@ -103,12 +104,15 @@ def parse(argv: list[str]) -> dict:
     if args["policy"] not in POLICIES:
         raise ConfigError(f"policy={args['policy']!r}; expected one of {', '.join(POLICIES)}")
     if args["policy"] == "gr2" and not args["ckpt"]:
-        if not (SHIPPED_POLICY / "meta.json").is_file() and not any(SHIPPED_POLICY.glob("step_*")):
+        from gr2jax import checkpoint
+
+        shipped = checkpoint.SHIPPED_DIR / SHIPPED_POLICY
+        if checkpoint.latest_step(shipped) is None:
             raise ConfigError(
                 f"policy=gr2 needs ckpt=<GR-2 fine-tuning run or step directory> (this checkout "
-                f"ships none at {SHIPPED_POLICY})"
+                f"ships none at {shipped})"
             )
-        args["ckpt"] = str(SHIPPED_POLICY)  # the shipped policy, trained on ABCD
+        args["ckpt"] = str(shipped)  # the shipped policy, trained on ABCD
     if args["n"] < 1 or args["chunk_steps"] < 1 or args["max_steps"] < 1:
         raise ConfigError("n, chunk_steps and max_steps must be >= 1")
     if args["policy_batch"] < 0:

@@ -254,9 +254,10 @@ def save(
         arrays = _flatten_arrays(state)
         groups = [arrays] if max_shard_bytes is None else _shards(arrays, max_shard_bytes)
         if len(groups) == 1:
-            save_file(groups[0], str(tmp / ARRAYS))
-        for i, group in enumerate(groups if len(groups) > 1 else []):
-            save_file(group, str(tmp / f"arrays-{i + 1:05d}-of-{len(groups):05d}.safetensors"))
+            save_file(arrays, str(tmp / ARRAYS))
+        else:
+            for i, group in enumerate(groups, 1):
+                save_file(group, str(tmp / f"arrays-{i:05d}-of-{len(groups):05d}.safetensors"))
         meta = {
             "format_version": FORMAT_VERSION,
             "step": step,

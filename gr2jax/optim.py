@@ -74,17 +74,8 @@ def warmup_cosine(
             "need 0 <= warmup_steps <= total_steps and total_steps > 0, "
             f"got {warmup_steps}, {total_steps}"
         )
-
-    def schedule(step):
-        step = jnp.asarray(step, jnp.float32)
-        warm = peak * step / max(warmup_steps, 1)
-        progress = jnp.clip((step - warmup_steps) / max(total_steps - warmup_steps, 1), 0.0, 1.0)
-        cosine = final_fraction * peak + (1 - final_fraction) * peak * 0.5 * (
-            1 + jnp.cos(math.pi * progress)
-        )
-        return jnp.where(step < warmup_steps, warm, cosine)
-
-    return schedule
+    to = warmup_cosine_to(peak, warmup_steps, final_fraction)
+    return lambda step: to(step, total_steps)
 
 
 def warmup_cosine_to(

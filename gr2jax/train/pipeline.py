@@ -715,6 +715,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         params = transfer_pretrained(params, jax.tree.map(np.asarray, pre["params"]))
         if getattr(cfg, "freeze_backbone", False):
             frozen = ("backbone",)
+    fit = bool(cfg.fit_schedule and cfg.max_seconds)  # a time box sets the schedule's end
     opt, step, evaluate = job_steps(
         model_cfg,
         finetune=finetune,
@@ -724,7 +725,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         weight_decay=cfg.weight_decay,
         frozen=frozen,
         seed=cfg.seed,
-        fit_schedule=bool(cfg.fit_schedule and cfg.max_seconds),
+        fit_schedule=fit,
     )
     loop = LoopConfig(
         total_steps=cfg.steps,
@@ -734,7 +735,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         backend=cfg.backend,
         num_devices=cfg.num_devices or None,
         max_seconds=cfg.max_seconds or None,
-        fit_steps=FIT_STEPS if cfg.fit_schedule and cfg.max_seconds else 0,
+        fit_steps=FIT_STEPS if fit else 0,
     )
     config = {
         "model": to_dict(model_cfg),

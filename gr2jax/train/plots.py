@@ -104,7 +104,7 @@ def labelled_strip(
     rows: list[list[np.ndarray]], labels: list[str], row_labels: list[str] | None = None
 ) -> np.ndarray:
     """uint8 [H, W, 3]: equally sized frames in rows (each column titled by `labels`, each row
-    by `row_labels`), scaled by STRIP_SCALE, white gaps between views' column pairs."""
+    by `row_labels`), scaled by STRIP_SCALE, with a 2-pixel white gap between columns."""
     h, w = rows[0][0].shape[:2]
     th, tw = h * STRIP_SCALE, w * STRIP_SCALE
     left = 70 if row_labels else 0
