@@ -59,7 +59,7 @@ def main(argv: list[str]) -> None:
     cfg = config(args, args["demos"], args["video"])
     root = Path(args["keep"] or tempfile.mkdtemp(prefix="datagen_"))
     say = lambda s: print(s, flush=True)  # noqa: E731
-    runner = gen.Runner(cfg)
+    runner = gen.runner_for(cfg)
     warm = apply_overrides(  # one single-task rollout per variant: the compiles
         cfg, ["demos.singles_per_variant=1", "demos.chains_per_variant=0"]
     )

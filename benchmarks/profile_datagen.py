@@ -2,7 +2,7 @@
 
     python benchmarks/profile_datagen.py batch=1024 chunks=6 out=profile_datagen.json
 
-Phases of one refill loop (gr2jax/data/generate.py run_rollouts): reset + merge of refilled
+Phases of one refill loop (gr2jax/rollout/engine.py run_rollouts): reset + merge of refilled
 worlds, the jitted chunk (device), copying its records to the host, and the host's cutting of
 them into episodes (_Track.add). Then each per-step piece of the chunk alone, vmapped over the
 same worlds: observe (render both cameras), the expert's act, the oracle's task_state, env.step.
@@ -48,19 +48,19 @@ def main(argv):
         ],
     )
     t0 = time.perf_counter()
-    runner = gen.Runner(cfg)
+    runner = gen.runner_for(cfg)
     plan = gen.plan_demos(cfg)[:b]
     tracks = [gen._Track(r, cfg.video) for r in plan]
     t_build = time.perf_counter() - t0
     rows = []
-    slots = None
+    worlds = None
     for i in range(args["chunks"]):
         t0 = time.perf_counter()
-        if slots is None:
-            slots = runner.reset(*runner.reset_inputs(cfg, plan))
-            jax.block_until_ready(slots)
+        if worlds is None:
+            worlds = runner.begin(runner.reset(*gen.reset_inputs(cfg, plan)))
+            jax.block_until_ready(worlds)
         t1 = time.perf_counter()
-        slots, rec = runner.chunk(slots)
+        worlds, rec = runner.chunk(worlds)
         jax.block_until_ready(rec)
         t2 = time.perf_counter()
         rec = jax.device_get(rec)
@@ -83,19 +83,21 @@ def main(argv):
     from gr2jax.sim import tasks
 
     env, pol = runner.env, runner.policy
-    s = slots
+    s = worlds.slots
     task = s.params.tasks[:, 0]
     reps = args["reps"]
     pieces = {}
     pieces["observe_s"], _ = _timed(jax.jit(jax.vmap(env.observe)), s.env, reps=reps)
-    act = jax.jit(jax.vmap(lambda e, x, t: pol.act(env, e, x, t)))
-    pieces["expert_act_s"], _ = _timed(act, s.env, s.expert, task, reps=reps)
+    table = runner.instruction_table[task]
+    act = jax.jit(lambda c, e, t: pol.act(None, c, e, None, t, table))
+    pieces["expert_act_s"], _ = _timed(act, worlds.policy, s.env, task, reps=reps)
     pieces["task_state_s"], _ = _timed(
         jax.jit(jax.vmap(lambda e: tasks.task_state(env, e))), s.env, reps=reps
     )
     zero = jnp.zeros((b, 7), jnp.float32)
     pieces["env_step_s"], _ = _timed(jax.jit(jax.vmap(env.step)), s.env, zero, reps=reps)
-    pieces["one_step_all_s"], _ = _timed(jax.jit(jax.vmap(runner._step_one)), s, reps=reps)
+    step = jax.jit(lambda w: runner._step(None, runner.instruction_table, w))
+    pieces["one_step_all_s"], _ = _timed(step, worlds, reps=reps)
     device = jax.devices()[0]
     report = {
         "device": f"{device.platform}:{device.device_kind}",

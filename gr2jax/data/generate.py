@@ -1,15 +1,16 @@
 """Simulated datasets: labelled demonstrations and an action-free captioned video corpus.
 
     cfg = get_data_config("default", ["demos.singles_per_variant=4"])
-    runner = Runner(cfg)                          # one env + compiled rollout for both sets
+    runner = runner_for(cfg)                      # one env + compiled rollout for both sets
     generate_demos(cfg, "data/demos_default", runner=runner)
     generate_video(cfg, "data/video_default", runner=runner)
 
-The policy is the scripted expert (`gr2jax.sim.experts`, imported lazily by `expert_policy`)
-or any `Policy(init, act, done)` with the same interface. Rollouts run as one jitted
-`lax.scan` over `cfg.chunk` control steps, vmapped over `cfg.batch` worlds; between chunks the
-host cuts the recorded steps into episodes and refills finished worlds with the next planned
-rollouts (continuous batching: one compile, no world idles longer than a chunk).
+The policy is the scripted expert (`gr2jax.sim.experts`) or any rollout `Policy`
+(gr2jax/rollout/policy.py, the interface the evaluation takes too). Rollouts run on the rollout
+engine (gr2jax/rollout/engine.py): one jitted `lax.scan` over `cfg.chunk` control steps,
+vmapped over `cfg.batch` worlds; between chunks the host cuts the recorded steps into episodes
+(`_Track`, here) and the engine refills finished worlds with the next planned rollouts
+(continuous batching: one compile, no world idles longer than a chunk).
 
 Demonstrations (kind "demonstrations"): per variant, single-task rollouts and 5-task chains,
 success-filtered by the oracle (`tasks.success_all`); a chain keeps its successful prefix as
@@ -34,13 +35,10 @@ import json
 import math
 import shutil
 import time
-from collections import deque
 from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
@@ -48,6 +46,8 @@ from gr2jax.data.hindsight import achievement_clips, achievement_cuts
 from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset, read_json_object
 from gr2jax.errors import JobFailed
 from gr2jax.eval import sequences
+from gr2jax.rollout.engine import EngineShape, Runner, SlotParams, run_rollouts
+from gr2jax.rollout.policy import Policy
 from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
 
@@ -354,296 +354,97 @@ def plan_video(cfg: DataConfig) -> list[Rollout]:
 # Policies
 
 
-class Policy(NamedTuple):
-    """A per-world policy with the scripted expert's interface (jax-traceable, vmapped by us).
-
-    init(env, env_state, task_id) -> state; act(env, env_state, state, task_id) ->
-    (action float32 [7], state); done(state) -> bool. `name` enters the config hash.
-    """
-
-    init: Callable
-    act: Callable
-    done: Callable
-    name: str
+def engine_shape(cfg: DataConfig) -> EngineShape:
+    return EngineShape(cfg.image_size, cfg.batch, cfg.chunk, cfg.chain_length)
 
 
-def expert_policy() -> Policy:
-    """The scripted experts of gr2jax.sim.experts (imported here, so this module loads without)."""
-    from gr2jax.sim import experts
-
-    return Policy(experts.expert_init, experts.expert_act, experts.expert_done, EXPERT_NAME)
-
-
-# ------------------------------------------------------------------------------------------
-# The batched rollout
-
-
-class SlotParams(NamedTuple):
-    tasks: jax.Array  # int32 [chain_length] task ids (padded by repeating the last)
-    n_tasks: jax.Array  # int32
-    action_noise: jax.Array  # float32
-    perturb_prob: jax.Array  # float32
-    max_total_steps: jax.Array  # int32
-    stop_on_fail: jax.Array  # bool: a failed subtask ends the rollout (else: go to the next)
-    clip_len: jax.Array  # int32, 0 = no fixed-length clips
-    cut_on_achievement: jax.Array  # bool: a video segment restarts after each achievement
-    max_steps_per_task: jax.Array  # int32
-    done_grace: jax.Array  # int32
-    perturb_len: jax.Array  # int32
-    active: jax.Array  # bool: False for an empty world slot
-
-
-class Slot(NamedTuple):
-    """One world's rollout state (batched over worlds in the scan carry)."""
-
-    env: Any  # env.EnvState
-    expert: Any  # the policy's state
-    start: Any  # tasks.TaskState at the current subtask's start
-    clip_start: Any  # tasks.TaskState at the current clip's (or video segment's) first step
-    new_segment: jax.Array  # bool: a task was achieved at the previous step (segment restarts)
-    j: jax.Array  # current subtask
-    t: jax.Array  # control steps since reset
-    t_task: jax.Array  # steps since the current subtask started
-    stall: jax.Array  # consecutive steps the policy reported done without success
-    perturb_left: jax.Array
-    perturb_dir: jax.Array  # [3]
-    done: jax.Array
-    key: jax.Array
-    params: SlotParams
-
-
-def _where(mask, new, old):
-    """Per-leaf select of pytrees (mask: scalar, or [B] broadcast over trailing axes)."""
-
-    def pick(a, b):
-        m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
-        return jnp.where(m, a, b)
-
-    return jax.tree.map(pick, new, old)
-
-
-def _shape_key(cfg: DataConfig) -> tuple:
-    return (cfg.image_size, cfg.batch, cfg.chunk, cfg.chain_length)
+def runner_for(cfg: DataConfig, policy: Policy | Callable[[Any], Policy] | None = None) -> Runner:
+    """The rollout engine for a config's shapes. policy: a rollout Policy, or a function of the
+    env that builds one (a scripted policy needs the env); default the scripted expert.
+    Build it once and pass it to generate_demos and generate_video: they share its compile."""
+    return Runner(engine_shape(cfg), policy, expert_name=EXPERT_NAME)
 
 
 def check_runner(runner: Runner, cfg: DataConfig) -> None:
     """A Runner serves every config with its shapes (image_size, batch, chunk, chain_length)."""
-    if _shape_key(runner.cfg) != _shape_key(cfg):
+    if tuple(runner.shape) != tuple(engine_shape(cfg)):
         raise GenerationError(
             f"the Runner was built for (image_size, batch, chunk, chain_length) = "
-            f"{_shape_key(runner.cfg)}, the config has {_shape_key(cfg)}"
+            f"{tuple(runner.shape)}, the config has {tuple(engine_shape(cfg))}"
         )
 
 
-class Runner:
-    """One compiled env + rollout for a config's shapes (batch, chunk, cameras, chain length).
+def reset_inputs(cfg: DataConfig, rollouts: Sequence[Rollout | None]) -> tuple:
+    """Batched arguments of `reset` for one rollout (or None = empty slot) per world."""
+    from gr2jax.sim import env as sim_env
 
-    Build it once and pass it to generate_demos and generate_video: they share the compiled
-    functions (MJX compiles take ~30 s on CPU).
-    """
-
-    def __init__(self, cfg: DataConfig, policy: Policy | None = None):
-        from gr2jax.sim import env as sim_env
-        from gr2jax.sim import render, tasks
-
-        self.cfg = cfg
-        self.policy = expert_policy() if policy is None else policy
-        size = cfg.image_size
-        self.env_config = sim_env.EnvConfig(
-            cameras=(
-                render.CameraSpec("static", size, size),
-                render.CameraSpec("wrist", size, size),
-            )
-        )
-        self.env = sim_env.make_env(self.env_config)
-        self.cameras = {c.name: [c.height, c.width] for c in self.env_config.cameras}
-        self._sim_env, self._render, self._tasks = sim_env, render, tasks
-        self.reset = jax.jit(jax.vmap(self._reset_one))
-        self.merge = jax.jit(_where)
-        donate = (0,) if jax.default_backend() != "cpu" else ()  # CPU cannot donate buffers
-        self.chunk = jax.jit(self._chunk, donate_argnums=donate)
-
-    # -- per world ------------------------------------------------------------------------
-    def _reset_one(self, spec, rid, seed, params: SlotParams, dr):
-        """dr: float32 [5] = colour, light, cam_pos, cam_rot jitter, use (> 0 = randomise)."""
-        env, policy = self.env, self.policy
-        key = jax.random.fold_in(jax.random.PRNGKey(seed), rid)
-        k_env, k_dr, k_run = jax.random.split(key, 3)
-        state = env.reset(k_env, spec)
-        rp = self._render.randomize_render_params(
-            k_dr, env.model.ngeom, env.model.ncam, dr[0], dr[1], dr[2], dr[3]
-        )
-        state = state._replace(render_params=_where(dr[4] > 0, rp, state.render_params))
-        ts = self._tasks.task_state(env, state)
-        z = jnp.int32(0)
-        return Slot(
-            env=state,
-            expert=policy.init(env, state, params.tasks[0]),
-            start=ts,
-            clip_start=ts,
-            new_segment=jnp.bool_(False),
-            j=z,
-            t=z,
-            t_task=z,
-            stall=z,
-            perturb_left=z,
-            perturb_dir=jnp.zeros(3, jnp.float32),
-            done=~params.active,
-            key=k_run,
-            params=params,
-        )
-
-    def _step_one(self, s: Slot):
-        """Observe, check the oracle, act (with noise), step. Returns (slot, this step's record)."""
-        env, policy, p = self.env, self.policy, s.params
-        tasks = self._tasks
-        live = ~s.done
-        obs = env.observe(s.env)
-        now = tasks.task_state(env, s.env)
-        clip_len = jnp.maximum(p.clip_len, 1)
-        fixed_cut = (p.clip_len > 0) & (s.t % clip_len == 0)
-        new_clip = jnp.where(p.cut_on_achievement, s.new_segment | (s.t == 0), fixed_cut)
-        clip_start = _where(new_clip, now, s.clip_start)
-        # Relative to the clip's (segment's) first step; that step itself achieves nothing.
-        clip_ok = tasks.success_all(clip_start, now) & ~new_clip
-        last = p.tasks.shape[0] - 1
-        task = p.tasks[jnp.minimum(s.j, last)]
-        pending = live & (s.j < p.n_tasks)
-        ok = pending & (s.t_task > 0) & tasks.success_all(s.start, now)[task]
-        timeout = (s.t_task >= p.max_steps_per_task) | (s.stall > p.done_grace)
-        fail = pending & ~ok & timeout
-        advance = ok | (fail & ~p.stop_on_fail)
-        j = s.j + advance.astype(jnp.int32)
-        next_task = p.tasks[jnp.minimum(j, last)]
-        start = _where(advance, now, s.start)
-        expert = _where(advance, policy.init(env, s.env, next_task), s.expert)
-        action, expert = policy.act(env, s.env, expert, next_task)
-        action = jnp.asarray(action, jnp.float32)
-        stall = jnp.where(~advance & policy.done(expert), s.stall + 1, 0)
-
-        key, k_noise, k_start, k_dir = jax.random.split(s.key, 4)
-        action = action.at[:6].add(p.action_noise * jax.random.normal(k_noise, (6,)))
-        begin = (s.perturb_left == 0) & (jax.random.uniform(k_start) < p.perturb_prob)
-        perturb_dir = jnp.where(
-            begin, jax.random.uniform(k_dir, (3,), minval=-1.0, maxval=1.0), s.perturb_dir
-        )
-        perturb_left = jnp.where(begin, p.perturb_len, s.perturb_left)
-        perturbed = jnp.concatenate([perturb_dir, jnp.zeros(3), action[6:]])
-        action = jnp.where(perturb_left > 0, perturbed, action)
-        clean, gripper, _ = self._sim_env.sanitize_action(action, s.env.gripper_action)
-        executed = jnp.concatenate([clean[:6], gripper[None]])
-        env_state = env.step(s.env, action)
-
-        t = s.t + 1
-        done = s.done | (j >= p.n_tasks) | (fail & p.stop_on_fail) | (t >= p.max_total_steps)
-        slot = Slot(
-            env=env_state,
-            expert=expert,
-            start=start,
-            clip_start=clip_start,
-            new_segment=live & jnp.any(clip_ok),
-            j=j,
-            t=t,
-            t_task=jnp.where(advance, 1, s.t_task + 1),
-            stall=stall,
-            perturb_left=jnp.maximum(perturb_left - 1, 0),
-            perturb_dir=perturb_dir,
-            done=done,
-            key=key,
-            params=p,
-        )
-        record = {
-            "rgb": obs.rgb,
-            "robot_obs": obs.robot_obs,
-            "scene_obs": obs.scene_obs,
-            "actions": executed,
-            "live": live,
-            "ok": ok,
-            "fail": fail,
-            "j": s.j,
-            "t": s.t,
-            "clip_ok": clip_ok,
-            "done": done,
-        }
-        return slot, record
-
-    def _chunk(self, slots: Slot):
-        def body(carry, _):
-            return jax.vmap(self._step_one)(carry)
-
-        slots, records = jax.lax.scan(body, slots, None, length=self.cfg.chunk)
-        return slots, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records)  # [B, chunk, ...]
-
-    # -- host side inputs -----------------------------------------------------------------
-    def reset_inputs(self, cfg: DataConfig, rollouts: Sequence[Rollout | None]):
-        """Batched arguments of `reset` for one rollout (or None = empty slot) per world."""
-        sim_env, n = self._sim_env, len(rollouts)
-        places = {
-            "table": sim_env.PLACE_TABLE,
-            "slider_right": sim_env.PLACE_SLIDER_RIGHT,
-            "slider_left": sim_env.PLACE_SLIDER_LEFT,
-            "drawer": sim_env.PLACE_DRAWER,
-        }
-        a = {k: np.zeros(n, np.int32) for k in ("variant", "led", "lightbulb", "slider", "drawer")}
-        block_place = np.zeros((n, 3), np.int32)
-        yaw_seed, rid = np.zeros(n, np.int32), np.zeros(n, np.int32)
-        length = cfg.chain_length
-        tasks, n_tasks = np.zeros((n, length), np.int32), np.ones(n, np.int32)
-        noise, pprob = np.zeros(n, np.float32), np.zeros(n, np.float32)
-        max_total, stop = np.ones(n, np.int32), np.ones(n, bool)
-        clip_len, active = np.zeros(n, np.int32), np.zeros(n, bool)
-        cut_on_achievement = np.zeros(n, bool)
-        dr = np.zeros((n, 5), np.float32)
-        v = cfg.video
-        for b, r in enumerate(rollouts):
-            if r is None:
-                continue
-            st = r.state
-            a["variant"][b] = "ABCD".index(r.variant)
-            a["led"][b], a["lightbulb"][b] = int(st["led"]), int(st["lightbulb"])
-            a["slider"][b] = st["slider"] == "left"
-            a["drawer"][b] = st["drawer"] == "open"
-            block_place[b] = [places[st[k]] for k in BLOCK_KEYS]
-            yaw_seed[b], rid[b] = r.yaw_seed, r.rid
-            ids = [TASK_INDEX[t] for t in r.tasks]
-            tasks[b] = ids + [ids[-1]] * (length - len(ids))
-            n_tasks[b], active[b] = len(ids), True
-            if r.kind == "video":
-                noise[b], pprob[b] = v.action_noise, v.perturb_prob
-                max_total[b], stop[b] = v.steps, False
-                if v.segment == "fixed":
-                    clip_len[b] = v.clip_len
-                else:
-                    cut_on_achievement[b] = True
-                dr[b] = (v.colour_jitter, v.light_jitter, v.cam_pos_jitter, v.cam_rot_jitter, 1)
+    n = len(rollouts)
+    places = {
+        "table": sim_env.PLACE_TABLE,
+        "slider_right": sim_env.PLACE_SLIDER_RIGHT,
+        "slider_left": sim_env.PLACE_SLIDER_LEFT,
+        "drawer": sim_env.PLACE_DRAWER,
+    }
+    a = {k: np.zeros(n, np.int32) for k in ("variant", "led", "lightbulb", "slider", "drawer")}
+    block_place = np.zeros((n, 3), np.int32)
+    yaw_seed, rid = np.zeros(n, np.int32), np.zeros(n, np.int32)
+    length = cfg.chain_length
+    tasks, n_tasks = np.zeros((n, length), np.int32), np.ones(n, np.int32)
+    noise, pprob = np.zeros(n, np.float32), np.zeros(n, np.float32)
+    max_total, stop = np.ones(n, np.int32), np.ones(n, bool)
+    clip_len, active = np.zeros(n, np.int32), np.zeros(n, bool)
+    cut_on_achievement = np.zeros(n, bool)
+    dr = np.zeros((n, 5), np.float32)
+    v = cfg.video
+    for b, r in enumerate(rollouts):
+        if r is None:
+            continue
+        st = r.state
+        a["variant"][b] = "ABCD".index(r.variant)
+        a["led"][b], a["lightbulb"][b] = int(st["led"]), int(st["lightbulb"])
+        a["slider"][b] = st["slider"] == "left"
+        a["drawer"][b] = st["drawer"] == "open"
+        block_place[b] = [places[st[k]] for k in BLOCK_KEYS]
+        yaw_seed[b], rid[b] = r.yaw_seed, r.rid
+        ids = [TASK_INDEX[t] for t in r.tasks]
+        tasks[b] = ids + [ids[-1]] * (length - len(ids))
+        n_tasks[b], active[b] = len(ids), True
+        if r.kind == "video":
+            noise[b], pprob[b] = v.action_noise, v.perturb_prob
+            max_total[b], stop[b] = v.steps, False
+            if v.segment == "fixed":
+                clip_len[b] = v.clip_len
             else:
-                noise[b], pprob[b] = cfg.demos.action_noise, cfg.demos.perturb_prob
-                max_total[b] = len(ids) * cfg.max_steps_per_task + 2
-        spec = sim_env.ResetSpec(
-            variant=a["variant"],
-            led=a["led"],
-            lightbulb=a["lightbulb"],
-            slider_left=a["slider"],
-            drawer_open=a["drawer"],
-            block_place=block_place,
-            seed=yaw_seed,
-        )
-        params = SlotParams(
-            tasks=tasks,
-            n_tasks=n_tasks,
-            action_noise=noise,
-            perturb_prob=pprob,
-            max_total_steps=max_total,
-            stop_on_fail=stop,
-            clip_len=clip_len,
-            cut_on_achievement=cut_on_achievement,
-            max_steps_per_task=np.full(n, cfg.max_steps_per_task, np.int32),
-            done_grace=np.full(n, cfg.expert_done_grace, np.int32),
-            perturb_len=np.full(n, cfg.perturb_len, np.int32),
-            active=active,
-        )
-        seed = np.full(n, cfg.seed, np.int32)
-        return spec, rid, seed, params, dr
+                cut_on_achievement[b] = True
+            dr[b] = (v.colour_jitter, v.light_jitter, v.cam_pos_jitter, v.cam_rot_jitter, 1)
+        else:
+            noise[b], pprob[b] = cfg.demos.action_noise, cfg.demos.perturb_prob
+            max_total[b] = len(ids) * cfg.max_steps_per_task + 2
+    spec = sim_env.ResetSpec(
+        variant=a["variant"],
+        led=a["led"],
+        lightbulb=a["lightbulb"],
+        slider_left=a["slider"],
+        drawer_open=a["drawer"],
+        block_place=block_place,
+        seed=yaw_seed,
+    )
+    params = SlotParams(
+        tasks=tasks,
+        n_tasks=n_tasks,
+        action_noise=noise,
+        perturb_prob=pprob,
+        max_total_steps=max_total,
+        stop_on_fail=stop,
+        clip_len=clip_len,
+        cut_on_achievement=cut_on_achievement,
+        max_steps_per_task=np.full(n, cfg.max_steps_per_task, np.int32),
+        done_grace=np.full(n, cfg.expert_done_grace, np.int32),
+        perturb_len=np.full(n, cfg.perturb_len, np.int32),
+        active=active,
+    )
+    seed = np.full(n, cfg.seed, np.int32)
+    return spec, rid, seed, params, dr
 
 
 # ------------------------------------------------------------------------------------------
@@ -753,7 +554,7 @@ class _Track:
         self.segment.append(_take(rec, b, pos, n))
 
 
-def run_rollouts(
+def run_plan(
     runner: Runner,
     cfg: DataConfig,
     rollouts: Sequence[Rollout],
@@ -762,61 +563,18 @@ def run_rollouts(
     progress: Callable[[], None] | None = None,
     on_chunk: Callable[[], None] | None = None,
 ) -> None:
-    """Roll out every plan entry on `cfg.batch` worlds; `on_done(track)` per rollout, in
-    completion order, then `on_chunk()` once per chunk that finished any. Finished worlds are
-    refilled between chunks.
-
-    The host's work overlaps the device's: after a chunk only its worlds' `done` flags (a few
-    bytes) are read, the finished worlds are refilled and the next chunk is dispatched, and
-    only then are the chunk's records copied and cut into episodes, while the device runs the
-    next one (on an H200 at 4,096 worlds the copy and the cutting took 3.7 s of each 6.5 s
-    chunk, one after the other; profile_datagen_h200_4096.json)."""
+    """Roll out every plan entry on the engine (gr2jax/rollout/engine.py run_rollouts), each
+    cut into episodes by its _Track; `on_done(track)` per rollout, in completion order."""
     check_runner(runner, cfg)
-    batch = cfg.batch
-    queue = deque(rollouts)
-    tracks: list[_Track | None] = [None] * batch
-    slots, pending = None, None  # pending: (records, their tracks, done flags) of a chunk
-
-    def cut(rec, chunk_tracks, done) -> None:
-        rec = jax.device_get(rec)
-        finished = 0
-        for b, track in enumerate(chunk_tracks):
-            if track is None:
-                continue
-            if track.add(rec, b) != bool(done[b]):
-                raise RuntimeError(f"world {b}: the records and the done flags disagree")
-            if done[b]:
-                on_done(track)
-                finished += 1
-                if progress is not None:
-                    progress()
-        if finished and on_chunk is not None:
-            on_chunk()
-
-    while True:
-        fill = []
-        for b in range(batch):
-            if tracks[b] is None and queue:
-                tracks[b] = _Track(queue.popleft(), cfg.video)
-                fill.append(b)
-        if all(t is None for t in tracks):
-            break
-        if fill or slots is None:
-            inputs = runner.reset_inputs(cfg, [t.rollout if t else None for t in tracks])
-            fresh = runner.reset(*inputs)
-            mask = np.zeros(batch, bool)
-            mask[fill] = True
-            slots = fresh if slots is None else runner.merge(jnp.asarray(mask), fresh, slots)
-        slots, rec = runner.chunk(slots)  # dispatched: runs while the host cuts the last one
-        jax.tree.map(lambda x: x.copy_to_host_async(), rec)
-        if pending is not None:
-            cut(*pending)
-        done = np.asarray(jax.device_get(slots.done))
-        pending = (rec, list(tracks), done)
-        for b in np.nonzero(done)[0]:
-            tracks[b] = None
-    if pending is not None:
-        cut(*pending)
+    run_rollouts(
+        runner,
+        rollouts,
+        functools.partial(reset_inputs, cfg),
+        lambda r: _Track(r, cfg.video),
+        on_done,
+        progress=progress,
+        on_chunk=on_chunk,
+    )
 
 
 # ------------------------------------------------------------------------------------------
@@ -907,6 +665,8 @@ def _generate(
 ) -> Result:
     t0 = time.time()
     path = Path(path)
+    if runner is None and policy is not None and not isinstance(policy, Policy):
+        runner = runner_for(cfg, policy)  # a policy built from the env: its name needs it
     if isinstance(runner, Runner):
         policy_name = runner.policy.name
     else:
@@ -929,7 +689,7 @@ def _generate(
         gen = state.meta["info"].get("generation", {})
         return Result(path, True, len(state), gen, time.time() - t0)
     if runner is None:
-        runner = Runner(cfg, policy)
+        runner = runner_for(cfg, policy)
     elif not isinstance(runner, Runner):
         runner = runner()
     check_runner(runner, cfg)
@@ -971,7 +731,7 @@ def _generate(
             )
 
     try:
-        run_rollouts(runner, cfg, todo, on_done, progress=bar.update, on_chunk=on_chunk)
+        run_plan(runner, cfg, todo, on_done, progress=bar.update, on_chunk=on_chunk)
     finally:
         bar.close()
     if writer.num_episodes == 0:
@@ -1222,7 +982,7 @@ def make_data(
         raise ConfigError(f"what={','.join(what)}: expected demos and/or video")
     if empty := empty_requests(cfg, what):  # before anything is compiled or written
         raise ConfigError(empty)
-    shared = functools.cache(lambda: Runner(cfg, policy))
+    shared = functools.cache(lambda: runner_for(cfg, policy))
     results = {}
     for w in what:
         fn = generate_demos if w == "demos" else generate_video

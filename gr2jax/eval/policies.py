@@ -1,9 +1,8 @@
 """Policies for the rollout (gr2jax/eval/rollout.py's `Policy`): random, scripted expert, GR-2.
 
 - `random_policy()`: uniform arm actions in [-1, 1], a random gripper sign: the lower bound.
-- `expert_policy(env)`: the scripted experts of gr2jax/sim/experts.py (imported lazily; that
-  module is optional): the world's upper bound. `expert_init` runs when a subtask begins (from
-  the env state at that moment), `expert_act` every step, vmapped over worlds.
+- `expert_policy(env)`: the scripted experts of gr2jax/sim/experts.py, the world's upper bound
+  (defined in gr2jax/rollout/policy.py, where the data generation takes it from too).
 - `gr2_policy(cfg, encode_fn, stats)`: a GR-2 checkpoint. It keeps a right-aligned history of
   the last T observations (newest at T-1; cleared at each subtask), each the image codes of
   every view (`encode_fn(tokenizer_params, frames uint8 [W, H, W, 3], view) -> [W, h, w]`) and
@@ -17,7 +16,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -28,15 +26,16 @@ import numpy as np
 
 from gr2jax.config import ConfigError
 from gr2jax.data.store import wrapped_deviation
-from gr2jax.eval.rollout import ACTION_DIM, Policy, tree_where
+from gr2jax.rollout.policy import (  # noqa: F401  (expert_policy, experts_available: re-exported)
+    ACTION_DIM,
+    Policy,
+    expert_policy,
+    experts_available,
+    tree_where,
+)
 
 STATE_DIMS = 6  # TCP xyz + euler
 GRIPPER_OBS = 14  # robot_obs index of the last gripper action
-
-
-def experts_available() -> bool:
-    """Whether gr2jax.sim.experts (the scripted experts) exists in this checkout."""
-    return importlib.util.find_spec("gr2jax.sim.experts") is not None
 
 
 # --------------------------------------------------------------------------------------------
@@ -64,48 +63,6 @@ def random_policy(chunk: int = 1) -> Policy:
         return jnp.concatenate([arm, grip], -1), key
 
     return Policy(init=init, reset=reset, act=act, chunk=chunk, name="random")
-
-
-# --------------------------------------------------------------------------------------------
-# Scripted expert
-# --------------------------------------------------------------------------------------------
-
-
-class ExpertCarry(NamedTuple):
-    state: object  # batched ExpertState
-    fresh: jax.Array  # bool [W]: initialise from the env state at the next act
-
-
-def expert_policy(env, experts=None) -> Policy:
-    """The scripted experts as a Policy (k = 1). `experts`: the module (default: import
-    gr2jax.sim.experts; raises ModuleNotFoundError when it does not exist)."""
-    if experts is None:
-        experts = importlib.import_module("gr2jax.sim.experts")
-    init_one = experts.expert_init
-    act_one = experts.expert_act
-
-    def init(key, num_worlds):
-        from gr2jax.eval.layout import state_spec
-        from gr2jax.eval.sequences import symbolic_initial_states
-
-        spec = state_spec(symbolic_initial_states()[0])
-        env_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0), spec)
-        shape = jax.eval_shape(lambda s: init_one(env, s, jnp.int32(0)), env_shape)
-        state = jax.tree_util.tree_map(lambda s: jnp.zeros((num_worlds, *s.shape), s.dtype), shape)
-        del key
-        return ExpertCarry(state=state, fresh=jnp.ones(num_worlds, bool))
-
-    def reset(carry, mask):
-        return carry._replace(fresh=carry.fresh | mask)
-
-    def act(params, carry, env_state, obs, task_id, emb):
-        del params, obs, emb
-        started = jax.vmap(lambda s, t: init_one(env, s, t))(env_state, task_id)
-        state = tree_where(carry.fresh, started, carry.state)
-        action, state = jax.vmap(lambda s, e, t: act_one(env, s, e, t))(env_state, state, task_id)
-        return action[:, None], ExpertCarry(state=state, fresh=jnp.zeros_like(carry.fresh))
-
-    return Policy(init=init, reset=reset, act=act, chunk=1, name="expert")
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,8 +30,9 @@ its devices along the world axis (`world_shardings`) and kept so by the scan; ji
 step, and since worlds never interact the results equal a one-device run's.
 
 The world is abstracted as `World` (step / observe / task_state / success / render, all
-batched), so the bookkeeping and the policy plumbing are tested on a toy world; `mjx_world`
-builds the real one from an `env.Env`.
+batched; gr2jax/rollout/world.py), so the bookkeeping and the policy plumbing are tested on a
+toy world; `mjx_world` builds the real one from an `env.Env`. The policies are the rollout
+engine's (gr2jax/rollout/policy.py), the ones the data generation runs.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -49,10 +50,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from gr2jax.config import ConfigError
 from gr2jax.parallel import DATA_AXIS
+from gr2jax.rollout.policy import ACTION_DIM, Policy, tree_take, tree_where
+from gr2jax.rollout.world import World, mjx_world  # noqa: F401  (re-exported)
 
 SEQUENCE_LENGTH = 5
 MAX_STEPS = 360  # CALVIN's EP_LEN: control steps allowed per subtask
-ACTION_DIM = 7
 ACT_ENSEMBLE_COEF = 0.01  # ACT's temporal-ensembling weight exp(-0.01 i)
 
 
@@ -113,21 +115,6 @@ def advance(book: Book, ok, max_steps: int = MAX_STEPS) -> Book:
         begin=ok & ~done,
         subtask_steps=subtask_steps,
     )
-
-
-def tree_where(mask, on_true, on_false):
-    """Per-world select over two pytrees whose leaves have a leading world axis [W, ...]."""
-
-    def pick(a, b):
-        m = jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(a) - mask.ndim))
-        return jnp.where(m, a, b)
-
-    return jax.tree_util.tree_map(pick, on_true, on_false)
-
-
-def tree_take(tree, index):
-    """Leaves [W, ...] -> [len(index), ...]."""
-    return jax.tree_util.tree_map(lambda x: x[jnp.asarray(index)], tree)
 
 
 # --------------------------------------------------------------------------------------------
@@ -253,67 +240,6 @@ def execute(rule: ExecRule, state: ExecState, chunk) -> tuple[jax.Array, ExecSta
         preds = buf[:, age, age]  # [W, k, 7]: the chunk of age j, its action j
         action = jnp.einsum("wk,wka->wa", ensemble_weights(valid, rule.coef), preds)
     return action, ExecState(buf=buf, valid=valid, since=state.since + 1)
-
-
-# --------------------------------------------------------------------------------------------
-# Policies and worlds
-# --------------------------------------------------------------------------------------------
-
-
-class Policy(NamedTuple):
-    """A policy as pure functions over a carry whose leaves are batched over W worlds.
-
-    init(key, num_worlds) -> carry
-    reset(carry, world_mask [W]) -> carry            clear the history of worlds in the mask
-    act(params, carry, env_state, obs, task_id [W], instruction_embedding [W, D])
-        -> (chunk [W, k, 7] in CALVIN's action units, carry)
-    observe: optional, the same arguments -> carry: take in this step's observation as `act`
-        would, without predicting (the "stride" execution rule calls it between predictions).
-    chunk: k, the actions per chunk.
-    needs_images: whether `obs` must carry rendered images.
-    imagine: optional (params, carry, instruction_embedding [R, D], index [R]) ->
-        {view: uint8 [R, H, W, 3]}, the policy's predicted next frames (recordings only).
-    """
-
-    init: Callable[..., Any]
-    reset: Callable[..., Any]
-    act: Callable[..., Any]
-    chunk: int = 1
-    needs_images: bool = False
-    imagine: Callable[..., Any] | None = None
-    name: str = "policy"
-    observe: Callable[..., Any] | None = None
-
-
-class World(NamedTuple):
-    """A batched world: every function maps states with a leading world axis.
-
-    step(env_state, action [W, 7]) -> env_state; observe(env_state) -> obs;
-    task_state(env_state) -> TaskState pytree; success(task_id [W], start, now) -> bool [W];
-    render(env_state) -> {camera: (rgb, ...)} or None (recordings when obs has no images);
-    substeps: physics steps per control step (for world-steps/s).
-    """
-
-    step: Callable
-    observe: Callable
-    task_state: Callable
-    success: Callable
-    render: Callable | None = None
-    substeps: int = 1
-
-
-def mjx_world(env) -> World:
-    """The World of an env.Env (vmapped single-world functions; jitted by the rollout)."""
-    from gr2jax.sim import tasks
-
-    return World(
-        step=jax.vmap(env.step),
-        observe=jax.vmap(env.observe),
-        task_state=jax.vmap(lambda s: tasks.task_state(env, s)),
-        success=jax.vmap(tasks.success),
-        render=jax.vmap(env.render_state),
-        substeps=env.config.substeps,
-    )
 
 
 # --------------------------------------------------------------------------------------------

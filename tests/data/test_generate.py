@@ -1,14 +1,16 @@
 """Dataset generation (gr2jax/data/generate.py) with a stand-in policy and tiny sizes.
 
 The stand-in is tests/sim/test_grasp.py's pick-up written as a JAX phase machine behind the
-scripted expert's interface: for any task it lifts the block named in the task (red when none),
-so it succeeds at lift_*_table and fails at everything else, which exercises success filtering.
+scripted expert's interface (run through its adapter, gr2jax/rollout/policy.py): for any
+task it lifts the block named in the task (red when none), so it succeeds at lift_*_table and
+fails at everything else, which exercises success filtering.
 One Runner (16 x 16 cameras, 4 worlds, 16-step chunks) is compiled for the whole module.
 """
 
 import dataclasses
 import importlib.util
 import json
+import types
 from pathlib import Path
 from typing import NamedTuple
 
@@ -23,6 +25,7 @@ from gr2jax.data import generate as gen
 from gr2jax.data import open_dataset
 from gr2jax.data.store import DatasetWriter
 from gr2jax.eval import sequences
+from gr2jax.rollout.policy import expert_policy
 from gr2jax.sim import env as sim_env
 from gr2jax.sim.instructions import EVAL_INSTRUCTION, TRAIN_INSTRUCTIONS, normalise
 from gr2jax.sim.task_catalog import TASK_NAMES
@@ -69,7 +72,15 @@ def pick_done(ps):
     return ps.phase >= 4
 
 
-PICK = gen.Policy(pick_init, pick_act, pick_done, "test.pick_up")
+PICK_NAME = "test.pick_up"
+PICK_MODULE = types.SimpleNamespace(
+    expert_init=pick_init, expert_act=pick_act, expert_done=pick_done
+)
+
+
+def PICK(env):  # noqa: N802  (the stand-in behind the scripted expert's adapter, built per env)
+    return expert_policy(env, experts=PICK_MODULE, name=PICK_NAME)
+
 
 TINY = [
     "image_size=16",
@@ -92,7 +103,7 @@ def tiny(*extra):
 
 @pytest.fixture(scope="module")
 def runner():
-    return gen.Runner(tiny(), PICK)
+    return gen.runner_for(tiny(), PICK)
 
 
 def _single(rid, task, variant="D", **state):
@@ -236,7 +247,7 @@ def test_demos_open_validate_and_skip_if_exists(runner, tmp_path):
     assert meta["kind"] == "demonstrations"
     assert meta["cameras"] == {"static": [16, 16], "wrist": [16, 16]}
     assert meta["control_rate_hz"] == 30.0
-    assert meta["info"]["config_hash"] == gen.config_hash(cfg, "demos", PICK.name)
+    assert meta["info"]["config_hash"] == gen.config_hash(cfg, "demos", PICK_NAME)
     assert meta["info"]["generation"]["rollouts"] == {"single": 2}
     assert {r["variant"] for r in meta["episodes"]} == {"A", "D"}
     for i in range(len(ds)):
@@ -467,7 +478,7 @@ def test_clip_caption_prefers_the_executed_task():
 def test_video_worlds_are_domain_randomised(runner):
     cfg = tiny()
     plan = [_single(0, "lift_red_block_table")._replace(kind="video"), _single(1, "open_drawer")]
-    slots = runner.reset(*runner.reset_inputs(cfg, plan + [None, None]))
+    slots = runner.reset(*gen.reset_inputs(cfg, plan + [None, None]))
     rp = slots.env.render_params
     assert not np.allclose(rp.rgb_gain[0], 1.0) and np.allclose(rp.rgb_gain[1], 1.0)
     assert np.abs(np.asarray(rp.cam_pos_offset[0])).max() > 0

@@ -1,0 +1,375 @@
+"""The refilling rollout engine: planned rollouts on a fixed batch of worlds, chunk by chunk.
+
+    runner = Runner(EngineShape(image_size=64, batch=4096, chunk=32, chain_length=5), policy)
+    run_rollouts(runner, plan, inputs, new_track, on_done)
+
+Per world the carry (`Slot`) holds the env state, the subtask being attempted (`j`), the
+TaskState it began from, the clip or video segment's first TaskState, step counters and the
+rollout's own parameters (`SlotParams`: its task list, action noise, perturbations, limits);
+the policy's carry rides beside the slots, batched over worlds (`Worlds`). One control step:
+
+1. per world: observe (render both cameras), check the current subtask's oracle against its
+   start, time out an attempt (step limit, or the policy finished without success for a grace
+   period), move on to the next subtask;
+2. for the whole batch: the policy's history is cleared where a subtask begins, then it acts
+   (the first action of its chunk is executed);
+3. per world: action noise and random perturbation segments (video rollouts), the env steps;
+   the step's record (frames, robot and scene state, executed action, oracle bits) is kept.
+
+`Runner.chunk` is one jitted `lax.scan` of `chunk` such steps, vmapped over `batch` worlds,
+compiled once per shape. `run_rollouts` refills finished worlds with the next planned rollouts
+between chunks (continuous batching: no world idles longer than a chunk) and hands each chunk's
+records to per-rollout tracks on the host while the device runs the next chunk.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gr2jax.rollout.policy import Policy, expert_policy
+
+
+class EngineShape(NamedTuple):
+    """What a compiled Runner is built for: one compile serves every plan of these shapes."""
+
+    image_size: int  # both cameras render image_size x image_size
+    batch: int  # worlds stepped together
+    chunk: int  # control steps per jitted call
+    chain_length: int  # subtasks per rollout (SlotParams.tasks is padded to it)
+
+
+class SlotParams(NamedTuple):
+    tasks: jax.Array  # int32 [chain_length] task ids (padded by repeating the last)
+    n_tasks: jax.Array  # int32
+    action_noise: jax.Array  # float32
+    perturb_prob: jax.Array  # float32
+    max_total_steps: jax.Array  # int32
+    stop_on_fail: jax.Array  # bool: a failed subtask ends the rollout (else: go to the next)
+    clip_len: jax.Array  # int32, 0 = no fixed-length clips
+    cut_on_achievement: jax.Array  # bool: a video segment restarts after each achievement
+    max_steps_per_task: jax.Array  # int32
+    done_grace: jax.Array  # int32
+    perturb_len: jax.Array  # int32
+    active: jax.Array  # bool: False for an empty world slot
+
+
+class Slot(NamedTuple):
+    """One world's rollout state (batched over worlds in the scan carry)."""
+
+    env: Any  # env.EnvState
+    start: Any  # tasks.TaskState at the current subtask's start
+    clip_start: Any  # tasks.TaskState at the current clip's (or video segment's) first step
+    new_segment: jax.Array  # bool: a task was achieved at the previous step (segment restarts)
+    j: jax.Array  # current subtask
+    t: jax.Array  # control steps since reset
+    t_task: jax.Array  # steps since the current subtask started
+    stall: jax.Array  # consecutive steps the policy reported finished without success
+    perturb_left: jax.Array
+    perturb_dir: jax.Array  # [3]
+    done: jax.Array
+    key: jax.Array
+    params: SlotParams
+
+
+class Worlds(NamedTuple):
+    """The engine's carry: every world's slot [B] and the policy's carry (batched over B)."""
+
+    slots: Slot
+    policy: Any
+
+
+class Checked(NamedTuple):
+    """One world's step before the policy acts: what it sees and what its oracle said."""
+
+    obs: Any
+    now: Any  # TaskState now
+    clip_start: Any
+    clip_ok: jax.Array  # bool [num_tasks]: achieved relative to the clip's first step
+    live: jax.Array
+    ok: jax.Array  # the current subtask succeeded
+    fail: jax.Array  # the current subtask timed out
+    advance: jax.Array  # a subtask begins at this step
+    j: jax.Array
+    task: jax.Array  # the subtask the policy attempts from this step
+    start: Any
+
+
+def where_tree(mask, new, old):
+    """Per-leaf select of pytrees (mask: scalar, or [B] broadcast over trailing axes)."""
+
+    def pick(a, b):
+        m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
+        return jnp.where(m, a, b)
+
+    return jax.tree.map(pick, new, old)
+
+
+class Runner:
+    """One compiled env + rollout for an EngineShape and a policy.
+
+    policy: a rollout Policy, or a function of the env that builds one (default: the scripted
+    expert, named `expert_name`); `params` and
+    `instruction_table` [num_tasks, D] are what it acts with (a learned policy's weights and
+    its instruction embeddings; the expert needs neither). Build it once and reuse it: MJX
+    compiles take ~30 s on a CPU.
+    """
+
+    def __init__(
+        self,
+        shape: EngineShape,
+        policy: Policy | Callable[[Any], Policy] | None = None,
+        *,
+        params=None,
+        instruction_table=None,
+        expert_name: str = "expert",
+    ):
+        from gr2jax.sim import env as sim_env
+        from gr2jax.sim import render, tasks
+        from gr2jax.sim.task_catalog import TASK_NAMES
+
+        self.shape = shape
+        size = shape.image_size
+        self.env_config = sim_env.EnvConfig(
+            cameras=(
+                render.CameraSpec("static", size, size),
+                render.CameraSpec("wrist", size, size),
+            )
+        )
+        self.env = sim_env.make_env(self.env_config)
+        if policy is None:
+            policy = expert_policy(self.env, name=expert_name)
+        elif not isinstance(policy, Policy):
+            policy = policy(self.env)  # built from the env (a scripted policy needs it)
+        self.policy = policy
+        self.params = params
+        if instruction_table is None:
+            instruction_table = np.zeros((len(TASK_NAMES), 1), np.float32)
+        self.instruction_table = jnp.asarray(instruction_table, jnp.float32)
+        self.cameras = {c.name: [c.height, c.width] for c in self.env_config.cameras}
+        self._sim_env, self._render, self._tasks = sim_env, render, tasks
+        self.reset = jax.jit(jax.vmap(self._reset_one))
+        self.begin = jax.jit(self._begin)
+        self.refill = jax.jit(self._refill)
+        donate = (2,) if jax.default_backend() != "cpu" else ()  # CPU cannot donate buffers
+        self._chunk_fn = jax.jit(self._chunk, donate_argnums=donate)
+
+    def chunk(self, worlds: Worlds) -> tuple[Worlds, dict]:
+        """`shape.chunk` control steps of every world -> (worlds, records [B, chunk, ...])."""
+        return self._chunk_fn(self.params, self.instruction_table, worlds)
+
+    # -- per world ------------------------------------------------------------------------
+    def _reset_one(self, spec, rid, seed, params: SlotParams, dr):
+        """dr: float32 [5] = colour, light, cam_pos, cam_rot jitter, use (> 0 = randomise)."""
+        env = self.env
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), rid)
+        k_env, k_dr, k_run = jax.random.split(key, 3)
+        state = env.reset(k_env, spec)
+        rp = self._render.randomize_render_params(
+            k_dr, env.model.ngeom, env.model.ncam, dr[0], dr[1], dr[2], dr[3]
+        )
+        state = state._replace(render_params=where_tree(dr[4] > 0, rp, state.render_params))
+        ts = self._tasks.task_state(env, state)
+        z = jnp.int32(0)
+        return Slot(
+            env=state,
+            start=ts,
+            clip_start=ts,
+            new_segment=jnp.bool_(False),
+            j=z,
+            t=z,
+            t_task=z,
+            stall=z,
+            perturb_left=z,
+            perturb_dir=jnp.zeros(3, jnp.float32),
+            done=~params.active,
+            key=k_run,
+            params=params,
+        )
+
+    def _check(self, s: Slot) -> Checked:
+        """Observe, check the oracle, decide whether the current subtask ends here."""
+        env, p, tasks = self.env, s.params, self._tasks
+        live = ~s.done
+        obs = env.observe(s.env)
+        now = tasks.task_state(env, s.env)
+        clip_len = jnp.maximum(p.clip_len, 1)
+        fixed_cut = (p.clip_len > 0) & (s.t % clip_len == 0)
+        new_clip = jnp.where(p.cut_on_achievement, s.new_segment | (s.t == 0), fixed_cut)
+        clip_start = where_tree(new_clip, now, s.clip_start)
+        # Relative to the clip's (segment's) first step; that step itself achieves nothing.
+        clip_ok = tasks.success_all(clip_start, now) & ~new_clip
+        last = p.tasks.shape[0] - 1
+        task = p.tasks[jnp.minimum(s.j, last)]
+        pending = live & (s.j < p.n_tasks)
+        ok = pending & (s.t_task > 0) & tasks.success_all(s.start, now)[task]
+        timeout = (s.t_task >= p.max_steps_per_task) | (s.stall > p.done_grace)
+        fail = pending & ~ok & timeout
+        advance = ok | (fail & ~p.stop_on_fail)
+        j = s.j + advance.astype(jnp.int32)
+        return Checked(
+            obs=obs,
+            now=now,
+            clip_start=clip_start,
+            clip_ok=clip_ok,
+            live=live,
+            ok=ok,
+            fail=fail,
+            advance=advance,
+            j=j,
+            task=p.tasks[jnp.minimum(j, last)],
+            start=where_tree(advance, now, s.start),
+        )
+
+    def _move(self, s: Slot, c: Checked, action, finished):
+        """Noise and perturbations, the env step and the step's record, for one world."""
+        env, p = self.env, s.params
+        action = jnp.asarray(action, jnp.float32)
+        stall = jnp.where(~c.advance & finished, s.stall + 1, 0)
+        key, k_noise, k_start, k_dir = jax.random.split(s.key, 4)
+        action = action.at[:6].add(p.action_noise * jax.random.normal(k_noise, (6,)))
+        begin = (s.perturb_left == 0) & (jax.random.uniform(k_start) < p.perturb_prob)
+        perturb_dir = jnp.where(
+            begin, jax.random.uniform(k_dir, (3,), minval=-1.0, maxval=1.0), s.perturb_dir
+        )
+        perturb_left = jnp.where(begin, p.perturb_len, s.perturb_left)
+        perturbed = jnp.concatenate([perturb_dir, jnp.zeros(3), action[6:]])
+        action = jnp.where(perturb_left > 0, perturbed, action)
+        clean, gripper, _ = self._sim_env.sanitize_action(action, s.env.gripper_action)
+        executed = jnp.concatenate([clean[:6], gripper[None]])
+        env_state = env.step(s.env, action)
+
+        t = s.t + 1
+        done = s.done | (c.j >= p.n_tasks) | (c.fail & p.stop_on_fail) | (t >= p.max_total_steps)
+        slot = Slot(
+            env=env_state,
+            start=c.start,
+            clip_start=c.clip_start,
+            new_segment=c.live & jnp.any(c.clip_ok),
+            j=c.j,
+            t=t,
+            t_task=jnp.where(c.advance, 1, s.t_task + 1),
+            stall=stall,
+            perturb_left=jnp.maximum(perturb_left - 1, 0),
+            perturb_dir=perturb_dir,
+            done=done,
+            key=key,
+            params=p,
+        )
+        record = {
+            "rgb": c.obs.rgb,
+            "robot_obs": c.obs.robot_obs,
+            "scene_obs": c.obs.scene_obs,
+            "actions": executed,
+            "live": c.live,
+            "ok": c.ok,
+            "fail": c.fail,
+            "j": s.j,
+            "t": s.t,
+            "clip_ok": c.clip_ok,
+            "done": done,
+        }
+        return slot, record
+
+    # -- batched --------------------------------------------------------------------------
+    def _begin(self, slots: Slot) -> Worlds:
+        batch = jax.tree_util.tree_leaves(slots)[0].shape[0]
+        return Worlds(slots, self.policy.init(jax.random.PRNGKey(0), batch))
+
+    def _refill(self, mask, fresh: Slot, worlds: Worlds) -> Worlds:
+        """Worlds in `mask` start their fresh rollout (the policy's history of them cleared)."""
+        return Worlds(where_tree(mask, fresh, worlds.slots), self.policy.reset(worlds.policy, mask))
+
+    def _step(self, params, table, worlds: Worlds):
+        policy, s = self.policy, worlds.slots
+        c = jax.vmap(self._check)(s)
+        carry = policy.reset(worlds.policy, c.advance)
+        chunk, carry = policy.act(params, carry, s.env, c.obs, c.task, table[c.task])
+        finished = (
+            policy.finished(carry) if policy.finished is not None else jnp.zeros_like(c.advance)
+        )
+        slots, record = jax.vmap(self._move)(s, c, chunk[:, 0], finished)
+        return Worlds(slots, carry), record
+
+    def _chunk(self, params, table, worlds: Worlds):
+        def body(carry, _):
+            return self._step(params, table, carry)
+
+        worlds, records = jax.lax.scan(body, worlds, None, length=self.shape.chunk)
+        return worlds, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records)  # [B, chunk, ...]
+
+
+def run_rollouts(
+    runner: Runner,
+    plan: Sequence[Any],
+    inputs: Callable[[list], tuple],
+    new_track: Callable[[Any], Any],
+    on_done: Callable[[Any], None],
+    *,
+    progress: Callable[[], None] | None = None,
+    on_chunk: Callable[[], None] | None = None,
+) -> None:
+    """Roll out every plan entry on `runner.shape.batch` worlds.
+
+    inputs(entries) -> the batched arguments of `runner.reset` for one plan entry (or None, an
+    empty world) per world; new_track(entry) -> a host-side track with `.add(records, b)`
+    (takes world b's steps of a chunk, True when its rollout finished). `on_done(track)` runs
+    per rollout in completion order, then `on_chunk()` once per chunk that finished any.
+
+    The host's work overlaps the device's: after a chunk only its worlds' `done` flags (a few
+    bytes) are read, the finished worlds are refilled and the next chunk is dispatched, and
+    only then are the chunk's records copied and cut into episodes, while the device runs the
+    next one (on an H200 at 4,096 worlds the copy and the cutting took 3.7 s of each 6.5 s
+    chunk, one after the other; profile_datagen_h200_4096.json)."""
+    batch = runner.shape.batch
+    queue = deque(plan)
+    tracks: list[Any] = [None] * batch
+    worlds, pending = None, None  # pending: (records, their tracks, done flags) of a chunk
+
+    def cut(rec, chunk_tracks, done) -> None:
+        rec = jax.device_get(rec)
+        finished = 0
+        for b, track in enumerate(chunk_tracks):
+            if track is None:
+                continue
+            if track.add(rec, b) != bool(done[b]):
+                raise RuntimeError(f"world {b}: the records and the done flags disagree")
+            if done[b]:
+                on_done(track)
+                finished += 1
+                if progress is not None:
+                    progress()
+        if finished and on_chunk is not None:
+            on_chunk()
+
+    while True:
+        fill = []
+        for b in range(batch):
+            if tracks[b] is None and queue:
+                tracks[b] = new_track(queue.popleft())
+                fill.append(b)
+        if all(t is None for t in tracks):
+            break
+        if fill or worlds is None:
+            fresh = runner.reset(*inputs([t.rollout if t else None for t in tracks]))
+            if worlds is None:
+                worlds = runner.begin(fresh)
+            else:
+                mask = np.zeros(batch, bool)
+                mask[fill] = True
+                worlds = runner.refill(jnp.asarray(mask), fresh, worlds)
+        worlds, rec = runner.chunk(worlds)  # dispatched: runs while the host cuts the last one
+        jax.tree.map(lambda x: x.copy_to_host_async(), rec)
+        if pending is not None:
+            cut(*pending)
+        done = np.asarray(jax.device_get(worlds.slots.done))
+        pending = (rec, list(tracks), done)
+        for b in np.nonzero(done)[0]:
+            tracks[b] = None
+    if pending is not None:
+        cut(*pending)
