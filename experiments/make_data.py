@@ -1,15 +1,18 @@
 """Generate the simulated datasets (`make data`): demonstrations and captioned video.
 
     python experiments/make_data.py preset=default out=data what=demos,video \
-        [overwrite=false] [progress=true] [demos=N] [any DataConfig key, e.g.
-        demos.singles_per_variant=4 batch=16 video.unachieved=generic]
+        [overwrite=false] [progress=true] [demos=N] [tokenizer=CHECKPOINT] [any DataConfig
+        key, e.g. demos.singles_per_variant=4 batch=16 video.unachieved=generic]
 
 demos=N asks for about N demonstrations (episodes) over the config's variants: 80% of them from
 single-task rollouts, 20% from 5-task chains (which also teach the chain-only tasks), e.g.
 `make data PRESET=large ARGS="demos=20000 what=demos"` (gr2jax.data.generate.demo_counts).
 
 Writes <out>/demos_<preset>/ and <out>/video_<preset>/ (gr2jax/data/generate.py; format in
-docs/data_format.md). A finalized dataset of the same config hash is skipped; an interrupted
+docs/data_format.md). tokenizer=CHECKPOINT (e.g. checkpoints/tokenizer_default) also encodes
+every frame in the same pass and writes each dataset's token store beside it, where training
+finds it (<dataset>_tokens_<run>_<step>_<hash>/): no separate tokenize step.
+A finalized dataset of the same config hash is skipped; an interrupted
 run resumes where it stopped. Presets: default (a few minutes on a 2-core CPU) and large (GPU).
 Exit status 2: an option or path that is wrong (the message says what was expected); 1: no
 successful rollout to write.
@@ -29,6 +32,7 @@ KEYS = {
     "overwrite": bool,
     "progress": bool,
     "demos": int,
+    "tokenizer": str,
 }
 DEFAULTS = {
     "preset": "default",
@@ -36,6 +40,7 @@ DEFAULTS = {
     "what": ("demos", "video"),
     "overwrite": False,
     "progress": True,
+    "tokenizer": "",
 }
 
 
@@ -74,10 +79,12 @@ def run(args: dict, cfg: DataConfig) -> int:
         what=args["what"],
         overwrite=args["overwrite"],
         progress=args["progress"],
+        tokenizer=args["tokenizer"] or None,
     )
     for what, r in results.items():
         state = "existing (skipped)" if r.skipped else f"written in {r.seconds:.0f} s"
-        print(f"{what}: {r.path} - {r.num_episodes} episodes, {state}")
+        codes = f"; codes in {r.token_store}" if r.token_store else ""
+        print(f"{what}: {r.path} - {r.num_episodes} episodes, {state}{codes}")
     return 0
 
 

@@ -23,7 +23,7 @@ pack() {
   mkdir -p "$ROOT" && cp /tmp/gr2jax_jobs/ol/log "$ROOT/job.log" 2>/dev/null
   [ -n "${OUT:-}" ] || return 0
   rm -rf /tmp/ol_pack && mkdir -p /tmp/ol_pack
-  OUT=/tmp/ol_pack bash scripts/lease_pack.sh "$ROOT" one_lease './ft/step_*' './tokens' >/dev/null
+  OUT=/tmp/ol_pack bash scripts/lease_pack.sh "$ROOT" one_lease './ft/step_*' >/dev/null
   rm -f "$OUT"/one_lease.tgz.part-* && mv /tmp/ol_pack/* "$OUT"/
 }
 SLICE=${SLICE:-60}; t0=$SECONDS; rc=3

@@ -94,3 +94,15 @@ def test_make_data_generation_failure_is_status_1(monkeypatch, capsys):
     monkeypatch.setattr(cli, "make_data", fail)
     assert cli.main(["what=demos"]) == 1
     assert capsys.readouterr().err == "make_data: no successful demonstrations: open_drawer 0/1\n"
+
+
+def test_make_data_with_a_missing_tokenizer_is_one_line_before_anything_is_written(
+    tmp_path, capsys
+):
+    cli = load_cli("make_data")
+    out = tmp_path / "data"
+    argv = [f"out={out}", "what=demos", "demos=2", f"tokenizer={tmp_path / 'nope'}"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("make_data: tokenizer checkpoint path") and err.count("\n") == 1
+    assert not out.exists() or not any(out.iterdir())  # no staging, no progress record

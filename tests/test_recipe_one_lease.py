@@ -20,10 +20,12 @@ def test_the_gpu_recipe_trains_from_scratch_on_the_shipped_tokenizer_in_one_time
     todo = one_lease.stage_commands(o, root)
     assert list(todo) == list(one_lease.STAGES)
     assert "demos=5000" in todo["data"] and "batch=4096" in todo["data"]
-    assert f"checkpoint={one_lease.TOKENIZER}" in todo["tokens"]
+    assert f"tokenizer={one_lease.TOKENIZER}" in todo["data"]  # codes made in the data pass
     ft = todo["finetune"]
     assert "init=" in ft and "fit_schedule=true" in ft and "max_seconds=420" in ft
-    assert f"token_store={root / 'tokens'}" in ft and "warmup_steps=100" in ft
+    store = next(a.partition("=")[2] for a in ft if a.startswith("token_store="))
+    assert Path(store).parent == root / "data" and "demos_large_tokens_" in store
+    assert "warmup_steps=100" in ft
     assert "preset=XS" in ft and "attention=cudnn" in ft
     assert "exec=stride:5" in todo["eval"] and "n=1000" in todo["eval"]
     cpu, _, _ = one_lease.parse(["scale=cpu"])
@@ -57,7 +59,7 @@ def test_finished_stages_are_skipped_and_another_recipe_in_the_root_is_refused(t
 def test_the_report_sums_the_stages_and_reads_training_export_and_evaluation(tmp_path):
     o, root, _ = one_lease.parse(["scale=cpu", f"root={tmp_path}"])
     log = [{"stage": s, "rc": 0, "seconds": 10.0} for s in one_lease.STAGES]
-    log.insert(2, {"stage": "finetune", "rc": 75, "seconds": 5.0})  # a first, paused try
+    log.insert(1, {"stage": "finetune", "rc": 75, "seconds": 5.0})  # a first, paused try
     (tmp_path / "stages.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
     (tmp_path / "ft").mkdir()
     rows = [
@@ -75,7 +77,7 @@ def test_the_report_sums_the_stages_and_reads_training_export_and_evaluation(tmp
     results = {"metrics": metrics, "config": {"device": "gpu:Test"}}
     (tmp_path / "eval" / "results.json").write_text(json.dumps(results))
     r = one_lease.write_report(tmp_path, o, setup_seconds=12.0)
-    assert r["stages"]["finetune"] == 15.0 and r["device_seconds_total"] == 55.0
+    assert r["stages"]["finetune"] == 15.0 and r["device_seconds_total"] == 45.0
     assert r["setup_seconds"] == 12.0 and r["device"] == "gpu:Test"
     assert r["steps"] == 30 and r["tokens_per_s"] == 300.0  # the median after the first log
     assert r["params"] == 12 and r["training"]["final_val"]["loss"] == 0.7
@@ -93,3 +95,12 @@ def test_the_cpu_scale_runs_every_stage_and_reports(tmp_path):
     assert r["eval"]["n"] == 2 and 0.0 <= r["eval"]["avg_len"] <= 5.0
     assert r["params"] > 1e6 and r["steps"] == 20 and r["episodes"] >= 16
     assert checkpoint.latest_step(root / "policy") == 20
+
+
+def test_a_budget_gives_training_what_the_earlier_stages_left():
+    o, _, _ = one_lease.parse(["budget_seconds=900", "eval_reserve=240"])
+    assert one_lease.fitted_ft_seconds(o, 200.0) == 420  # ft_seconds caps it
+    assert one_lease.fitted_ft_seconds(o, 400.0) == 260
+    assert one_lease.fitted_ft_seconds(o, 850.0) == one_lease.MIN_FT_SECONDS
+    free, _, _ = one_lease.parse(["budget_seconds=900", "ft_seconds=0"])
+    assert one_lease.fitted_ft_seconds(free, 100.0) == 900 - 100 - 240

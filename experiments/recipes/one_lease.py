@@ -1,4 +1,4 @@
-"""GR-2 trained end to end inside one GPU lease: data -> codes -> fine-tuning -> CALVIN on D.
+"""GR-2 trained end to end inside one GPU lease: data + codes -> fine-tuning -> CALVIN on D.
 
     python experiments/recipes/one_lease.py root=/tmp/one_lease            # GPU, ~15 minutes
     python experiments/recipes/one_lease.py scale=cpu root=runs/one_lease  # the mechanics, CPU
@@ -7,9 +7,9 @@
 Stages, in order (each one a command of this repo; a finished stage leaves root/<stage>.done
 and is skipped when the recipe is run again, so a stopped lease resumes on a warm machine):
 
-    data      demonstrations of variants A-D (make_data demos=N, the large preset's world)
-    tokens    every frame encoded with the shipped tokenizer (checkpoints/tokenizer_default),
-              packed across episodes into full batches
+    data      demonstrations of variants A-D (make_data demos=N, the large preset's world),
+              every frame encoded in the same pass with the shipped tokenizer
+              (checkpoints/tokenizer_default): the dataset and its token store
     finetune  GR-2 from scratch on the codes, actions and states (video + action losses),
               `steps` steps or `ft_seconds` of training, whichever ends first
     export    the weights alone in bf16 (no optimizer state): root/policy, what a lease brings back
@@ -20,6 +20,9 @@ the stage seconds, `device_seconds_total` (first stage's start to the evaluation
 stages' sum), the model, its training throughput and the evaluation's result, beside the
 evaluation's own results.json. On a GPU run it detached (scripts/gpu_job.sh, docs/gpu.md).
 Options: key=value as below; any other key of the finetune job goes through as `ft.KEY=VALUE`.
+`budget_seconds=S` fits the recipe to what a lease has left: when the finetune stage starts,
+its time box becomes min(ft_seconds, S - seconds spent so far - eval_reserve), at least
+MIN_FT_SECONDS, so that a machine that came late still brings back an evaluated policy.
 """
 
 from __future__ import annotations
@@ -37,11 +40,12 @@ from gr2jax.fileio import atomic_write_text  # noqa: E402
 
 PY = sys.executable
 TOKENIZER = ROOT / "checkpoints" / "tokenizer_default"
-STAGES = ("data", "tokens", "finetune", "export", "eval")
+STAGES = ("data", "finetune", "export", "eval")
+MIN_FT_SECONDS = 60  # below this a time-fitted run is mostly compile: train this long anyway
 
 # The base recipe per scale; every entry can be overridden on the command line.
 SCALES = {
-    # One H100: the figures of benchmarks/results/one_lease_<card>/ (data ~4 min, codes ~1,
+    # One H100: the figures of benchmarks/results/one_lease_<card>/ (data and codes ~5 min,
     # training 7, evaluation ~3).
     "gpu": {
         "data_preset": "large",
@@ -55,7 +59,8 @@ SCALES = {
         "eval_n": 1000,
         "eval_worlds": 500,  # the 1000 sequences in two parts, each saved as it ends
         "exec": "stride:5",
-        "tokens_batch": 4096,
+        "budget_seconds": 0,  # > 0: the whole recipe's wall-clock; training gets what is left
+        "eval_reserve": 240,  # seconds kept for export + evaluation out of budget_seconds
         "gpu": True,
     },
     # The same stages on a 2-core CPU in a few minutes; the numbers mean nothing.
@@ -71,7 +76,8 @@ SCALES = {
         "eval_n": 2,
         "eval_worlds": 0,
         "exec": "stride:5",
-        "tokens_batch": 256,
+        "budget_seconds": 0,
+        "eval_reserve": 0,
         "gpu": False,
     },
 }
@@ -79,7 +85,11 @@ OPTIONS = {k: type(v) for k, v in SCALES["gpu"].items()} | {"scale": str, "root"
 
 
 def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
+    from gr2jax.checkpoint import resolve_step_dir
+    from gr2jax.tokenizer.store import token_store_path
+
     data = root / "data" / f"demos_{o['data_preset']}"
+    codes = token_store_path(data, resolve_step_dir(TOKENIZER, "tokenizer checkpoint").resolve())
     fast = ["dtype=bfloat16", "attention=cudnn"] if o["gpu"] else []
     every = (
         ["log_every=100", "val_every=1000", "ckpt_every=2000"]
@@ -91,14 +101,11 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
             *[PY, "experiments/make_data.py", f"preset={o['data_preset']}"],
             *[f"out={root / 'data'}", "what=demos", "progress=false", f"demos={o['demos']}"],
             *([f"batch={o['data_batch']}"] if o["data_batch"] else []),
-        ],
-        "tokens": [
-            *[PY, "experiments/tokenize_dataset.py", f"data={data}", f"checkpoint={TOKENIZER}"],
-            *[f"out={root / 'tokens'}", f"batch={o['tokens_batch']}", "overwrite=true"],
+            f"tokenizer={TOKENIZER}",
         ],
         "finetune": [
             *[PY, "experiments/finetune.py", f"preset={o['preset']}", f"data={data}"],
-            *[f"token_store={root / 'tokens'}", f"tokenizer={TOKENIZER}", "init="],
+            *[f"token_store={codes}", f"tokenizer={TOKENIZER}", "init="],
             *[f"run_dir={root / 'ft'}", f"steps={o['steps']}", f"batch_size={o['batch']}"],
             *[f"lr={o['lr']}", f"max_seconds={o['ft_seconds']}", "gripper_weight=1"],
             *[
@@ -227,6 +234,13 @@ def write_report(root: Path, o: dict, setup_seconds: float | None) -> dict:
     return report
 
 
+def fitted_ft_seconds(o: dict, spent: float) -> int:
+    """The finetune's time box under `budget_seconds`, after `spent` seconds of earlier stages."""
+    left = o["budget_seconds"] - spent - o["eval_reserve"]
+    cap = o["ft_seconds"] if o["ft_seconds"] > 0 else left
+    return int(max(MIN_FT_SECONDS, min(cap, left)))
+
+
 def _device() -> str:
     import jax
 
@@ -273,9 +287,15 @@ def _main(argv: list[str]) -> int:
         )
     atomic_write_text(saved, json.dumps(o, indent=1) + "\n")
     commands = stage_commands(o, root)
+    t0 = time.time()
     for name in STAGES:
         if (root / f"{name}.done").is_file():
             continue
+        if name == "finetune" and o["budget_seconds"] > 0:
+            fitted = o.copy()
+            fitted["ft_seconds"] = fitted_ft_seconds(o, time.time() - t0)
+            commands[name] = stage_commands(fitted, root)[name]
+            print(f"== finetune: {fitted['ft_seconds']} s of training fit the budget", flush=True)
         rc = run_stage(name, commands[name], root)
         if rc and not (name == "finetune" and rc == 75):  # 75: stopped by ft_seconds, saved
             write_report(root, o, setup)

@@ -43,7 +43,15 @@ import numpy as np
 
 from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
 from gr2jax.data.hindsight import achievement_clips, achievement_cuts
-from gr2jax.data.store import META, DatasetError, DatasetWriter, open_dataset, read_json_object
+from gr2jax.data.store import (
+    EPISODES,
+    META,
+    DatasetError,
+    DatasetWriter,
+    _episode_name,
+    open_dataset,
+    read_json_object,
+)
 from gr2jax.errors import JobFailed
 from gr2jax.eval import sequences
 from gr2jax.rollout.engine import EngineShape, Runner, SlotParams, run_rollouts
@@ -58,6 +66,7 @@ PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a writ
 PROGRESS_LINE_SECONDS = 30.0  # progress=false: a plain progress line at most this often
 EXPERT_NAME = "sim.experts"
 GENERIC_CAPTION = "the robot arm moves above the desk"
+CAMERAS = ("static", "wrist")  # both rendered at image_size x image_size
 # Independent RNG streams (numpy SeedSequence entropy), never CALVIN's legacy evaluation draw.
 _STREAM_DEMOS, _STREAM_VIDEO, _STREAM_TEXT = 101, 202, 303
 # Config fields that change how fast data is made, not what is made: left out of the hash.
@@ -587,6 +596,67 @@ class Result(NamedTuple):
     num_episodes: int
     info: dict  # the generation counters written into meta["info"]["generation"]
     seconds: float
+    token_store: Path | None = None  # its codes, written in the same pass (tokenizer=)
+
+
+class _CodedWriter:
+    """A DatasetWriter whose every episode's frames also go to a token store's writer."""
+
+    def __init__(self, writer: DatasetWriter, codes):
+        self.writer, self.codes = writer, codes
+
+    def add_episode(self, **episode) -> int:
+        index = self.writer.add_episode(**episode)
+        self.codes.add(index, episode["frames"], where=f"episode {index}")
+        return index
+
+
+def _load_tokenizer(tokenizer):
+    """The tokenizer of tokenizer= (a bad path is one clear line before anything is written)."""
+    from gr2jax.tokenizer.train import load_tokenizer
+
+    return load_tokenizer(tokenizer)
+
+
+def _open_codes(tok, path: Path, cfg: DataConfig, writer: DatasetWriter, say):
+    """The token store built in the same pass (tokenizer=): staged beside the dataset's own
+    staging as <store>.partial and resumed with it, its episodes those the dataset keeps."""
+    from gr2jax.tokenizer.store import (
+        TokenStoreWriter,
+        default_encode_batch,
+        store_views,
+        token_store_path,
+    )
+
+    out = token_store_path(path, tok.path)
+    views = store_views(tok, CAMERAS)
+    size = [cfg.image_size, cfg.image_size]
+    codes = TokenStoreWriter(
+        tok,
+        out,
+        path,
+        views,
+        batch=default_encode_batch(),
+        staging=out.with_name(out.name + ".partial"),
+        images={v: size for v in views},
+    )
+    missing = codes.keep_first(writer.num_episodes)
+    if missing:  # written, not yet encoded when the last run stopped: encode them from disk
+        say(f"{out.name}: encoding {len(missing)} episodes the last run left without codes")
+    for i in missing:
+        episode = writer.staging / EPISODES / _episode_name(i)
+        codes.add(i, {v: np.load(episode / f"frames_{v}.npy") for v in views})
+    return codes
+
+
+def _ensure_codes(tok, path: Path) -> Path:
+    """A skipped (finalized) dataset's token store under `tok`, built from its frames unless it
+    is there already."""
+    from gr2jax.tokenizer.store import ensure_token_store, token_store_path
+
+    lengths = open_dataset(path).episode_lengths
+    ensure_token_store(str(path), tok, Path(tok.path), lengths)
+    return token_store_path(path, tok.path)
 
 
 def _progress_file(path: Path) -> Path:
@@ -662,6 +732,7 @@ def _generate(
     progress: bool,
     say: Callable[[str], None],
     empty_message: Callable[[dict], str],
+    tokenizer: str | Path | None = None,
 ) -> Result:
     t0 = time.time()
     path = Path(path)
@@ -683,11 +754,15 @@ def _generate(
         **template.get("info", {}),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
+    tok = _load_tokenizer(tokenizer) if tokenizer else None
     writer, state = _open_writer(path, template, h, overwrite, say)
     if writer is None:
         say(f"{path}: a finalized dataset of this config ({h}) exists; skipped")
         gen = state.meta["info"].get("generation", {})
-        return Result(path, True, len(state), gen, time.time() - t0)
+        store = _ensure_codes(tok, path) if tok else None
+        return Result(path, True, len(state), gen, time.time() - t0, store)
+    codes = _open_codes(tok, path, cfg, writer, say) if tok else None
+    target = writer if codes is None else _CodedWriter(writer, codes)
     if runner is None:
         runner = runner_for(cfg, policy)
     elif not isinstance(runner, Runner):
@@ -710,7 +785,7 @@ def _generate(
     last_line = time.time()
 
     def on_done(track: _Track) -> None:
-        handle(track, writer, counters)
+        handle(track, target, counters)
         state["done"].append(track.rollout.rid)
 
     def on_chunk() -> None:
@@ -720,6 +795,8 @@ def _generate(
         # save loses only this chunk's rollouts: their episodes (numbered past the saved
         # count) are dropped on resume and the rollouts run again.
         state["episodes"] = writer.num_episodes
+        if codes is not None:
+            codes.sync()  # the codes of every episode the record vouches for are on disk
         _save_progress(path, state)
         bar.set_postfix(episodes=writer.num_episodes)
         if not progress and time.time() - last_line >= PROGRESS_LINE_SECONDS:
@@ -736,12 +813,17 @@ def _generate(
         bar.close()
     if writer.num_episodes == 0:
         shutil.rmtree(writer.staging, ignore_errors=True)
+        if codes is not None:
+            codes.abort()
         _progress_file(path).unlink(missing_ok=True)
         raise GenerationError(empty_message(counters))
     ds = writer.finalize(info={"generation": counters})
+    store = codes.finalize() if codes is not None else None
     _progress_file(path).unlink(missing_ok=True)
     say(f"{path}: {len(ds)} episodes, {ds.meta['num_steps']} steps ({time.time() - t0:.0f} s)")
-    return Result(path, False, len(ds), counters, time.time() - t0)
+    if store is not None:
+        say(f"{store}: the codes of every episode (tokenizer {codes.tok.path})")
+    return Result(path, False, len(ds), counters, time.time() - t0, store)
 
 
 def _bump(counters: dict, *keys) -> None:
@@ -769,6 +851,7 @@ def generate_demos(
     overwrite: bool = False,
     progress: bool = True,
     say: Callable[[str], None] = print,
+    tokenizer: str | Path | None = None,
 ) -> Result:
     """Success-filtered demonstrations at `path` (see the module docstring).
 
@@ -776,7 +859,7 @@ def generate_demos(
     GenerationError when no rollout succeeded, naming the attempts per task.
     """
     plan = plan_demos(cfg) if rollouts is None else list(rollouts)
-    cameras = ("static", "wrist")
+    cameras = CAMERAS
     size = cfg.image_size
 
     def handle(track: _Track, writer: DatasetWriter, counters: dict) -> None:
@@ -842,6 +925,7 @@ def generate_demos(
         progress=progress,
         say=say,
         empty_message=empty,
+        tokenizer=tokenizer,
     )
 
 
@@ -867,10 +951,11 @@ def generate_video(
     overwrite: bool = False,
     progress: bool = True,
     say: Callable[[str], None] = print,
+    tokenizer: str | Path | None = None,
 ) -> Result:
     """The captioned video corpus at `path` (kind "video"; see the module docstring)."""
     plan = plan_video(cfg) if rollouts is None else list(rollouts)
-    cameras = ("static", "wrist")
+    cameras = CAMERAS
     size = cfg.image_size
     generic = cfg.video.unachieved == "generic"
 
@@ -961,6 +1046,7 @@ def generate_video(
         progress=progress,
         say=say,
         empty_message=empty,
+        tokenizer=tokenizer,
     )
 
 
@@ -974,9 +1060,11 @@ def make_data(
     overwrite: bool = False,
     progress: bool = True,
     say: Callable[[str], None] = print,
+    tokenizer: str | Path | None = None,
 ) -> dict[str, Result]:
     """`make data`: out/demos_<preset>/ and out/video_<preset>/, sharing one compiled Runner
-    (built only when something has to be generated)."""
+    (built only when something has to be generated). tokenizer: a tokenizer checkpoint whose
+    codes of every frame are written in the same pass, as each dataset's token store."""
     unknown = [w for w in what if w not in ("demos", "video")]
     if unknown or not what:
         raise ConfigError(f"what={','.join(what)}: expected demos and/or video")
@@ -994,6 +1082,7 @@ def make_data(
             overwrite=overwrite,
             progress=progress,
             say=say,
+            tokenizer=tokenizer,
         )
     return results
 

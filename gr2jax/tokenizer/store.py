@@ -9,11 +9,14 @@ Layout (written to a temporary sibling directory, renamed into place when comple
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
@@ -30,6 +33,51 @@ STORE_FORMAT = 1
 
 def episode_file(view: str, index: int) -> str:
     return f"{view}/episode_{index:06d}.npy"
+
+
+def token_store_path(data: str | Path, tokenizer_step: str | Path) -> Path:
+    """Where `data`'s codes under one tokenizer checkpoint live: beside the dataset, named for
+    the tokenizer run, its step and a hash of the run's path. One store per checkpoint, so
+    switching between tokenizers on one corpus (comparing them) neither rebuilds nor deletes
+    another's store. Training finds a store here by itself (gr2jax/train/pipeline.py)."""
+    step = Path(tokenizer_step).resolve()
+    tag = hashlib.sha1(str(step.parent).encode()).hexdigest()[:6]
+    return Path(f"{Path(data)}_tokens_{step.parent.name}_{step.name}_{tag}")
+
+
+def default_encode_batch() -> int:
+    """Frames per encode call: a GPU runs 4,096 at once (packed across episodes), a CPU 256."""
+    return 256 if jax.default_backend() == "cpu" else 4096
+
+
+def built_from_these_episodes(store_meta: dict, lengths) -> bool:
+    """Whether a token store's recorded episode lengths are the dataset's `lengths` now (a
+    dataset regenerated at the same path has other episodes, so the store's codes are stale)."""
+    return [int(n) for n in store_meta["lengths"]] == [int(n) for n in lengths]
+
+
+def ensure_token_store(data: str, tokenizer, tokenizer_step: Path, lengths) -> str:
+    """The token store of `data` under this tokenizer checkpoint, built if it is missing, holds
+    other codes, or was built from the dataset as it was before (its episode `lengths` differ):
+    a dataset regenerated at the same path must not keep the old codes."""
+    out = token_store_path(data, tokenizer_step)
+    meta = None
+    if out.exists():
+        try:
+            meta = read_store_meta(out)
+        except DataError as e:  # ours (the automatic path, by its name): rebuilt, not refused
+            print(f"{e}: rebuilding it", file=sys.stderr)
+            shutil.rmtree(out)  # torn or foreign: tokenize_dataset's overwrite would refuse it
+    if meta is not None and meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
+        if built_from_these_episodes(meta, lengths):
+            return str(out)
+        print(
+            f"{data} changed since its token store {out} was built (episode lengths "
+            f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
+            file=sys.stderr,
+        )
+    tokenize_dataset(data, tokenizer, out, overwrite=True, batch=default_encode_batch())
+    return str(out)
 
 
 def tokenize_dataset(
@@ -54,8 +102,27 @@ def tokenize_dataset(
                 f"token store {out_dir} exists; pass overwrite=true to replace it"
             )
         check_replaceable(out_dir, source, tok.path)
-    available = dataset_views(source)
-    views = list(views) or [v for v in tok.cfg.views if v in available] or available
+    views = store_views(tok, dataset_views(source), views)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    writer = TokenStoreWriter(tok, out_dir, source, views, batch=batch)
+    try:
+        bar = tqdm(desc="tokenize", unit="episode", disable=not progress)
+        for index, episode in iter_episodes(source, views):
+            writer.add(index, episode, where=f"{source} episode {index}")
+            bar.update(1)
+        bar.close()
+        writer.finalize()
+    except BaseException:
+        writer.abort()
+        raise
+    return out_dir
+
+
+def store_views(tok: Tokenizer, available, views=()) -> list[str]:
+    """The views a store of this tokenizer holds: those asked for, else every view the
+    tokenizer knows that the data has (else all the data's); a per-view tokenizer encodes only
+    its own views."""
+    views = list(views) or [v for v in tok.cfg.views if v in available] or list(available)
     if not tok.cfg.shared_views:
         unknown = [v for v in views if v not in tok.cfg.views]
         if unknown:
@@ -63,57 +130,104 @@ def tokenize_dataset(
                 f"views: the per-view tokenizer has no model for view(s) {unknown}; it has "
                 f"{list(tok.cfg.views)}"
             )
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp_{out_dir.name}_", dir=out_dir.parent))
-    try:
-        for v in views:
-            (tmp / v).mkdir()
-        lengths, shapes = [], {}
-        bar = tqdm(desc="tokenize", unit="episode", disable=not progress)
-        packers = {v: PackedEncoder(tok, v, batch) for v in views}
+    return views
 
-        def save(v, index, codes):
-            np.save(tmp / episode_file(v, index), codes)
 
-        for index, episode in iter_episodes(source, views):
-            for v, frames in episode.items():
-                try:
-                    check_frame_shape(frames.shape, tok.cfg)
-                except DataError as e:
-                    raise DataError(f"{source} episode {index} view {v!r}: {e}") from None
-                shapes[v] = {"image": list(frames.shape[1:3])}
-                for done_index, codes in packers[v].add(index, frames):
-                    save(v, done_index, codes)
-            lengths.append(int(len(next(iter(episode.values())))))
-            bar.update(1)
-        for v, packer in packers.items():
-            for done_index, codes in packer.flush():
-                save(v, done_index, codes)
-            if v in shapes:
-                shapes[v]["codes"] = list(packer.code_shape)
-        bar.close()
+class TokenStoreWriter:
+    """A token store written episode by episode, as its dataset is read or generated.
+
+    Codes go into `staging` (default a fresh temporary sibling of out_dir) and `finalize`
+    renames it into place with its meta.json; `sync` puts the codes of every added episode on
+    disk (call it before recording progress: a generation resumed after a crash keeps the
+    codes of the episodes it keeps, `keep_first`). Frames are packed across episodes into
+    full encoder calls (`PackedEncoder`)."""
+
+    def __init__(
+        self, tok: Tokenizer, out_dir, source, views, *, batch=256, staging=None, images=None
+    ):
+        self.tok, self.out_dir, self.source = tok, Path(out_dir), source
+        self.views = list(views)
+        if staging is None:
+            prefix = f".tmp_{self.out_dir.name}_"
+            staging = tempfile.mkdtemp(prefix=prefix, dir=self.out_dir.parent)
+        self.staging = Path(staging)
+        for v in self.views:
+            (self.staging / v).mkdir(parents=True, exist_ok=True)
+        self.packers = {v: PackedEncoder(tok, v, batch) for v in self.views}
+        self.lengths: dict[int, int] = {}
+        self.images: dict[str, list[int]] = dict(images or {})  # view -> [H, W] of its frames
+
+    def add(self, index: int, frames, where: str = "") -> None:
+        """frames: {view: uint8 [T, H, W, 3]} of episode `index` (every view of the store)."""
+        for v in self.views:
+            try:
+                check_frame_shape(frames[v].shape, self.tok.cfg)
+            except DataError as e:
+                raise DataError(f"{where or f'episode {index}'} view {v!r}: {e}") from None
+            self.images[v] = list(frames[v].shape[1:3])
+            self._save(v, self.packers[v].add(index, frames[v]))
+        self.lengths[index] = int(len(frames[self.views[0]]))
+
+    def sync(self) -> None:
+        for v, packer in self.packers.items():
+            self._save(v, packer.flush())
+
+    def keep_first(self, count: int) -> list[int]:
+        """Resuming into an existing staging dir: codes of episodes >= count are deleted (their
+        episodes were dropped); returns the episodes < count whose codes are missing."""
+        for v in self.views:
+            for f in (self.staging / v).glob("episode_*.npy"):
+                if int(f.stem.split("_")[1]) >= count:
+                    f.unlink()
+        missing = []
+        for i in range(count):
+            files = [self.staging / episode_file(v, i) for v in self.views]
+            if all(f.is_file() for f in files):
+                self.lengths[i] = int(np.load(files[0], mmap_mode="r").shape[0])
+            else:
+                missing.append(i)
+        return missing
+
+    def finalize(self) -> Path:
+        self.sync()
+        n = len(self.lengths)
+        if sorted(self.lengths) != list(range(n)):
+            raise DataError(
+                f"{self.staging}: codes of episodes {sorted(self.lengths)[:5]}... "
+                f"are not 0..{n - 1}; rebuild the token store"
+            )
+        codes = {v: list(p.code_shape) for v, p in self.packers.items() if p.code_shape}
+        for v in self.views:
+            if v not in codes:  # resumed with nothing new to encode: read a saved file
+                codes[v] = list(np.load(self.staging / episode_file(v, 0), mmap_mode="r").shape[1:])
+        images = {v: self.images.get(v, []) for v in self.views}
+        tok, source = self.tok, self.source
         meta = {
             "format": STORE_FORMAT,
             # Absolute, so that a job run from another directory can check it (token_store=).
-            "source": str(source) if is_synthetic(source) else str(Path(source).resolve()),
+            "source": str(source) if is_synthetic(str(source)) else str(Path(source).resolve()),
             "tokenizer": {
                 "checkpoint": tok.path,
                 "step": tok.step,
                 "config": to_dict(tok.cfg),
                 "codebook_size": tok.cfg.codebook_size,
             },
-            "views": shapes,
-            "episodes": len(lengths),
-            "lengths": lengths,
+            "views": {v: {"image": images[v], "codes": codes[v]} for v in self.views},
+            "episodes": n,
+            "lengths": [self.lengths[i] for i in range(n)],
             "dtype": "uint16",
             "files": "<view>/episode_XXXXXX.npy",
         }
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
-        replace_dir(tmp, out_dir)  # an old store is deleted only once the new one is in place
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+        (self.staging / "meta.json").write_text(json.dumps(meta, indent=1))
+        replace_dir(self.staging, self.out_dir)  # an old store goes only once this is in place
+        return self.out_dir
+
+    def abort(self) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+    def _save(self, view: str, done) -> None:
+        for index, codes in done:
+            np.save(self.staging / episode_file(view, index), codes)
 
 
 class PackedEncoder:

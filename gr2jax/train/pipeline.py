@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import shutil
 import sys
 from pathlib import Path
 from typing import Literal
@@ -299,56 +298,11 @@ def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> No
         )
 
 
-def token_store_path(data: str, tokenizer_step: Path) -> Path:
-    """Where `data`'s codes under one tokenizer checkpoint live: beside the dataset, named for
-    the tokenizer run, its step and a hash of the run's path. One store per checkpoint, so
-    switching between tokenizers on one corpus (comparing them) neither rebuilds nor deletes
-    another's store."""
-    step = Path(tokenizer_step).resolve()
-    tag = hashlib.sha1(str(step.parent).encode()).hexdigest()[:6]
-    return Path(f"{Path(data)}_tokens_{step.parent.name}_{step.name}_{tag}")
-
-
-def _built_from_these_episodes(store_meta: dict, lengths) -> bool:
-    """Whether a token store's recorded episode lengths are the dataset's `lengths` now (a
-    dataset regenerated at the same path has other episodes, so the store's codes are stale)."""
-    return [int(n) for n in store_meta["lengths"]] == [int(n) for n in lengths]
-
-
-def ensure_token_store(data: str, tokenizer: str, tokenizer_step: Path, lengths) -> str:
-    """The token store of `data` under this tokenizer checkpoint, built if it is missing, holds
-    other codes, or was built from the dataset as it was before (its episode `lengths` differ):
-    a dataset regenerated at the same path must not keep the old codes."""
-    from gr2jax.tokenizer.data import DataError
-    from gr2jax.tokenizer.store import read_store_meta, tokenize_dataset
-
-    out = token_store_path(data, tokenizer_step)
-    meta = None
-    if out.exists():
-        try:
-            meta = read_store_meta(out)
-        except DataError as e:  # ours (the automatic path, by its name): rebuilt, not refused
-            print(f"{e}: rebuilding it", file=sys.stderr)
-            shutil.rmtree(out)  # torn or foreign: tokenize_dataset's overwrite would refuse it
-    if meta is not None and meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
-        if _built_from_these_episodes(meta, lengths):
-            return str(out)
-        print(
-            f"{data} changed since its token store {out} was built (episode lengths "
-            f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
-            file=sys.stderr,
-        )
-    # Frames per encode call: a GPU runs 4,096 at once (packed across episodes), a CPU 256.
-    batch = 256 if jax.default_backend() == "cpu" else 4096
-    tokenize_dataset(data, tokenizer, out, overwrite=True, batch=batch)
-    return str(out)
-
-
 def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
     """A token store the user names (`token_store=`), refused unless it holds the codes of this
     tokenizer checkpoint (or a byte-equal copy) for every episode of the open dataset `ds` as it
     is now."""
-    from gr2jax.tokenizer.store import read_store_meta
+    from gr2jax.tokenizer.store import built_from_these_episodes, read_store_meta
 
     where = f"token_store={store}"
     meta = read_store_meta(store)
@@ -364,7 +318,7 @@ def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
             "of another dataset (rebuild the store from this one, or leave token_store= out)"
         )
     lengths = ds.episode_lengths
-    if not _built_from_these_episodes(meta, lengths):
+    if not built_from_these_episodes(meta, lengths):
         raise ConfigError(
             f"{where} has {meta['episodes']} episodes of lengths {meta['lengths'][:5]}..., "
             f"dataset {ds.path} now has {len(lengths)} of lengths {list(lengths[:5])}...: the "
@@ -681,6 +635,8 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     if cfg.token_store:
         token_store = check_token_store(cfg.token_store, ds, tokenizer_step)
     else:
+        from gr2jax.tokenizer.store import ensure_token_store
+
         token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step, ds.episode_lengths)
     tmeta, codes, grid = _load_tokens(token_store)
     # code_patch=0 follows the run's own checkpoint when resuming, else the pre-trained model.

@@ -343,6 +343,63 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
     assert not gen._progress_file(path).exists()
 
 
+def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_encode(
+    runner, tmp_path, monkeypatch
+):
+    """make_data tokenizer=: the token store is built while the dataset is written, resumed
+    with it after a crash (the episodes the dataset drops lose their codes too), and holds
+    exactly what tokenizing the finished dataset afterwards gives; training takes it as is."""
+    from gr2jax.tokenizer import store as token_store
+
+    tokenizer = REPO / "checkpoints" / "tokenizer_default"
+    cfg = tiny()
+    plan = [
+        _single(0, ("lift_red_block_table", "lift_blue_block_table")),
+        _single(1, "lift_red_block_table", variant="A"),
+    ]
+    path = tmp_path / "coded"
+    real_add = DatasetWriter.add_episode
+    calls = []
+
+    def crash_on_third(self, **kw):
+        calls.append(kw["source"])
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real_add(self, **kw)
+
+    monkeypatch.setattr(DatasetWriter, "add_episode", crash_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        _run(cfg, path, runner, rollouts=plan, tokenizer=tokenizer)
+    monkeypatch.undo()
+    result, said = _run(cfg, path, runner, rollouts=plan, tokenizer=tokenizer)
+    store = result.token_store
+    assert (
+        store is not None
+        and store.is_dir()
+        and not store.with_name(store.name + ".partial").exists()
+    )
+    ds = open_dataset(path)
+    meta, codes = token_store.load_token_store(store)
+    assert meta["episodes"] == len(ds) == 3
+    assert meta["lengths"] == [int(n) for n in ds.episode_lengths]
+    assert meta["source"] == str(path.resolve()) and set(meta["views"]) == {"static", "wrist"}
+    again = token_store.tokenize_dataset(
+        str(path), tokenizer, tmp_path / "separate", progress=False
+    )
+    _, reference = token_store.load_token_store(again)
+    for v in ("static", "wrist"):
+        assert [c.shape for c in codes[v]] == [(n, 4, 4) for n in ds.episode_lengths]
+        for a, b in zip(codes[v], reference[v], strict=True):
+            np.testing.assert_array_equal(a, b)
+    step = Path(meta["tokenizer"]["checkpoint"])
+    assert token_store.ensure_token_store(
+        str(path), str(tokenizer), step, ds.episode_lengths
+    ) == str(store)
+    # A rerun skips the finished dataset and keeps its store.
+    rerun, _ = _run(cfg, path, runner, rollouts=plan, tokenizer=tokenizer)
+    assert rerun.skipped and rerun.token_store == store
+
+
 def test_a_damaged_meta_is_named_and_a_torn_progress_file_restarts_the_staging(tmp_path):
     from gr2jax.data.store import DatasetError
 

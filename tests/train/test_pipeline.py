@@ -174,7 +174,7 @@ def test_runs_that_differ_only_in_bookkeeping_share_their_step_functions(tiny_ru
 
 
 def test_each_tokenizer_checkpoint_has_its_own_token_store(tmp_path):
-    from gr2jax.train.pipeline import token_store_path
+    from gr2jax.tokenizer.store import token_store_path
 
     a = token_store_path("data/video", tmp_path / "tok_a" / "step_00000400")
     assert a.parent == Path("data") and a.name.startswith("video_tokens_tok_a_step_00000400_")
@@ -186,7 +186,8 @@ def test_each_tokenizer_checkpoint_has_its_own_token_store(tmp_path):
 
 def test_the_automatic_token_store_is_rebuilt_when_the_dataset_changed(tiny_runs, capsys):
     from gr2jax.data.store import open_dataset
-    from gr2jax.train.pipeline import ensure_token_store, token_store_path, tokenizer_checkpoint
+    from gr2jax.tokenizer.store import ensure_token_store, token_store_path
+    from gr2jax.train.pipeline import tokenizer_checkpoint
 
     root, _, _ = tiny_runs
     video = open_dataset(root / "video")
@@ -213,7 +214,8 @@ def test_a_named_token_store_is_used_only_for_its_tokenizer_and_dataset(tiny_run
     import shutil
 
     from gr2jax.data.store import open_dataset
-    from gr2jax.train.pipeline import check_token_store, token_store_path, tokenizer_checkpoint
+    from gr2jax.tokenizer.store import token_store_path
+    from gr2jax.train.pipeline import check_token_store, tokenizer_checkpoint
 
     root, _, _ = tiny_runs
     video, demos = open_dataset(root / "video"), open_dataset(root / "demos")
@@ -496,7 +498,7 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
         load_gr2(root / "pre")  # no action head trained, no statistics
     # End to end: resuming pre-training and fine-tuning from it with the other tokenizer are
     # both refused before the dataset's token store is rebuilt for it.
-    from gr2jax.train.pipeline import token_store_path
+    from gr2jax.tokenizer.store import token_store_path
 
     store = token_store_path(str(root / "video"), tokenizer_checkpoint(root / "tok"))
     assert (store / "meta.json").is_file()
