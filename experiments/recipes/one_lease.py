@@ -278,7 +278,14 @@ def parse(argv: list[str]) -> tuple[dict, Path, float | None]:
 
 
 def _main(argv: list[str]) -> int:
+    from gr2jax.locks import exclusive
+
     o, root, setup = parse(argv)
+    with exclusive(root, "one-lease recipe", option="root"):
+        return _run(o, root, setup)
+
+
+def _run(o: dict, root: Path, setup: float | None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     saved = root / "recipe.json"
     if saved.is_file() and json.loads(saved.read_text()) != o:

@@ -54,6 +54,7 @@ from gr2jax.data.store import (
 )
 from gr2jax.errors import JobFailed
 from gr2jax.eval import sequences
+from gr2jax.locks import exclusive
 from gr2jax.rollout.engine import EngineShape, Runner, SlotParams, run_rollouts
 from gr2jax.rollout.policy import Policy
 from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
@@ -654,8 +655,10 @@ def _ensure_codes(tok, path: Path) -> Path:
     is there already."""
     from gr2jax.tokenizer.store import ensure_token_store, token_store_path
 
-    lengths = open_dataset(path).episode_lengths
-    ensure_token_store(str(path), tok, Path(tok.path), lengths)
+    ds = open_dataset(path)
+    ensure_token_store(
+        str(path), tok, Path(tok.path), ds.episode_lengths, ds.meta.get("fingerprint")
+    )
     return token_store_path(path, tok.path)
 
 
@@ -718,7 +721,15 @@ def _save_progress(path: Path, progress: dict) -> None:
     tmp.replace(f)
 
 
-def _generate(
+def _generate(cfg: DataConfig, path: str | Path, *args, tokenizer=None, **kw) -> Result:
+    """Write the dataset at `path`, its only writer (`<path>.lock` beside it): see `_write`.
+    A bad tokenizer= is refused before anything is written."""
+    tok = _load_tokenizer(tokenizer) if tokenizer else None
+    with exclusive(path, "dataset generation", option="out"):
+        return _write(cfg, path, *args, tok=tok, **kw)
+
+
+def _write(
     cfg: DataConfig,
     path: str | Path,
     what: str,
@@ -732,7 +743,7 @@ def _generate(
     progress: bool,
     say: Callable[[str], None],
     empty_message: Callable[[dict], str],
-    tokenizer: str | Path | None = None,
+    tok=None,
 ) -> Result:
     t0 = time.time()
     path = Path(path)
@@ -754,7 +765,6 @@ def _generate(
         **template.get("info", {}),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tok = _load_tokenizer(tokenizer) if tokenizer else None
     writer, state = _open_writer(path, template, h, overwrite, say)
     if writer is None:
         say(f"{path}: a finalized dataset of this config ({h}) exists; skipped")

@@ -29,6 +29,7 @@ field and what was expected.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -294,6 +295,30 @@ def validate_meta(meta: Any, file: Path) -> dict:
         f"{n}, the number of episode records",
     )
     return dict(meta)
+
+
+# --- content identity
+
+FINGERPRINT_FRAME_STRIDE = 4  # frames enter the hash on every 4th row and column (1/16)
+
+
+def episode_digest(arrays: Mapping[str, np.ndarray], info: Mapping) -> str:
+    """sha256 of one episode as written: every array's name, dtype and shape, the vectors'
+    bytes, its frames on a 4x4 grid of pixels (hashing all 12 KB of each of ~2M frames would
+    cost ~20 s per 12k demonstrations; a regenerated or different episode differs in its
+    states and actions as well) and its texts. Combined in order into meta.json's
+    "fingerprint", the dataset's identity that token stores and runs record."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.asarray(arrays[name])
+        h.update(f"{name}:{a.dtype.str}:{a.shape};".encode())
+        if name.startswith("frames_"):
+            step = FINGERPRINT_FRAME_STRIDE
+            a = a[:, ::step, ::step]
+        h.update(np.ascontiguousarray(a).tobytes())
+    for key in ("instruction", "task", "success", "caption"):
+        h.update(f"{key}={info.get(key)!r};".encode())
+    return h.hexdigest()
 
 
 # --- episode validation (shared by reader and writer)
@@ -842,6 +867,7 @@ class DatasetWriter:
         ep = dict(locals())
         del ep["self"]
         arrays, info = self._prepare(ep)
+        info["sha256"] = episode_digest(arrays, info)
         index = self._count
         final = self._episodes / _episode_name(index)
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=self._episodes))
@@ -907,6 +933,9 @@ class DatasetWriter:
         meta["num_steps"] = int(sum(r["length"] for r in records))
         meta["stats"] = self._stats([f for f, _ in infos])
         meta["episodes"] = records
+        digests = [info.get("sha256") for _, info in infos]
+        if all(digests):  # every episode hashed as it was written (a resumed old staging: not)
+            meta["fingerprint"] = hashlib.sha256("".join(digests).encode()).hexdigest()
         return meta
 
     def finalize(self, *, info: Mapping | None = None) -> Dataset:

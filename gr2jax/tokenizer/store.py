@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 
 from gr2jax.checkpoint import replace_dir
 from gr2jax.config import ConfigError, to_dict
+from gr2jax.locks import exclusive
 from gr2jax.tokenizer.data import DataError, dataset_views, is_synthetic, iter_episodes
 from gr2jax.tokenizer.model import check_frame_shape, encode
 from gr2jax.tokenizer.report import _call_size, _padded
@@ -50,16 +51,24 @@ def default_encode_batch() -> int:
     return 256 if jax.default_backend() == "cpu" else 4096
 
 
-def built_from_these_episodes(store_meta: dict, lengths) -> bool:
-    """Whether a token store's recorded episode lengths are the dataset's `lengths` now (a
-    dataset regenerated at the same path has other episodes, so the store's codes are stale)."""
-    return [int(n) for n in store_meta["lengths"]] == [int(n) for n in lengths]
+def built_from_these_episodes(store_meta: dict, lengths, fingerprint: str | None = None) -> bool:
+    """Whether a token store was built from the dataset as it is now: its recorded episode
+    lengths are `lengths` and, where both are known, its recorded source fingerprint is the
+    dataset's content `fingerprint` (a dataset regenerated at the same path with equal lengths
+    has other episodes, so the store's codes are stale)."""
+    if [int(n) for n in store_meta["lengths"]] != [int(n) for n in lengths]:
+        return False
+    had = store_meta.get("source_fingerprint")
+    return had is None or fingerprint is None or had == fingerprint
 
 
-def ensure_token_store(data: str, tokenizer, tokenizer_step: Path, lengths) -> str:
+def ensure_token_store(
+    data: str, tokenizer, tokenizer_step: Path, lengths, fingerprint: str | None = None
+) -> str:
     """The token store of `data` under this tokenizer checkpoint, built if it is missing, holds
-    other codes, or was built from the dataset as it was before (its episode `lengths` differ):
-    a dataset regenerated at the same path must not keep the old codes."""
+    other codes, or was built from the dataset as it was before (its episode `lengths` or its
+    content `fingerprint` differ): a dataset regenerated at the same path must not keep the old
+    codes."""
     out = token_store_path(data, tokenizer_step)
     meta = None
     if out.exists():
@@ -69,15 +78,25 @@ def ensure_token_store(data: str, tokenizer, tokenizer_step: Path, lengths) -> s
             print(f"{e}: rebuilding it", file=sys.stderr)
             shutil.rmtree(out)  # torn or foreign: tokenize_dataset's overwrite would refuse it
     if meta is not None and meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
-        if built_from_these_episodes(meta, lengths):
+        if built_from_these_episodes(meta, lengths, fingerprint):
             return str(out)
         print(
-            f"{data} changed since its token store {out} was built (episode lengths "
-            f"differ: {meta['episodes']} episodes then, {len(lengths)} now): rebuilding it",
+            f"note: {data} changed since its token store {out} was built ({meta['episodes']} "
+            f"episodes then, {len(lengths)} now; contents "
+            f"{'equal' if meta.get('source_fingerprint') == fingerprint else 'differ'}): "
+            "rebuilding it",
             file=sys.stderr,
         )
     tokenize_dataset(data, tokenizer, out, overwrite=True, batch=default_encode_batch())
     return str(out)
+
+
+def _source_fingerprint(source) -> str | None:
+    """The content fingerprint in a dataset's meta.json (None for other frame sources)."""
+    try:
+        return json.loads((Path(source) / "meta.json").read_text()).get("fingerprint")
+    except (OSError, ValueError, AttributeError, TypeError):
+        return None
 
 
 def tokenize_dataset(
@@ -96,14 +115,19 @@ def tokenize_dataset(
     """
     tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
     out_dir = Path(out_dir)
-    if out_dir.exists():
-        if not overwrite:
-            raise FileExistsError(
-                f"token store {out_dir} exists; pass overwrite=true to replace it"
-            )
-        check_replaceable(out_dir, source, tok.path)
-    views = store_views(tok, dataset_views(source), views)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
+    with exclusive(out_dir, "tokenisation", option="out"):
+        if out_dir.exists():
+            if not overwrite:
+                raise FileExistsError(
+                    f"token store {out_dir} exists; pass overwrite=true to replace it"
+                )
+            check_replaceable(out_dir, source, tok.path)
+        views = store_views(tok, dataset_views(source), views)
+        return _write_store(tok, source, out_dir, views, batch, progress)
+
+
+def _write_store(tok, source, out_dir: Path, views, batch: int, progress: bool) -> Path:
     writer = TokenStoreWriter(tok, out_dir, source, views, batch=batch)
     try:
         bar = tqdm(desc="tokenize", unit="episode", disable=not progress)
@@ -188,7 +212,9 @@ class TokenStoreWriter:
                 missing.append(i)
         return missing
 
-    def finalize(self) -> Path:
+    def finalize(self, fingerprint: str | None = None) -> Path:
+        """Write meta.json (`fingerprint`: the source dataset's content fingerprint, default
+        read from its meta.json) and rename the store into place."""
         self.sync()
         n = len(self.lengths)
         if sorted(self.lengths) != list(range(n)):
@@ -213,6 +239,7 @@ class TokenStoreWriter:
                 "codebook_size": tok.cfg.codebook_size,
             },
             "views": {v: {"image": images[v], "codes": codes[v]} for v in self.views},
+            "source_fingerprint": fingerprint or _source_fingerprint(source),
             "episodes": n,
             "lengths": [self.lengths[i] for i in range(n)],
             "dtype": "uint16",

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from gr2jax import checkpoint, optim
 from gr2jax.config import from_dict, to_dict
+from gr2jax.locks import exclusive
 from gr2jax.tokenizer import losses, quantizers
 from gr2jax.tokenizer.augment import AUGMENT_KEY, apply_augment, check_shift, draw_augment
 from gr2jax.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
@@ -490,7 +491,13 @@ def _metadata(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray]) -> dict:
     }
 
 
-def train(
+def train(cfg: TokenizerTrainConfig, frames: dict[str, np.ndarray] | None = None, **kw) -> dict:
+    """Train (or resume) in cfg.run_dir, its only writer (gr2jax/locks.py): see `_train`."""
+    with exclusive(cfg.run_dir, "tokenizer training run", option="run_dir"):
+        return _train(cfg, frames, **kw)
+
+
+def _train(
     cfg: TokenizerTrainConfig,
     frames: dict[str, np.ndarray] | None = None,
     *,

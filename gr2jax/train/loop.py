@@ -29,6 +29,7 @@ from gr2jax import checkpoint
 from gr2jax.config import config_differences, weight_config
 from gr2jax.errors import PAUSED_EXIT_STATUS, JobFailed  # noqa: F401  (the jobs' paused status)
 from gr2jax.fileio import atomic_write_text
+from gr2jax.locks import exclusive
 from gr2jax.parallel import cached_data_parallel, make_mesh
 
 
@@ -135,7 +136,13 @@ def restore_or_init(
     return state, step
 
 
-def train(
+def train(*, run_dir: str | Path, **kw) -> dict:
+    """Run (or resume) training in `run_dir`, its only writer (gr2jax/locks.py): see `_train`."""
+    with exclusive(run_dir, "training run", option="run_dir"):
+        return _train(run_dir=run_dir, **kw)
+
+
+def _train(
     *,
     run_dir: str | Path,
     init_state: dict,

@@ -214,9 +214,17 @@ def tokenizer_checkpoint(tokenizer: str) -> Path:
     return checkpoint.resolve_step_dir(tokenizer, "tokenizer checkpoint").resolve()
 
 
-def dataset_fingerprint(ds) -> str:
-    """The dataset's kind and episode lengths, hashed: another dataset at the same path (or the
-    same one at another path) is told apart without reading any frame."""
+CONTENT_PREFIX = "content:"  # a fingerprint of the episodes' contents, not only their lengths
+
+
+def dataset_fingerprint(ds, content: bool = True) -> str:
+    """The dataset's identity: the content fingerprint its writer computed as the episodes were
+    written (meta.json "fingerprint", gr2jax.data.store.episode_digest), else (datasets written
+    before it existed, or `content=False`) its kind and episode lengths, hashed. Another dataset
+    at the same path (regenerated in place with equal lengths, too) or the same one at another
+    path is told apart without reading any frame."""
+    if content and ds.meta.get("fingerprint"):
+        return CONTENT_PREFIX + ds.meta["fingerprint"][:16]
     lengths = [int(n) for n in ds.episode_lengths]
     return hashlib.sha1(f"{ds.kind}:{lengths}".encode()).hexdigest()[:16]
 
@@ -224,10 +232,12 @@ def dataset_fingerprint(ds) -> str:
 def check_same_dataset(run_dir: str, ds, data: str) -> None:
     """Resuming `run_dir` on another dataset than its checkpoint's would silently continue (or,
     finished, do nothing) on other data: refused before any token store is built. Checkpoints
-    from before the fingerprint was saved are not checked."""
+    from before the fingerprint was saved are not checked; those that saved the lengths-only
+    fingerprint are checked against it."""
     saved = _latest_meta(run_dir).get("metadata", {})
     had = saved.get("dataset_fingerprint")
-    if had is not None and had != dataset_fingerprint(ds):
+    now = dataset_fingerprint(ds, content=str(had).startswith(CONTENT_PREFIX))
+    if had is not None and had != now:
         raise ConfigError(
             f"run_dir={run_dir} was trained on dataset {saved.get('dataset')}; data={data} holds "
             "other episodes: name another run_dir= for a run on this dataset"
@@ -318,11 +328,12 @@ def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
             "of another dataset (rebuild the store from this one, or leave token_store= out)"
         )
     lengths = ds.episode_lengths
-    if not built_from_these_episodes(meta, lengths):
+    if not built_from_these_episodes(meta, lengths, ds.meta.get("fingerprint")):
         raise ConfigError(
             f"{where} has {meta['episodes']} episodes of lengths {meta['lengths'][:5]}..., "
-            f"dataset {ds.path} now has {len(lengths)} of lengths {list(lengths[:5])}...: the "
-            "dataset changed since the store was built; rebuild it"
+            f"dataset {ds.path} now has {len(lengths)} of lengths {list(lengths[:5])}... (content "
+            f"fingerprint then {meta.get('source_fingerprint')}, now {ds.meta.get('fingerprint')}"
+            "): the dataset changed since the store was built; rebuild it"
         )
     return str(store)
 
@@ -637,7 +648,9 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     else:
         from gr2jax.tokenizer.store import ensure_token_store
 
-        token_store = ensure_token_store(cfg.data, tokenizer, tokenizer_step, ds.episode_lengths)
+        token_store = ensure_token_store(
+            cfg.data, tokenizer, tokenizer_step, ds.episode_lengths, ds.meta.get("fingerprint")
+        )
     tmeta, codes, grid = _load_tokens(token_store)
     # code_patch=0 follows the run's own checkpoint when resuming, else the pre-trained model.
     model_cfg = model_config(cfg, tmeta, grid, saved_run_model(cfg.run_dir) or pre_model)

@@ -7,6 +7,7 @@ fails at everything else, which exercises success filtering.
 One Runner (16 x 16 cameras, 4 worlds, 16-step chunks) is compiled for the whole module.
 """
 
+import contextlib
 import dataclasses
 import importlib.util
 import json
@@ -306,6 +307,26 @@ def test_policy_that_never_succeeds_yields_no_dataset(runner, tmp_path):
     assert not gen._progress_file(path).exists()
 
 
+@contextlib.contextmanager
+def _crash_at_third_episode(monkeypatch):
+    """A kill while the third episode is written (the chain's second subtask of the resume
+    plans below, after the single finished)."""
+    real_add = DatasetWriter.add_episode
+    calls = []
+
+    def crash_on_third(self, **kw):
+        calls.append(kw["source"])
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real_add(self, **kw)
+
+    monkeypatch.setattr(DatasetWriter, "add_episode", crash_on_third)
+    try:
+        yield
+    finally:
+        monkeypatch.undo()
+
+
 def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
     cfg = tiny()
     plan = [
@@ -313,19 +334,9 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
         _single(1, "lift_red_block_table", variant="A"),
     ]
     path = tmp_path / "resume"
-    real_add = DatasetWriter.add_episode
-    calls = []
-
-    def crash_on_third(self, **kw):
-        calls.append(kw["source"])
-        if len(calls) == 3:  # the chain's second subtask, after the single finished
-            raise KeyboardInterrupt
-        return real_add(self, **kw)
-
-    monkeypatch.setattr(DatasetWriter, "add_episode", crash_on_third)
     with pytest.raises(KeyboardInterrupt):
-        _run(cfg, path, runner, rollouts=plan)
-    monkeypatch.undo()
+        with _crash_at_third_episode(monkeypatch):
+            _run(cfg, path, runner, rollouts=plan)
     progress = json.loads(gen._progress_file(path).read_text())
     assert progress["done"] == [1] and progress["episodes"] == 1
     assert len(list((path.with_name("resume.partial") / "episodes").iterdir())) == 2
@@ -358,19 +369,9 @@ def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_enc
         _single(1, "lift_red_block_table", variant="A"),
     ]
     path = tmp_path / "coded"
-    real_add = DatasetWriter.add_episode
-    calls = []
-
-    def crash_on_third(self, **kw):
-        calls.append(kw["source"])
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real_add(self, **kw)
-
-    monkeypatch.setattr(DatasetWriter, "add_episode", crash_on_third)
     with pytest.raises(KeyboardInterrupt):
-        _run(cfg, path, runner, rollouts=plan, tokenizer=tokenizer)
-    monkeypatch.undo()
+        with _crash_at_third_episode(monkeypatch):
+            _run(cfg, path, runner, rollouts=plan, tokenizer=tokenizer)
     result, said = _run(cfg, path, runner, rollouts=plan, tokenizer=tokenizer)
     store = result.token_store
     assert (

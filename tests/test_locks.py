@@ -1,0 +1,82 @@
+"""One writer per directory (gr2jax/locks.py): a second writer is refused at once in one line,
+a lock whose owner died is taken over with a note, and the training loop, dataset generation
+and tokenisation each hold theirs."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from gr2jax import locks
+from gr2jax.errors import InputError
+
+
+def test_a_second_writer_is_refused_naming_the_owner(tmp_path):
+    run = tmp_path / "run"
+    with locks.exclusive(run, "training run", option="run_dir") as lock:
+        owner = json.loads(lock.read_text())
+        assert owner["pid"] == os.getpid() and lock == tmp_path / "run.lock"
+        with pytest.raises(InputError, match=rf"another training run \(pid {os.getpid()} on "):
+            with locks.exclusive(run, "training run", option="run_dir"):
+                pass
+    assert lock.read_text() == ""  # a clean end leaves nothing to take over
+    with locks.exclusive(run, "training run", option="run_dir"):
+        pass  # free again
+
+
+def test_the_lock_sits_beside_the_folder_and_creates_none(tmp_path):
+    data = tmp_path / "demos_default"
+    with locks.exclusive(data, "dataset generation", option="out") as lock:
+        assert lock == tmp_path / "demos_default.lock" and not data.exists()
+
+
+def test_another_process_is_refused_and_a_killed_owners_lock_is_taken_over(tmp_path, capsys):
+    run = tmp_path / "run"
+    holder = textwrap.dedent(
+        f"""
+        import sys, time
+        from gr2jax import locks
+        with locks.exclusive({str(run)!r}, "training run", option="run_dir"):
+            print("held", flush=True)
+            time.sleep(60)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", holder], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        with pytest.raises(InputError, match=rf"pid {proc.pid} on .*name another run_dir="):
+            with locks.exclusive(run, "training run", option="run_dir"):
+                pass
+    finally:
+        proc.kill()
+        proc.wait()
+    with locks.exclusive(run, "training run", option="run_dir"):  # the kernel freed it
+        pass
+    assert f"taking over the lock left by pid {proc.pid}" in capsys.readouterr().err
+
+
+def test_the_writers_hold_their_locks(tmp_path):
+    """Each entry point's writer is refused while another holds its folder, before any work."""
+    from gr2jax.data import generate as gen
+    from gr2jax.tokenizer.store import tokenize_dataset
+    from gr2jax.train import loop
+
+    run = tmp_path / "run"
+    with locks.exclusive(run, "training run", option="run_dir"):
+        with pytest.raises(InputError, match="being written by another training run"):
+            loop.train(
+                run_dir=run, init_state={}, train_step=None, batch_fn=None, loop=None, config={}
+            )
+    data = tmp_path / "demos"
+    with locks.exclusive(data, "dataset generation", option="out"):
+        with pytest.raises(InputError, match="being written by another dataset generation"):
+            gen.generate_demos(gen.get_data_config("default"), data, rollouts=[], progress=False)
+    store = tmp_path / "codes"
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "tokenizer_default"
+    with locks.exclusive(store, "tokenisation", option="out"):
+        with pytest.raises(InputError, match="being written by another tokenisation"):
+            tokenize_dataset("synthetic:4", shipped, store, progress=False)
