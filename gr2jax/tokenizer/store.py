@@ -26,7 +26,7 @@ from gr2jax.config import ConfigError, to_dict
 from gr2jax.locks import exclusive
 from gr2jax.tokenizer.data import DataError, dataset_views, is_synthetic, iter_episodes
 from gr2jax.tokenizer.model import check_frame_shape, encode
-from gr2jax.tokenizer.report import _call_size, _padded
+from gr2jax.tokenizer.report import _padded
 from gr2jax.tokenizer.train import Tokenizer, load_tokenizer
 
 STORE_FORMAT = 1
@@ -291,8 +291,10 @@ class PackedEncoder:
         flat = np.concatenate(self.frames) if len(self.frames) > 1 else self.frames[0]
         take, rest = flat[:n], flat[n:]
         self.frames, self.queued = ([rest] if len(rest) else []), len(rest)
-        # The last call of a dataset is padded to a power of two only (report._call_size).
-        x = _padded(take, self.batch if n == self.batch else _call_size(n, self.batch))
+        # A partial call (a flush) is padded to the full batch: one compiled shape, although
+        # a generation flushes after every chunk (a power-of-two size per flush compiled up
+        # to 12 programs at 4,096; the padding costs at most one batch's encode per flush).
+        x = _padded(take, self.batch)
         codes = encode(self.tok.params, jnp.asarray(x), self.tok.cfg, self.view)
         done = self._collect()  # the previous call's codes, while this one runs
         self.in_flight = (codes, n)

@@ -289,16 +289,29 @@ def refuse_new_tokenizer(tokenizer: str, runs: list[tuple[str, str]]) -> None:
 def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> None:
     """Refuse a GR-2 checkpoint in `run` (a run dir or step dir) whose codes came from another
     tokenizer than this job's: another tokenizer's code 17 is another picture, so resuming or
-    fine-tuning on it would silently start over."""
-    recorded = recorded_tokenizer(run)
+    fine-tuning on it would silently start over. Where the recorded step dir is gone (rotated by
+    keep_checkpoints, moved), the recorded weights hash decides; a checkpoint from before the
+    hash was recorded is trusted with a warning."""
+    metadata = _latest_meta(run).get("metadata", {})
+    recorded = metadata.get("tokenizer") or None
     if not recorded:
         return
-    if not Path(recorded).is_dir():  # moved or deleted: nothing to compare with
-        print(
-            f"warning: {role}={run} records tokenizer {recorded}, which no longer exists; "
-            f"trusting that {tokenizer_step} is the same tokenizer",
-            file=sys.stderr,
-        )
+    if not Path(recorded).is_dir():  # moved or deleted: compare the weights' hash instead
+        digest = metadata.get("tokenizer_sha256")
+        if digest is None:
+            print(
+                f"warning: {role}={run} records tokenizer {recorded}, which no longer exists "
+                f"(and no weights hash); trusting that {tokenizer_step} is the same tokenizer",
+                file=sys.stderr,
+            )
+            return
+        if checkpoint.arrays_digest(tokenizer_step) != digest:
+            raise ConfigError(
+                f"{role}={run} was trained on the codes of tokenizer {recorded} (gone; weights "
+                f"sha256 {digest[:12]}), and this job's tokenizer {tokenizer_step} has other "
+                "weights: another tokenizer's codes mean other pictures. "
+                + _keep_codes_hint(recorded, role)
+            )
         return
     if not checkpoint.same_checkpoint(recorded, tokenizer_step):
         raise ConfigError(
@@ -717,6 +730,9 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         "instruction_sha256": text_hashes(ds.instructions),  # the texts, not the table file
         "views": list(model_cfg.views),
         "tokenizer": tmeta["tokenizer"]["checkpoint"],
+        # Its weights' identity: a run resumed after the recorded step dir was rotated away or
+        # moved is checked against it (check_same_tokenizer).
+        "tokenizer_sha256": checkpoint.arrays_digest(tokenizer_step),
         "token_store": token_store,
         "dataset": str(cfg.data),
         "dataset_fingerprint": dataset_fingerprint(ds),

@@ -481,7 +481,17 @@ def test_a_model_keeps_the_tokenizer_its_codes_came_from(tiny_runs, tmp_path, ca
     # ... another one is refused, naming the tokenizer the checkpoint was trained with.
     with pytest.raises(ConfigError, match="trained on the codes of tokenizer .*another run_dir"):
         check_same_tokenizer(root / "pre", other, "run_dir")
-    # A recorded tokenizer that no longer exists cannot be compared: trusted, with a warning.
+    # A recorded tokenizer that no longer exists (rotated away, moved) is compared by the
+    # weights hash the run recorded: a copy of it is accepted, another tokenizer refused ...
+    saved = checkpoint.resolve_step_dir(root / "pre")
+    digest = checkpoint.read_meta(saved)["metadata"]["tokenizer_sha256"]
+    assert digest == checkpoint.arrays_digest(tokenizer_checkpoint(root / "tok"))
+    gone = {"tokenizer": "/gone", "tokenizer_sha256": digest}
+    checkpoint.save(tmp_path / "rotated", 1, {"w": np.zeros(2)}, metadata=gone)
+    check_same_tokenizer(tmp_path / "rotated", copy, "run_dir")
+    with pytest.raises(ConfigError, match=r"tokenizer /gone \(gone; weights sha256 "):
+        check_same_tokenizer(tmp_path / "rotated", other, "run_dir")
+    # ... and a checkpoint from before the hash was recorded is trusted, with a warning.
     checkpoint.save(tmp_path / "moved", 1, {"w": np.zeros(2)}, metadata={"tokenizer": "/gone"})
     check_same_tokenizer(tmp_path / "moved", other, "run_dir")
     assert "no longer exists" in capsys.readouterr().err
