@@ -2,13 +2,15 @@
 steady, from one process that a user would run.
 
     python benchmarks/bench_datagen.py demos=20000 video=4096 batch=4096 \
-        out=benchmarks/results/datagen_h200.json
+        tokenizer=checkpoints/tokenizer_default out=benchmarks/results/datagen_h200.json
 
 One Runner (the large preset's execution settings, `batch` worlds) serves three generations in
 a row, into a temporary folder: a warm-up of one single-task rollout per variant (compiles the
 reset and the chunk: `compile_s`), then `demos` demonstrations (`make_data demos=N`'s split) and
-`video` video rollouts. Each set is deleted once measured (20,000 demonstrations with two 64x64
-cameras are about 49 GB of frames) unless `keep=DIR` keeps them there. `*_per_s` divide by the
+`video` video rollouts; with `tokenizer=` every frame is also encoded in the same pass (each
+set's token store, as `make_data tokenizer=` and the one-lease recipe make it). Each set is
+deleted once measured (20,000 demonstrations with two 64x64 cameras are about 49 GB of frames)
+unless `keep=DIR` keeps them there. `*_per_s` divide by the
 wall-clock from the process start to that set's end (the warm-up, and for clips the
 demonstrations too, included: what a user waits for); `*_per_s_steady` by that set's own
 wall-clock (compiled, refilled worlds).
@@ -32,7 +34,15 @@ from gr2jax.config import apply_overrides, key_value_pairs, parse_value  # noqa:
 from gr2jax.data import generate as gen  # noqa: E402
 from gr2jax.fileio import atomic_write_text  # noqa: E402
 
-KEYS = {"demos": int, "video": int, "batch": int, "variants": str, "out": str, "keep": str}
+KEYS = {
+    "demos": int,
+    "video": int,
+    "batch": int,
+    "variants": str,
+    "out": str,
+    "keep": str,
+    "tokenizer": str,
+}
 
 
 def config(args: dict, demos: int, video: int) -> gen.DataConfig:
@@ -53,7 +63,7 @@ def config(args: dict, demos: int, video: int) -> gen.DataConfig:
 def main(argv: list[str]) -> None:
     gpu = jax.default_backend() == "gpu"
     args = {"demos": 20000 if gpu else 8, "video": 4096 if gpu else 4, "batch": 4096 if gpu else 8}
-    args |= {"variants": "ABCD", "out": "datagen.json", "keep": ""}
+    args |= {"variants": "ABCD", "out": "datagen.json", "keep": "", "tokenizer": ""}
     for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
         args[k] = parse_value(v, KEYS[k], where=k)
     cfg = config(args, args["demos"], args["video"])
@@ -63,15 +73,16 @@ def main(argv: list[str]) -> None:
     warm = apply_overrides(  # one single-task rollout per variant: the compiles
         cfg, ["demos.singles_per_variant=1", "demos.chains_per_variant=0"]
     )
-    gen.generate_demos(warm, root / "warm_demos", runner=runner, progress=False, say=say)
+    codes = {"tokenizer": args["tokenizer"] or None}
+    gen.generate_demos(warm, root / "warm_demos", runner=runner, progress=False, say=say, **codes)
     compile_s = time.perf_counter() - T_START
     t0 = time.perf_counter()
-    demos = gen.generate_demos(cfg, root / "demos", runner=runner, progress=False, say=say)
+    demos = gen.generate_demos(cfg, root / "demos", runner=runner, progress=False, say=say, **codes)
     demos_s, demos_end = time.perf_counter() - t0, time.perf_counter() - T_START
     if not args["keep"]:  # 20k demonstrations' frames are ~49 GB: free the disk for the video
         shutil.rmtree(root, ignore_errors=True)
     t0 = time.perf_counter()
-    clips = gen.generate_video(cfg, root / "video", runner=runner, progress=False, say=say)
+    clips = gen.generate_video(cfg, root / "video", runner=runner, progress=False, say=say, **codes)
     clips_s, clips_end = time.perf_counter() - t0, time.perf_counter() - T_START
     device = jax.devices()[0]
     report = {
@@ -80,6 +91,7 @@ def main(argv: list[str]) -> None:
         "batch": cfg.batch,
         "chunk": cfg.chunk,
         "variants": "".join(cfg.variants),
+        "codes_in_pass": args["tokenizer"] or None,
         "asked": {"demos": args["demos"], "video_rollouts": args["video"]},
         "demos": demos.num_episodes,
         "demos_per_s": demos.num_episodes / demos_end,

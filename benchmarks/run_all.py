@@ -131,6 +131,7 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             f"demos={2000 if quick else 20000}",
             f"video={1024 if quick else 4096}",
             "batch=4096",
+            "tokenizer=checkpoints/tokenizer_default",  # codes in the pass, as the recipe runs
             f"out={out('datagen')}",
         ]
     if gpu:  # cuDNN against our XLA attention, the StepCausal pattern included
