@@ -258,18 +258,22 @@ def save(
         else:
             for i, group in enumerate(groups, 1):
                 save_file(group, str(tmp / f"arrays-{i:05d}-of-{len(groups):05d}.safetensors"))
+        for f in array_files(tmp):
+            _fsync(f)
         meta = {
             "format_version": FORMAT_VERSION,
             "step": step,
             "config": config or {},
             "metadata": metadata or {},
             "structure": _encode_structure(state),
+            "arrays_sha256": file_digests(tmp),
         }
         with open(tmp / META, "w") as f:
             json.dump(meta, f, indent=1, sort_keys=True)
             f.flush()
             os.fsync(f.fileno())
         replace_dir(tmp, final)
+        _fsync(run_dir)  # the rename itself survives a power cut
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -323,9 +327,60 @@ def _check_fits(restored: Any, target: Any, source: Path) -> None:
         )
 
 
-def read_arrays(step_dir: Path) -> dict[str, np.ndarray]:
-    """The step's arrays file; a truncated or foreign one (an interrupted copy of a run) is a
-    CheckpointError naming it, not safetensors' own exception."""
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def file_digests(step_dir: str | Path) -> dict[str, str]:
+    """sha256 of each arrays file of a step dir, by file name (what meta.json records)."""
+    return {f.name: _file_digest(f) for f in array_files(step_dir)}
+
+
+def verify(step_dir: str | Path, meta: dict | None = None) -> None:
+    """CheckpointError naming the first arrays file whose bytes are not those saved (a flipped
+    bit, a truncated or swapped copy). Checkpoints saved before the checksums were recorded
+    pass unverified."""
+    step_dir = Path(step_dir)
+    recorded = (meta if meta is not None else read_meta(step_dir)).get("arrays_sha256")
+    if not recorded:
+        return
+    have = {f.name: f for f in array_files(step_dir)}
+    for name, digest in sorted(recorded.items()):
+        if name not in have:
+            raise CheckpointError(f"{step_dir}: {name} is missing; the checkpoint is damaged")
+        if _file_digest(have[name]) != digest:
+            raise CheckpointError(
+                f"{have[name]}: its bytes differ from those saved (sha256 mismatch); the "
+                "checkpoint is damaged: restore the copy, or use an earlier step_* directory"
+            )
+
+
+def latest_intact_step(run_dir: str | Path, say=None) -> int | None:
+    """The newest step of `run_dir` whose meta.json reads and whose arrays match their
+    checksums; each damaged newer step is named through `say` (default stderr) and skipped,
+    so a resume falls back instead of failing or training on flipped bytes."""
+    import sys
+
+    say = say or (lambda m: print(m, file=sys.stderr))
+    for step in reversed(list_steps(run_dir)):
+        try:
+            verify(step_dir(run_dir, step))
+            return step
+        except CheckpointError as e:
+            say(f"note: skipping a damaged checkpoint: {e}")
+    return None
+
+
+def read_arrays(step_dir: Path, meta: dict | None = None) -> dict[str, np.ndarray]:
+    """The step's arrays file, checked against its recorded checksums; a damaged, truncated or
+    foreign one (an interrupted copy of a run) is a CheckpointError naming it, not
+    safetensors' own exception."""
+    if (Path(step_dir) / META).is_file():
+        verify(step_dir, meta)
     files = array_files(step_dir) or [step_dir / ARRAYS]
     arrays = {}
     for f in files:
@@ -347,7 +402,7 @@ def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:
     """
     path = resolve_step_dir(path)
     meta = read_meta(path)
-    arrays = read_arrays(path)
+    arrays = read_arrays(path, meta)
     state = _decode_structure(meta["structure"], arrays, "")
     if target is not None:
         _check_fits(state, target, path)

@@ -104,6 +104,11 @@ def test_a_truncated_arrays_file_is_named(tmp_path):
     path = checkpoint.save(tmp_path, 1, {"x": jnp.ones(64)})
     arrays = path / "arrays.safetensors"
     arrays.write_bytes(arrays.read_bytes()[:40])  # an interrupted copy
+    with pytest.raises(checkpoint.CheckpointError, match="arrays.safetensors: its bytes differ"):
+        checkpoint.restore(tmp_path)  # caught by its checksum
+    meta = json.loads((path / "meta.json").read_text())
+    del meta["arrays_sha256"]  # saved before checksums: safetensors' own check names it
+    (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="arrays.safetensors: not a readable"):
         checkpoint.restore(tmp_path)
 

@@ -546,9 +546,9 @@ def _train(
     run_dir = Path(cfg.run_dir)
     metadata = _metadata(cfg, frames)
 
-    start = checkpoint.latest_step(run_dir) or 0
+    start = checkpoint.latest_intact_step(run_dir) or 0  # a damaged newest step: the one before
     if start:
-        state, _ = restore_state(run_dir, cfg)
+        state, _ = restore_state(checkpoint.step_dir(run_dir, start), cfg)
     else:
         state = init_state(jax.random.PRNGKey(cfg.seed), cfg)
     end = cfg.steps if stop_at is None else min(stop_at, cfg.steps)

@@ -113,7 +113,7 @@ def restore_or_init(
 
     model_defaults: the model config's defaults as a dict, for checkpoints saved before a field
     existed (they had its default)."""
-    step = checkpoint.latest_step(run_dir)
+    step = checkpoint.latest_intact_step(run_dir)  # a damaged newest step: the one before
     if step is None:
         return init_state, 0
     meta = checkpoint.read_meta(checkpoint.step_dir(run_dir, step))

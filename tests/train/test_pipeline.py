@@ -464,6 +464,9 @@ def _tokenizer_copy(root, dest, *, perturb: bool):
         name = sorted(k for k in tensors if "params" in k)[0]
         tensors[name] = tensors[name] + 1.0
         save_file(tensors, path)
+        meta = json.loads((path.parent / checkpoint.META).read_text())  # a real other
+        meta["arrays_sha256"] = checkpoint.file_digests(path.parent)  # tokenizer, not a damaged one
+        (path.parent / checkpoint.META).write_text(json.dumps(meta))
     return dest
 
 
