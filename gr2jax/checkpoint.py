@@ -375,11 +375,13 @@ def latest_intact_step(run_dir: str | Path, say=None) -> int | None:
     return None
 
 
-def read_arrays(step_dir: Path, meta: dict | None = None) -> dict[str, np.ndarray]:
-    """The step's arrays file, checked against its recorded checksums; a damaged, truncated or
-    foreign one (an interrupted copy of a run) is a CheckpointError naming it, not
-    safetensors' own exception."""
-    if (Path(step_dir) / META).is_file():
+def read_arrays(
+    step_dir: Path, meta: dict | None = None, *, verified: bool = False
+) -> dict[str, np.ndarray]:
+    """The step's arrays file, checked against its recorded checksums (unless `verified`); a
+    damaged, truncated or foreign one (an interrupted copy of a run) is a CheckpointError
+    naming it, not safetensors' own exception."""
+    if not verified and (Path(step_dir) / META).is_file():
         verify(step_dir, meta)
     files = array_files(step_dir) or [step_dir / ARRAYS]
     arrays = {}
@@ -394,15 +396,18 @@ def read_arrays(step_dir: Path, meta: dict | None = None) -> dict[str, np.ndarra
     return arrays
 
 
-def restore(path: str | Path, target: Any | None = None) -> tuple[Any, dict]:
+def restore(
+    path: str | Path, target: Any | None = None, *, verified: bool = False
+) -> tuple[Any, dict]:
     """Load a checkpoint directory (a `step_*` dir, or a run dir: its latest step).
 
     Returns (state, meta). With `target` (a pytree of arrays or ShapeDtypeStructs), the state is
     checked leaf by leaf and returned with the target's tree structure and dtypes.
+    `verified`: the caller has just checked the checksums (`latest_intact_step`): not again.
     """
     path = resolve_step_dir(path)
     meta = read_meta(path)
-    arrays = read_arrays(path, meta)
+    arrays = read_arrays(path, meta, verified=verified)
     state = _decode_structure(meta["structure"], arrays, "")
     if target is not None:
         _check_fits(state, target, path)

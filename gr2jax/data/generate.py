@@ -653,13 +653,11 @@ def _open_codes(tok, path: Path, cfg: DataConfig, writer: DatasetWriter, say):
 def _ensure_codes(tok, path: Path) -> Path:
     """A skipped (finalized) dataset's token store under `tok`, built from its frames unless it
     is there already."""
-    from gr2jax.tokenizer.store import ensure_token_store, token_store_path
+    from gr2jax.tokenizer.store import ensure_token_store
 
     ds = open_dataset(path)
-    ensure_token_store(
-        str(path), tok, Path(tok.path), ds.episode_lengths, ds.meta.get("fingerprint")
-    )
-    return token_store_path(path, tok.path)
+    fingerprint = ds.meta.get("fingerprint")
+    return Path(ensure_token_store(str(path), tok, Path(tok.path), ds.episode_lengths, fingerprint))
 
 
 def _progress_file(path: Path) -> Path:

@@ -132,7 +132,9 @@ def restore_or_init(
             f"{run_dir} holds a checkpoint of another model config ({diff}; saved -> this "
             "run). Use another run_dir or the same config."
         )
-    state, _ = checkpoint.restore(checkpoint.step_dir(run_dir, step), target=init_state)
+    state, _ = checkpoint.restore(
+        checkpoint.step_dir(run_dir, step), target=init_state, verified=True
+    )
     return state, step
 
 
