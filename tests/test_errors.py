@@ -106,3 +106,26 @@ def test_make_data_with_a_missing_tokenizer_is_one_line_before_anything_is_writt
     err = capsys.readouterr().err
     assert err.startswith("make_data: tokenizer checkpoint path") and err.count("\n") == 1
     assert not out.exists() or not any(out.iterdir())  # no staging, no progress record
+
+
+def test_a_truncated_codes_file_in_a_token_store_is_a_data_error_naming_it(tmp_path):
+    import json
+
+    import numpy as np
+
+    from gr2jax.tokenizer.store import STORE_FORMAT, episode_file, load_token_store
+
+    store = tmp_path / "codes"
+    (store / "static").mkdir(parents=True)
+    good = np.zeros((5, 4, 4), np.uint16)
+    for i in range(2):
+        np.save(store / episode_file("static", i), good)
+    meta = {"format": STORE_FORMAT, "source": "x", "tokenizer": {"checkpoint": "t"}}
+    meta |= {"views": {"static": {}}, "episodes": 2, "lengths": [5, 5]}
+    (store / "meta.json").write_text(json.dumps(meta))
+    assert load_token_store(store)[1]["static"][1].shape == (5, 4, 4)
+    broken = store / episode_file("static", 1)
+    broken.write_bytes(broken.read_bytes()[:90])  # an interrupted copy
+    with pytest.raises(DataError, match=r"episode_000001\.npy: not a readable codes file"):
+        load_token_store(store)
+    assert issubclass(DataError, errors.InputError)  # exit 2

@@ -388,7 +388,19 @@ def load_token_store(path: str | Path) -> tuple[dict, dict[str, list[np.ndarray]
     path = Path(path)
     meta = read_store_meta(path)
     codes = {
-        v: [np.load(path / episode_file(v, i), mmap_mode="r") for i in range(meta["episodes"])]
+        v: [_load_codes(path / episode_file(v, i)) for i in range(meta["episodes"])]
         for v in meta["views"]
     }
     return meta, codes
+
+
+def _load_codes(file: Path) -> np.ndarray:
+    """One episode's codes, memory-mapped; a missing, truncated or foreign file is a DataError
+    naming it (exit 2), not numpy's own exception."""
+    try:
+        return np.load(file, mmap_mode="r")
+    except (OSError, ValueError, EOFError) as e:
+        raise DataError(
+            f"{file}: not a readable codes file ({e}); the token store is damaged: rebuild it "
+            "(delete the store; training rebuilds it) or restore the copy"
+        ) from None
