@@ -826,7 +826,7 @@ def _write(
         _progress_file(path).unlink(missing_ok=True)
         raise GenerationError(empty_message(counters))
     ds = writer.finalize(info={"generation": counters})
-    store = codes.finalize() if codes is not None else None
+    store = codes.finalize(ds.meta.get("fingerprint")) if codes is not None else None
     _progress_file(path).unlink(missing_ok=True)
     say(f"{path}: {len(ds)} episodes, {ds.meta['num_steps']} steps ({time.time() - t0:.0f} s)")
     if store is not None:

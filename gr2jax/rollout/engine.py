@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gr2jax.rollout.policy import Policy, expert_policy
+from gr2jax.rollout.policy import Policy, expert_policy, tree_where
 
 
 class EngineShape(NamedTuple):
@@ -100,16 +100,6 @@ class Checked(NamedTuple):
     start: Any
 
 
-def where_tree(mask, new, old):
-    """Per-leaf select of pytrees (mask: scalar, or [B] broadcast over trailing axes)."""
-
-    def pick(a, b):
-        m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
-        return jnp.where(m, a, b)
-
-    return jax.tree.map(pick, new, old)
-
-
 class Runner:
     """One compiled env + rollout for an EngineShape and a policy.
 
@@ -173,7 +163,7 @@ class Runner:
         rp = self._render.randomize_render_params(
             k_dr, env.model.ngeom, env.model.ncam, dr[0], dr[1], dr[2], dr[3]
         )
-        state = state._replace(render_params=where_tree(dr[4] > 0, rp, state.render_params))
+        state = state._replace(render_params=tree_where(dr[4] > 0, rp, state.render_params))
         ts = self._tasks.task_state(env, state)
         z = jnp.int32(0)
         return Slot(
@@ -201,7 +191,7 @@ class Runner:
         clip_len = jnp.maximum(p.clip_len, 1)
         fixed_cut = (p.clip_len > 0) & (s.t % clip_len == 0)
         new_clip = jnp.where(p.cut_on_achievement, s.new_segment | (s.t == 0), fixed_cut)
-        clip_start = where_tree(new_clip, now, s.clip_start)
+        clip_start = tree_where(new_clip, now, s.clip_start)
         # Relative to the clip's (segment's) first step; that step itself achieves nothing.
         clip_ok = tasks.success_all(clip_start, now) & ~new_clip
         last = p.tasks.shape[0] - 1
@@ -223,7 +213,7 @@ class Runner:
             advance=advance,
             j=j,
             task=p.tasks[jnp.minimum(j, last)],
-            start=where_tree(advance, now, s.start),
+            start=tree_where(advance, now, s.start),
         )
 
     def _move(self, s: Slot, c: Checked, action, finished):
@@ -283,7 +273,7 @@ class Runner:
 
     def _refill(self, mask, fresh: Slot, worlds: Worlds) -> Worlds:
         """Worlds in `mask` start their fresh rollout (the policy's history of them cleared)."""
-        return Worlds(where_tree(mask, fresh, worlds.slots), self.policy.reset(worlds.policy, mask))
+        return Worlds(tree_where(mask, fresh, worlds.slots), self.policy.reset(worlds.policy, mask))
 
     def _step(self, params, table, worlds: Worlds):
         policy, s = self.policy, worlds.slots

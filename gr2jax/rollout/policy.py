@@ -47,10 +47,11 @@ class Policy(NamedTuple):
 
 
 def tree_where(mask, on_true, on_false):
-    """Per-world select over two pytrees whose leaves have a leading world axis [W, ...]."""
+    """Per-world select over two pytrees whose leaves have a leading world axis [W, ...]
+    (mask [W], broadcast over trailing axes), or of one world's pytrees (a scalar mask)."""
 
     def pick(a, b):
-        m = jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(a) - mask.ndim))
+        m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (jnp.ndim(a) - jnp.ndim(mask)))
         return jnp.where(m, a, b)
 
     return jax.tree_util.tree_map(pick, on_true, on_false)

@@ -368,15 +368,18 @@ def first_mismatch(have, want, prefix: str) -> str | None:
     return f"checkpoint has parameter {prefix}/{extra[0]!r} the tokenizer lacks" if extra else None
 
 
-def restore_state(path: str | Path, cfg: TokenizerTrainConfig) -> tuple[dict, dict]:
-    """Restore a training state for `cfg`; refuse, naming fields and parameters, if it differs."""
+def restore_state(
+    path: str | Path, cfg: TokenizerTrainConfig, *, verified: bool = False
+) -> tuple[dict, dict]:
+    """Restore a training state for `cfg`; refuse, naming fields and parameters, if it differs.
+    `verified`: the caller has just checked the checksums (`checkpoint.latest_intact_step`)."""
     step_path = checkpoint.resolve_step_dir(path, "tokenizer checkpoint")
     meta = checkpoint.read_meta(step_path)
     saved_model = meta.get("config", {}).get("model", {})
     diffs = config_differences(saved_model, cfg.model)
     hint = f" (tokenizer config differs: {'; '.join(diffs)})" if diffs else ""
     target = jax.eval_shape(lambda: init_state(jax.random.PRNGKey(0), cfg))
-    raw, _ = checkpoint.restore(step_path)
+    raw, _ = checkpoint.restore(step_path, verified=verified)
     # The model parameters first, so the message names e.g. 'params/shared/encoder/conv_in/w'
     # rather than the first optimizer moment that happens to sort earlier.
     problem = first_mismatch(raw.get("params", {}), target["params"], "params")
@@ -385,7 +388,7 @@ def restore_state(path: str | Path, cfg: TokenizerTrainConfig) -> tuple[dict, di
             f"incompatible tokenizer checkpoint {step_path}: {problem}{hint}"
         )
     try:
-        state, meta = checkpoint.restore(step_path, target=target)
+        state, meta = checkpoint.restore(step_path, target=target, verified=True)  # just read
     except checkpoint.CheckpointError as e:
         raise checkpoint.CheckpointError(f"incompatible tokenizer checkpoint: {e}{hint}") from e
     if diffs:
@@ -548,7 +551,7 @@ def _train(
 
     start = checkpoint.latest_intact_step(run_dir) or 0  # a damaged newest step: the one before
     if start:
-        state, _ = restore_state(checkpoint.step_dir(run_dir, start), cfg)
+        state, _ = restore_state(checkpoint.step_dir(run_dir, start), cfg, verified=True)
     else:
         state = init_state(jax.random.PRNGKey(cfg.seed), cfg)
     end = cfg.steps if stop_at is None else min(stop_at, cfg.steps)

@@ -12,7 +12,7 @@ import pytest
 
 import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.rollout import engine
-from gr2jax.rollout.policy import expert_policy
+from gr2jax.rollout.policy import expert_policy, tree_where
 
 
 class FakeSlots(NamedTuple):
@@ -40,7 +40,7 @@ class FakeRunner:
 
     def refill(self, mask, fresh, worlds):
         self.refilled.append(np.asarray(mask).copy())
-        return engine.Worlds(engine.where_tree(mask, fresh, worlds.slots), worlds.policy | mask)
+        return engine.Worlds(tree_where(mask, fresh, worlds.slots), worlds.policy | mask)
 
     def chunk(self, worlds):
         s, recs = worlds.slots, {"rid": [], "t": [], "live": [], "done": []}
