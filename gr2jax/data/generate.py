@@ -349,6 +349,16 @@ def plan_demos(cfg: DataConfig) -> list[Rollout]:
     return out
 
 
+def longest_first(rollouts: Sequence[Rollout]) -> list[Rollout]:
+    """The rollouts in the order they start on the engine: most subtasks first (stable).
+
+    The worlds run in one batch of fixed shape, so the last rollouts to start set the tail,
+    where most worlds idle. In plan order the 5-task chains came last: on an H100, 12,000
+    demonstrations at 4,096 worlds spent 130 of 345 s on their last 600 rollouts, all chains.
+    Started first, the chains run beside the singles and the tail is about one single long."""
+    return sorted(rollouts, key=lambda r: -len(r.tasks))
+
+
 def plan_video(cfg: DataConfig) -> list[Rollout]:
     """Chains from any resettable layout, variants in turn."""
     rng = np.random.default_rng([cfg.seed, _STREAM_VIDEO])
@@ -777,7 +787,7 @@ def _write(
         runner = runner()
     check_runner(runner, cfg)
     done = set(state["done"])
-    todo = [r for r in rollouts if r.rid not in done]
+    todo = longest_first([r for r in rollouts if r.rid not in done])
     counters = state["counters"]
 
     from tqdm import tqdm

@@ -236,7 +236,9 @@ def load_gr2(
     """(policy, params, info) from a GR-2 fine-tuning checkpoint (run dir or step dir).
 
     backbone: inference overrides of the saved TransformerConfig, e.g. {"dtype": "bfloat16",
-    "attention": "cudnn"} on a GPU (parameters stay as saved); max_batch: see `gr2_policy`.
+    "attention": "cudnn"} on a GPU (parameters stay as saved); a checkpoint trained with
+    attention=cudnn runs attention=xla off a GPU unless `backbone` names one; max_batch: see
+    `gr2_policy`.
 
     info["views"] are the cameras the model reads (the env must render them, named alike) and
     info["image_size"] their square resolution (grid x the tokenizer's downsampling).
@@ -258,6 +260,12 @@ def load_gr2(
     if not isinstance(model_cfg, dict):
         raise checkpoint.CheckpointError(f"{where}: config.model (the GR2Config) is missing")
     cfg = from_dict(GR2Config, model_cfg, where=f"{where} config.model")
+    backbone = dict(backbone or {})
+    if cfg.backbone.attention == "cudnn" and "attention" not in backbone:
+        if jax.default_backend() != "gpu":
+            # Trained on a GPU with cuDNN's fused kernel (the shipped policy): the same
+            # attention through XLA, so the checkpoint evaluates on any backend.
+            backbone["attention"] = "xla"
     if backbone:
         cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, **backbone))
     metadata = meta.get("metadata", {})
@@ -311,6 +319,7 @@ def load_gr2(
         "tokenizer": tok.path,
         "views": list(cfg.views),
         "image_size": cfg.grid * tok_cfg.downsample,  # camera resolution the model expects
+        "backbone": {"dtype": cfg.backbone.dtype, "attention": cfg.backbone.attention},
         # How far ahead the video head predicts (control steps); None for a checkpoint whose
         # meta.json has no job config.
         "delta_t": meta.get("config", {}).get("job", {}).get("delta_t"),

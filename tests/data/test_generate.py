@@ -155,6 +155,10 @@ def test_plans_are_valid_deterministic_and_seeded():
     for r in chains:
         assert r.state in initial and len(r.tasks) == 5
         assert sequences.is_valid_sequence(r.state, r.tasks)
+    # The engine starts the chains first (the longest rollouts set the batch's tail), each kind
+    # in plan order.
+    started = gen.longest_first(plan)
+    assert started == chains + singles
     other = gen.plan_demos(gen.get_data_config("default", ["seed=1", "demos.chains_per_variant=3"]))
     assert [r.tasks for r in other] != [r.tasks for r in plan]
     for r in gen.plan_video(cfg):
