@@ -9,7 +9,8 @@ and is skipped when the recipe is run again, so a stopped lease resumes on a war
 
     data      demonstrations of variants A-D (make_data demos=N, the large preset's world),
               every frame encoded in the same pass with the shipped tokenizer
-              (checkpoints/tokenizer_default): the dataset and its token store
+              (checkpoints/tokenizer_default): the dataset (frames=sample: the frames of
+              every 64th episode only) and its token store
     finetune  GR-2 from scratch on the codes, actions and states (video + action losses),
               `steps` steps or `ft_seconds` of training, whichever ends first
     export    the weights alone in bf16 (no optimizer state): root/policy, what a lease brings back
@@ -50,7 +51,10 @@ SCALES = {
     "gpu": {
         "data_preset": "large",
         "data_batch": 4096,
-        "demos": 12000,
+        # 12,000 took 345 s; at 4,096 worlds the chains' ~250 s bound the stage and the
+        # singles were done by 145 s of it (benchmarks/results/datagen_h100_12k_longest_first.log)
+        "demos": 20000,
+        "frames": "sample",  # codes of every frame; frames of every 64th episode (disk: 64 GiB)
         "preset": "XS",
         "batch": 64,
         "steps": 30000,
@@ -60,7 +64,7 @@ SCALES = {
         "eval_worlds": 500,  # the 1000 sequences in two parts, each saved as it ends
         "exec": "stride:5",
         "budget_seconds": 0,  # > 0: the whole recipe's wall-clock; training gets what is left
-        "eval_reserve": 240,  # seconds kept for export + evaluation out of budget_seconds
+        "eval_reserve": 260,  # seconds kept for export + evaluation (245 s on an H100)
         "gpu": True,
     },
     # The same stages on a 2-core CPU in a few minutes; the numbers mean nothing.
@@ -68,6 +72,7 @@ SCALES = {
         "data_preset": "default",
         "data_batch": 0,
         "demos": 16,
+        "frames": "sample",
         "preset": "tiny",
         "batch": 4,
         "steps": 20,
@@ -102,6 +107,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
             *[f"out={root / 'data'}", "what=demos", "progress=false", f"demos={o['demos']}"],
             *([f"batch={o['data_batch']}"] if o["data_batch"] else []),
             f"tokenizer={TOKENIZER}",
+            f"frames={o['frames']}",
         ],
         "finetune": [
             *[PY, "experiments/finetune.py", f"preset={o['preset']}", f"data={data}"],

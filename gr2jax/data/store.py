@@ -372,6 +372,8 @@ def _check_info(info: Mapping, kind: str, file: Path) -> None:
         v = info.get(key)
         ok = isinstance(v, typ) and (typ is bool or not isinstance(v, bool))
         _expect(ok, file, key, f"got {v!r}", typ.__name__)
+    flag = info.get("frames", True)
+    _expect(isinstance(flag, bool), file, "frames", f"got {flag!r}", "bool (false: no frames)")
 
 
 def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict:
@@ -387,13 +389,17 @@ def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict
             cam in known, p, "frames", f"unknown camera {cam!r}", f"one of {sorted(known)} (meta)"
         )
     length = info["length"]
+    has_frames = info.get("frames", True)
+    if not has_frames:
+        specs = {k: v for k, v in specs.items() if not k.startswith("frames_")}
     arrays = {}
     for field, spec in specs.items():
         path = folder / f"{field}.npy"
         arrays[field] = _load_array(path, field, mmap)
         _check_array(arrays[field], spec, path, field, length)
     ep = {k: v for k, v in info.items()}
-    ep["frames"] = {cam: arrays[f"frames_{cam}"] for cam in meta["cameras"]}
+    # None: written without frames (make_data frames=sample): its codes are in a token store.
+    ep["frames"] = {cam: arrays[f"frames_{cam}"] for cam in meta["cameras"]} if has_frames else None
     if meta["kind"] == "demonstrations":
         ep.update({name: arrays[name] for name in VECTORS})
     return ep
@@ -598,6 +604,11 @@ class Dataset:
         """meta.json's record of episode i (length, task, instruction_index, variant, seed...)."""
         return self._records[i]
 
+    def has_frames(self, i: int) -> bool:
+        """Whether episode i stores its frames (False: written with make_data frames=sample
+        or none, its pictures only as codes in the token store made in the same pass)."""
+        return self._records[i].get("frames", True)
+
     def episode(self, i: int, *, mmap: bool = False) -> dict:
         """Episode i as a dict.
 
@@ -605,7 +616,7 @@ class Dataset:
         float32 [T, 24], actions float32 [T, 7], instruction, task, success, variant, seed, length,
         instruction_index. Video: frames, caption, length, instruction_index (+ source, variant,
         seed when known). With mmap=True arrays are read-only memory maps (nothing is read until
-        indexed); otherwise they are loaded.
+        indexed); otherwise they are loaded. frames is None where `has_frames(i)` is False.
         """
         if not -len(self) <= i < len(self):
             raise IndexError(f"episode {i} out of range for {len(self)} episodes in {self.path}")
@@ -804,18 +815,22 @@ class DatasetWriter:
         t = self.template
         where = Path(f"<episode {self._count}>")
         frames = ep.pop("frames")
-        _expect(isinstance(frames, Mapping), where, "frames", "not a mapping", "{camera: frames}")
-        extra = set(frames) - set(t["cameras"])
-        _expect(
-            not extra,
-            where,
-            "frames",
-            f"unknown camera {sorted(extra)}",
-            f"cameras {list(t['cameras'])}",
-        )
-        arrays = {f"frames_{c}": np.asarray(frames.get(c)) for c in t["cameras"]}
-        for c in t["cameras"]:
-            _expect(c in frames, where, f"frames.{c}", "missing", "uint8 [T, H, W, 3]")
+        arrays = {}
+        if frames is not None:  # None: a frameless episode (its pictures are codes elsewhere)
+            _expect(
+                isinstance(frames, Mapping), where, "frames", "not a mapping", "{camera: frames}"
+            )
+            extra = set(frames) - set(t["cameras"])
+            _expect(
+                not extra,
+                where,
+                "frames",
+                f"unknown camera {sorted(extra)}",
+                f"cameras {list(t['cameras'])}",
+            )
+            arrays = {f"frames_{c}": np.asarray(frames.get(c)) for c in t["cameras"]}
+            for c in t["cameras"]:
+                _expect(c in frames, where, f"frames.{c}", "missing", "uint8 [T, H, W, 3]")
         demo = t["kind"] == "demonstrations"
         for name in VECTORS:
             given = ep.get(name) is not None
@@ -827,7 +842,14 @@ class DatasetWriter:
         specs, length = _array_specs(t), None
         for field, arr in arrays.items():
             length = _check_array(arr, specs[field], where, field, length)
+        given = ep.pop("length", None)
+        if given is not None:
+            _expect(length in (None, given), where, "length", f"{given}", f"{length} (the arrays')")
+            length = given
+        _expect(length is not None, where, "length", "missing", "length= for a frameless episode")
         info = {"length": int(length)}
+        if frames is None:
+            info["frames"] = False
         keys = ("instruction", "task", "success") if demo else ("caption",)
         for key in keys:
             info[key] = ep.get(key)
@@ -855,12 +877,15 @@ class DatasetWriter:
         variant: str | None = None,
         seed: int | None = None,
         source: str | None = None,
+        length: int | None = None,
     ) -> int:
         """Validate and write one episode atomically; returns its index.
 
-        frames: {camera: uint8 [T, H, W, 3]}. Demonstrations also need robot_obs [T, 15],
-        scene_obs [T, 24], actions [T, 7] (floats, stored as float32), instruction, task and
-        success; video episodes need caption only. variant/seed/source are optional provenance.
+        frames: {camera: uint8 [T, H, W, 3]}, or None for an episode whose pictures are kept
+        only as codes (a token store; `length` = T is then needed where no vectors give it).
+        Demonstrations also need robot_obs [T, 15], scene_obs [T, 24], actions [T, 7] (floats,
+        stored as float32), instruction, task and success; video episodes need caption only.
+        variant/seed/source are optional provenance; `length`, when given, is checked.
         """
         if self._finalized:
             raise DatasetError(self.path, None, "writer already finalized", "a new DatasetWriter")
@@ -924,6 +949,8 @@ class DatasetWriter:
                 rec.update(task=info["task"], success=info["success"])
             rec["instruction_index"] = index[text]
             rec.update(variant=info.get("variant"), seed=info.get("seed"))
+            if not info.get("frames", True):
+                rec["frames"] = False
             if "source" in info:
                 rec["source"] = info["source"]
             records.append(rec)

@@ -86,6 +86,13 @@ class _DatasetEpisodes(Sequence):
     def _open(self, i: int) -> dict:
         ep = self.ds.episode(i, mmap=True)
         if self.views is None:
+            if ep["frames"] is None:
+                raise DatasetError(
+                    self.ds.path,
+                    f"episode {i}",
+                    "written without frames (make_data frames=sample)",
+                    "its codes: pass the token store made with it (token_store=)",
+                )
             views = {c: ep["frames"][c] for c in (self.cameras or ep["frames"])}
         else:
             views = dict(self.views[i])

@@ -136,9 +136,11 @@ def dataset_views(source: str) -> list[str]:
 
 
 def iter_episodes(
-    source: str, views: tuple[str, ...] | list[str] = ()
+    source: str, views: tuple[str, ...] | list[str] = (), *, skip_frameless: bool = False
 ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-    """Yield (episode index, {view: uint8 [T, H, W, 3]}) in episode order."""
+    """Yield (episode index, {view: uint8 [T, H, W, 3]}) in episode order. An episode stored
+    without frames (make_data frames=sample) is a DataError, or skipped with skip_frameless
+    (a frame sample for tokenizer training)."""
     if not source:
         raise DataError("no frame source given (set data=<store dir | frames.npz | synthetic:N>)")
     if is_synthetic(source):
@@ -160,6 +162,14 @@ def iter_episodes(
     ds = _open_store(path)
     chosen = _select_views(list(ds.meta["cameras"]), views, str(path))
     for i in range(len(ds)):
+        if not ds.has_frames(i):
+            if skip_frameless:
+                continue
+            raise DataError(
+                f"{path} episode {i} was written without frames (make_data frames=sample): "
+                "its codes exist only in the token store made in the same pass; regenerate "
+                "the dataset with frames=all to encode it with another tokenizer"
+            )
         frames = ds.episode(i, mmap=True)["frames"]  # read only the rows we take
         yield (
             i,
@@ -227,14 +237,15 @@ def load_frames(
     cover the whole dataset. `scene` names the scene (see `_scene_ids`) of each frame."""
     if stride < 0:
         raise DataError(f"frame stride must be >= 0 (0 = span the dataset), got {stride}")
-    episodes = iter_episodes(source, views)
+    episodes = iter_episodes(source, views, skip_frameless=True)  # a frame sample serves
     first = next(episodes, None)  # iter_episodes checks the source and the views first
     if _single_episode(source):  # its one episode is in memory: its length is at hand
         lengths = [] if first is None else [min(len(f) for f in first[1].values())]
         scene_of = {0: 0}
     else:  # a store: lengths and scenes from its meta.json, no frames read
         ds = _open_store(Path(source))
-        lengths, scene_of = [int(n) for n in ds.episode_lengths], _scene_ids(ds)
+        framed = [i for i in range(len(ds)) if ds.has_frames(i)]
+        lengths, scene_of = [int(ds.episode_lengths[i]) for i in framed], _scene_ids(ds)
     if stride == 0:
         stride = spanning_stride(lengths, max_frames)
     chunks: dict[str, list[np.ndarray]] = {}

@@ -405,6 +405,55 @@ def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_enc
     assert rerun.skipped and rerun.token_store == store
 
 
+def test_frames_sample_keeps_every_kth_episodes_frames_and_every_frames_codes(
+    runner, tmp_path, monkeypatch
+):
+    """make_data frames=sample tokenizer=: every frame is encoded, but only every
+    FRAME_SAMPLE_EVERY-th episode keeps its frames on disk; training reads the codes."""
+    from gr2jax.data.store import DatasetError
+    from gr2jax.data.windows import dataset_episodes
+    from gr2jax.tokenizer import store as token_store
+    from gr2jax.tokenizer.data import DataError, load_frames
+    from gr2jax.tokenizer.train import load_tokenizer
+
+    tokenizer = REPO / "checkpoints" / "tokenizer_default"
+    plan = [
+        _single(0, ("lift_red_block_table", "lift_blue_block_table")),
+        _single(1, "lift_red_block_table", variant="A"),
+    ]
+    with pytest.raises(ConfigError, match="needs tokenizer="):
+        _run(tiny("frames=sample"), tmp_path / "no_tok", runner, rollouts=plan)
+    assert not (tmp_path / "no_tok").exists() and not list(tmp_path.iterdir())
+    assert gen.config_hash(tiny("frames=sample"), "demos", "x") != gen.config_hash(
+        tiny(), "demos", "x"
+    )
+    monkeypatch.setattr(gen, "FRAME_SAMPLE_EVERY", 2)
+    path = tmp_path / "sampled"
+    result, _ = _run(tiny("frames=sample"), path, runner, rollouts=plan, tokenizer=tokenizer)
+    ds = open_dataset(path)
+    assert len(ds) == 3
+    assert [ds.has_frames(i) for i in range(3)] == [True, False, True]
+    assert not list((path / ds.record(1)["file"]).glob("frames_*"))
+    assert ds.episode(1)["frames"] is None and ds.episode(1)["actions"].shape[1] == 7
+    meta, codes = token_store.load_token_store(result.token_store)
+    assert meta["lengths"] == [int(n) for n in ds.episode_lengths]
+    tok = load_tokenizer(tokenizer)
+    for i in (0, 2):  # the kept frames are the ones the codes were made from (encoded alone,
+        # not packed into the store's batches, a few codes on a rounding boundary differ)
+        frames = ds.episode(i)["frames"]["static"]
+        assert np.mean(codes["static"][i] == tok.encode(frames, "static")) > 0.95
+    views = [{v: codes[v][i] for v in codes} for i in range(len(ds))]
+    assert dataset_episodes(ds, views=views)[1]["views"]["wrist"].shape[0] == len(
+        ds.episode(1)["actions"]
+    )
+    with pytest.raises(DatasetError, match="written without frames"):
+        dataset_episodes(ds)[1]
+    with pytest.raises(DataError, match="episode 1 was written without frames"):
+        token_store.tokenize_dataset(str(path), tokenizer, tmp_path / "again", progress=False)
+    frames, _ = load_frames(str(path), ["static"], 10_000)  # a tokenizer trains on the sample
+    assert len(frames["static"]) == int(ds.episode_lengths[0] + ds.episode_lengths[2])
+
+
 def test_a_damaged_meta_is_named_and_a_torn_progress_file_restarts_the_staging(tmp_path):
     from gr2jax.data.store import DatasetError
 

@@ -83,6 +83,31 @@ def test_video_round_trip(tmp_path):
         )
 
 
+def test_frameless_episodes_round_trip_and_need_a_length_without_vectors(
+    tmp_path, episodes, template
+):
+    """frames=None: an episode whose pictures live only as codes (make_data frames=sample)."""
+    with DatasetWriter(tmp_path / "d", template) as w:
+        w.add_episode(**episodes[0])
+        w.add_episode(**dict(episodes[1], frames=None))
+    ds = open_dataset(tmp_path / "d")
+    assert [ds.has_frames(i) for i in range(2)] == [True, False]
+    assert ds.meta["episodes"][1]["frames"] is False and "frames" not in ds.meta["episodes"][0]
+    got = ds.episode(1, mmap=True)
+    assert got["frames"] is None
+    np.testing.assert_array_equal(got["actions"], episodes[1]["actions"])
+    assert ds.meta["fingerprint"]
+    ds.validate()
+    tmpl = {"kind": "video", "cameras": {"static": [8, 8]}, "control_rate_hz": 10}
+    w = DatasetWriter(tmp_path / "v", tmpl)
+    with pytest.raises(DatasetError, match="length"):
+        w.add_episode(frames=None, caption="no pictures, no length")
+    w.add_episode(frames=None, caption="five steps", length=5)
+    with pytest.raises(DatasetError, match="length"):  # a length that contradicts the frames
+        w.add_episode(frames={"static": np.zeros((3, 8, 8, 3), np.uint8)}, caption="c", length=4)
+    assert open_dataset(w.finalize().path).episode_lengths.tolist() == [5]
+
+
 def _write_with_flipping_roll(path, episodes, template, seed):
     """The episodes with the TCP roll pointing down (around pi, flipping sign: the wrapped
     dims' case), written as a dataset; opened."""
