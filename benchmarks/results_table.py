@@ -667,7 +667,10 @@ OWN_REPORT = {
 
 def table_prefix(name: str) -> str | None:
     """The longest table prefix the file name starts with: its tables (eval_gr2_timing_* go
-    to the timing table, not to the "eval_" one; tokenizer_split_* likewise)."""
+    to the timing table, not to the "eval_" one; tokenizer_split_* likewise). A recipe's
+    evaluation (`<recipe>/eval`) is an evaluation."""
+    if name.endswith("/eval"):
+        return "eval_"
     return max((p for _, p, _, _ in TABLES if name.startswith(p)), key=len, default=None)
 
 
@@ -682,9 +685,11 @@ def result_files() -> list[tuple[str, dict]]:
     """(name, content) of every results JSON (eval runs are folders with results.json)."""
     out = []
     for p in sorted(RESULTS.iterdir()):
-        for inner in ("results.json", "report.json"):  # eval runs, tokenizer reports
+        # eval runs, tokenizer reports, a recipe's evaluation (one_lease_<card>/eval/)
+        for inner in ("results.json", "report.json", "eval/results.json"):
             if p.is_dir() and (p / inner).exists():
-                out.append((p.name, load(p / inner)))
+                name = p.name if inner.count("/") == 0 else f"{p.name}/{Path(inner).parent}"
+                out.append((name, load(p / inner)))
         if p.suffix == ".json" and not p.name.startswith("SUMMARY"):
             out.append((p.stem, load(p)))
     return [(n, d) for n, d in out if isinstance(d, dict)]
