@@ -2,7 +2,7 @@
 
     python experiments/recipes/one_lease.py root=/tmp/one_lease            # GPU, ~15 minutes
     python experiments/recipes/one_lease.py scale=cpu root=runs/one_lease  # the mechanics, CPU
-    make one-lease ARGS="root=... demos=20000 ft_seconds=420"
+    make one-lease ARGS="root=... demos=12000 ft_seconds=600"
 
 Stages, in order (each one a command of this repo; a finished stage leaves root/<stage>.done
 and is skipped when the recipe is run again, so a stopped lease resumes on a warm machine):
@@ -51,9 +51,9 @@ SCALES = {
     "gpu": {
         "data_preset": "large",
         "data_batch": 4096,
-        # 12,000 took 345 s; at 4,096 worlds the chains' ~250 s bound the stage and the
-        # singles were done by 145 s of it (benchmarks/results/datagen_h100_12k_longest_first.log)
-        "demos": 20000,
+        # 12,000 took 345 s on an H100 with no sign of overfitting after 7 min of training
+        # (held-out arm L1 below the training windows'): more training first, then more data
+        "demos": 12000,
         "frames": "sample",  # codes of every frame; frames of every 64th episode (disk: 64 GiB)
         "preset": "XS",
         "batch": 64,

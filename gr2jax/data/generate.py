@@ -367,8 +367,10 @@ def longest_first(rollouts: Sequence[Rollout]) -> list[Rollout]:
 
     The worlds run in one batch of fixed shape, so the last rollouts to start set the tail,
     where most worlds idle. In plan order the 5-task chains came last: on an H100, 12,000
-    demonstrations at 4,096 worlds spent 130 of 345 s on their last 600 rollouts, all chains.
-    Started first, the chains run beside the singles and the tail is about one single long."""
+    demonstrations at 4,096 worlds spent 130 of 345 s on their last 600 rollouts, mostly
+    chains. Started first, they run beside the singles; there the stage was not measurably
+    shorter (272 s after the compile), since a step's cost grows with the episodes being cut
+    and encoded (datagen_h100_12k_longest_first.log), but no world idles behind a late chain."""
     return sorted(rollouts, key=lambda r: -len(r.tasks))
 
 
