@@ -103,4 +103,4 @@ def test_a_budget_gives_training_what_the_earlier_stages_left():
     assert one_lease.fitted_ft_seconds(o, 400.0) == 260
     assert one_lease.fitted_ft_seconds(o, 850.0) == one_lease.MIN_FT_SECONDS
     free, _, _ = one_lease.parse(["budget_seconds=900", "ft_seconds=0"])
-    assert one_lease.fitted_ft_seconds(free, 100.0) == 900 - 100 - 240
+    assert one_lease.fitted_ft_seconds(free, 100.0) == 900 - 100 - free["eval_reserve"]

@@ -201,6 +201,8 @@ def _check_common(meta: Mapping, file: Path) -> None:
     )
     for key in ("tasks", "instructions"):
         _expect(_is_str_list(meta.get(key, [])), file, key, "not a list of strings", "[str, ...]")
+    for i, text in enumerate(meta.get("instructions", [])):
+        _check_text(text, file, f"instructions[{i}]")
     if meta["kind"] == "demonstrations":
         for name, (key, default) in VECTORS.items():
             layout = meta.get(key, default)
@@ -361,6 +363,18 @@ def _load_array(path: Path, field: str, mmap: bool) -> np.ndarray:
         raise DatasetError(path, field, f"unreadable array: {e}", "a .npy file") from e
 
 
+def _check_text(text: str, file: Path, field: str) -> None:
+    """An instruction or caption: non-empty and valid Unicode (a lone surrogate, e.g. from
+    bytes decoded with errors="surrogateescape", cannot be encoded for the text encoder)."""
+    _expect(text.strip() != "", file, field, "an empty text", "a non-empty instruction or caption")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        _expect(
+            False, file, field, f"{text!r} is not UTF-8 ({e.reason} at {e.start})", "valid text"
+        )
+
+
 def _check_info(info: Mapping, kind: str, file: Path) -> None:
     fields = {"length": int}
     fields.update(
@@ -374,6 +388,8 @@ def _check_info(info: Mapping, kind: str, file: Path) -> None:
         _expect(ok, file, key, f"got {v!r}", typ.__name__)
     flag = info.get("frames", True)
     _expect(isinstance(flag, bool), file, "frames", f"got {flag!r}", "bool (false: no frames)")
+    key = "instruction" if kind == "demonstrations" else "caption"
+    _check_text(info[key], file, key)
 
 
 def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict:
@@ -401,6 +417,15 @@ def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict
     # None: written without frames (make_data frames=sample): its codes are in a token store.
     ep["frames"] = {cam: arrays[f"frames_{cam}"] for cam in meta["cameras"]} if has_frames else None
     if meta["kind"] == "demonstrations":
+        for name in VECTORS:  # [T, <= 24] floats: cheap to scan even memory-mapped
+            bad = ~np.isfinite(arrays[name])
+            if bad.any():
+                raise DatasetError(
+                    folder / f"{name}.npy",
+                    name,
+                    f"NaN or Inf at step {int(np.argwhere(bad)[0][0])}",
+                    "finite numbers (regenerate the episode, or leave it out of the dataset)",
+                )
         ep.update({name: arrays[name] for name in VECTORS})
     return ep
 
@@ -846,6 +871,7 @@ class DatasetWriter:
         if given is not None:
             _expect(length in (None, given), where, "length", f"{given}", f"{length} (the arrays')")
             length = given
+            _expect(length >= 1, where, "length", f"{length}", ">= 1 step")
         _expect(length is not None, where, "length", "missing", "length= for a frameless episode")
         info = {"length": int(length)}
         if frames is None:

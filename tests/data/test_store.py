@@ -336,6 +336,21 @@ def _save(path, arr):
             "unknown camera 'side'",
         ),
         (lambda d: (d / "actions.npy").unlink(), "actions", "missing file"),
+        (  # written by hand or another tool: NaN reaches no training step
+            lambda d: _save(
+                d / "actions.npy",
+                np.where(np.arange(9)[:, None] == 4, np.inf, 0.0).repeat(7, 1).astype(np.float32),
+            ),
+            "actions",
+            "NaN or Inf at step 4",
+        ),
+        (
+            lambda d: (d / "episode.json").write_text(
+                json.dumps({"length": 9, "instruction": " ", "task": "b", "success": True})
+            ),
+            "instruction",
+            "an empty text",
+        ),
         (lambda d: (d / "robot_obs.npy").write_bytes(b"garbage"), "robot_obs", "unreadable"),
         (
             lambda d: (d / "episode.json").write_text(
@@ -376,6 +391,8 @@ def test_missing_episode_folder(written):
         (lambda e: e.update(robot_obs=e["robot_obs"].astype(np.int32)), "robot_obs"),
         (lambda e: e.update(task=None), "task"),
         (lambda e: e.update(caption="not for demonstrations"), "caption"),
+        (lambda e: e.update(instruction=""), "instruction"),
+        (lambda e: e.update(instruction="open the dr\udce4wer"), "instruction"),  # not UTF-8
     ],
 )
 def test_writer_validates_episodes(tmp_path, episodes, template, change, field):

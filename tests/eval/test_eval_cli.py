@@ -32,7 +32,6 @@ def test_defaults_and_overrides():
         (["dtype=fp8"], "dtype='fp8'"),
         (["attention=flash"], "attention='flash'"),
         (["policy_batch=-1"], "policy_batch=-1"),
-        (["policy=gr2"], "needs ckpt="),
         (["policy=expert", "ckpt=runs/ft"], "ckpt: GR-2 options, but policy=expert"),
         (["policy=random", "dtype=bfloat16"], "dtype: GR-2 options, but policy=random"),
         (["policy=sac"], "expected one of"),
@@ -47,3 +46,13 @@ def test_defaults_and_overrides():
 def test_bad_values_are_refused_with_the_expected_ones(argv, match):
     with pytest.raises(ConfigError, match=match):
         eval_sim.parse(argv)
+
+
+def test_policy_gr2_alone_is_the_shipped_checkpoint_or_asks_for_one(tmp_path, monkeypatch):
+    from gr2jax import checkpoint
+
+    shipped = checkpoint.SHIPPED_DIR / eval_sim.SHIPPED_POLICY
+    assert eval_sim.parse(["policy=gr2"])["ckpt"] == str(shipped)
+    monkeypatch.setattr(checkpoint, "SHIPPED_DIR", tmp_path)  # a checkout without it
+    with pytest.raises(ConfigError, match="needs ckpt="):
+        eval_sim.parse(["policy=gr2"])
