@@ -13,6 +13,7 @@ Anything else is a bug and keeps its traceback. No imports: every module can rai
 
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 INPUT_ERROR_STATUS = 2
 JOB_FAILED_STATUS = 1
@@ -33,13 +34,25 @@ class JobFailed(RuntimeError):
 INPUT_ERRORS = (InputError, OSError)
 
 
+def describe(e: BaseException) -> str:
+    """The one line for an input error: OSError's "[Errno 17] File exists: 'x'" for a folder
+    option (run_dir=, out=, tokenizer=) that names a file becomes a sentence saying so."""
+    filename = getattr(e, "filename", None)
+    if isinstance(e, FileExistsError | NotADirectoryError) and filename:
+        path = Path(filename)
+        files = [p for p in (path, *path.parents) if p.is_file()]
+        if files:
+            return f"{files[0]} is a file, where a folder was expected ({filename})"
+    return str(e)
+
+
 def report_errors(name: str, body: Callable[[], int]) -> int:
     """`body()`'s exit status, or, for an InputError / OSError or a JobFailed, the message on
     stderr as `name: ...` and exit status 2 or 1. Other exceptions propagate (a bug)."""
     try:
         return body()
     except INPUT_ERRORS as e:
-        print(f"{name}: {e}", file=sys.stderr)
+        print(f"{name}: {describe(e)}", file=sys.stderr)
         return INPUT_ERROR_STATUS
     except JobFailed as e:
         print(f"{name}: {e}", file=sys.stderr)

@@ -129,3 +129,18 @@ def test_a_truncated_codes_file_in_a_token_store_is_a_data_error_naming_it(tmp_p
     with pytest.raises(DataError, match=r"episode_000001\.npy: not a readable codes file"):
         load_token_store(store)
     assert issubclass(DataError, errors.InputError)  # exit 2
+
+
+def test_a_folder_option_naming_a_file_is_a_sentence(tmp_path, capsys):
+    """run_dir=/out= pointing at a file: not "[Errno 17] File exists"."""
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("mine")
+
+    def make_run_dir(path):
+        return lambda: path.mkdir(parents=True, exist_ok=True) or 0
+
+    assert errors.report_errors("finetune", make_run_dir(a_file)) == 2
+    assert f"{a_file} is a file, where a folder was expected" in capsys.readouterr().err
+    assert errors.report_errors("finetune", make_run_dir(a_file / "step_1")) == 2
+    assert f"{a_file} is a file, where a folder was expected" in capsys.readouterr().err
+    assert a_file.read_text() == "mine"  # nothing lost

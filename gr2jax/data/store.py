@@ -37,7 +37,7 @@ import re
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -261,6 +261,14 @@ def _check_records(meta: Mapping, file: Path) -> None:
             ok = isinstance(v, typ) and (typ is bool or not isinstance(v, bool))
             _expect(ok, file, f"{field}.{key}", f"got {v!r}", typ.__name__)
         _expect(rec["length"] > 0, file, f"{field}.length", f"got {rec['length']}", "T > 0")
+        parts = PurePosixPath(rec["file"]).parts
+        _expect(  # inside the dataset: a hand-edited "../" must not read another folder
+            len(parts) == 2 and parts[0] == EPISODES and parts[1] not in (".", ".."),
+            file,
+            f"{field}.file",
+            f"got {rec['file']!r}",
+            f"{EPISODES}/<episode folder>, inside the dataset",
+        )
         _expect(
             0 <= rec["instruction_index"] < n_instr,
             file,

@@ -291,6 +291,12 @@ def test_missing_meta(tmp_path):
         (lambda m: m["episodes"][1].update(instruction_index=7), "episodes[1].instruction_index"),
         (lambda m: m.pop("instructions"), "instructions"),
         (lambda m: m.update(num_episodes=3), "num_episodes"),
+        # Episode folders stay inside the dataset (this one exists, in another dataset).
+        (
+            lambda m: m["episodes"][0].update(file="episodes/../../demos/episodes/000000"),
+            "episodes[0].file",
+        ),
+        (lambda m: m["episodes"][1].update(file="/tmp/000001"), "episodes[1].file"),
     ],
 )
 def test_malformed_meta_names_field(written, edit, field):
