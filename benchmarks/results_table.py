@@ -689,8 +689,7 @@ def result_files() -> list[tuple[str, dict]]:
         # eval runs, tokenizer reports, a recipe's evaluation (one_lease_<card>/eval/)
         for inner in ("results.json", "report.json", "eval/results.json"):
             if p.is_dir() and (p / inner).exists():
-                name = p.name if inner.count("/") == 0 else f"{p.name}/{Path(inner).parent}"
-                out.append((name, load(p / inner)))
+                out.append((str(Path(p.name, inner).parent), load(p / inner)))
         if p.suffix == ".json" and not p.name.startswith("SUMMARY"):
             out.append((p.stem, load(p)))
     return [(n, d) for n, d in out if isinstance(d, dict)]

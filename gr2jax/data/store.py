@@ -378,9 +378,8 @@ def _check_text(text: str, file: Path, field: str) -> None:
     try:
         text.encode("utf-8")
     except UnicodeEncodeError as e:
-        _expect(
-            False, file, field, f"{text!r} is not UTF-8 ({e.reason} at {e.start})", "valid text"
-        )
+        problem = f"{text!r} is not UTF-8 ({e.reason} at {e.start})"
+        raise DatasetError(file, field, problem, "valid text") from None
 
 
 def _check_info(info: Mapping, kind: str, file: Path) -> None:
@@ -875,10 +874,12 @@ class DatasetWriter:
         specs, length = _array_specs(t), None
         for field, arr in arrays.items():
             length = _check_array(arr, specs[field], where, field, length)
-        given = ep.pop("length", None)
-        if given is not None:
-            _expect(length in (None, given), where, "length", f"{given}", f"{length} (the arrays')")
-            length = given
+        stated = ep.pop("length", None)
+        if stated is not None:
+            _expect(
+                length in (None, stated), where, "length", f"{stated}", f"{length} (the arrays')"
+            )
+            length = stated
             _expect(length >= 1, where, "length", f"{length}", ">= 1 step")
         _expect(length is not None, where, "length", "missing", "length= for a frameless episode")
         info = {"length": int(length)}

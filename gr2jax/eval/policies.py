@@ -261,11 +261,11 @@ def load_gr2(
         raise checkpoint.CheckpointError(f"{where}: config.model (the GR2Config) is missing")
     cfg = from_dict(GR2Config, model_cfg, where=f"{where} config.model")
     backbone = dict(backbone or {})
-    if cfg.backbone.attention == "cudnn" and "attention" not in backbone:
-        if jax.default_backend() != "gpu":
-            # Trained on a GPU with cuDNN's fused kernel (the shipped policy): the same
-            # attention through XLA, so the checkpoint evaluates on any backend.
-            backbone["attention"] = "xla"
+    cudnn_off_gpu = cfg.backbone.attention == "cudnn" and jax.default_backend() != "gpu"
+    if cudnn_off_gpu and "attention" not in backbone:
+        # Trained on a GPU with cuDNN's fused kernel (the shipped policy): the same attention
+        # through XLA, so the checkpoint evaluates on any backend.
+        backbone["attention"] = "xla"
     if backbone:
         cfg = dataclasses.replace(cfg, backbone=dataclasses.replace(cfg.backbone, **backbone))
     metadata = meta.get("metadata", {})
