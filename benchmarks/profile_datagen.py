@@ -1,11 +1,14 @@
 """Where demonstration generation spends its time: one batched Runner, timed per phase.
 
-    python benchmarks/profile_datagen.py batch=1024 chunks=6 out=profile_datagen.json
+    python benchmarks/profile_datagen.py batch=1024 chunks=6 out=profile_datagen.json \
+        [tokenizer=checkpoints/tokenizer_default]
 
 Phases of one refill loop (gr2jax/rollout/engine.py run_rollouts): reset + merge of refilled
 worlds, the jitted chunk (device), copying its records to the host, and the host's cutting of
 them into episodes (_Track.add). Then each per-step piece of the chunk alone, vmapped over the
 same worlds: observe (render both cameras), the expert's act, the oracle's task_state, env.step.
+With tokenizer=, each chunk's frames are encoded on the device (`encode_s`, as make_data
+tokenizer= does it) and only the frames=sample rollouts' frames are copied to the host.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ import numpy as np
 import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.config import key_value_pairs, parse_value
 from gr2jax.data import generate as gen
+from gr2jax.rollout import engine
 
-KEYS = {"batch": int, "chunks": int, "chunk": int, "out": str, "reps": int}
+KEYS = {"batch": int, "chunks": int, "chunk": int, "out": str, "reps": int, "tokenizer": str}
 
 
 def _timed(fn, *args, reps: int):
@@ -35,6 +39,7 @@ def _timed(fn, *args, reps: int):
 
 def main(argv):
     args = {"batch": 1024, "chunks": 6, "chunk": 32, "out": "profile_datagen.json", "reps": 5}
+    args["tokenizer"] = ""
     for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
         args[k] = parse_value(v, KEYS[k], where=k)
     b = args["batch"]
@@ -50,7 +55,15 @@ def main(argv):
     t0 = time.perf_counter()
     runner = gen.runner_for(cfg)
     plan = gen.plan_demos(cfg)[:b]
-    tracks = [gen._Track(r, cfg.video) for r in plan]
+    encode = None
+    if args["tokenizer"]:
+        from gr2jax.tokenizer.store import store_views
+        from gr2jax.tokenizer.train import load_tokenizer
+
+        tok = load_tokenizer(args["tokenizer"])
+        encode = gen.chunk_encoder(tok, store_views(tok, gen.CAMERAS))
+    wants = [encode is None or gen.keeps_frames("sample", r.rid) for r in plan]
+    tracks = [gen._Track(r, cfg.video, w) for r, w in zip(plan, wants, strict=True)]
     t_build = time.perf_counter() - t0
     rows = []
     worlds = None
@@ -63,7 +76,10 @@ def main(argv):
         worlds, rec = runner.chunk(worlds)
         jax.block_until_ready(rec)
         t2 = time.perf_counter()
-        rec = jax.device_get(rec)
+        if encode is not None:
+            rec = jax.block_until_ready(encode(rec))
+        t_enc = time.perf_counter()
+        rec = jax.device_get(engine._with_wanted_frames(rec, wants))
         t3 = time.perf_counter()
         finished = sum(bool(t.add(rec, j)) for j, t in enumerate(tracks) if not t.finished)
         t4 = time.perf_counter()
@@ -73,7 +89,8 @@ def main(argv):
                 "chunk": i,
                 "reset_s": t1 - t0,
                 "device_chunk_s": t2 - t1,
-                "device_get_s": t3 - t2,
+                "encode_s": t_enc - t2,
+                "device_get_s": t3 - t_enc,
                 "host_cut_s": t4 - t3,
                 "live_steps": live,
                 "finished": finished,
@@ -104,11 +121,12 @@ def main(argv):
         "jax": jax.__version__,
         "batch": b,
         "chunk": args["chunk"],
+        "tokenizer": args["tokenizer"] or None,
         "runner_build_s": t_build,
         "chunks": rows,
         "per_step_pieces": pieces,
-        "note": "chunk 0 includes compiling reset and the chunk; per-step pieces are one vmapped "
-        "call over all worlds (mean of reps after a compile)",
+        "note": "chunk 0 includes compiling reset and the chunk (and the encoder); per-step "
+        "pieces are one vmapped call over all worlds (mean of reps after a compile)",
     }
     print(json.dumps(pieces))
     with open(args["out"], "w") as f:

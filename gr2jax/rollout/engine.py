@@ -303,6 +303,7 @@ def run_rollouts(
     *,
     progress: Callable[[], None] | None = None,
     on_chunk: Callable[[], None] | None = None,
+    on_device: Callable[[dict], dict] | None = None,
 ) -> None:
     """Roll out every plan entry on `runner.shape.batch` worlds.
 
@@ -315,7 +316,13 @@ def run_rollouts(
     bytes) are read, the finished worlds are refilled and the next chunk is dispatched, and
     only then are the chunk's records copied and cut into episodes, while the device runs the
     next one (on an H200 at 4,096 worlds the copy and the cutting took 3.7 s of each 6.5 s
-    chunk, one after the other; profile_datagen_h200_4096.json)."""
+    chunk, one after the other; profile_datagen_h200_4096.json).
+
+    Frames are most of those bytes (4,096 worlds x 32 steps x two 64x64 cameras: 3.2 GB a
+    chunk). `on_device(records) -> records` runs on the device before anything is copied (a
+    tokenizer's encoder turning frames into codes, 24x fewer bytes), and a track whose
+    `wants_frames` is False gets none: only the frames of the worlds that want them leave the
+    device, and `records["rgb_row"][b]` is world b's row in `records["rgb"]` (-1: none)."""
     batch = runner.shape.batch
     queue = deque(plan)
     tracks: list[Any] = [None] * batch
@@ -354,7 +361,13 @@ def run_rollouts(
                 mask[fill] = True
                 worlds = runner.refill(jnp.asarray(mask), fresh, worlds)
         worlds, rec = runner.chunk(worlds)  # dispatched: runs while the host cuts the last one
-        jax.tree.map(lambda x: x.copy_to_host_async(), rec)
+        if on_device is not None:
+            rec = on_device(rec)
+        if "rgb" in rec:
+            rec = _with_wanted_frames(rec, [_wants_frames(t) for t in tracks])
+        for leaf in jax.tree.leaves(rec):
+            if isinstance(leaf, jax.Array):
+                leaf.copy_to_host_async()
         if pending is not None:
             cut(*pending)
         done = np.asarray(jax.device_get(worlds.slots.done))
@@ -363,3 +376,28 @@ def run_rollouts(
             tracks[b] = None
     if pending is not None:
         cut(*pending)
+
+
+@jax.jit
+def _rows(tree, index):
+    return jax.tree.map(lambda x: x[index], tree)
+
+
+def _wants_frames(track) -> bool | None:
+    return None if track is None else bool(getattr(track, "wants_frames", True))
+
+
+def _with_wanted_frames(rec: dict, wants: Sequence[bool | None]) -> dict:
+    """rec with `rgb` cut to the rows of the worlds that want frames (`rgb_row`: world -> row,
+    -1 for none; None: an empty world). The row count is padded to a power of two: a few
+    gather programs, not one per count."""
+    if all(w is not False for w in wants):  # every rollout keeps its frames: no gather
+        return {**rec, "rgb_row": np.arange(len(wants), dtype=np.int32)}
+    rows = np.nonzero(np.array([bool(w) for w in wants]))[0]
+    row_of = np.full(len(wants), -1, np.int32)
+    row_of[rows] = np.arange(len(rows), dtype=np.int32)
+    if not len(rows):
+        return {**{k: v for k, v in rec.items() if k != "rgb"}, "rgb": {}, "rgb_row": row_of}
+    index = np.zeros(1 << (len(rows) - 1).bit_length(), np.int32)
+    index[: len(rows)] = rows
+    return {**rec, "rgb": _rows(rec["rgb"], jnp.asarray(index)), "rgb_row": row_of}

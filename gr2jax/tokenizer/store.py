@@ -192,6 +192,16 @@ class TokenStoreWriter:
             self._save(v, self.packers[v].add(index, frames[v]))
         self.lengths[index] = int(len(frames[self.views[0]]))
 
+    def add_codes(self, index: int, codes) -> None:
+        """codes: {view: uint16 [T, h, w]} of episode `index`, encoded already (on the device
+        that rendered it: gr2jax/data/generate.py chunk_encoder)."""
+        lengths = {len(codes[v]) for v in self.views}
+        if len(lengths) != 1:
+            raise DataError(f"episode {index}: its views' codes have lengths {sorted(lengths)}")
+        for v in self.views:
+            self._save(v, [(index, np.asarray(codes[v], np.uint16))])
+        self.lengths[index] = lengths.pop()
+
     def sync(self) -> None:
         for v, packer in self.packers.items():
             self._save(v, packer.flush())

@@ -363,7 +363,9 @@ def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_enc
 ):
     """make_data tokenizer=: the token store is built while the dataset is written, resumed
     with it after a crash (the episodes the dataset drops lose their codes too), and holds
-    exactly what tokenizing the finished dataset afterwards gives; training takes it as is."""
+    what tokenizing the finished dataset afterwards gives; training takes it as is. (The pass
+    encodes a control step of every world per call, the separate store packed batches of 256
+    frames: the last bits differ, so codes on a quantiser's rounding boundary may flip.)"""
     from gr2jax.tokenizer import store as token_store
 
     tokenizer = REPO / "checkpoints" / "tokenizer_default"
@@ -395,7 +397,7 @@ def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_enc
     for v in ("static", "wrist"):
         assert [c.shape for c in codes[v]] == [(n, 4, 4) for n in ds.episode_lengths]
         for a, b in zip(codes[v], reference[v], strict=True):
-            np.testing.assert_array_equal(a, b)
+            assert a.dtype == b.dtype == np.uint16 and np.mean(a == b) > 0.95
     step = Path(meta["tokenizer"]["checkpoint"])
     assert token_store.ensure_token_store(
         str(path), str(tokenizer), step, ds.episode_lengths
@@ -408,8 +410,9 @@ def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_enc
 def test_frames_sample_keeps_every_kth_episodes_frames_and_every_frames_codes(
     runner, tmp_path, monkeypatch
 ):
-    """make_data frames=sample tokenizer=: every frame is encoded, but only every
-    FRAME_SAMPLE_EVERY-th episode keeps its frames on disk; training reads the codes."""
+    """make_data frames=sample tokenizer=: every frame is encoded on the device, but only the
+    episodes of every FRAME_SAMPLE_EVERY-th rollout keep their frames on disk (the others'
+    never leave the device); training reads the codes."""
     from gr2jax.data.store import DatasetError
     from gr2jax.data.windows import dataset_episodes
     from gr2jax.tokenizer import store as token_store
@@ -432,26 +435,34 @@ def test_frames_sample_keeps_every_kth_episodes_frames_and_every_frames_codes(
     result, _ = _run(tiny("frames=sample"), path, runner, rollouts=plan, tokenizer=tokenizer)
     ds = open_dataset(path)
     assert len(ds) == 3
-    assert [ds.has_frames(i) for i in range(3)] == [True, False, True]
-    assert not list((path / ds.record(1)["file"]).glob("frames_*"))
-    assert ds.episode(1)["frames"] is None and ds.episode(1)["actions"].shape[1] == 7
+    rids = [ds.record(i)["seed"] for i in range(3)]  # the rollout each episode came from
+    assert sorted(rids) == [0, 0, 1]
+    assert [ds.has_frames(i) for i in range(3)] == [r == 0 for r in rids]
+    (bare,) = [i for i in range(3) if rids[i] == 1]
+    assert not list((path / ds.record(bare)["file"]).glob("frames_*"))
+    assert ds.episode(bare)["frames"] is None and ds.episode(bare)["actions"].shape[1] == 7
     meta, codes = token_store.load_token_store(result.token_store)
     assert meta["lengths"] == [int(n) for n in ds.episode_lengths]
     tok = load_tokenizer(tokenizer)
-    for i in (0, 2):  # the kept frames are the ones the codes were made from (encoded alone,
-        # not packed into the store's batches, a few codes on a rounding boundary differ)
-        frames = ds.episode(i)["frames"]["static"]
-        assert np.mean(codes["static"][i] == tok.encode(frames, "static")) > 0.95
+    kept = [i for i in range(3) if rids[i] == 0]
+    for i in kept:  # the kept frames are the ones the codes were made from (encoded on the
+        # device a control step of every world at a time: a few codes on a rounding boundary
+        # differ from encoding the episode alone)
+        for v in ("static", "wrist"):
+            frames = ds.episode(i)["frames"][v]
+            assert codes[v][i].dtype == np.uint16
+            assert codes[v][i].shape == (len(frames), *[n // 4 for n in frames.shape[1:3]])
+            assert np.mean(codes[v][i] == tok.encode(frames, v)) > 0.95
     views = [{v: codes[v][i] for v in codes} for i in range(len(ds))]
-    assert dataset_episodes(ds, views=views)[1]["views"]["wrist"].shape[0] == len(
-        ds.episode(1)["actions"]
+    assert dataset_episodes(ds, views=views)[bare]["views"]["wrist"].shape[0] == len(
+        ds.episode(bare)["actions"]
     )
     with pytest.raises(DatasetError, match="written without frames"):
-        dataset_episodes(ds)[1]
-    with pytest.raises(DataError, match="episode 1 was written without frames"):
+        dataset_episodes(ds)[bare]
+    with pytest.raises(DataError, match=f"episode {bare} was written without frames"):
         token_store.tokenize_dataset(str(path), tokenizer, tmp_path / "again", progress=False)
     frames, _ = load_frames(str(path), ["static"], 10_000)  # a tokenizer trains on the sample
-    assert len(frames["static"]) == int(ds.episode_lengths[0] + ds.episode_lengths[2])
+    assert len(frames["static"]) == int(sum(ds.episode_lengths[i] for i in kept))
 
 
 def test_a_damaged_meta_is_named_and_a_torn_progress_file_restarts_the_staging(tmp_path):
