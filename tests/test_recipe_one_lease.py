@@ -22,7 +22,8 @@ def test_the_gpu_recipe_trains_from_scratch_on_the_shipped_tokenizer_in_one_time
     assert "demos=5000" in todo["data"] and "batch=4096" in todo["data"]
     assert f"tokenizer={one_lease.TOKENIZER}" in todo["data"]  # codes made in the data pass
     ft = todo["finetune"]
-    assert "init=" in ft and "fit_schedule=true" in ft and "max_seconds=420" in ft
+    assert "init=" in ft and "fit_schedule=true" in ft and "max_seconds=780" in ft
+    assert "val_episodes=200" in ft  # enough held out to see overfitting
     store = next(a.partition("=")[2] for a in ft if a.startswith("token_store="))
     assert Path(store).parent == root / "data" and "demos_large_tokens_" in store
     assert "warmup_steps=100" in ft
@@ -98,7 +99,7 @@ def test_the_cpu_scale_runs_every_stage_and_reports(tmp_path):
 
 
 def test_a_budget_gives_training_what_the_earlier_stages_left():
-    o, _, _ = one_lease.parse(["budget_seconds=900", "eval_reserve=240"])
+    o, _, _ = one_lease.parse(["budget_seconds=900", "eval_reserve=240", "ft_seconds=420"])
     assert one_lease.fitted_ft_seconds(o, 200.0) == 420  # ft_seconds caps it
     assert one_lease.fitted_ft_seconds(o, 400.0) == 260
     assert one_lease.fitted_ft_seconds(o, 850.0) == one_lease.MIN_FT_SECONDS

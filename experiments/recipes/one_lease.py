@@ -2,15 +2,15 @@
 
     python experiments/recipes/one_lease.py root=/tmp/one_lease            # GPU, ~15 minutes
     python experiments/recipes/one_lease.py scale=cpu root=runs/one_lease  # the mechanics, CPU
-    make one-lease ARGS="root=... demos=12000 ft_seconds=600"
+    make one-lease ARGS="root=... demos=20000 ft_seconds=780"
 
 Stages, in order (each one a command of this repo; a finished stage leaves root/<stage>.done
 and is skipped when the recipe is run again, so a stopped lease resumes on a warm machine):
 
     data      demonstrations of variants A-D (make_data demos=N, the large preset's world),
               every frame encoded in the same pass with the shipped tokenizer
-              (checkpoints/tokenizer_default): the dataset (frames=sample: the frames of
-              every 64th episode only) and its token store
+              (checkpoints/tokenizer_default) on the device: the dataset (frames=sample:
+              the frames of every 64th rollout's episodes only) and its token store
     finetune  GR-2 from scratch on the codes, actions and states (video + action losses),
               `steps` steps or `ft_seconds` of training, whichever ends first
     export    the weights alone in bf16 (no optimizer state): root/policy, what a lease brings back
@@ -46,25 +46,29 @@ MIN_FT_SECONDS = 60  # below this a time-fitted run is mostly compile: train thi
 
 # The base recipe per scale; every entry can be overridden on the command line.
 SCALES = {
-    # One H100: the figures of benchmarks/results/one_lease_<card>/ (data and codes ~5 min,
-    # training 7, evaluation ~3).
+    # One H100: the figures of benchmarks/results/one_lease_h100_20k/ (data and codes 6 min,
+    # training 13, evaluation 4.5).
     "gpu": {
         "data_preset": "large",
         "data_batch": 4096,
-        # 12,000 took 345 s on an H100 with no sign of overfitting after 7 min of training
-        # (held-out arm L1 below the training windows'): more training first, then more data
-        "demos": 12000,
-        "frames": "sample",  # codes of every frame; frames of every 64th episode (disk: 64 GiB)
+        # 12,000 with 7 min of training reached avg len 0.74 (one_lease_h100/); 20,000 (6 min
+        # with their codes since the frames stay on the device) with 13 min, 1.08
+        "demos": 20000,
+        "frames": "sample",  # codes of every frame; frames of every 64th rollout (disk: 64 GiB)
         "preset": "XS",
         "batch": 64,
         "steps": 30000,
-        "ft_seconds": 420,
+        "ft_seconds": 780,
         "lr": 1e-3,
+        # Held out from the end of the dataset (the last rollouts to finish: mostly chains'
+        # subtasks). Until 20k demonstrations the recipe held out the pipeline's default 2,
+        # too few to say anything about overfitting.
+        "val_episodes": 200,
         "eval_n": 1000,
         "eval_worlds": 500,  # the 1000 sequences in two parts, each saved as it ends
         "exec": "stride:5",
         "budget_seconds": 0,  # > 0: the whole recipe's wall-clock; training gets what is left
-        "eval_reserve": 260,  # seconds kept for export + evaluation (245 s on an H100)
+        "eval_reserve": 320,  # seconds kept for export + evaluation (283 s on an H100 at 1.08)
         "gpu": True,
     },
     # The same stages on a 2-core CPU in a few minutes; the numbers mean nothing.
@@ -78,6 +82,7 @@ SCALES = {
         "steps": 20,
         "ft_seconds": 0,
         "lr": 1e-3,
+        "val_episodes": 2,
         "eval_n": 2,
         "eval_worlds": 0,
         "exec": "stride:5",
@@ -114,6 +119,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
             *[f"token_store={codes}", f"tokenizer={TOKENIZER}", "init="],
             *[f"run_dir={root / 'ft'}", f"steps={o['steps']}", f"batch_size={o['batch']}"],
             *[f"lr={o['lr']}", f"max_seconds={o['ft_seconds']}", "gripper_weight=1"],
+            f"val_episodes={o['val_episodes']}",
             *[
                 "state_in_action_head=true",
                 "record=false",

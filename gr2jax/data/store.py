@@ -418,7 +418,9 @@ def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict
     arrays = {}
     for field, spec in specs.items():
         path = folder / f"{field}.npy"
-        arrays[field] = _load_array(path, field, mmap)
+        # Only frames are mapped: a map holds its file open, and the vectors of 20k episodes
+        # (3 files each, a few KB) exhausted a GPU host's 65,536 descriptors.
+        arrays[field] = _load_array(path, field, mmap and field.startswith("frames_"))
         _check_array(arrays[field], spec, path, field, length)
     ep = {k: v for k, v in info.items()}
     # None: written without frames (make_data frames=sample): its codes are in a token store.

@@ -405,10 +405,11 @@ def load_token_store(path: str | Path) -> tuple[dict, dict[str, list[np.ndarray]
 
 
 def _load_codes(file: Path) -> np.ndarray:
-    """One episode's codes, memory-mapped; a missing, truncated or foreign file is a DataError
-    naming it (exit 2), not numpy's own exception."""
+    """One episode's codes (read whole: ~50 KB per view for 100 steps, and a memory map holds
+    its file open: 20k episodes' maps exhausted a GPU host's 65,536 descriptors); a missing,
+    truncated or foreign file is a DataError naming it (exit 2), not numpy's own exception."""
     try:
-        return np.load(file, mmap_mode="r")
+        return np.load(file)
     except (OSError, ValueError, EOFError) as e:
         raise DataError(
             f"{file}: not a readable codes file ({e}); the token store is damaged: rebuild it "
