@@ -3,7 +3,7 @@
     python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune_tiny] [n=8]
         [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
         [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...] [attention=...]
-        [policy_batch=256] [wall_contacts=false] [worlds=0] [max_seconds=0]
+        [policy_batch=256] [wall_contacts=false] [worlds=0] [stream=false] [max_seconds=0]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
         gr2 (a GR-2 fine-tuning checkpoint `ckpt=`, which alone implies policy=gr2; without
@@ -23,6 +23,9 @@ wall_contacts  blocks also collide with the drawer walls and door (EnvConfig.wal
 worlds  sequences run as parallel worlds at once (0 = all n). With fewer than n the evaluation
         runs in parts, each saved to out/parts/ as it finishes (gr2jax/eval/parts.py): the same
         command resumes at the first missing part, and another evaluation's parts are refused.
+stream  with worlds < n: stream the n sequences through `worlds` worlds in one pass instead of
+        parts (a world whose sequence is over takes the next one between chunks: no world idles
+        while sequences wait; gr2jax/eval/stream.py). Faster; not resumable (no max_seconds).
 max_seconds    do not start a part that would end past this much wall-clock of the call (the
         last part's time as its estimate; 0 = no limit): stop with exit status 75 and run the
         same command again to go on (time-limited slots).
@@ -64,6 +67,7 @@ KEYS = {
     "policy_batch": int,
     "wall_contacts": bool,
     "worlds": int,
+    "stream": bool,
     "max_seconds": float,
 }
 POLICIES = ("expert", "random", "gr2")
@@ -91,6 +95,7 @@ def parse(argv: list[str]) -> dict:
         "policy_batch": 256,
         "wall_contacts": False,
         "worlds": 0,
+        "stream": False,
         "max_seconds": 0.0,
     }
     given = set()
@@ -135,6 +140,11 @@ def parse(argv: list[str]) -> dict:
         raise ConfigError(
             f"worlds={args['worlds']} and max_seconds={args['max_seconds']:g} must be >= 0 "
             "(0 = all n at once / no time limit)"
+        )
+    if args["stream"] and args["max_seconds"]:
+        raise ConfigError(
+            "stream=true runs the sequences in one pass, which cannot pause: drop max_seconds= "
+            "(or stream=)"
         )
     if args["worlds"] and args["record"] > args["worlds"]:
         raise ConfigError(
@@ -225,6 +235,7 @@ def run(args: dict) -> int:
         "wall_contacts": args["wall_contacts"],
         "dtype": args["dtype"] or None,  # GR-2 inference overrides (None: as trained)
         "attention": args["attention"] or None,
+        "stream": args["stream"],
     }
     env, policy, params, info = build(args)  # a wrong ckpt= is refused before out= is made
     check_writable(args["out"])  # before minutes of rollouts, not after them
@@ -247,6 +258,7 @@ def run(args: dict) -> int:
         seed=args["seed"],
         record=args["record"],
         max_seconds=args["max_seconds"],
+        stream=args["stream"],
         started=t0,
         imagined_ahead=info.get("delta_t") or 0,
         rule=rule,
@@ -261,7 +273,7 @@ def run(args: dict) -> int:
     timing = dict(out["timing"], total_s=round(time.perf_counter() - t0, 3))
     devices = jax.devices()
     config["device"] = f"{devices[0].platform}:{devices[0].device_kind}"
-    if "parts" in timing:
+    if "parts" in timing or timing.get("streamed"):
         config["worlds"] = timing["worlds"]
     results = {
         "config": config,

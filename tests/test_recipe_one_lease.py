@@ -29,6 +29,7 @@ def test_the_gpu_recipe_trains_from_scratch_on_the_shipped_tokenizer_in_one_time
     assert "warmup_steps=100" in ft
     assert "preset=XS" in ft and "attention=cudnn" in ft
     assert "exec=stride:5" in todo["eval"] and "n=1000" in todo["eval"]
+    assert "worlds=500" in todo["eval"] and "stream=true" in todo["eval"]
     cpu, _, _ = one_lease.parse(["scale=cpu"])
     assert not any(a.startswith("batch=") for a in one_lease.stage_commands(cpu, root)["data"])
 

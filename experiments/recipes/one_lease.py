@@ -65,7 +65,7 @@ SCALES = {
         # too few to say anything about overfitting.
         "val_episodes": 200,
         "eval_n": 1000,
-        "eval_worlds": 500,  # the 1000 sequences in two parts, each saved as it ends
+        "eval_worlds": 500,  # the 1000 sequences streamed through 500 worlds
         "exec": "stride:5",
         "budget_seconds": 0,  # > 0: the whole recipe's wall-clock; training gets what is left
         "eval_reserve": 320,  # seconds kept for export + evaluation (283 s on an H100 at 1.08)
@@ -136,7 +136,8 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
         "eval": [
             *[PY, "experiments/eval_sim.py", "policy=gr2", f"ckpt={root / 'ft'}", "variant=D"],
             *[f"n={o['eval_n']}", f"exec={o['exec']}", f"out={root / 'eval'}", "progress=false"],
-            *([f"worlds={o['eval_worlds']}"] if o["eval_worlds"] else []),
+            # Streamed: a world whose sequence is over takes the next one (no parts).
+            *([f"worlds={o['eval_worlds']}", "stream=true"] if o["eval_worlds"] else []),
             *fast,
         ],
     }

@@ -14,6 +14,11 @@ devices: the rollout's per-world arrays have their world axis sharded over the m
 partitions the rollout (policy parameters and the instruction table are replicated; see
 `rollout.run_rollout`). The worlds are padded to a multiple of the mesh size. Worlds never
 interact, so the results equal a one-device run's.
+
+With `worlds` below the number of sequences, the sequences are streamed through that many
+worlds instead (gr2jax/eval/stream.py): a world whose sequence is over is reset for the next
+one between chunks, each sequence from its own reset key, so no world idles while sequences
+wait (one device).
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from gr2jax.eval import layout, metrics, rollout
+from gr2jax.config import ConfigError
+from gr2jax.eval import layout, metrics, rollout, stream
 from gr2jax.eval.sequences import evaluation_sequences
 from gr2jax.sim.instructions import EVAL_INSTRUCTION
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
@@ -69,6 +75,7 @@ def evaluate(
     table: np.ndarray | None = None,
     mesh: Mesh | None = None,
     programs: dict | None = None,
+    worlds: int = 0,
 ) -> dict:
     """Run the benchmark; returns {"metrics", "timing", "sequences", "result"}.
 
@@ -77,13 +84,37 @@ def evaluate(
     `table`: [34, D] instruction embeddings per task id (default: `instruction_table`).
     `mesh`: split the worlds across its devices (module docstring); None: the default device.
     `programs`: compiled programs kept across calls of one evaluation in parts (see
-    `rollout.run_rollout`).
+    `rollout.run_rollout`). `worlds`: stream the sequences through this many worlds (module
+    docstring; 0 or >= the number of sequences: one world each).
     """
     seqs = evaluation_sequences(n) if sequences is None else list(sequences)
     if not seqs:
         raise ValueError("evaluate: no sequences (n must be >= 1)")
     states = [s for s, _ in seqs]
     num = len(seqs)
+    key = jax.random.PRNGKey(seed)
+    if table is None and 0 < worlds < num:
+        table = instruction_table(policy.needs_images if embed is None else embed)
+    if 0 < worlds < num:
+        result = _streamed(
+            policy,
+            params,
+            env,
+            seqs,
+            variant,
+            key,
+            table,
+            worlds,
+            mesh=mesh,
+            rule=rule,
+            max_steps=max_steps,
+            chunk_steps=chunk_steps,
+            record=record,
+            progress=progress,
+            max_total_steps=max_total_steps,
+            programs=programs,
+        )
+        return _summary(seqs, result.scores, result.subtask_steps, result)
     if mesh is not None:
         pad_to = math.lcm(pad_to, mesh.size)
     width = -(-num // pad_to) * pad_to
@@ -92,7 +123,6 @@ def evaluate(
     tasks = task_id_array([t for _, t in seqs])
     tasks = np.concatenate([tasks, np.repeat(tasks[-1:], width - num, 0)], 0)
     done = np.arange(width) >= num
-    key = jax.random.PRNGKey(seed)
     reset_keys = jax.random.split(jax.random.fold_in(key, 1), width)
     env_state = env.reset_batch(reset_keys, jax.tree_util.tree_map(jnp.asarray, specs))
     if table is None:
@@ -115,8 +145,41 @@ def evaluate(
         mesh=mesh,
         programs=programs,
     )
-    scores = result.scores[:num]
-    steps = result.subtask_steps[:num]
+    return _summary(seqs, result.scores[:num], result.subtask_steps[:num], result)
+
+
+def _streamed(policy, params, env, seqs, variant, key, table, worlds, *, mesh, **rollout_kw):
+    """The rollout of `seqs` streamed through `worlds` worlds (stream.stream_rollouts), every
+    sequence reset from its own key (the one a one-batch evaluation gives its world)."""
+    if mesh is not None:
+        raise ConfigError(
+            "worlds= below the number of sequences streams them on one device; "
+            "drop the mesh (or worlds=)"
+        )
+    specs = layout.layout_specs([s for s, _ in seqs], variant)
+    tasks = task_id_array([t for _, t in seqs])
+    keys = jax.random.split(jax.random.fold_in(key, 1), len(seqs))
+    reset = jax.jit(env.reset_batch)
+
+    def fresh(index):
+        idx = np.maximum(np.asarray(index), 0)
+        picked = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[idx]), specs)
+        return reset(keys[idx], picked), tasks[idx]
+
+    return stream.stream_rollouts(
+        rollout.mjx_world(env),
+        policy,
+        params,
+        fresh,
+        table,
+        total=len(seqs),
+        worlds=worlds,
+        key=jax.random.fold_in(key, 2),
+        **rollout_kw,
+    )
+
+
+def _summary(seqs, scores, steps, result) -> dict:
     task_lists = [t for _, t in seqs]
     per_seq = [
         {

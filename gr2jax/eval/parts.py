@@ -143,6 +143,7 @@ def evaluate_in_parts(
     max_seconds: float = 0.0,
     started: float | None = None,
     imagined_ahead: int = 0,
+    stream: bool = False,
     **evaluate_kw,
 ) -> dict | None:
     """CALVIN's n sequences on desk `variant`, `worlds` at a time (0: all at once, nothing
@@ -156,8 +157,25 @@ def evaluate_in_parts(
     first `record` sequences go to out_dir/recording.rrd (rerun), written with part 0 before it
     is saved; GR-2's predicted frames sit `imagined_ahead` steps on. `evaluate_kw`: the rest of
     `benchmark.evaluate`'s options (rule, max_steps, chunk_steps, progress, mesh, ...).
+    `stream`: with 0 < worlds < n, the n sequences are streamed through `worlds` worlds in one
+    pass instead (gr2jax/eval/stream.py: a finished world takes the next sequence; faster, not
+    resumable, so `max_seconds` does not apply).
     """
     started = time.perf_counter() if started is None else started
+    if stream and 0 < worlds < n:
+        return _streamed(
+            policy,
+            params,
+            env,
+            n,
+            variant,
+            worlds,
+            out_dir,
+            seed,
+            record,
+            imagined_ahead,
+            evaluate_kw,
+        )
     plan = plan_parts(n, worlds)
     if record > plan[0][1]:
         raise ConfigError(f"record={record} must be <= worlds={worlds}: part 1 is recorded")
@@ -222,3 +240,34 @@ def evaluate_in_parts(
     if len(plan) == 1:
         timing.pop("parts")  # one batch, as before parts existed
     return {"metrics": summary, "timing": timing, "sequences": per_seq}
+
+
+def _streamed(policy, params, env, n, variant, worlds, out_dir, seed, record, ahead, kw) -> dict:
+    """The n sequences through `worlds` worlds in one pass (evaluate_in_parts' stream=true)."""
+    recorded = tuple(range(record))
+    out = benchmark.evaluate(
+        policy,
+        params,
+        env,
+        n=n,
+        variant=variant,
+        worlds=worlds,
+        record=recorded,
+        seed=seed,
+        **kw,
+    )
+    if recorded:
+        rrd = report.write_recording(
+            f"{out_dir}/recording.rrd",
+            out["result"].recording,
+            recorded,
+            [s["tasks"] for s in out["sequences"][:record]],
+            EVAL_INSTRUCTION,
+            imagined_ahead=ahead,
+        )
+        print(f"recording: {rrd}")
+    summary, timing, per_seq = merge_parts(
+        [{"sequences": out["sequences"], "timing": out["timing"]}]
+    )
+    timing.pop("parts")
+    return {"metrics": summary, "timing": dict(timing, streamed=True), "sequences": per_seq}

@@ -101,11 +101,28 @@ def fake_eval(monkeypatch):
     calls = Calls()
     calls.variants = []
 
-    def evaluate(policy, params, env, *, sequences, variant, pad_to, seed, record, programs, **kw):
+    def evaluate(
+        policy,
+        params,
+        env,
+        *,
+        variant,
+        seed,
+        record,
+        sequences=None,
+        pad_to=1,
+        programs=None,
+        worlds=0,
+        n=None,
+        **kw,
+    ):
+        if sequences is None:  # streamed (stream=true): all n in one call
+            sequences = evaluation_sequences(n)
         start = [s for s, _ in eval_sim_sequences].index(sequences[0][0])
-        calls.append((start, seed, pad_to, record))
+        calls.append((start, seed, ("stream", worlds) if worlds else pad_to, record))
         calls.variants.append(variant)
-        programs["seen"] = programs.get("seen", 0) + 1
+        if programs is not None:
+            programs["seen"] = programs.get("seen", 0) + 1
         seqs = [
             {
                 "index": i,
@@ -116,7 +133,7 @@ def fake_eval(monkeypatch):
             }
             for i, (s, t) in enumerate(sequences)
         ]
-        return {"sequences": seqs, "timing": _timing(1.0, pad_to)}
+        return {"sequences": seqs, "timing": _timing(1.0, worlds or pad_to)}
 
     from gr2jax.eval.sequences import evaluation_sequences
 
@@ -148,6 +165,70 @@ def test_a_paused_evaluation_resumes_at_its_first_missing_part(tmp_path, fake_ev
     assert "Run in 3 parts of 4 worlds" in (out / "results.md").read_text()
     with pytest.raises(ConfigError, match="another evaluation"):
         eval_sim.run(eval_sim.parse([*argv, "seed=1"]))
+
+
+def test_a_streamed_evaluation_is_one_pass_over_fewer_worlds(tmp_path, fake_eval):
+    out = tmp_path / "eval"
+    argv = ["policy=random", "n=10", "worlds=4", "stream=true", f"out={out}", "progress=false"]
+    assert eval_sim.run(eval_sim.parse(argv)) == 0
+    assert fake_eval == [(0, 0, ("stream", 4), ())] and not (out / "parts").exists()
+    results = json.loads((out / "results.json").read_text())
+    assert [s["score"] for s in results["sequences"]] == [i % 6 for i in range(10)]
+    assert results["config"]["worlds"] == 4 and results["config"]["stream"] is True
+    with pytest.raises(ConfigError, match="cannot pause"):
+        eval_sim.parse([*argv, "max_seconds=60"])
+
+
+def test_streamed_evaluate_resets_each_sequence_from_its_layout_and_key(monkeypatch):
+    """benchmark.evaluate(worlds=) hands the stream a `fresh` that resets world w for sequence
+    index[w] from that sequence's layout, tasks and reset key (the key a one-batch evaluation
+    gives its world); an index of -1 (a world not refilled) takes any sequence's."""
+    import jax
+
+    from gr2jax.eval import benchmark
+    from gr2jax.eval.rollout import RolloutResult
+    from gr2jax.eval.sequences import evaluation_sequences
+
+    seen = {}
+    monkeypatch.setattr(
+        benchmark.layout,
+        "layout_specs",
+        lambda states, variant: {"x": np.arange(len(states), dtype=np.float32)},
+    )
+    monkeypatch.setattr(benchmark.rollout, "mjx_world", lambda env: None)
+
+    class Env:
+        def reset_batch(self, keys, specs):
+            return {"x": specs["x"], "key": keys}
+
+    def stream_rollouts(world, policy, params, fresh, table, *, total, worlds, **kw):
+        seen.update(fresh=fresh(np.array([4, -1, 2])), total=total, worlds=worlds)
+        return RolloutResult(
+            scores=np.arange(total) % 6,
+            subtask_steps=np.ones((total, 5), np.int64),
+            steps=1,
+            active_control_steps=1,
+            num_worlds=worlds,
+            substeps=1,
+            compile_s=0.0,
+            run_s=0.0,
+            recording=None,
+        )
+
+    monkeypatch.setattr(benchmark.stream, "stream_rollouts", stream_rollouts)
+    seqs = evaluation_sequences(6)
+    out = benchmark.evaluate(
+        None, None, Env(), sequences=seqs, variant="D", worlds=3, table=np.zeros((34, 1))
+    )
+    env, tasks = seen["fresh"]
+    assert seen["total"] == 6 and seen["worlds"] == 3
+    np.testing.assert_array_equal(env["x"], [4, 0, 2])
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), 1), 6)
+    np.testing.assert_array_equal(env["key"], keys[np.array([4, 0, 2])])
+    np.testing.assert_array_equal(tasks, benchmark.task_id_array(seqs)[[4, 0, 2]])
+    assert out["metrics"]["n"] == 6 and [s["score"] for s in out["sequences"]] == [
+        i % 6 for i in range(6)
+    ]
 
 
 def test_one_part_writes_no_parts(tmp_path, fake_eval):
