@@ -9,7 +9,8 @@ on bad input leaves no folder behind). The kernel drops it when
 its process ends, however it ends, so a lock left by a killed writer is free: the next writer
 takes it over with a note naming the dead owner (the file still holds the owner's PID, host and
 start time until a clean exit empties it). Two writers on one folder used to both run, writing
-every metric twice and replacing each other's checkpoints.
+every metric twice and replacing each other's checkpoints. Whoever takes the lock first removes
+the temporary files a killed writer left (`leftovers`), with a note.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import contextlib
 import fcntl
 import json
 import os
+import shutil
 import socket
 import sys
 import time
@@ -73,9 +75,44 @@ def exclusive(path: str | Path, what: str, *, option: str) -> Iterator[Path]:
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)
         os.write(fd, json.dumps(owner).encode())
+        removed = remove_leftovers(path)
+        if removed:
+            print(
+                f"note: {path}: removed {len(removed)} unfinished temporary file(s) of a write "
+                f"that was killed ({', '.join(p.name for p in removed[:3])}"
+                f"{', ...' if len(removed) > 3 else ''})",
+                file=sys.stderr,
+            )
         try:
             yield lock
         finally:
             os.ftruncate(fd, 0)  # a clean end: the next writer has nothing to take over
     finally:
         os.close(fd)  # closing the descriptor releases the flock
+
+
+def leftovers(path: str | Path) -> list[Path]:
+    """The temporary files and folders an unfinished write of `path` leaves (a process killed
+    mid-write never renames them into place): a checkpoint's `path/.tmp_step_*`, an atomic
+    file's `path/.<name>.*.tmp`, a token store's staging `.tmp_<name>_*` beside it, a dataset
+    episode's `<path>.partial/episodes/.tmp-*`. Only the lock's holder may remove them: no
+    other writer of `path` is alive then."""
+    path = Path(path)
+    found = []
+    if path.is_dir():
+        found += path.glob(".tmp_*")
+        found += path.glob(".*.tmp")
+    found += path.parent.glob(f".tmp_{path.name}_*")
+    found += path.with_name(path.name + ".partial").joinpath("episodes").glob(".tmp-*")
+    return sorted(found)
+
+
+def remove_leftovers(path: str | Path) -> list[Path]:
+    """Remove `leftovers(path)`; returns what was removed."""
+    removed = leftovers(path)
+    for p in removed:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    return removed

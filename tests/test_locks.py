@@ -59,6 +59,28 @@ def test_another_process_is_refused_and_a_killed_owners_lock_is_taken_over(tmp_p
     assert f"taking over the lock left by pid {proc.pid}" in capsys.readouterr().err
 
 
+def test_the_next_writer_removes_what_a_killed_write_left_and_nothing_else(tmp_path, capsys):
+    run = tmp_path / "run"
+    (run / ".tmp_step_00000010_ab12").mkdir(parents=True)  # a checkpoint never renamed
+    (run / ".tmp_step_00000010_ab12" / "arrays.safetensors").write_bytes(b"half")
+    (run / ".metrics.jsonl.x1y2.tmp").write_text("{")  # an atomic file never renamed
+    (run / "step_00000008").mkdir()  # a finished checkpoint
+    (tmp_path / ".tmp_run_q9").mkdir()  # a token store's staging of this path
+    (tmp_path / ".tmp_other_q9").mkdir()  # another path's: not ours to touch
+    episodes = tmp_path / "run.partial" / "episodes"
+    (episodes / ".tmp-000003-zz").mkdir(parents=True)  # a dataset episode never renamed
+    (episodes / "000002").mkdir()
+    with locks.exclusive(run, "training run", option="run_dir"):
+        pass
+    assert sorted(p.name for p in run.iterdir()) == ["step_00000008"]
+    assert (tmp_path / ".tmp_other_q9").is_dir() and not (tmp_path / ".tmp_run_q9").exists()
+    assert [p.name for p in episodes.iterdir()] == ["000002"]
+    assert "removed 4 unfinished temporary file(s)" in capsys.readouterr().err
+    with locks.exclusive(run, "training run", option="run_dir"):
+        pass  # nothing left: no note
+    assert "removed" not in capsys.readouterr().err
+
+
 def test_the_writers_hold_their_locks(tmp_path):
     """Each entry point's writer is refused while another holds its folder, before any work."""
     from gr2jax.data import generate as gen

@@ -23,28 +23,64 @@ of its achieved task. docs/data_format.md ("Generated datasets") documents every
 
 Runs are resumable (a crash keeps every finished rollout) and skipped when a finalized dataset
 with the same config hash exists.
+
+Here: writing the datasets (resume, skip, the token store of tokenizer=). The stages before it,
+each re-exported here: the configs (datagen_config.py), the plan of rollouts (plan.py), the
+rollouts on the engine and their cutting into episodes (rollouts.py).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import hashlib
-import itertools
 import json
-import math
 import shutil
 import time
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
-from gr2jax.data.hindsight import achievement_clips, achievement_cuts
+from gr2jax.config import ConfigError
+from gr2jax.data.datagen_config import (  # noqa: F401  (the configs: re-exported here)
+    _STREAM_TEXT,
+    CAMERAS,
+    EPISODES_PER_CHAIN,
+    EXPERT_NAME,
+    FRAME_CHOICES,
+    GENERATOR_VERSIONS,
+    GENERIC_CAPTION,
+    PROGRESS_SUFFIX,
+    SINGLES_SHARE,
+    DataConfig,
+    DemoConfig,
+    GenerationError,
+    VideoConfig,
+    _hashed_config,
+    config_hash,
+    demo_counts,
+    get_data_config,
+    with_demo_count,
+)
+from gr2jax.data.plan import (  # noqa: F401  (re-exported)
+    Rollout,
+    longest_first,
+    plan_demos,
+    plan_video,
+    resettable_states,
+    sample_chain,
+    single_task_names,
+    valid_chains,
+)
+from gr2jax.data.rollouts import (  # noqa: F401  (re-exported)
+    _Track,
+    check_runner,
+    chunk_encoder,
+    engine_shape,
+    reset_inputs,
+    run_plan,
+    runner_for,
+)
 from gr2jax.data.store import (
     EPISODES,
     META,
@@ -54,591 +90,14 @@ from gr2jax.data.store import (
     open_dataset,
     read_json_object,
 )
-from gr2jax.errors import JobFailed
-from gr2jax.eval import sequences
 from gr2jax.locks import exclusive
-from gr2jax.rollout.engine import EngineShape, Runner, SlotParams, run_rollouts
+from gr2jax.rollout.engine import Runner
 from gr2jax.rollout.policy import Policy
 from gr2jax.sim.instructions import TRAIN_INSTRUCTIONS, sample_train_instruction
-from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES, task_category
+from gr2jax.sim.task_catalog import TASK_NAMES
 
-# Enters each dataset's config hash and meta["info"]: bump a kind's version whenever its data
-# changes for the same config. Video 2: achievement segmentation (VideoConfig.segment).
-GENERATOR_VERSIONS = {"demos": 1, "video": 2}
-PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a write is unfinished
 PROGRESS_LINE_SECONDS = 30.0  # progress=false: a plain progress line at most this often
-EXPERT_NAME = "sim.experts"
-GENERIC_CAPTION = "the robot arm moves above the desk"
-CAMERAS = ("static", "wrist")  # both rendered at image_size x image_size
-# Independent RNG streams (numpy SeedSequence entropy), never CALVIN's legacy evaluation draw.
-_STREAM_DEMOS, _STREAM_VIDEO, _STREAM_TEXT = 101, 202, 303
-# Config fields that change how fast data is made, not what is made: left out of the hash.
-_EXECUTION_FIELDS = ("batch", "chunk")
-FRAME_CHOICES = ("all", "sample", "none")
 FRAME_SAMPLE_EVERY = 64  # frames=sample: rollouts 0, 64, 128, ... keep their episodes' frames
-
-
-class GenerationError(JobFailed):
-    """Generation could not produce a dataset from a valid config (no successful episode, no
-    captioned clip). A config that cannot work (an unreachable task, another dataset's path)
-    is a ConfigError, raised before anything runs."""
-
-
-# ------------------------------------------------------------------------------------------
-# Configuration
-
-
-@dataclasses.dataclass(frozen=True)
-class DemoConfig:
-    """Labelled demonstrations. Counts are rollouts per variant; failures are filtered out."""
-
-    singles_per_variant: int = 6
-    chains_per_variant: int = 1
-    tasks: tuple[str, ...] = ()  # single-task rollouts draw from these; () = every resettable one
-    action_noise: float = 0.0  # std of Gaussian noise on the 6 motion components (action units)
-    perturb_prob: float = 0.0  # per-step chance to start a random perturbation segment
-
-    def __post_init__(self):
-        if self.singles_per_variant < 0 or self.chains_per_variant < 0:
-            raise ValueError("DemoConfig: rollout counts must be >= 0")
-        unknown = [t for t in self.tasks if t not in TASK_INDEX]
-        if unknown:
-            raise ValueError(f"DemoConfig.tasks: unknown {unknown}; expected names of TASK_NAMES")
-        if self.action_noise < 0 or not 0 <= self.perturb_prob <= 1:
-            raise ValueError("DemoConfig: action_noise >= 0 and perturb_prob in [0, 1]")
-
-
-@dataclasses.dataclass(frozen=True)
-class VideoConfig:
-    """The action-free captioned video corpus (domain randomisation on).
-
-    Clips (`segment`):
-    - "achievement" (default; CALVIN's hindsight labelling of play data): each rollout is cut at
-      the steps where the oracle reports a task newly achieved relative to the state at the
-      segment's start (the rollout's first step or the previous cut). Each achievement gives one
-      clip, from the previous cut to the achievement step plus `settle` steps (never past the
-      next cut), captioned with a training paraphrase of that task; at most `max_len` steps (the
-      last ones before the achievement) and dropped when the segment up to the achievement has
-      fewer than `min_len` steps. `gr2jax.data.hindsight.achievement_clips` does the cutting.
-    - "fixed" (generator version 1's clips): consecutive, non-overlapping clips of `clip_len`
-      steps, captioned with a task achieved anywhere inside, relative to the clip's first step.
-    `unachieved` is what happens to footage in which nothing was achieved: "fixed" clips
-    without an achievement, or ("achievement") the tail after the last achievement and the
-    start of segments longer than `max_len` (cut into pieces of `min_len`..`max_len` steps).
-    """
-
-    rollouts: int = 12
-    steps: int = 160  # control steps per rollout (fewer if its 5-task chain finishes earlier)
-    segment: Literal["achievement", "fixed"] = "achievement"
-    min_len: int = 16  # achievement: shorter segments (to the achievement step) are dropped
-    max_len: int = 120  # achievement: clip length cap (settle steps included)
-    settle: int = 4  # achievement: steps kept after the achievement step (the outcome)
-    clip_len: int = 80  # fixed: clip length (a task takes the expert ~60-180 steps)
-    unachieved: Literal["drop", "generic"] = "drop"  # footage in which no task was achieved
-    # Per-step action noise stalls sim.experts (its waypoints need the target to arrive within
-    # 0.1 mm), so diversity comes from perturbation segments, which it recovers from.
-    action_noise: float = 0.0
-    perturb_prob: float = 0.01
-    colour_jitter: float = 0.15  # render.randomize_render_params, as EnvConfig's jitters
-    light_jitter: float = 0.4
-    cam_pos_jitter: float = 0.02
-    cam_rot_jitter: float = 0.03
-
-    def __post_init__(self):
-        if self.rollouts < 0 or self.clip_len < 1 or self.steps < 1:
-            raise ValueError("VideoConfig: rollouts >= 0, steps >= 1 and clip_len >= 1")
-        if self.segment == "fixed" and self.steps < self.clip_len:
-            raise ValueError("VideoConfig: segment=fixed needs steps >= clip_len")
-        if not 1 <= self.min_len <= self.max_len or not 0 <= self.settle < self.max_len:
-            raise ValueError("VideoConfig: 1 <= min_len <= max_len and 0 <= settle < max_len")
-        if self.action_noise < 0 or not 0 <= self.perturb_prob <= 1:
-            raise ValueError("VideoConfig: action_noise >= 0 and perturb_prob in [0, 1]")
-
-
-@dataclasses.dataclass(frozen=True)
-class DataConfig:
-    """Everything `make data` needs. `batch` and `chunk` only change speed (not in the hash)."""
-
-    seed: int = 0
-    variants: tuple[str, ...] = ("A", "B", "C", "D")
-    image_size: int = 64  # static and wrist cameras, square
-    chain_length: int = 5
-    max_steps_per_task: int = 360  # a subtask not achieved by then fails (CALVIN's 360)
-    expert_done_grace: int = 30  # steps a policy may report done without success before failing
-    perturb_len: int = 10  # steps of one random perturbation segment
-    batch: int = 8  # worlds stepped in parallel
-    chunk: int = 16  # control steps per jitted scan call
-    # Frames written to disk: "all"; with tokenizer= (every frame's codes in the token store,
-    # encoded on the device) "sample" keeps those of every FRAME_SAMPLE_EVERY-th rollout's
-    # episodes (to look at, or to train a tokenizer on) and "none" no frames; the others never
-    # leave the device. 20k demonstrations' frames are ~50 GB, their codes ~2 GB: a lent
-    # GPU's disk holds 64 GiB.
-    frames: str = "all"
-    demos: DemoConfig = DemoConfig()
-    video: VideoConfig = VideoConfig()
-
-    def __post_init__(self):
-        if self.frames not in FRAME_CHOICES:
-            raise ValueError(
-                f"DataConfig.frames={self.frames!r}; expected one of {', '.join(FRAME_CHOICES)}"
-            )
-        bad = [v for v in self.variants if v not in ("A", "B", "C", "D")]
-        if bad or not self.variants:
-            raise ValueError(f"DataConfig.variants: {self.variants}; expected letters A-D")
-        for name in ("image_size", "chain_length", "max_steps_per_task", "batch", "chunk"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"DataConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.perturb_len < 1 or self.expert_done_grace < 0:
-            raise ValueError("DataConfig: perturb_len >= 1 and expert_done_grace >= 0")
-
-
-register_preset("data", "default", DataConfig())
-register_preset(
-    "data",
-    "large",
-    DataConfig(
-        batch=1024,
-        chunk=32,
-        demos=DemoConfig(singles_per_variant=1000, chains_per_variant=250),
-        video=VideoConfig(rollouts=8192, steps=240),
-    ),
-)
-
-
-# Successful episodes per rollout, as the experts' 100% single-task and ~90% per-subtask chain
-# success make them: a single gives ~1, a 5-task chain its successful prefix, ~4.
-EPISODES_PER_CHAIN = 4
-SINGLES_SHARE = 0.8
-
-
-def demo_counts(demos: int, variants: int) -> tuple[int, int]:
-    """(singles_per_variant, chains_per_variant) for about `demos` demonstrations over
-    `variants` variants: SINGLES_SHARE of them from singles, the rest from chains."""
-    if demos < 1 or variants < 1:
-        raise ConfigError(f"demos={demos}: expected a number of demonstrations >= 1")
-    singles = math.ceil(demos * SINGLES_SHARE / variants)
-    chains = math.ceil(demos * (1 - SINGLES_SHARE) / (EPISODES_PER_CHAIN * variants))
-    return singles, chains
-
-
-def with_demo_count(cfg: DataConfig, demos: int) -> DataConfig:
-    """`cfg` with rollout counts for about `demos` demonstrations over its variants
-    (`demo_counts`): `make_data demos=N`."""
-    singles, chains = demo_counts(demos, len(cfg.variants))
-    counts = dict(singles_per_variant=singles, chains_per_variant=chains)
-    return dataclasses.replace(cfg, demos=dataclasses.replace(cfg.demos, **counts))
-
-
-def get_data_config(preset: str = "default", overrides: Sequence[str] = ()) -> DataConfig:
-    """A preset ("default", "large") with `key=value` overrides (dotted for demos./video.)."""
-    return apply_overrides(get_preset("data", preset), list(overrides))
-
-
-def _hashed_config(cfg: DataConfig, what: str) -> dict:
-    shared = {k: v for k, v in to_dict(cfg).items() if k not in ("demos", "video")}
-    for k in _EXECUTION_FIELDS:
-        shared.pop(k)
-    if shared.get("frames") == "all":
-        shared.pop("frames")  # the default: the hash of a dataset written before the option
-    return {"what": what, **shared, what: to_dict(getattr(cfg, what))}
-
-
-def config_hash(cfg: DataConfig, what: str, policy_name: str) -> str:
-    """16 hex digits identifying what a dataset of `what` ("demos"/"video") will contain."""
-    blob = {"generator_version": GENERATOR_VERSIONS[what], "policy": policy_name}
-    blob.update(_hashed_config(cfg, what))
-    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
-
-
-# ------------------------------------------------------------------------------------------
-# Symbolic planning: which layouts and tasks to roll out
-
-BLOCK_KEYS = sequences.BLOCK_KEYS
-_PLACES = ("table", "slider_right", "slider_left", "drawer")  # what env.make_spec can lay out
-
-
-@functools.cache
-def resettable_states() -> tuple[tuple[tuple[str, object], ...], ...]:
-    """Every symbolic state env.reset can lay out (hand empty), frozen for caching.
-
-    CALVIN's initial-state keys; blocks on the table (up to 3 slots), in either shelf spot (at
-    most one each) or in the drawer (at most one, open or closed). A superset of CALVIN's 192.
-    """
-    keys = ("led", "lightbulb", "slider", "drawer", *BLOCK_KEYS)
-    out = []
-    for values in itertools.product(
-        (0, 1), (0, 1), ("right", "left"), ("closed", "open"), _PLACES, _PLACES, _PLACES
-    ):
-        blocks = values[4:]
-        if any(blocks.count(p) > 1 for p in ("slider_right", "slider_left", "drawer")):
-            continue
-        out.append(tuple(zip(keys, values, strict=True)) + (("grasped", 0),))
-    return tuple(out)
-
-
-def _applicable(state: Mapping[str, object], task: str) -> bool:
-    return len(sequences.matching_branches(state, task)) == 1
-
-
-@functools.cache
-def single_task_names() -> tuple[str, ...]:
-    """Tasks that some resettable layout allows (all but place_*, stack and unstack, which need
-    a grasped block or a stack: those are demonstrated inside chains)."""
-    return tuple(t for t in TASK_NAMES if any(_applicable(dict(s), t) for s in resettable_states()))
-
-
-@functools.cache
-def _states_for_task(task: str) -> tuple[tuple[tuple[str, object], ...], ...]:
-    return tuple(s for s in resettable_states() if _applicable(dict(s), task))
-
-
-@functools.cache
-def valid_chains(frozen_state: tuple, length: int) -> tuple[tuple[str, ...], ...]:
-    """Every valid `length`-task sequence from a state under sequences.py's rules (each step has
-    exactly one matching precondition branch; no category twice), in TASK_NAMES order."""
-    out: list[tuple[str, ...]] = []
-
-    def extend(state, prefix, used):
-        if len(prefix) == length:
-            out.append(tuple(prefix))
-            return
-        for task in TASK_NAMES:
-            if task_category(task) in used:
-                continue
-            branches = sequences.matching_branches(state, task)
-            if len(branches) == 1:
-                extend({**state, **branches[0][1]}, [*prefix, task], used | {task_category(task)})
-
-    extend(dict(frozen_state), [], frozenset())
-    return tuple(out)
-
-
-def sample_chain(
-    rng: np.random.Generator, states: Sequence[tuple], length: int
-) -> tuple[dict, tuple[str, ...]]:
-    """(state, tasks): a uniform state of `states`, then a uniform valid chain from it.
-
-    Uniform over valid sequences is the distribution of CALVIN's rejection sampler; the draw
-    uses a numpy Generator (PCG64) seeded from our config, not the evaluation's legacy RNG.
-    """
-    for _ in range(1000):
-        state = states[int(rng.integers(len(states)))]
-        chains = valid_chains(state, length)
-        if chains:
-            return dict(state), chains[int(rng.integers(len(chains)))]
-    raise GenerationError(f"no valid {length}-task chain from the sampled layouts")
-
-
-class Rollout(NamedTuple):
-    """One planned rollout: a layout, the tasks to perform in order, and its noise settings."""
-
-    rid: int  # index in the plan: seeds every random draw of this rollout
-    kind: str  # "single", "chain" or "video"
-    variant: str
-    state: dict  # symbolic layout (sequences.py keys)
-    tasks: tuple[str, ...]
-    yaw_seed: int  # ResetSpec.seed (block yaws)
-
-
-def plan_demos(cfg: DataConfig) -> list[Rollout]:
-    """Singles first (variants interleaved), then chains; a pure function of the config."""
-    rng = np.random.default_rng([cfg.seed, _STREAM_DEMOS])
-    allowed = cfg.demos.tasks or single_task_names()
-    unreachable = [t for t in allowed if t not in single_task_names()]
-    if unreachable:
-        raise ConfigError(
-            f"demos.tasks {unreachable} cannot start from a reset layout (they need a grasped "
-            "block or a stack); they are demonstrated inside chains"
-        )
-    out: list[Rollout] = []
-    for _ in range(cfg.demos.singles_per_variant):
-        for v in cfg.variants:
-            task = allowed[int(rng.integers(len(allowed)))]
-            states = _states_for_task(task)
-            state = dict(states[int(rng.integers(len(states)))])
-            out.append(Rollout(len(out), "single", v, state, (task,), int(rng.integers(2**31))))
-    initial = sequences._initial_states()  # CALVIN's 192 evaluation layouts, hashable
-    for _ in range(cfg.demos.chains_per_variant):
-        for v in cfg.variants:
-            state, tasks = sample_chain(rng, initial, cfg.chain_length)
-            out.append(Rollout(len(out), "chain", v, state, tasks, int(rng.integers(2**31))))
-    return out
-
-
-def longest_first(rollouts: Sequence[Rollout]) -> list[Rollout]:
-    """The rollouts in the order they start on the engine: most subtasks first (stable).
-
-    The worlds run in one batch of fixed shape, so the last rollouts to start set the tail,
-    where most worlds idle. In plan order the 5-task chains came last: on an H100, 12,000
-    demonstrations at 4,096 worlds spent 130 of 345 s on their last 600 rollouts, mostly
-    chains. Started first, they run beside the singles; there the stage was not measurably
-    shorter (272 s after the compile), since a step's cost grows with the episodes being cut
-    and encoded (datagen_h100_12k_longest_first.log), but no world idles behind a late chain."""
-    return sorted(rollouts, key=lambda r: -len(r.tasks))
-
-
-def plan_video(cfg: DataConfig) -> list[Rollout]:
-    """Chains from any resettable layout, variants in turn."""
-    rng = np.random.default_rng([cfg.seed, _STREAM_VIDEO])
-    out: list[Rollout] = []
-    for i in range(cfg.video.rollouts):
-        v = cfg.variants[i % len(cfg.variants)]
-        state, tasks = sample_chain(rng, resettable_states(), cfg.chain_length)
-        out.append(Rollout(i, "video", v, state, tasks, int(rng.integers(2**31))))
-    return out
-
-
-# ------------------------------------------------------------------------------------------
-# Policies
-
-
-def engine_shape(cfg: DataConfig) -> EngineShape:
-    return EngineShape(cfg.image_size, cfg.batch, cfg.chunk, cfg.chain_length)
-
-
-def runner_for(cfg: DataConfig, policy: Policy | Callable[[Any], Policy] | None = None) -> Runner:
-    """The rollout engine for a config's shapes. policy: a rollout Policy, or a function of the
-    env that builds one (a scripted policy needs the env); default the scripted expert.
-    Build it once and pass it to generate_demos and generate_video: they share its compile."""
-    return Runner(engine_shape(cfg), policy, expert_name=EXPERT_NAME)
-
-
-def check_runner(runner: Runner, cfg: DataConfig) -> None:
-    """A Runner serves every config with its shapes (image_size, batch, chunk, chain_length)."""
-    if tuple(runner.shape) != tuple(engine_shape(cfg)):
-        raise GenerationError(
-            f"the Runner was built for (image_size, batch, chunk, chain_length) = "
-            f"{tuple(runner.shape)}, the config has {tuple(engine_shape(cfg))}"
-        )
-
-
-def reset_inputs(cfg: DataConfig, rollouts: Sequence[Rollout | None]) -> tuple:
-    """Batched arguments of `reset` for one rollout (or None = empty slot) per world."""
-    from gr2jax.sim import env as sim_env
-
-    n = len(rollouts)
-    places = {
-        "table": sim_env.PLACE_TABLE,
-        "slider_right": sim_env.PLACE_SLIDER_RIGHT,
-        "slider_left": sim_env.PLACE_SLIDER_LEFT,
-        "drawer": sim_env.PLACE_DRAWER,
-    }
-    a = {k: np.zeros(n, np.int32) for k in ("variant", "led", "lightbulb", "slider", "drawer")}
-    block_place = np.zeros((n, 3), np.int32)
-    yaw_seed, rid = np.zeros(n, np.int32), np.zeros(n, np.int32)
-    length = cfg.chain_length
-    tasks, n_tasks = np.zeros((n, length), np.int32), np.ones(n, np.int32)
-    noise, pprob = np.zeros(n, np.float32), np.zeros(n, np.float32)
-    max_total, stop = np.ones(n, np.int32), np.ones(n, bool)
-    clip_len, active = np.zeros(n, np.int32), np.zeros(n, bool)
-    cut_on_achievement = np.zeros(n, bool)
-    dr = np.zeros((n, 5), np.float32)
-    v = cfg.video
-    for b, r in enumerate(rollouts):
-        if r is None:
-            continue
-        st = r.state
-        a["variant"][b] = "ABCD".index(r.variant)
-        a["led"][b], a["lightbulb"][b] = int(st["led"]), int(st["lightbulb"])
-        a["slider"][b] = st["slider"] == "left"
-        a["drawer"][b] = st["drawer"] == "open"
-        block_place[b] = [places[st[k]] for k in BLOCK_KEYS]
-        yaw_seed[b], rid[b] = r.yaw_seed, r.rid
-        ids = [TASK_INDEX[t] for t in r.tasks]
-        tasks[b] = ids + [ids[-1]] * (length - len(ids))
-        n_tasks[b], active[b] = len(ids), True
-        if r.kind == "video":
-            noise[b], pprob[b] = v.action_noise, v.perturb_prob
-            max_total[b], stop[b] = v.steps, False
-            if v.segment == "fixed":
-                clip_len[b] = v.clip_len
-            else:
-                cut_on_achievement[b] = True
-            dr[b] = (v.colour_jitter, v.light_jitter, v.cam_pos_jitter, v.cam_rot_jitter, 1)
-        else:
-            noise[b], pprob[b] = cfg.demos.action_noise, cfg.demos.perturb_prob
-            max_total[b] = len(ids) * cfg.max_steps_per_task + 2
-    spec = sim_env.ResetSpec(
-        variant=a["variant"],
-        led=a["led"],
-        lightbulb=a["lightbulb"],
-        slider_left=a["slider"],
-        drawer_open=a["drawer"],
-        block_place=block_place,
-        seed=yaw_seed,
-    )
-    params = SlotParams(
-        tasks=tasks,
-        n_tasks=n_tasks,
-        action_noise=noise,
-        perturb_prob=pprob,
-        max_total_steps=max_total,
-        stop_on_fail=stop,
-        clip_len=clip_len,
-        cut_on_achievement=cut_on_achievement,
-        max_steps_per_task=np.full(n, cfg.max_steps_per_task, np.int32),
-        done_grace=np.full(n, cfg.expert_done_grace, np.int32),
-        perturb_len=np.full(n, cfg.perturb_len, np.int32),
-        active=active,
-    )
-    seed = np.full(n, cfg.seed, np.int32)
-    return spec, rid, seed, params, dr
-
-
-# ------------------------------------------------------------------------------------------
-# Cutting recorded steps into episodes (host, NumPy)
-
-_ARRAYS = ("robot_obs", "scene_obs", "actions")
-
-
-def _take(rec: Mapping, b: int, lo: int, hi: int) -> dict:
-    """Steps lo..hi-1 of world b of a chunk record, copied (frames where the world's were
-    fetched, codes where the chunk was encoded, vectors, oracle bits)."""
-    row = int(rec["rgb_row"][b]) if "rgb_row" in rec else b
-    out = {f"rgb/{c}": np.array(v[row, lo:hi]) for c, v in rec["rgb"].items()} if row >= 0 else {}
-    for v, codes in rec.get("codes", {}).items():
-        out[f"codes/{v}"] = np.array(codes[b, lo:hi])
-    for k in (*_ARRAYS, "clip_ok", "j", "t"):
-        out[k] = np.array(rec[k][b, lo:hi])
-    return out
-
-
-def _concat(parts: list[dict]) -> dict:
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-class _Track:
-    """The host-side record of one world's rollout: finished episodes and the open segment."""
-
-    def __init__(self, rollout: Rollout, video: VideoConfig, wants_frames: bool = True):
-        self.rollout = rollout
-        self.video = video
-        self.wants_frames = wants_frames  # False: the engine keeps its frames on the device
-        self.segment: list[dict] = []
-        self.episodes: list[dict] = []  # {"steps": concatenated arrays, "task"/"achieved": ...}
-        self.outcomes: list[tuple[str, bool]] = []  # (subtask, success) in order
-        self.cuts = {"achievements": 0, "short": 0}  # video, segment=achievement
-        self.finished = False
-        self.steps = 0  # live steps recorded
-
-    def add(self, rec: Mapping, b: int) -> bool:
-        """Take world b's live steps of a chunk; True when the rollout has finished."""
-        live = np.asarray(rec["live"][b])
-        n = int(live.sum())  # live steps are a prefix: `done` only ever turns on
-        done = n == 0 or bool(rec["done"][b, n - 1])
-        self.steps += n
-        if n and self.rollout.kind != "video":
-            self._add_subtasks(rec, b, n)
-        elif n and self.video.segment == "fixed":
-            self._add_clips(rec, b, n)
-        elif n:
-            self.segment.append(_take(rec, b, 0, n))
-        if done and self.rollout.kind == "video" and self.video.segment == "achievement":
-            self._cut_achievements()
-        return done
-
-    def _cut_achievements(self):
-        """The whole rollout is recorded: cut it at its achievements (hindsight.py)."""
-        if self.finished or not self.segment:
-            return
-        self.finished = True
-        steps, self.segment = _concat(self.segment), []
-        v, tasks = self.video, self.rollout.tasks
-        clips = achievement_clips(
-            steps["clip_ok"],
-            min_len=v.min_len,
-            max_len=v.max_len,
-            settle=v.settle,
-            unachieved=v.unachieved,
-        )
-        n_cuts = len(achievement_cuts(steps["clip_ok"]))
-        n_kept = sum(c.cut is not None for c in clips)
-        self.cuts = {"achievements": n_cuts, "short": n_cuts - n_kept}
-        for c in clips:
-            part = {k: x[c.lo : c.hi] for k, x in steps.items()}
-            upto = steps["j"][c.lo : (c.hi if c.cut is None else c.cut + 1)]
-            self.episodes.append(
-                {
-                    "steps": part,
-                    "achieved": [TASK_NAMES[i] for i in c.tasks],
-                    "executing": {tasks[min(int(i), len(tasks) - 1)] for i in upto},
-                }
-            )
-
-    def _add_subtasks(self, rec, b, n):
-        pos = 0
-        ok, fail, j = rec["ok"][b, :n], rec["fail"][b, :n], rec["j"][b, :n]
-        for k in np.nonzero(ok | fail)[0]:
-            task = self.rollout.tasks[int(j[k])]
-            self.outcomes.append((task, bool(ok[k])))
-            if ok[k]:  # the success step ends this episode and starts the next one
-                steps = _concat([*self.segment, _take(rec, b, pos, k + 1)])
-                self.episodes.append({"steps": steps, "task": task, "j": int(j[k])})
-            self.segment, pos = [_take(rec, b, k, k + 1)], k + 1
-        self.segment.append(_take(rec, b, pos, n))
-
-    def _add_clips(self, rec, b, n):
-        pos, clip_len = 0, self.video.clip_len
-        t = rec["t"][b, :n]
-        for k in np.nonzero((t + 1) % clip_len == 0)[0]:
-            steps = _concat([*self.segment, _take(rec, b, pos, k + 1)])
-            achieved = np.nonzero(steps["clip_ok"].any(axis=0))[0]
-            executing = {
-                self.rollout.tasks[min(int(i), len(self.rollout.tasks) - 1)] for i in steps["j"]
-            }
-            self.episodes.append(
-                {
-                    "steps": steps,
-                    "achieved": [TASK_NAMES[i] for i in achieved],
-                    "executing": executing,
-                }
-            )
-            self.segment, pos = [], k + 1
-        self.segment.append(_take(rec, b, pos, n))
-
-
-def run_plan(
-    runner: Runner,
-    cfg: DataConfig,
-    rollouts: Sequence[Rollout],
-    on_done: Callable[[_Track], None],
-    *,
-    progress: Callable[[], None] | None = None,
-    on_chunk: Callable[[], None] | None = None,
-    encode: Callable[[dict], dict] | None = None,
-    wants_frames: Callable[[Rollout], bool] = lambda r: True,
-) -> None:
-    """Roll out every plan entry on the engine (gr2jax/rollout/engine.py run_rollouts), each
-    cut into episodes by its _Track; `on_done(track)` per rollout, in completion order.
-    encode: a chunk's records -> the same with `codes` (`chunk_encoder`), on the device;
-    wants_frames(rollout): whether its frames come to the host (else only its codes)."""
-    check_runner(runner, cfg)
-    run_rollouts(
-        runner,
-        rollouts,
-        functools.partial(reset_inputs, cfg),
-        lambda r: _Track(r, cfg.video, wants_frames(r)),
-        on_done,
-        progress=progress,
-        on_chunk=on_chunk,
-        on_device=encode,
-    )
-
-
-def chunk_encoder(tok, views: Sequence[str]) -> Callable[[dict], dict]:
-    """A chunk's records -> the same plus `codes` {view: uint16 [B, chunk, h, w]}: every frame
-    encoded on the device where it was rendered, one control step (B frames) per call, so
-    frames need not leave the device (20k episodes' frames are ~50 GB, their codes ~2 GB)."""
-    return functools.partial(_encode_chunk, tok.params, cfg=tok.cfg, views=tuple(views))
-
-
-@functools.partial(jax.jit, static_argnames=("cfg", "views"))
-def _encode_chunk(params, rec: dict, cfg, views: tuple[str, ...]) -> dict:
-    from gr2jax.tokenizer.model import encode
-
-    steps = {v: jnp.swapaxes(rec["rgb"][v], 0, 1) for v in views}  # [chunk, B, H, W, 3]
-    codes = jax.lax.map(lambda f: {v: encode(params, f[v], cfg, v) for v in views}, steps)
-    return {**rec, "codes": {v: jnp.swapaxes(c, 0, 1) for v, c in codes.items()}}
 
 
 # ------------------------------------------------------------------------------------------
@@ -865,9 +324,23 @@ def _write(
 
     last_line = time.time()
 
+    # Episodes are written in the order the rollouts start (`todo`), not the order they end:
+    # a finished rollout waits until every one started before it is written. So the dataset
+    # (its episode numbers, its fingerprint) does not depend on timing, and a resumed run,
+    # whose written rollouts are a prefix of `todo`, continues it exactly as an uninterrupted
+    # run would have. A kill loses the waiting rollouts; they run again.
+    position = {r.rid: k for k, r in enumerate(todo)}
+    waiting: dict[int, _Track] = {}
+    written = 0
+
     def on_done(track: _Track) -> None:
-        handle(track, target, counters)
-        state["done"].append(track.rollout.rid)
+        nonlocal written
+        waiting[position[track.rollout.rid]] = track
+        while written in waiting:
+            ready = waiting.pop(written)
+            handle(ready, target, counters)
+            state["done"].append(ready.rollout.rid)
+            written += 1
 
     def on_chunk() -> None:
         nonlocal last_line
@@ -901,6 +374,8 @@ def _write(
         )
     finally:
         bar.close()
+    if waiting:  # every rollout ends, so none can still wait for an earlier one
+        raise RuntimeError(f"{len(waiting)} finished rollouts were never written")
     if writer.num_episodes == 0:
         shutil.rmtree(writer.staging, ignore_errors=True)
         if codes is not None:

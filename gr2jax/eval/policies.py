@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax.config import ConfigError
-from gr2jax.data.store import wrapped_deviation
+from gr2jax.data.stats import wrapped_deviation
 from gr2jax.rollout.policy import (  # noqa: F401  (expert_policy, experts_available: re-exported)
     ACTION_DIM,
     Policy,
@@ -249,7 +249,7 @@ def load_gr2(
     """
     from gr2jax import checkpoint
     from gr2jax.config import from_dict
-    from gr2jax.data.store import stats_arrays
+    from gr2jax.data.stats import stats_arrays
     from gr2jax.model.config import GR2Config
     from gr2jax.tokenizer import model as tok_model
     from gr2jax.tokenizer.train import load_tokenizer

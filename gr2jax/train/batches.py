@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from gr2jax.data.store import wrapped_deviation
+from gr2jax.data.stats import wrapped_deviation
 from gr2jax.errors import InputError
 from gr2jax.model.config import GR2Config
 

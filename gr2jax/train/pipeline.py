@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import json
 import sys
 from pathlib import Path
 from typing import Literal
@@ -42,6 +43,18 @@ from gr2jax.text.table import text_hashes
 from gr2jax.train import plots
 from gr2jax.train.batches import model_batch
 from gr2jax.train.loop import LoopConfig, train
+from gr2jax.train.provenance import (  # noqa: F401  (re-exported: callers import them here)
+    CONTENT_PREFIX,
+    check_same_dataset,
+    check_same_schedule,
+    check_same_subset,
+    check_same_tokenizer,
+    check_token_store,
+    dataset_fingerprint,
+    recorded_tokenizer,
+    refuse_new_tokenizer,
+    saved_run_model,
+)
 from gr2jax.train.steps import init_train_state, make_eval_step, make_train_step
 
 
@@ -65,7 +78,7 @@ class JobConfig:
     warmup_steps: int = 30
     weight_decay: float = 0.01
     delta_t: int = 3  # future frame offset (GR-1: 3 is best)
-    val_episodes: int = 2  # held out from the end of the dataset
+    val_episodes: int = 2  # held out from the end of the dataset (0: validate on a training one)
     seed: int = 0
     log_every: int = 10
     ckpt_every: int = 50
@@ -93,6 +106,9 @@ class JobConfig:
     # where the time runs out (at most `steps`), so the run finishes decayed in this one call
     # (LoopConfig.fit_steps). Off, a paused run keeps the schedule of `steps` and resumes.
     fit_schedule: bool = False
+    # Resume a run_dir with another batch_size, lr or seed than it was trained with (refused
+    # otherwise: train/provenance.py check_same_schedule).
+    allow_config_change: bool = False
 
     def __post_init__(self):
         check_choices(self)
@@ -144,7 +160,10 @@ class FinetuneConfig(JobConfig):
     freeze_backbone: bool = False
     lr: float = 1e-3  # GR-MG CALVIN fine-tuning
     steps: int = 150
-    data_fraction: float = 1.0  # use only the first fraction of training episodes (ablation)
+    # Train on this fraction of the training episodes (the data-size ablations), drawn at
+    # random by `subset_seed` and recorded by the sha256 of their list (metadata.train_subset).
+    data_fraction: float = 1.0
+    subset_seed: int = 0
     # The gripper BCE's weight in the loss; < 0 keeps the preset's (GR-MG's 0.01). A short or
     # small fine-tune may not learn the gripper at 0.01 (benchmarks/results/gripper_cpu.md).
     gripper_weight: float = -1.0
@@ -163,6 +182,7 @@ class FinetuneConfig(JobConfig):
             raise ConfigError(f"data_fraction must be in (0, 1], got {self.data_fraction}")
 
 
+SUBSET_STREAM = 404  # numpy SeedSequence entropy of data_fraction's draw, beside subset_seed
 FIT_STEPS = 50  # steps timed (after the compiling one) before a time budget sets the schedule
 
 # --- stages ---------------------------------------------------------------------------------
@@ -212,143 +232,6 @@ def tokenizer_checkpoint(tokenizer: str) -> Path:
     """The resolved step dir of a tokenizer run's latest step: what token stores and GR-2
     checkpoints record as the tokenizer their codes come from."""
     return checkpoint.resolve_step_dir(tokenizer, "tokenizer checkpoint").resolve()
-
-
-CONTENT_PREFIX = "content:"  # a fingerprint of the episodes' contents, not only their lengths
-
-
-def dataset_fingerprint(ds, content: bool = True) -> str:
-    """The dataset's identity: the content fingerprint its writer computed as the episodes were
-    written (meta.json "fingerprint", gr2jax.data.store.episode_digest), else (datasets written
-    before it existed, or `content=False`) its kind and episode lengths, hashed. Another dataset
-    at the same path (regenerated in place with equal lengths, too) or the same one at another
-    path is told apart without reading any frame."""
-    if content and ds.meta.get("fingerprint"):
-        return CONTENT_PREFIX + ds.meta["fingerprint"][:16]
-    lengths = [int(n) for n in ds.episode_lengths]
-    return hashlib.sha1(f"{ds.kind}:{lengths}".encode()).hexdigest()[:16]
-
-
-def check_same_dataset(run_dir: str, ds, data: str) -> None:
-    """Resuming `run_dir` on another dataset than its checkpoint's would silently continue (or,
-    finished, do nothing) on other data: refused before any token store is built. Checkpoints
-    from before the fingerprint was saved are not checked; those that saved the lengths-only
-    fingerprint are checked against it."""
-    saved = _latest_meta(run_dir).get("metadata", {})
-    had = saved.get("dataset_fingerprint")
-    now = dataset_fingerprint(ds, content=str(had).startswith(CONTENT_PREFIX))
-    if had is not None and had != now:
-        raise ConfigError(
-            f"run_dir={run_dir} was trained on dataset {saved.get('dataset')}; data={data} holds "
-            "other episodes: name another run_dir= for a run on this dataset"
-        )
-
-
-def _latest_meta(run: str | Path) -> dict:
-    """meta.json of the checkpoint in `run` (run dir: its latest step; or a step dir), or {}
-    where `run` holds none (a fresh run; `init` errors are restore's)."""
-    try:
-        step_dir = checkpoint.resolve_step_dir(run)
-    except checkpoint.CheckpointError:
-        return {}
-    return checkpoint.read_meta(step_dir)
-
-
-def recorded_tokenizer(run: str | Path) -> str | None:
-    """The tokenizer step dir a GR-2 checkpoint in `run` (run dir or step dir) records, or None
-    where `run` holds no checkpoint or no record."""
-    return _latest_meta(run).get("metadata", {}).get("tokenizer") or None
-
-
-def saved_run_model(run_dir: str | Path) -> dict | None:
-    """The model config (a GR2Config dict) of `run_dir`'s latest checkpoint, or None for a
-    fresh run (no checkpoint)."""
-    return _latest_meta(run_dir).get("config", {}).get("model")
-
-
-def _keep_codes_hint(recorded: str, role: str) -> str:
-    return f"Pass tokenizer=<the run dir of {recorded}> (a copy of it will do), or " + (
-        "another run_dir to start afresh." if role == "run_dir" else "init= another run."
-    )
-
-
-def refuse_new_tokenizer(tokenizer: str, runs: list[tuple[str, str]]) -> None:
-    """Before a tokenizer is trained into the empty dir `tokenizer`: refuse if any (run, role)
-    already holds a model of another tokenizer's codes (a new tokenizer's codes are new
-    pictures), rather than train for minutes and refuse afterwards."""
-    for run, role in runs:
-        recorded = recorded_tokenizer(run)
-        if recorded:
-            raise ConfigError(
-                f"{role}={run} was trained on the codes of tokenizer {recorded}, but this job's "
-                f"tokenizer dir {tokenizer} holds no checkpoint, so it would train a new "
-                f"tokenizer whose codes mean other pictures. " + _keep_codes_hint(recorded, role)
-            )
-
-
-def check_same_tokenizer(run: str | Path, tokenizer_step: Path, role: str) -> None:
-    """Refuse a GR-2 checkpoint in `run` (a run dir or step dir) whose codes came from another
-    tokenizer than this job's: another tokenizer's code 17 is another picture, so resuming or
-    fine-tuning on it would silently start over. Where the recorded step dir is gone (rotated by
-    keep_checkpoints, moved), the recorded weights hash decides; a checkpoint from before the
-    hash was recorded is trusted with a warning."""
-    metadata = _latest_meta(run).get("metadata", {})
-    recorded = metadata.get("tokenizer") or None
-    if not recorded:
-        return
-    if not Path(recorded).is_dir():  # moved or deleted: compare the weights' hash instead
-        digest = metadata.get("tokenizer_sha256")
-        if digest is None:
-            print(
-                f"warning: {role}={run} records tokenizer {recorded}, which no longer exists "
-                f"(and no weights hash); trusting that {tokenizer_step} is the same tokenizer",
-                file=sys.stderr,
-            )
-            return
-        if checkpoint.arrays_digest(tokenizer_step) != digest:
-            raise ConfigError(
-                f"{role}={run} was trained on the codes of tokenizer {recorded} (gone; weights "
-                f"sha256 {digest[:12]}), and this job's tokenizer {tokenizer_step} has other "
-                "weights: another tokenizer's codes mean other pictures. "
-                + _keep_codes_hint(recorded, role)
-            )
-        return
-    if not checkpoint.same_checkpoint(recorded, tokenizer_step):
-        raise ConfigError(
-            f"{role}={run} was trained on the codes of tokenizer {recorded}, but this job's "
-            f"tokenizer is {tokenizer_step}; another tokenizer's codes mean other pictures. "
-            + _keep_codes_hint(recorded, role)
-        )
-
-
-def check_token_store(store: str, ds, tokenizer_step: Path) -> str:
-    """A token store the user names (`token_store=`), refused unless it holds the codes of this
-    tokenizer checkpoint (or a byte-equal copy) for every episode of the open dataset `ds` as it
-    is now."""
-    from gr2jax.tokenizer.store import built_from_these_episodes, read_store_meta
-
-    where = f"token_store={store}"
-    meta = read_store_meta(store)
-    recorded = meta["tokenizer"]["checkpoint"]
-    if not checkpoint.same_checkpoint(recorded, tokenizer_step):
-        raise ConfigError(
-            f"{where} holds the codes of tokenizer {recorded}, this job's tokenizer is "
-            f"{tokenizer_step}: name that tokenizer (tokenizer=) or leave token_store= out"
-        )
-    if Path(meta["source"]).resolve() != Path(ds.path).resolve():
-        raise ConfigError(
-            f"{where} was built from {meta['source']}, this job's data is {ds.path}: the codes "
-            "of another dataset (rebuild the store from this one, or leave token_store= out)"
-        )
-    lengths = ds.episode_lengths
-    if not built_from_these_episodes(meta, lengths, ds.meta.get("fingerprint")):
-        raise ConfigError(
-            f"{where} has {meta['episodes']} episodes of lengths {meta['lengths'][:5]}..., "
-            f"dataset {ds.path} now has {len(lengths)} of lengths {list(lengths[:5])}... (content "
-            f"fingerprint then {meta.get('source_fingerprint')}, now {ds.meta.get('fingerprint')}"
-            "): the dataset changed since the store was built; rebuild it"
-        )
-    return str(store)
 
 
 def auto_code_patch(grid: int, preset_grid: int, saved_model: dict | None = None) -> int:
@@ -521,19 +404,39 @@ def _text_table(ds, run_dir: Path) -> np.ndarray:
     return embed_instructions_cached(ds.instructions, run_dir / "text_embeddings.npz")
 
 
-def _samplers(ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction: float = 1.0):
+def split_episodes(ds, cfg: JobConfig, data_fraction: float = 1.0) -> tuple[list, list]:
+    """(train, validation) episode indices: episodes of `cfg.variants` (all when empty), the
+    last `val_episodes` held out, and of the rest a `data_fraction` drawn at random by
+    `subset_seed` (sorted; all of them at 1)."""
     variants = getattr(cfg, "variants", "")
     keep = [i for i in range(len(ds)) if not variants or ds.record(i).get("variant") in variants]
-    n = len(keep)
-    n_val = min(cfg.val_episodes, max(n - 1, 0))
-    if n - n_val < 1:
-        which = f" of variants {variants}" if variants else ""
-        raise ConfigError(f"{ds.path} has {n} episodes{which}; need at least one for training")
+    n, n_val = len(keep), cfg.val_episodes
+    which = f" of variants {variants}" if variants else ""
+    if n < 1:
+        raise ConfigError(f"{ds.path} has no episodes{which}; need at least one for training")
+    if n_val >= n:  # not cut silently: the held-out loss would be of fewer episodes than asked
+        raise ConfigError(
+            f"val_episodes={n_val}, but {ds.path} has {n} episodes{which}: hold out fewer "
+            "(at least one must train; val_episodes=0 validates on a training episode)"
+        )
+    train_idx = keep[: n - n_val]
+    k = max(1, int(round(len(train_idx) * data_fraction)))
+    if k < len(train_idx):  # not the first k: those are the earliest-written rollouts' episodes
+        rng = np.random.default_rng([getattr(cfg, "subset_seed", 0), SUBSET_STREAM])
+        train_idx = sorted(int(i) for i in rng.choice(train_idx, k, replace=False))
+    return train_idx, keep[n - n_val :] or train_idx[:1]
+
+
+def subset_record(train_idx: list, data_fraction: float, seed: int) -> dict:
+    """What a checkpoint records of its training episodes (metadata.train_subset)."""
+    digest = hashlib.sha256(json.dumps([int(i) for i in train_idx]).encode()).hexdigest()
+    return {"fraction": data_fraction, "seed": seed, "episodes": len(train_idx), "sha256": digest}
+
+
+def _samplers(ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction: float = 1.0):
+    train_idx, val_idx = split_episodes(ds, cfg, data_fraction)
     per_episode = [{v: codes[v][i] for v in model_cfg.views} for i in range(len(ds))]
     episodes = dataset_episodes(ds, views=per_episode)
-    train_idx = keep[: n - n_val]
-    train_idx = train_idx[: max(1, int(round(len(train_idx) * data_fraction)))]
-    val_idx = keep[n - n_val :] or train_idx[:1]
     wcfg = WindowConfig(history=model_cfg.history, delta_t=cfg.delta_t, chunk=model_cfg.chunk)
     subset = lambda idx: [episodes[i] for i in idx]  # noqa: E731
     lengths = ds.episode_lengths
@@ -641,6 +544,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
             "and actions): make data, or data=data/demos_default"
         )
     check_same_dataset(cfg.run_dir, ds, cfg.data)
+    check_same_schedule(cfg.run_dir, to_dict(cfg), cfg.allow_config_change)
     # A resumed or fine-tuned model must keep its codes: checked before a tokenizer is trained
     # and before the token store is (re)built.
     runs = [(cfg.run_dir, "run_dir")]
@@ -676,9 +580,12 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     text_table = _text_table(ds, run_dir)
     stats = training_stats(ds, run_dir) if finetune else None
-    train_s, val_s, n_train = _samplers(
-        ds, codes, model_cfg, cfg, data_fraction=getattr(cfg, "data_fraction", 1.0)
+    fraction = getattr(cfg, "data_fraction", 1.0)
+    train_s, val_s, n_train = _samplers(ds, codes, model_cfg, cfg, data_fraction=fraction)
+    subset = subset_record(
+        split_episodes(ds, cfg, fraction)[0], fraction, getattr(cfg, "subset_seed", 0)
     )
+    check_same_subset(cfg.run_dir, subset)
 
     def batch_fn(step):
         return model_batch(
@@ -737,6 +644,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         "dataset": str(cfg.data),
         "dataset_fingerprint": dataset_fingerprint(ds),
         "train_episodes": n_train,
+        "train_subset": subset,
     }
     from gr2jax.model.gr2 import make_layout
 

@@ -313,8 +313,8 @@ def test_policy_that_never_succeeds_yields_no_dataset(runner, tmp_path):
 
 @contextlib.contextmanager
 def _crash_at_third_episode(monkeypatch):
-    """A kill while the third episode is written (the chain's second subtask of the resume
-    plans below, after the single finished)."""
+    """A kill while the third episode is written (the single of the resume plans below: the
+    chain, started first, is written first although it finished last)."""
     real_add = DatasetWriter.add_episode
     calls = []
 
@@ -341,19 +341,23 @@ def test_resume_after_a_crash(runner, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         with _crash_at_third_episode(monkeypatch):
             _run(cfg, path, runner, rollouts=plan)
+    # The single finished first but waited for the chain, started before it: both were
+    # written in the chunk the chain ended, which the kill cut before its progress record.
     progress = json.loads(gen._progress_file(path).read_text())
-    assert progress["done"] == [1] and progress["episodes"] == 1
+    assert progress["done"] == [] and progress["episodes"] == 0
     assert len(list((path.with_name("resume.partial") / "episodes").iterdir())) == 2
     monkeypatch.setattr(gen, "PROGRESS_LINE_SECONDS", 0.0)  # progress=false: plain lines
     result, said = _run(cfg, path, runner, rollouts=plan)
     assert any("resuming" in s for s in said)
     assert any(s.startswith("resume: 2/2 rollouts, 3 episodes") for s in said), said
     ds = open_dataset(path)
-    assert [ds.record(i)["source"] for i in range(len(ds))] == [
-        "single:r000001",
-        "chain:r000000:1of2",
-        "chain:r000000:2of2",
-    ]
+    sources = ["chain:r000000:1of2", "chain:r000000:2of2", "single:r000001"]  # start order
+    assert [ds.record(i)["source"] for i in range(len(ds))] == sources
+    # An uninterrupted run writes the same episodes in the same order: the same content.
+    whole, _ = _run(cfg, tmp_path / "whole", runner, rollouts=plan)
+    again = open_dataset(whole.path)
+    assert [again.record(i)["source"] for i in range(len(again))] == sources
+    assert again.meta["fingerprint"] == ds.meta["fingerprint"]
     assert ds.meta["info"]["generation"]["rollouts"] == {"single": 1, "chain": 1}
     assert not gen._progress_file(path).exists()
 

@@ -360,12 +360,47 @@ def test_finetune_variants_and_fraction_select_episodes(tiny_runs, tmp_path):
     assert n_all == 3
     _, _, n_frac = _samplers(ds, codes, model_cfg, base, data_fraction=0.34)
     assert n_frac == 1
-    _, _, n_d = _samplers(ds, codes, model_cfg, dataclasses.replace(base, variants="D"))
+    only_d = dataclasses.replace(base, variants="D", val_episodes=0)
+    _, _, n_d = _samplers(ds, codes, model_cfg, only_d)
     assert n_d == 1  # a single episode trains (and stands in for validation)
+    with pytest.raises(ConfigError, match="val_episodes=1, but .* has 1 episodes of variants D"):
+        _samplers(ds, codes, model_cfg, dataclasses.replace(base, variants="D"))
     with pytest.raises(ConfigError, match="letters A-D"):
         FinetuneConfig(variants="ABX")
     with pytest.raises(ConfigError, match="data_fraction"):
         FinetuneConfig(data_fraction=0.0)
+
+
+def test_a_data_fraction_is_a_seeded_random_subset_recorded_by_its_hash(tmp_path):
+    from gr2jax.train.pipeline import split_episodes, subset_record
+    from gr2jax.train.provenance import check_same_subset
+
+    class Dataset:
+        path = "fake"
+
+        def __len__(self):
+            return 100
+
+        def record(self, i):
+            return {"variant": "ABCD"[i % 4]}
+
+    cfg = FinetuneConfig(val_episodes=10)
+    train, val = split_episodes(Dataset(), cfg, 1.0)
+    assert train == list(range(90)) and val == list(range(90, 100))
+    a, _ = split_episodes(Dataset(), cfg, 0.1)
+    b, _ = split_episodes(Dataset(), dataclasses.replace(cfg, subset_seed=1), 0.1)
+    assert len(a) == len(b) == 9 and a == sorted(a) and set(a) <= set(train)
+    assert a != b and a != list(range(9))  # drawn, not the earliest-written episodes
+    assert split_episodes(Dataset(), cfg, 0.1)[0] == a  # the same seed draws the same subset
+    abc, _ = split_episodes(Dataset(), dataclasses.replace(cfg, variants="ABC"), 0.5)
+    assert all(i % 4 != 3 for i in abc)  # a fraction of the chosen variants' episodes only
+    ra, rb = subset_record(a, 0.1, 0), subset_record(b, 0.1, 1)
+    assert ra["sha256"] != rb["sha256"] and ra["episodes"] == 9
+    checkpoint.save(tmp_path / "run", 3, {"w": np.zeros(1)}, metadata={"train_subset": ra})
+    check_same_subset(tmp_path / "run", ra)
+    check_same_subset(tmp_path / "fresh", rb)  # nothing saved yet
+    with pytest.raises(ConfigError, match=r"another set of episodes .* now 9 at data_fraction="):
+        check_same_subset(tmp_path / "run", rb)
 
 
 def test_pretrained_compatibility_ignores_execution_settings_only():
@@ -448,6 +483,28 @@ def test_a_resumed_run_reads_its_saved_model_config(tmp_path):
     model = {"grid": 16, "code_patch": 1}
     checkpoint.save(tmp_path / "run", 5, {"w": np.zeros(2)}, config={"model": model})
     assert saved_run_model(tmp_path / "run") == model
+
+
+def test_a_run_resumed_with_another_batch_size_lr_or_seed_is_refused_unless_allowed(
+    tmp_path, capsys
+):
+    from gr2jax.train.provenance import check_same_schedule
+
+    job = {"batch_size": 8, "lr": 1e-3, "seed": 0, "max_seconds": 60.0}
+    check_same_schedule(tmp_path / "fresh", job)  # nothing saved yet: nothing to compare
+    checkpoint.save(tmp_path / "run", 5, {"w": np.zeros(2)}, config={"job": job})
+    check_same_schedule(tmp_path / "run", dict(job, max_seconds=600.0))  # a new time box is fine
+    changed = dict(job, batch_size=16, lr=2e-3)
+    with pytest.raises(ConfigError, match=r"batch_size 8 -> 16, lr 0.001 -> 0.002\).*allow_config"):
+        check_same_schedule(tmp_path / "run", changed)
+    with pytest.raises(ConfigError, match="seed 0 -> 1"):
+        check_same_schedule(tmp_path / "run", dict(job, seed=1))
+    check_same_schedule(tmp_path / "run", changed, allow_change=True)
+    assert "resumes with batch_size 8 -> 16" in capsys.readouterr().err
+    # A checkpoint that saved no job config (a pre-training export, an old run): not checked.
+    checkpoint.save(tmp_path / "bare", 1, {"w": np.zeros(2)}, config={"model": {}})
+    check_same_schedule(tmp_path / "bare", changed)
+    assert FinetuneConfig(allow_config_change=True).allow_config_change
 
 
 def _tokenizer_copy(root, dest, *, perturb: bool):

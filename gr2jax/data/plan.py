@@ -1,0 +1,158 @@
+"""Symbolic planning: which layouts and tasks each rollout of a generation performs (a pure
+function of the config), and the order they start on the engine."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from gr2jax.config import ConfigError
+from gr2jax.data.datagen_config import (
+    _STREAM_DEMOS,
+    _STREAM_VIDEO,
+    DataConfig,
+    GenerationError,
+)
+from gr2jax.eval import sequences
+from gr2jax.sim.task_catalog import TASK_NAMES, task_category
+
+# ------------------------------------------------------------------------------------------
+# Symbolic planning: which layouts and tasks to roll out
+
+BLOCK_KEYS = sequences.BLOCK_KEYS
+_PLACES = ("table", "slider_right", "slider_left", "drawer")  # what env.make_spec can lay out
+
+
+@functools.cache
+def resettable_states() -> tuple[tuple[tuple[str, object], ...], ...]:
+    """Every symbolic state env.reset can lay out (hand empty), frozen for caching.
+
+    CALVIN's initial-state keys; blocks on the table (up to 3 slots), in either shelf spot (at
+    most one each) or in the drawer (at most one, open or closed). A superset of CALVIN's 192.
+    """
+    keys = ("led", "lightbulb", "slider", "drawer", *BLOCK_KEYS)
+    out = []
+    for values in itertools.product(
+        (0, 1), (0, 1), ("right", "left"), ("closed", "open"), _PLACES, _PLACES, _PLACES
+    ):
+        blocks = values[4:]
+        if any(blocks.count(p) > 1 for p in ("slider_right", "slider_left", "drawer")):
+            continue
+        out.append(tuple(zip(keys, values, strict=True)) + (("grasped", 0),))
+    return tuple(out)
+
+
+def _applicable(state: Mapping[str, object], task: str) -> bool:
+    return len(sequences.matching_branches(state, task)) == 1
+
+
+@functools.cache
+def single_task_names() -> tuple[str, ...]:
+    """Tasks that some resettable layout allows (all but place_*, stack and unstack, which need
+    a grasped block or a stack: those are demonstrated inside chains)."""
+    return tuple(t for t in TASK_NAMES if any(_applicable(dict(s), t) for s in resettable_states()))
+
+
+@functools.cache
+def _states_for_task(task: str) -> tuple[tuple[tuple[str, object], ...], ...]:
+    return tuple(s for s in resettable_states() if _applicable(dict(s), task))
+
+
+@functools.cache
+def valid_chains(frozen_state: tuple, length: int) -> tuple[tuple[str, ...], ...]:
+    """Every valid `length`-task sequence from a state under sequences.py's rules (each step has
+    exactly one matching precondition branch; no category twice), in TASK_NAMES order."""
+    out: list[tuple[str, ...]] = []
+
+    def extend(state, prefix, used):
+        if len(prefix) == length:
+            out.append(tuple(prefix))
+            return
+        for task in TASK_NAMES:
+            if task_category(task) in used:
+                continue
+            branches = sequences.matching_branches(state, task)
+            if len(branches) == 1:
+                extend({**state, **branches[0][1]}, [*prefix, task], used | {task_category(task)})
+
+    extend(dict(frozen_state), [], frozenset())
+    return tuple(out)
+
+
+def sample_chain(
+    rng: np.random.Generator, states: Sequence[tuple], length: int
+) -> tuple[dict, tuple[str, ...]]:
+    """(state, tasks): a uniform state of `states`, then a uniform valid chain from it.
+
+    Uniform over valid sequences is the distribution of CALVIN's rejection sampler; the draw
+    uses a numpy Generator (PCG64) seeded from our config, not the evaluation's legacy RNG.
+    """
+    for _ in range(1000):
+        state = states[int(rng.integers(len(states)))]
+        chains = valid_chains(state, length)
+        if chains:
+            return dict(state), chains[int(rng.integers(len(chains)))]
+    raise GenerationError(f"no valid {length}-task chain from the sampled layouts")
+
+
+class Rollout(NamedTuple):
+    """One planned rollout: a layout, the tasks to perform in order, and its noise settings."""
+
+    rid: int  # index in the plan: seeds every random draw of this rollout
+    kind: str  # "single", "chain" or "video"
+    variant: str
+    state: dict  # symbolic layout (sequences.py keys)
+    tasks: tuple[str, ...]
+    yaw_seed: int  # ResetSpec.seed (block yaws)
+
+
+def plan_demos(cfg: DataConfig) -> list[Rollout]:
+    """Singles first (variants interleaved), then chains; a pure function of the config."""
+    rng = np.random.default_rng([cfg.seed, _STREAM_DEMOS])
+    allowed = cfg.demos.tasks or single_task_names()
+    unreachable = [t for t in allowed if t not in single_task_names()]
+    if unreachable:
+        raise ConfigError(
+            f"demos.tasks {unreachable} cannot start from a reset layout (they need a grasped "
+            "block or a stack); they are demonstrated inside chains"
+        )
+    out: list[Rollout] = []
+    for _ in range(cfg.demos.singles_per_variant):
+        for v in cfg.variants:
+            task = allowed[int(rng.integers(len(allowed)))]
+            states = _states_for_task(task)
+            state = dict(states[int(rng.integers(len(states)))])
+            out.append(Rollout(len(out), "single", v, state, (task,), int(rng.integers(2**31))))
+    initial = sequences._initial_states()  # CALVIN's 192 evaluation layouts, hashable
+    for _ in range(cfg.demos.chains_per_variant):
+        for v in cfg.variants:
+            state, tasks = sample_chain(rng, initial, cfg.chain_length)
+            out.append(Rollout(len(out), "chain", v, state, tasks, int(rng.integers(2**31))))
+    return out
+
+
+def longest_first(rollouts: Sequence[Rollout]) -> list[Rollout]:
+    """The rollouts in the order they start on the engine: most subtasks first (stable).
+
+    The worlds run in one batch of fixed shape, so the last rollouts to start set the tail,
+    where most worlds idle. In plan order the 5-task chains came last: on an H100, 12,000
+    demonstrations at 4,096 worlds spent 130 of 345 s on their last 600 rollouts, mostly
+    chains. Started first, they run beside the singles; there the stage was not measurably
+    shorter (272 s after the compile), since a step's cost grows with the episodes being cut
+    and encoded (datagen_h100_12k_longest_first.log), but no world idles behind a late chain."""
+    return sorted(rollouts, key=lambda r: -len(r.tasks))
+
+
+def plan_video(cfg: DataConfig) -> list[Rollout]:
+    """Chains from any resettable layout, variants in turn."""
+    rng = np.random.default_rng([cfg.seed, _STREAM_VIDEO])
+    out: list[Rollout] = []
+    for i in range(cfg.video.rollouts):
+        v = cfg.variants[i % len(cfg.variants)]
+        state, tasks = sample_chain(rng, resettable_states(), cfg.chain_length)
+        out.append(Rollout(i, "video", v, state, tasks, int(rng.integers(2**31))))
+    return out
