@@ -71,7 +71,7 @@ def start_states(task: str, n: int, seed: int) -> list[dict]:
     """n of CALVIN's evaluation layouts in which `task` can start (drawn with repeats if fewer)."""
     import numpy as np
 
-    from gr2jax.data.generate import _applicable
+    from gr2jax.data.plan import _applicable
     from gr2jax.eval.sequences import _initial_states
 
     ok = [dict(s) for s in _initial_states() if _applicable(dict(s), task)]

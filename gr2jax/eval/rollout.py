@@ -530,15 +530,24 @@ def run_rollout(
     run_s = time.perf_counter() - t1
     if bar is not None:
         bar.close()
+    return finished_result(
+        rs, book.subtask, book.subtask_steps, world, compile_s, run_s, frames, record
+    )
+
+
+def finished_result(
+    rs, scores, subtask_steps, world: World, compile_s, run_s, frames, record
+) -> RolloutResult:
+    """The RolloutResult of a finished scan: `frames`, the recorded chunks, joined in time."""
     recording = None
     if record:
         recording = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *frames)
     return RolloutResult(
-        scores=np.asarray(book.subtask),
-        subtask_steps=np.asarray(book.subtask_steps),
+        scores=np.asarray(scores),
+        subtask_steps=np.asarray(subtask_steps),
         steps=int(rs.t),
         active_control_steps=int(rs.active_steps),
-        num_worlds=num_worlds,
+        num_worlds=int(rs.book.done.shape[0]),
         substeps=world.substeps,
         compile_s=compile_s,
         run_s=run_s,

@@ -34,6 +34,7 @@ from gr2jax.eval.rollout import (
     ExecRule,
     RolloutResult,
     World,
+    finished_result,
     init_book,
     make_chunk_fn,
     make_step,
@@ -163,19 +164,4 @@ def stream_rollouts(
     run_s = time.perf_counter() - t1
     if bar is not None:
         bar.close()
-    recording = None
-    if record:
-        recording = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *frames)
-    return RolloutResult(
-        scores=scores,
-        subtask_steps=subtask_steps,
-        steps=int(rs.t),
-        active_control_steps=int(rs.active_steps),
-        num_worlds=worlds,
-        substeps=world.substeps,
-        compile_s=compile_s,
-        run_s=run_s,
-        recording=recording,
-        record=record,
-        final=rs,
-    )
+    return finished_result(rs, scores, subtask_steps, world, compile_s, run_s, frames, record)
