@@ -123,7 +123,7 @@ def markdown(res: dict) -> str:
         f"# Does fine-tuning learn the gripper? ({res['device']})",
         "",
         f"Fine-tune `{o['preset']}` from `{o['init']}` on `{o['data']}` ({res['episodes']} "
-        f"episodes, the last {o['val_episodes']} held out), {o['steps']} steps x "
+        f"episodes, {o['val_episodes']} held out), {o['steps']} steps x "
         f"{o['batch_size']} windows, seed {o['seed']}, the same pre-trained run and data order "
         f"in every variant. Held-out episodes: {100 * prior['open_fraction']:.1f}% open "
         "commands, so "
@@ -163,7 +163,8 @@ def copy_accuracy(ds, episodes: range) -> float:
 def main(argv: list[str]) -> dict:
     opts = parse_options(argv, DEFAULTS)
     ds = open_dataset(opts["data"])
-    val_eps = range(len(ds) - int(opts["val_episodes"]), len(ds))
+    held_out = pipeline.FinetuneConfig(val_episodes=int(opts["val_episodes"]))
+    val_eps = pipeline.split_episodes(ds, held_out)[1]  # the episodes the fine-tunes validate on
     runs = []
     keys = ("loss", "arm_l1", "gripper_bce", "kl")
     for name, overrides in parse_variants(opts["variants"]):

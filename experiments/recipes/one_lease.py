@@ -60,9 +60,8 @@ SCALES = {
         "steps": 30000,
         "ft_seconds": 780,
         "lr": 1e-3,
-        # Held out from the end of the dataset (the last rollouts to finish: mostly chains'
-        # subtasks). Until 20k demonstrations the recipe held out the pipeline's default 2,
-        # too few to say anything about overfitting.
+        # Held-out episodes (drawn at random). Until 20k demonstrations the recipe held out
+        # the pipeline's default 2, too few to say anything about overfitting.
         "val_episodes": 200,
         "eval_n": 1000,
         "eval_worlds": 500,  # the 1000 sequences streamed through 500 worlds

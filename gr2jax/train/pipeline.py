@@ -78,7 +78,7 @@ class JobConfig:
     warmup_steps: int = 30
     weight_decay: float = 0.01
     delta_t: int = 3  # future frame offset (GR-1: 3 is best)
-    val_episodes: int = 2  # held out from the end of the dataset (0: validate on a training one)
+    val_episodes: int = 2  # held out, drawn at random once (0: validate on a training one)
     seed: int = 0
     log_every: int = 10
     ckpt_every: int = 50
@@ -183,6 +183,7 @@ class FinetuneConfig(JobConfig):
 
 
 SUBSET_STREAM = 404  # numpy SeedSequence entropy of data_fraction's draw, beside subset_seed
+VAL_STREAM = 505  # the held-out episodes' draw (fixed: no seed changes the validation set)
 FIT_STEPS = 50  # steps timed (after the compiling one) before a time budget sets the schedule
 
 # --- stages ---------------------------------------------------------------------------------
@@ -405,9 +406,11 @@ def _text_table(ds, run_dir: Path) -> np.ndarray:
 
 
 def split_episodes(ds, cfg: JobConfig, data_fraction: float = 1.0) -> tuple[list, list]:
-    """(train, validation) episode indices: episodes of `cfg.variants` (all when empty), the
-    last `val_episodes` held out, and of the rest a `data_fraction` drawn at random by
-    `subset_seed` (sorted; all of them at 1)."""
+    """(train, validation) episode indices, sorted: of the episodes of `cfg.variants` (all
+    when empty), `val_episodes` held out at random by one fixed draw (the same for every seed
+    and subset: arms of a comparison share it; not the last ones written, which a generation's
+    order makes mostly chain subtasks), and of the rest a `data_fraction` drawn at random by
+    `subset_seed` (all of them at 1)."""
     variants = getattr(cfg, "variants", "")
     keep = [i for i in range(len(ds)) if not variants or ds.record(i).get("variant") in variants]
     n, n_val = len(keep), cfg.val_episodes
@@ -419,12 +422,14 @@ def split_episodes(ds, cfg: JobConfig, data_fraction: float = 1.0) -> tuple[list
             f"val_episodes={n_val}, but {ds.path} has {n} episodes{which}: hold out fewer "
             "(at least one must train; val_episodes=0 validates on a training episode)"
         )
-    train_idx = keep[: n - n_val]
+    held = set(np.random.default_rng(VAL_STREAM).choice(n, n_val, replace=False).tolist())
+    val_idx = [i for j, i in enumerate(keep) if j in held]
+    train_idx = [i for j, i in enumerate(keep) if j not in held]
     k = max(1, int(round(len(train_idx) * data_fraction)))
     if k < len(train_idx):  # not the first k: those are the earliest-written rollouts' episodes
         rng = np.random.default_rng([getattr(cfg, "subset_seed", 0), SUBSET_STREAM])
         train_idx = sorted(int(i) for i in rng.choice(train_idx, k, replace=False))
-    return train_idx, keep[n - n_val :] or train_idx[:1]
+    return train_idx, val_idx or train_idx[:1]
 
 
 def subset_record(train_idx: list, data_fraction: float, seed: int) -> dict:

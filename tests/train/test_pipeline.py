@@ -353,7 +353,8 @@ def test_finetune_variants_and_fraction_select_episodes(tiny_runs, tmp_path):
     model_cfg = fine["model"]
     codes = {v: [np.zeros((12, 2, 2), np.int32)] * len(ds) for v in model_cfg.views}
     base = FinetuneConfig(val_episodes=1, batch_size=2)
-    # 4 episodes of variants A, B, C, D: "ABC" trains on A and B, validates on C, never sees D.
+    # 4 episodes of variants A, B, C, D: "ABC" trains on two of A, B, C, validates on the
+    # third, never sees D.
     _, _, n_train = _samplers(ds, codes, model_cfg, dataclasses.replace(base, variants="ABC"))
     assert n_train == 2
     _, _, n_all = _samplers(ds, codes, model_cfg, base)
@@ -386,7 +387,10 @@ def test_a_data_fraction_is_a_seeded_random_subset_recorded_by_its_hash(tmp_path
 
     cfg = FinetuneConfig(val_episodes=10)
     train, val = split_episodes(Dataset(), cfg, 1.0)
-    assert train == list(range(90)) and val == list(range(90, 100))
+    assert len(train) == 90 and len(val) == 10 and sorted(train + val) == list(range(100))
+    assert val == sorted(val) and val != list(range(90, 100))  # drawn, not the last written
+    for other in (dataclasses.replace(cfg, seed=3), dataclasses.replace(cfg, subset_seed=2)):
+        assert split_episodes(Dataset(), other, 0.5)[1] == val  # one held-out set for all arms
     a, _ = split_episodes(Dataset(), cfg, 0.1)
     b, _ = split_episodes(Dataset(), dataclasses.replace(cfg, subset_seed=1), 0.1)
     assert len(a) == len(b) == 9 and a == sorted(a) and set(a) <= set(train)
