@@ -93,9 +93,9 @@ def evaluate(
     states = [s for s, _ in seqs]
     num = len(seqs)
     key = jax.random.PRNGKey(seed)
-    if table is None and 0 < worlds < num:
-        table = instruction_table(policy.needs_images if embed is None else embed)
     if 0 < worlds < num:
+        if table is None:
+            table = instruction_table(policy.needs_images if embed is None else embed)
         result = _streamed(
             policy,
             params,

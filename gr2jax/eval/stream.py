@@ -91,7 +91,6 @@ def stream_rollouts(
     assign = np.where(np.arange(worlds) < total, np.arange(worlds), -1)  # world -> sequence
     queue = iter(range(min(worlds, total), total))
     scores = np.zeros(total, np.int64)
-    subtask_steps = None
     collected, completed = 0, 0  # sequences over, and the subtasks they completed
     key = jax.random.PRNGKey(0) if key is None else key
     instruction_table = jnp.asarray(instruction_table, jnp.float32)
@@ -100,6 +99,7 @@ def stream_rollouts(
     env_state, task_ids = fresh(assign)
     task_ids = jnp.asarray(task_ids, jnp.int32)
     length = task_ids.shape[1]
+    subtask_steps = np.zeros((total, length), np.int64)
     programs = {} if programs is None else programs
     shapes = ("stream", worlds, length, record, chunk_steps, max_steps, rule)
     if ("init", shapes) not in programs:
@@ -132,8 +132,6 @@ def stream_rollouts(
         if record:
             frames.append(jax.device_get(ys))
         book = jax.device_get(rs.book)
-        if subtask_steps is None:
-            subtask_steps = np.zeros((total, length), np.int64)
         over = np.nonzero(book.done & (assign >= 0))[0]
         for w in over:
             scores[assign[w]] = book.subtask[w]

@@ -438,8 +438,12 @@ def subset_record(train_idx: list, data_fraction: float, seed: int) -> dict:
     return {"fraction": data_fraction, "seed": seed, "episodes": len(train_idx), "sha256": digest}
 
 
-def _samplers(ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction: float = 1.0):
-    train_idx, val_idx = split_episodes(ds, cfg, data_fraction)
+def _samplers(
+    ds, codes, model_cfg: GR2Config, cfg: JobConfig, *, data_fraction: float = 1.0, split=None
+):
+    """(train sampler, validation sampler, training episodes); `split`: the (train,
+    validation) indices of `split_episodes`, where the caller has them already."""
+    train_idx, val_idx = split_episodes(ds, cfg, data_fraction) if split is None else split
     per_episode = [{v: codes[v][i] for v in model_cfg.views} for i in range(len(ds))]
     episodes = dataset_episodes(ds, views=per_episode)
     wcfg = WindowConfig(history=model_cfg.history, delta_t=cfg.delta_t, chunk=model_cfg.chunk)
@@ -586,11 +590,10 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     text_table = _text_table(ds, run_dir)
     stats = training_stats(ds, run_dir) if finetune else None
     fraction = getattr(cfg, "data_fraction", 1.0)
-    train_s, val_s, n_train = _samplers(ds, codes, model_cfg, cfg, data_fraction=fraction)
-    subset = subset_record(
-        split_episodes(ds, cfg, fraction)[0], fraction, getattr(cfg, "subset_seed", 0)
-    )
-    check_same_subset(cfg.run_dir, subset)
+    split = split_episodes(ds, cfg, fraction)
+    subset = subset_record(split[0], fraction, getattr(cfg, "subset_seed", 0))
+    check_same_subset(cfg.run_dir, subset)  # before the samplers read every episode
+    train_s, val_s, n_train = _samplers(ds, codes, model_cfg, cfg, split=split)
 
     def batch_fn(step):
         return model_batch(
