@@ -8,7 +8,9 @@ One Runner (the large preset's execution settings, `batch` worlds) serves three 
 a row, into a temporary folder: a warm-up of one single-task rollout per variant (compiles the
 reset and the chunk: `compile_s`), then `demos` demonstrations (`make_data demos=N`'s split) and
 `video` video rollouts; with `tokenizer=` every frame is also encoded in the same pass (each
-set's token store, as `make_data tokenizer=` and the one-lease recipe make it). Each set is
+set's token store, as `make_data tokenizer=` and the one-lease recipe make it), and only the
+frames of every 64th rollout come to the host (`frames=sample`, the GPU default; `frames=all`
+copies every frame). Each set is
 deleted once measured (20,000 demonstrations with two 64x64 cameras are about 49 GB of frames)
 unless `keep=DIR` keeps them there. `*_per_s` divide by the
 wall-clock from the process start to that set's end (the warm-up, and for clips the
@@ -42,6 +44,7 @@ KEYS = {
     "out": str,
     "keep": str,
     "tokenizer": str,
+    "frames": str,
 }
 
 
@@ -55,6 +58,7 @@ def config(args: dict, demos: int, video: int) -> gen.DataConfig:
             "demos.singles_per_variant=0",
             "demos.chains_per_variant=0",
             f"video.rollouts={max(video, 1)}",
+            f"frames={args['frames'] or ('sample' if args['tokenizer'] else 'all')}",
         ],
     )
     return gen.with_demo_count(cfg, demos) if demos else cfg
@@ -63,7 +67,7 @@ def config(args: dict, demos: int, video: int) -> gen.DataConfig:
 def main(argv: list[str]) -> None:
     gpu = jax.default_backend() == "gpu"
     args = {"demos": 20000 if gpu else 8, "video": 4096 if gpu else 4, "batch": 4096 if gpu else 8}
-    args |= {"variants": "ABCD", "out": "datagen.json", "keep": "", "tokenizer": ""}
+    args |= {"variants": "ABCD", "out": "datagen.json", "keep": "", "tokenizer": "", "frames": ""}
     for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
         args[k] = parse_value(v, KEYS[k], where=k)
     cfg = config(args, args["demos"], args["video"])
@@ -92,6 +96,7 @@ def main(argv: list[str]) -> None:
         "chunk": cfg.chunk,
         "variants": "".join(cfg.variants),
         "codes_in_pass": args["tokenizer"] or None,
+        "frames": cfg.frames,
         "asked": {"demos": args["demos"], "video_rollouts": args["video"]},
         "demos": demos.num_episodes,
         "demos_per_s": demos.num_episodes / demos_end,
@@ -102,6 +107,7 @@ def main(argv: list[str]) -> None:
         "clips_per_s": clips.num_episodes / clips_end,
         "clips_per_s_steady": clips.num_episodes / clips_s,
         "clips_s": clips_s,
+        "timing": {"demos": demos.timing, "video": clips.timing},
         "generation": {"demos": demos.info, "video": clips.info},
         "note": "compile_s: process start to the end of a one-rollout-per-variant warm-up "
         "(imports, env build, reset and chunk compiles); *_per_s from the process start, "

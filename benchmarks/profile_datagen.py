@@ -57,6 +57,7 @@ def main(argv):
     plan = gen.plan_demos(cfg)[:b]
     encode = None
     if args["tokenizer"]:
+        from gr2jax.tokenizer import model as tok_model
         from gr2jax.tokenizer.store import store_views
         from gr2jax.tokenizer.train import load_tokenizer
 
@@ -115,6 +116,18 @@ def main(argv):
     pieces["env_step_s"], _ = _timed(jax.jit(jax.vmap(env.step)), s.env, zero, reps=reps)
     step = jax.jit(lambda w: runner._step(None, runner.instruction_table, w))
     pieces["one_step_all_s"], _ = _timed(step, worlds, reps=reps)
+    if encode is not None:  # the encoder's arithmetic: how close its time is to the card's
+        frames = jnp.zeros((b, *runner.cameras["static"], 3), jnp.uint8)
+        one = jax.jit(lambda p, f: tok_model.encode(p, f, tok.cfg, "static"))
+        cost = one.lower(tok.params, frames).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, list) else cost
+        pieces["encode_gflop_per_frame"] = float(cost["flops"]) / b / 1e9
+        pieces["encode_one_step_s"], _ = _timed(one, tok.params, frames, reps=reps)
+        steady = [r["encode_s"] for r in rows[1:]] or [rows[0]["encode_s"]]
+        frames_per_chunk = b * args["chunk"] * len(encode.keywords["views"])
+        pieces["encode_tflop_per_s"] = (
+            pieces["encode_gflop_per_frame"] * frames_per_chunk / np.mean(steady) / 1e3
+        )
     device = jax.devices()[0]
     report = {
         "device": f"{device.platform}:{device.device_kind}",

@@ -85,7 +85,20 @@ def run(args: dict, cfg: DataConfig) -> int:
         state = "existing (skipped)" if r.skipped else f"written in {r.seconds:.0f} s"
         codes = f"; codes in {r.token_store}" if r.token_store else ""
         print(f"{what}: {r.path} - {r.num_episodes} episodes, {state}{codes}")
+        if r.timing:
+            print(f"{what}: where the time went: {timing_line(r.timing)}")
     return 0
+
+
+def timing_line(t: dict) -> str:
+    """One line of run_rollouts' timing: the device-bound wait, the host's work, occupancy."""
+    occupancy = t["world_chunks"] / max(t["chunks"], 1)
+    return (
+        f"{t['rollouts_s']:.0f} s of rollouts in {t['chunks']} chunks ({occupancy:.0f} worlds "
+        f"busy on average, {t['live_steps']} live steps): waiting on the device "
+        f"{t['wait_s']:.0f} s, refilling {t['prepare_s']:.0f} s, cutting and writing "
+        f"{t['cut_s']:.0f} s; finalizing {t['finalize_s']:.0f} s"
+    )
 
 
 if __name__ == "__main__":

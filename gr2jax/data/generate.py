@@ -111,6 +111,7 @@ class Result(NamedTuple):
     info: dict  # the generation counters written into meta["info"]["generation"]
     seconds: float
     token_store: Path | None = None  # its codes, written in the same pass (tokenizer=)
+    timing: dict | None = None  # where this run's time went (run_rollouts' timing, finalize_s)
 
 
 def keeps_frames(frames: str, rid: int) -> bool:
@@ -361,6 +362,7 @@ def _write(
                 f"{writer.num_episodes} episodes, {time.time() - t0:.0f} s"
             )
 
+    timing: dict = {"rollouts_s": time.time()}
     try:
         run_plan(
             runner,
@@ -371,9 +373,11 @@ def _write(
             on_chunk=on_chunk,
             encode=encode,
             wants_frames=lambda r: codes is None or keeps_frames(cfg.frames, r.rid),
+            timing=timing,
         )
     finally:
         bar.close()
+    timing["rollouts_s"] = time.time() - timing["rollouts_s"]
     if waiting:  # every rollout ends, so none can still wait for an earlier one
         raise RuntimeError(f"{len(waiting)} finished rollouts were never written")
     if writer.num_episodes == 0:
@@ -382,13 +386,15 @@ def _write(
             codes.abort()
         _progress_file(path).unlink(missing_ok=True)
         raise GenerationError(empty_message(counters))
+    t_end = time.time()
     ds = writer.finalize(info={"generation": counters})
     store = codes.finalize(ds.meta.get("fingerprint")) if codes is not None else None
     _progress_file(path).unlink(missing_ok=True)
+    timing["finalize_s"] = time.time() - t_end
     say(f"{path}: {len(ds)} episodes, {ds.meta['num_steps']} steps ({time.time() - t0:.0f} s)")
     if store is not None:
         say(f"{store}: the codes of every episode (tokenizer {codes.tok.path})")
-    return Result(path, False, len(ds), counters, time.time() - t0, store)
+    return Result(path, False, len(ds), counters, time.time() - t0, store, timing)
 
 
 def _bump(counters: dict, *keys) -> None:

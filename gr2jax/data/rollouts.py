@@ -124,11 +124,13 @@ _ARRAYS = ("robot_obs", "scene_obs", "actions")
 
 def _take(rec: Mapping, b: int, lo: int, hi: int) -> dict:
     """Steps lo..hi-1 of world b of a chunk record, copied (frames where the world's were
-    fetched, codes where the chunk was encoded, vectors, oracle bits)."""
+    fetched, codes where the chunk was encoded: rows `rgb_row` and `encoded_row`, vectors,
+    oracle bits)."""
     row = int(rec["rgb_row"][b]) if "rgb_row" in rec else b
     out = {f"rgb/{c}": np.array(v[row, lo:hi]) for c, v in rec["rgb"].items()} if row >= 0 else {}
+    code_row = int(rec["encoded_row"][b]) if "encoded_row" in rec else b
     for v, codes in rec.get("codes", {}).items():
-        out[f"codes/{v}"] = np.array(codes[b, lo:hi])
+        out[f"codes/{v}"] = np.array(codes[code_row, lo:hi])
     for k in (*_ARRAYS, "clip_ok", "j", "t"):
         out[k] = np.array(rec[k][b, lo:hi])
     return out
@@ -238,11 +240,13 @@ def run_plan(
     on_chunk: Callable[[], None] | None = None,
     encode: Callable[[dict], dict] | None = None,
     wants_frames: Callable[[Rollout], bool] = lambda r: True,
+    timing: dict | None = None,
 ) -> None:
     """Roll out every plan entry on the engine (gr2jax/rollout/engine.py run_rollouts), each
     cut into episodes by its _Track; `on_done(track)` per rollout, in completion order.
     encode: a chunk's records -> the same with `codes` (`chunk_encoder`), on the device;
-    wants_frames(rollout): whether its frames come to the host (else only its codes)."""
+    wants_frames(rollout): whether its frames come to the host (else only its codes);
+    timing: filled with where the host's time went (run_rollouts)."""
     check_runner(runner, cfg)
     run_rollouts(
         runner,
@@ -253,6 +257,7 @@ def run_plan(
         progress=progress,
         on_chunk=on_chunk,
         on_device=encode,
+        timing=timing,
     )
 
 

@@ -24,6 +24,7 @@ records to per-rollout tracks on the host while the device runs the next chunk.
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -304,6 +305,7 @@ def run_rollouts(
     progress: Callable[[], None] | None = None,
     on_chunk: Callable[[], None] | None = None,
     on_device: Callable[[dict], dict] | None = None,
+    timing: dict | None = None,
 ) -> None:
     """Roll out every plan entry on `runner.shape.batch` worlds.
 
@@ -319,17 +321,30 @@ def run_rollouts(
     chunk, one after the other; profile_datagen_h200_4096.json).
 
     Frames are most of those bytes (4,096 worlds x 32 steps x two 64x64 cameras: 3.2 GB a
-    chunk). `on_device(records) -> records` runs on the device before anything is copied (a
-    tokenizer's encoder turning frames into codes, 24x fewer bytes), and a track whose
-    `wants_frames` is False gets none: only the frames of the worlds that want them leave the
-    device, and `records["rgb_row"][b]` is world b's row in `records["rgb"]` (-1: none)."""
+    chunk). `on_device({"rgb": frames}) -> {name: array}` runs on the device before anything
+    is copied (a tokenizer's encoder turning frames into codes, 24x fewer bytes), on the rows
+    of the worlds that hold a rollout only (in the tail most worlds are empty: their frames
+    are not encoded); its outputs join the records, `records["encoded_row"][b]` being world
+    b's row in them. A track whose `wants_frames` is False gets no frames: only the frames of
+    the worlds that want them leave the device, and `records["rgb_row"][b]` is world b's row
+    in `records["rgb"]` (-1: none).
+
+    timing: a dict that receives where the host's time went (seconds): `wait_s` blocked on the
+    device, `prepare_s` refilling and dispatching, `cut_s` cutting and writing (overlapped with
+    the device), plus `chunks`, `world_chunks` (worlds holding a rollout, summed over chunks)
+    and `live_steps`."""
     batch = runner.shape.batch
     queue = deque(plan)
     tracks: list[Any] = [None] * batch
     worlds, pending = None, None  # pending: (records, their tracks, done flags) of a chunk
 
+    clock = {"wait_s": 0.0, "prepare_s": 0.0, "cut_s": 0.0, "chunks": 0, "world_chunks": 0}
+    clock["live_steps"] = 0
+
     def cut(rec, chunk_tracks, done) -> None:
+        t0 = time.perf_counter()
         rec = jax.device_get(rec)
+        clock["live_steps"] += int(np.asarray(rec["live"]).sum())
         finished = 0
         for b, track in enumerate(chunk_tracks):
             if track is None:
@@ -343,8 +358,10 @@ def run_rollouts(
                     progress()
         if finished and on_chunk is not None:
             on_chunk()
+        clock["cut_s"] += time.perf_counter() - t0
 
     while True:
+        t0 = time.perf_counter()
         fill = []
         for b in range(batch):
             if tracks[b] is None and queue:
@@ -361,21 +378,29 @@ def run_rollouts(
                 mask[fill] = True
                 worlds = runner.refill(jnp.asarray(mask), fresh, worlds)
         worlds, rec = runner.chunk(worlds)  # dispatched: runs while the host cuts the last one
+        tracked = [t is not None for t in tracks]
         if on_device is not None:
-            rec = on_device(rec)
+            rec = _with_encoded(rec, on_device, tracked)
         if "rgb" in rec:
             rec = _with_wanted_frames(rec, [_wants_frames(t) for t in tracks])
         for leaf in jax.tree.leaves(rec):
             if isinstance(leaf, jax.Array):
                 leaf.copy_to_host_async()
+        clock["prepare_s"] += time.perf_counter() - t0
+        clock["chunks"] += 1
+        clock["world_chunks"] += sum(tracked)
         if pending is not None:
             cut(*pending)
+        t0 = time.perf_counter()
         done = np.asarray(jax.device_get(worlds.slots.done))
+        clock["wait_s"] += time.perf_counter() - t0
         pending = (rec, list(tracks), done)
         for b in np.nonzero(done)[0]:
             tracks[b] = None
     if pending is not None:
         cut(*pending)
+    if timing is not None:
+        timing.update(clock)
 
 
 @jax.jit
@@ -387,17 +412,35 @@ def _wants_frames(track) -> bool | None:
     return None if track is None else bool(getattr(track, "wants_frames", True))
 
 
+def _row_index(keep: Sequence[bool]) -> tuple[np.ndarray | None, np.ndarray]:
+    """(index, row_of) for gathering the rows in `keep`: index int32 [R] (padded to a power of
+    two, so a few gather programs serve every count; None where every row is kept) and row_of
+    int32 [B], each world's row in the gathered array (-1 for none)."""
+    keep = np.asarray(keep, bool)
+    if keep.all():
+        return None, np.arange(len(keep), dtype=np.int32)
+    rows = np.nonzero(keep)[0]
+    row_of = np.full(len(keep), -1, np.int32)
+    row_of[rows] = np.arange(len(rows), dtype=np.int32)
+    index = np.zeros(1 << max(len(rows) - 1, 0).bit_length(), np.int32)
+    index[: len(rows)] = rows
+    return index, row_of
+
+
+def _with_encoded(rec: dict, on_device: Callable[[dict], dict], tracked: Sequence[bool]) -> dict:
+    """rec plus on_device's outputs for the frames of the tracked worlds (`encoded_row`)."""
+    index, row_of = _row_index(tracked)
+    frames = rec["rgb"] if index is None else _rows(rec["rgb"], jnp.asarray(index))
+    out = on_device({"rgb": frames})
+    return {**rec, **{k: v for k, v in out.items() if k != "rgb"}, "encoded_row": row_of}
+
+
 def _with_wanted_frames(rec: dict, wants: Sequence[bool | None]) -> dict:
     """rec with `rgb` cut to the rows of the worlds that want frames (`rgb_row`: world -> row,
-    -1 for none; None: an empty world). The row count is padded to a power of two: a few
-    gather programs, not one per count."""
+    -1 for none; None: an empty world)."""
     if all(w is not False for w in wants):  # every rollout keeps its frames: no gather
         return {**rec, "rgb_row": np.arange(len(wants), dtype=np.int32)}
-    rows = np.nonzero(np.array([bool(w) for w in wants]))[0]
-    row_of = np.full(len(wants), -1, np.int32)
-    row_of[rows] = np.arange(len(rows), dtype=np.int32)
-    if not len(rows):
+    index, row_of = _row_index([bool(w) for w in wants])
+    if not (row_of >= 0).any():
         return {**{k: v for k, v in rec.items() if k != "rgb"}, "rgb": {}, "rgb_row": row_of}
-    index = np.zeros(1 << (len(rows) - 1).bit_length(), np.int32)
-    index[: len(rows)] = rows
     return {**rec, "rgb": _rows(rec["rgb"], jnp.asarray(index)), "rgb_row": row_of}

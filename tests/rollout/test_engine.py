@@ -52,6 +52,7 @@ class FakeRunner:
                 recs[k].append(v)
             s = s._replace(t=t, done=done)
         rec = {k: jnp.stack(v, 1) for k, v in recs.items()}  # [B, chunk]
+        rec["rgb"] = {"view": rec["rid"][..., None].astype(jnp.float32)}  # a world's "frame"
         return worlds._replace(slots=s), rec
 
 
@@ -68,7 +69,17 @@ class Track(NamedTuple):
         return n == 0 or bool(rec["done"][b, n - 1])
 
 
-def run(plan_lengths, batch, chunk):
+class CodedTrack(Track):
+    """Also checks that each of its steps' codes are its own frames encoded."""
+
+    def add(self, rec, b):
+        n = int(np.asarray(rec["live"][b]).sum())
+        codes = np.asarray(rec["codes"][rec["encoded_row"][b], :n, 0])
+        assert (codes == 10 * self.rollout + 1).all()
+        return super().add(rec, b)
+
+
+def run(plan_lengths, batch, chunk, on_device=None, track=Track, timing=None):
     runner = FakeRunner(batch, chunk)
 
     def inputs(entries):
@@ -81,9 +92,11 @@ def run(plan_lengths, batch, chunk):
         runner,
         list(range(len(plan_lengths))),
         inputs,
-        lambda r: Track(r, []),
+        lambda r: track(r, []),
         finished.append,
         on_chunk=lambda: chunks.append(len(finished)),
+        on_device=on_device,
+        timing=timing,
     )
     return runner, finished, chunks
 
@@ -106,6 +119,27 @@ def test_short_rollouts_finish_first_and_worlds_never_idle_past_a_chunk():
     assert [t.rollout for t in finished] == [1, 2, 3, 4, 0]
     assert runner.resets == 1 + 3  # the first fill, then a refill per chunk that freed a world
     # for a queued rollout (the last one frees world 1 with nothing left to run)
+
+
+def test_only_the_worlds_holding_a_rollout_are_encoded():
+    """In the tail most worlds are empty: on_device sees only the busy worlds' frames (padded
+    to a power of two), and each track finds its own codes through `encoded_row`."""
+    seen = []
+
+    def encode(rec):
+        frames = rec["rgb"]["view"]
+        seen.append(frames.shape[0])
+        return {"codes": 10 * frames + 1}
+
+    lengths = [40, 3, 3, 3, 3, 3, 3, 3]
+    timing = {}
+    _, finished, _ = run(lengths, 4, 4, on_device=encode, track=CodedTrack, timing=timing)
+    assert sorted(t.rollout for t in finished) == list(range(len(lengths)))
+    assert seen[0] == 4 and seen[-1] == 1  # all four busy at first; only the long one at the end
+    assert set(seen) <= {1, 2, 4}
+    assert timing["chunks"] == len(seen) and timing["live_steps"] == sum(lengths)
+    assert 0 < timing["world_chunks"] <= 4 * len(seen)
+    assert min(timing[k] for k in ("wait_s", "prepare_s", "cut_s")) >= 0
 
 
 def test_an_empty_plan_runs_nothing():

@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# The rollout engine's GPU figures (issue 37), as the same command in every call (docs/gpu.md):
+#   bash scripts/lease_engine_bench.sh            # carry: [".whl"]
+# One detached job runs the stages in turn, each skipped once its done-file exists:
+#   datagen  benchmarks/bench_datagen.py: 20,000 demonstrations + 4,096 video rollouts, codes
+#            in the same pass (benchmarks/results/datagen_<card>.json)
+#   eval_s5  the shipped policy, CALVIN's 1000 sequences on D, exec=stride:5, streamed
+#   eval_1   the same with exec=first
+#   profile  benchmarks/profile_datagen.py at 4,096 worlds with the encoder (time per phase)
+# Every call polls up to WAIT seconds (default 540) and packs $ROOT (JSON, Markdown, logs)
+# into $OUT as engine_bench.tgz.part-*. Make the next call at once.
+set -u
+WAIT=${WAIT:-540}
+ROOT=${ROOT:-/tmp/engine_bench}
+STAGES=${STAGES:-datagen eval_s5 eval_1 profile}
+TOK=checkpoints/tokenizer_default
+if [ "${1:-}" = job ]; then
+  mkdir -p "$ROOT"
+  card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | grep -o 'H[0-9]*' | tr 'H' 'h')
+  eval_cmd() {
+    python3 experiments/eval_sim.py policy=gr2 ckpt=checkpoints/gr2_calvin_abcd variant=D \
+      n=1000 worlds=500 stream=true progress=false dtype=bfloat16 attention=cudnn "$@"
+  }
+  for stage in $STAGES; do
+    [ -f "$ROOT/$stage.done" ] && continue
+    echo "== $stage ($(date +%T))"
+    t0=$SECONDS
+    case $stage in
+      datagen) python3 benchmarks/bench_datagen.py demos=20000 video=4096 batch=4096 \
+                 tokenizer=$TOK out="$ROOT/datagen_${card:-gpu}.json" ;;
+      eval_s5) eval_cmd exec=stride:5 out="$ROOT/eval_stride5" ;;
+      eval_1) eval_cmd exec=first out="$ROOT/eval_first" ;;
+      profile) python3 benchmarks/profile_datagen.py batch=4096 chunks=6 tokenizer=$TOK \
+                 out="$ROOT/profile_datagen_${card:-gpu}_4096_codes.json" ;;
+    esac
+    rc=$?
+    echo "{\"stage\": \"$stage\", \"rc\": $rc, \"seconds\": $(( SECONDS - t0 ))}" >> "$ROOT/stages.jsonl"
+    [ $rc = 0 ] && touch "$ROOT/$stage.done"
+  done
+  exit 0
+fi
+if [ ! -d /tmp/site/mujoco ]; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
+fi
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+bash scripts/gpu_job.sh start engine_bench env ROOT="$ROOT" STAGES="$STAGES" \
+  bash scripts/lease_engine_bench.sh job
+pack() {
+  mkdir -p "$ROOT" && cp /tmp/gr2jax_jobs/engine_bench/log "$ROOT/job.log" 2>/dev/null
+  [ -n "${OUT:-}" ] || return 0
+  rm -rf /tmp/eb_pack && mkdir -p /tmp/eb_pack
+  OUT=/tmp/eb_pack bash scripts/lease_pack.sh "$ROOT" engine_bench >/dev/null
+  rm -f "$OUT"/engine_bench.tgz.part-* && mv /tmp/eb_pack/* "$OUT"/
+}
+SLICE=${SLICE:-60}; t0=$SECONDS; rc=3
+while (( rc == 3 && SECONDS - t0 < WAIT )); do
+  left=$(( WAIT - (SECONDS - t0) )); (( left > SLICE )) && left=$SLICE
+  TAIL=0 bash scripts/gpu_job.sh wait engine_bench "$left" >/dev/null; rc=$?
+  pack; echo "[$(( SECONDS - t0 )) s] $(tail -1 "$ROOT/stages.jsonl" 2>/dev/null)"
+done
+tr '\r' '\n' < /tmp/gr2jax_jobs/engine_bench/log | grep -v '^[[:space:]]*$' | tail -30
+exit $rc
