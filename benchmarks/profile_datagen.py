@@ -119,7 +119,9 @@ def main(argv):
     if encode is not None:  # the encoder's arithmetic: how close its time is to the card's
         frames = jnp.zeros((b, *runner.cameras["static"], 3), jnp.uint8)
         one = jax.jit(lambda p, f: tok_model.encode(p, f, tok.cfg, "static"))
-        cost = one.lower(tok.params, frames).compile().cost_analysis()
+        # The lowered program's cost: a GPU's compiled cost analysis leaves cuDNN convolutions
+        # out (0.03 instead of 3.0 GFLOP a frame on an H200).
+        cost = one.lower(tok.params, frames).cost_analysis()
         cost = cost[0] if isinstance(cost, list) else cost
         pieces["encode_gflop_per_frame"] = float(cost["flops"]) / b / 1e9
         pieces["encode_one_step_s"], _ = _timed(one, tok.params, frames, reps=reps)

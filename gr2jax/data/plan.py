@@ -62,25 +62,62 @@ def _states_for_task(task: str) -> tuple[tuple[tuple[str, object], ...], ...]:
     return tuple(s for s in resettable_states() if _applicable(dict(s), task))
 
 
+def _freeze(state: Mapping[str, object]) -> tuple:
+    return tuple(sorted(state.items()))
+
+
 @functools.cache
+def _successors(frozen_state: tuple) -> tuple[tuple[str, str, tuple], ...]:
+    """(task, its category, the state after it) for every task valid from a state, in
+    TASK_NAMES order (valid: exactly one matching precondition branch)."""
+    state = dict(frozen_state)
+    out = []
+    for task in TASK_NAMES:
+        branches = sequences.matching_branches(state, task)
+        if len(branches) == 1:
+            out.append((task, task_category(task), _freeze({**state, **branches[0][1]})))
+    return tuple(out)
+
+
+@functools.cache
+def _chain_count(frozen_state: tuple, used: frozenset, length: int) -> int:
+    """How many valid `length`-task chains continue from a state, no category in `used`."""
+    if length == 0:
+        return 1
+    return sum(
+        _chain_count(after, used | {cat}, length - 1)
+        for _, cat, after in _successors(frozen_state)
+        if cat not in used
+    )
+
+
+def _kth_chain(frozen_state: tuple, length: int, k: int) -> tuple[str, ...]:
+    """The k-th valid chain from a state, in valid_chains' order, found by its counts."""
+    state, used, out = frozen_state, frozenset(), []
+    for remaining in range(length, 0, -1):
+        for task, cat, after in _successors(state):
+            if cat in used:
+                continue
+            n = _chain_count(after, used | {cat}, remaining - 1)
+            if k < n:
+                state, used = after, used | {cat}
+                out.append(task)
+                break
+            k -= n
+    return tuple(out)
+
+
+def chain_count(frozen_state: tuple, length: int) -> int:
+    """The number of valid `length`-task chains from a state (see valid_chains)."""
+    return _chain_count(_freeze(dict(frozen_state)), frozenset(), length)
+
+
 def valid_chains(frozen_state: tuple, length: int) -> tuple[tuple[str, ...], ...]:
     """Every valid `length`-task sequence from a state under sequences.py's rules (each step has
-    exactly one matching precondition branch; no category twice), in TASK_NAMES order."""
-    out: list[tuple[str, ...]] = []
-
-    def extend(state, prefix, used):
-        if len(prefix) == length:
-            out.append(tuple(prefix))
-            return
-        for task in TASK_NAMES:
-            if task_category(task) in used:
-                continue
-            branches = sequences.matching_branches(state, task)
-            if len(branches) == 1:
-                extend({**state, **branches[0][1]}, [*prefix, task], used | {task_category(task)})
-
-    extend(dict(frozen_state), [], frozenset())
-    return tuple(out)
+    exactly one matching precondition branch; no category twice), in TASK_NAMES order. Tens of
+    thousands from one layout: sampling counts them instead (sample_chain)."""
+    state = _freeze(dict(frozen_state))
+    return tuple(_kth_chain(state, length, k) for k in range(chain_count(state, length)))
 
 
 def sample_chain(
@@ -90,12 +127,14 @@ def sample_chain(
 
     Uniform over valid sequences is the distribution of CALVIN's rejection sampler; the draw
     uses a numpy Generator (PCG64) seeded from our config, not the evaluation's legacy RNG.
+    The chain is the k-th of valid_chains' list, found from memoised counts without listing
+    them (listing every chain of CALVIN's 192 layouts took 17 s).
     """
     for _ in range(1000):
         state = states[int(rng.integers(len(states)))]
-        chains = valid_chains(state, length)
-        if chains:
-            return dict(state), chains[int(rng.integers(len(chains)))]
+        n = chain_count(state, length)
+        if n:
+            return dict(state), _kth_chain(_freeze(dict(state)), length, int(rng.integers(n)))
     raise GenerationError(f"no valid {length}-task chain from the sampled layouts")
 
 

@@ -66,6 +66,11 @@ META = "meta.json"
 EPISODES = "episodes"
 EPISODE_INFO = "episode.json"
 TEMPLATE = "template.json"  # kept in the staging folder, so a resumed write can check its meta
+# finalize reads the stats' vectors into memory up to this size (robot_obs + actions, float64
+# at most: 22 x 8 bytes a step; 20,000 demonstrations of ~100 steps are ~0.4 GB), else streams.
+STATS_BYTES_PER_STEP = 22 * 8
+STATS_IN_MEMORY_BYTES = 1 << 30
+STATS_GROUP = 256  # episodes per array the stats read
 
 ROBOT_OBS_LAYOUT: tuple[str, ...] = (
     ("tcp_x", "tcp_y", "tcp_z", "tcp_euler_x", "tcp_euler_y", "tcp_euler_z", "gripper_width")
@@ -592,6 +597,11 @@ def _as_float32(x: Any, field: str, file: Path) -> np.ndarray:
     return arr
 
 
+def _joined(arrays: list[np.ndarray], group: int) -> list[np.ndarray]:
+    """Consecutive arrays [T_i, D] concatenated `group` at a time."""
+    return [np.concatenate(arrays[i : i + group]) for i in range(0, len(arrays), group)]
+
+
 class DatasetWriter:
     """Writes a dataset episode by episode; `finalize()` adds statistics and meta.json.
 
@@ -625,6 +635,10 @@ class DatasetWriter:
         self._open_staging(overwrite, resume)
         self._count = len(_list_episode_dirs(self._episodes))
         self._finalized = False
+        # The stats' vectors of the episodes written by this writer, kept for finalize (which
+        # reads from disk only those an earlier process wrote), up to STATS_IN_MEMORY_BYTES.
+        self._vectors: dict[str, dict[str, np.ndarray]] = {}
+        self._vector_bytes = 0
 
     # set-up
 
@@ -783,7 +797,15 @@ class DatasetWriter:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         self._count += 1
+        self._remember_vectors(final.name, arrays)
         return index
+
+    def _remember_vectors(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:
+        kept = {k: arrays[k] for k in STATS_OF if k in arrays}
+        size = sum(a.nbytes for a in kept.values())
+        if kept and self._vector_bytes + size <= STATS_IN_MEMORY_BYTES // 2:
+            self._vectors[name] = kept
+            self._vector_bytes += size
 
     # finalize
 
@@ -796,12 +818,28 @@ class DatasetWriter:
             out.append((folder, info))
         return out
 
-    def _stats(self, folders: list[Path]) -> dict:
+    def _stats(self, folders: list[Path], steps: int) -> dict:
         if self.template["kind"] != "demonstrations":
             return {}
+        if steps * STATS_BYTES_PER_STEP <= STATS_IN_MEMORY_BYTES:
+            # Held in memory (those this writer wrote are in memory already; the others are
+            # read once), not memory-mapped four times (two passes of the moments and the
+            # histogram, two of the circular stats): 20,000 episodes took 68 s that way.
+            # Episodes joined in groups: a histogram update costs the same for 100 steps as
+            # for 25,000.
+            kept = self._vectors
 
-        def arrays(name):
-            return (np.load(f / f"{name}.npy", mmap_mode="r") for f in folders)
+            def load(f: Path, n: str) -> np.ndarray:
+                return kept[f.name][n] if f.name in kept else np.load(f / f"{n}.npy")
+
+            whole = {n: _joined([load(f, n) for f in folders], STATS_GROUP) for n in STATS_OF}
+
+            def arrays(name):
+                return iter(whole[name])
+        else:  # too large to hold: stream each pass from disk, one episode at a time
+
+            def arrays(name):
+                return (np.load(f / f"{name}.npy", mmap_mode="r") for f in folders)
 
         out = {name: compute_stats(lambda n=name: arrays(n)) for name in STATS_OF}
         return wrap_angle_stats(out, arrays)[0]
@@ -836,7 +874,7 @@ class DatasetWriter:
         meta["instructions"] = instructions
         meta["num_episodes"] = len(records)
         meta["num_steps"] = int(sum(r["length"] for r in records))
-        meta["stats"] = self._stats([f for f, _ in infos])
+        meta["stats"] = self._stats([f for f, _ in infos], meta["num_steps"])
         meta["episodes"] = records
         digests = [info.get("sha256") for _, info in infos]
         if all(digests):  # every episode hashed as it was written (a resumed old staging: not)

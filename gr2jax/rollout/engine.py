@@ -27,6 +27,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -315,10 +316,9 @@ def run_rollouts(
     per rollout in completion order, then `on_chunk()` once per chunk that finished any.
 
     The host's work overlaps the device's: after a chunk only its worlds' `done` flags (a few
-    bytes) are read, the finished worlds are refilled and the next chunk is dispatched, and
-    only then are the chunk's records copied and cut into episodes, while the device runs the
-    next one (on an H200 at 4,096 worlds the copy and the cutting took 3.7 s of each 6.5 s
-    chunk, one after the other; profile_datagen_h200_4096.json).
+    bytes) are read on the main thread, which refills the finished worlds and dispatches the
+    next chunk, while a worker thread copies the chunk's records and cuts them into episodes
+    (`on_done` and `on_chunk` run there, one chunk at a time, in order).
 
     Frames are most of those bytes (4,096 worlds x 32 steps x two 64x64 cameras: 3.2 GB a
     chunk). `on_device({"rgb": frames}) -> {name: array}` runs on the device before anything
@@ -330,16 +330,17 @@ def run_rollouts(
     in `records["rgb"]` (-1: none).
 
     timing: a dict that receives where the host's time went (seconds): `wait_s` blocked on the
-    device, `prepare_s` refilling and dispatching, `cut_s` cutting and writing (overlapped with
-    the device), plus `chunks`, `world_chunks` (worlds holding a rollout, summed over chunks)
-    and `live_steps`."""
+    device, `prepare_s` refilling and dispatching, `cut_s` cutting and writing (a worker
+    thread's, overlapped with the device), `host_wait_s` the main thread waiting for that
+    worker (host-bound), plus `chunks`, `world_chunks` (worlds holding a rollout, summed over
+    chunks; `busy_per_chunk` lists them: the tail's shape) and `live_steps`."""
     batch = runner.shape.batch
     queue = deque(plan)
     tracks: list[Any] = [None] * batch
-    worlds, pending = None, None  # pending: (records, their tracks, done flags) of a chunk
+    worlds = None
 
-    clock = {"wait_s": 0.0, "prepare_s": 0.0, "cut_s": 0.0, "chunks": 0, "world_chunks": 0}
-    clock["live_steps"] = 0
+    clock = {"wait_s": 0.0, "prepare_s": 0.0, "cut_s": 0.0, "host_wait_s": 0.0}
+    clock |= {"chunks": 0, "world_chunks": 0, "live_steps": 0, "busy_per_chunk": []}
 
     def cut(rec, chunk_tracks, done) -> None:
         t0 = time.perf_counter()
@@ -360,45 +361,55 @@ def run_rollouts(
             on_chunk()
         clock["cut_s"] += time.perf_counter() - t0
 
-    while True:
-        t0 = time.perf_counter()
-        fill = []
-        for b in range(batch):
-            if tracks[b] is None and queue:
-                tracks[b] = new_track(queue.popleft())
-                fill.append(b)
-        if all(t is None for t in tracks):
-            break
-        if fill or worlds is None:
-            fresh = runner.reset(*inputs([t.rollout if t else None for t in tracks]))
-            if worlds is None:
-                worlds = runner.begin(fresh)
-            else:
-                mask = np.zeros(batch, bool)
-                mask[fill] = True
-                worlds = runner.refill(jnp.asarray(mask), fresh, worlds)
-        worlds, rec = runner.chunk(worlds)  # dispatched: runs while the host cuts the last one
-        tracked = [t is not None for t in tracks]
-        if on_device is not None:
-            rec = _with_encoded(rec, on_device, tracked)
-        if "rgb" in rec:
-            rec = _with_wanted_frames(rec, [_wants_frames(t) for t in tracks])
-        for leaf in jax.tree.leaves(rec):
-            if isinstance(leaf, jax.Array):
-                leaf.copy_to_host_async()
-        clock["prepare_s"] += time.perf_counter() - t0
-        clock["chunks"] += 1
-        clock["world_chunks"] += sum(tracked)
-        if pending is not None:
-            cut(*pending)
-        t0 = time.perf_counter()
-        done = np.asarray(jax.device_get(worlds.slots.done))
-        clock["wait_s"] += time.perf_counter() - t0
-        pending = (rec, list(tracks), done)
-        for b in np.nonzero(done)[0]:
-            tracks[b] = None
-    if pending is not None:
-        cut(*pending)
+    # The host's cutting and writing of a chunk runs on a worker thread while the main one
+    # dispatches the next chunk and waits for it: on an H200 the dispatch itself blocked for
+    # most of a chunk, so a cut run after it did not overlap the device (35 of 184 s for
+    # 20,000 demonstrations). One cut at a time, in chunk order: the callbacks see the same
+    # sequence as before, and at most two chunks' records are on the host.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rollout-cut") as pool:
+        previous = None  # the last chunk's cut
+        while True:
+            t0 = time.perf_counter()
+            fill = []
+            for b in range(batch):
+                if tracks[b] is None and queue:
+                    tracks[b] = new_track(queue.popleft())
+                    fill.append(b)
+            if all(t is None for t in tracks):
+                break
+            if fill or worlds is None:
+                fresh = runner.reset(*inputs([t.rollout if t else None for t in tracks]))
+                if worlds is None:
+                    worlds = runner.begin(fresh)
+                else:
+                    mask = np.zeros(batch, bool)
+                    mask[fill] = True
+                    worlds = runner.refill(jnp.asarray(mask), fresh, worlds)
+            worlds, rec = runner.chunk(worlds)
+            tracked = [t is not None for t in tracks]
+            if on_device is not None:
+                rec = _with_encoded(rec, on_device, tracked)
+            if "rgb" in rec:
+                rec = _with_wanted_frames(rec, [_wants_frames(t) for t in tracks])
+            for leaf in jax.tree.leaves(rec):
+                if isinstance(leaf, jax.Array):
+                    leaf.copy_to_host_async()
+            clock["prepare_s"] += time.perf_counter() - t0
+            clock["chunks"] += 1
+            clock["world_chunks"] += sum(tracked)
+            clock["busy_per_chunk"].append(sum(tracked))
+            t0 = time.perf_counter()
+            done = np.asarray(jax.device_get(worlds.slots.done))
+            clock["wait_s"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if previous is not None:
+                previous.result()  # the chunk before's cut (and its errors)
+            clock["host_wait_s"] += time.perf_counter() - t0
+            previous = pool.submit(cut, rec, list(tracks), done)
+            for b in np.nonzero(done)[0]:
+                tracks[b] = None
+        if previous is not None:
+            previous.result()
     if timing is not None:
         timing.update(clock)
 
@@ -412,24 +423,35 @@ def _wants_frames(track) -> bool | None:
     return None if track is None else bool(getattr(track, "wants_frames", True))
 
 
-def _row_index(keep: Sequence[bool]) -> tuple[np.ndarray | None, np.ndarray]:
-    """(index, row_of) for gathering the rows in `keep`: index int32 [R] (padded to a power of
-    two, so a few gather programs serve every count; None where every row is kept) and row_of
-    int32 [B], each world's row in the gathered array (-1 for none)."""
+ENCODE_FEW = 16  # on_device runs on all worlds, or on 1/ENCODE_FEW of them when so few are busy
+
+
+def _row_index(
+    keep: Sequence[bool], size: int | None = None
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """(index, row_of) for gathering the rows in `keep`: index int32 [R], padded to `size` or
+    else to a power of two (a few gather programs serve every count; None where every row is
+    kept), and row_of int32 [B], each world's row in the gathered array (-1 for none)."""
     keep = np.asarray(keep, bool)
     if keep.all():
         return None, np.arange(len(keep), dtype=np.int32)
     rows = np.nonzero(keep)[0]
     row_of = np.full(len(keep), -1, np.int32)
     row_of[rows] = np.arange(len(rows), dtype=np.int32)
-    index = np.zeros(1 << max(len(rows) - 1, 0).bit_length(), np.int32)
+    index = np.zeros(size or 1 << max(len(rows) - 1, 0).bit_length(), np.int32)
     index[: len(rows)] = rows
     return index, row_of
 
 
 def _with_encoded(rec: dict, on_device: Callable[[dict], dict], tracked: Sequence[bool]) -> dict:
-    """rec plus on_device's outputs for the frames of the tracked worlds (`encoded_row`)."""
-    index, row_of = _row_index(tracked)
+    """rec plus on_device's outputs for the frames of the tracked worlds (`encoded_row`): all
+    worlds' while more than 1/ENCODE_FEW are busy, else a fixed 1/ENCODE_FEW of rows (two
+    shapes: each is a compile of the encoder, seconds on a GPU)."""
+    few = max(len(tracked) // ENCODE_FEW, 1)
+    if sum(tracked) > few:
+        index, row_of = None, np.arange(len(tracked), dtype=np.int32)
+    else:
+        index, row_of = _row_index(tracked, few)
     frames = rec["rgb"] if index is None else _rows(rec["rgb"], jnp.asarray(index))
     out = on_device({"rgb": frames})
     return {**rec, **{k: v for k, v in out.items() if k != "rgb"}, "encoded_row": row_of}

@@ -122,8 +122,9 @@ def test_short_rollouts_finish_first_and_worlds_never_idle_past_a_chunk():
 
 
 def test_only_the_worlds_holding_a_rollout_are_encoded():
-    """In the tail most worlds are empty: on_device sees only the busy worlds' frames (padded
-    to a power of two), and each track finds its own codes through `encoded_row`."""
+    """In the tail most worlds are empty: once no more than 1/ENCODE_FEW are busy, on_device
+    sees only their frames (padded to that fixed count: one more compile, not one per count),
+    and each track finds its own codes through `encoded_row`."""
     seen = []
 
     def encode(rec):
@@ -131,14 +132,15 @@ def test_only_the_worlds_holding_a_rollout_are_encoded():
         seen.append(frames.shape[0])
         return {"codes": 10 * frames + 1}
 
-    lengths = [40, 3, 3, 3, 3, 3, 3, 3]
+    lengths = [40] + [3] * 40
     timing = {}
-    _, finished, _ = run(lengths, 4, 4, on_device=encode, track=CodedTrack, timing=timing)
+    batch = 2 * engine.ENCODE_FEW
+    _, finished, _ = run(lengths, batch, 4, on_device=encode, track=CodedTrack, timing=timing)
     assert sorted(t.rollout for t in finished) == list(range(len(lengths)))
-    assert seen[0] == 4 and seen[-1] == 1  # all four busy at first; only the long one at the end
-    assert set(seen) <= {1, 2, 4}
+    assert seen[0] == batch and seen[-1] == 2  # all busy at first; the long one alone at the end
+    assert set(seen) == {batch, 2}
     assert timing["chunks"] == len(seen) and timing["live_steps"] == sum(lengths)
-    assert 0 < timing["world_chunks"] <= 4 * len(seen)
+    assert 0 < timing["world_chunks"] <= batch * len(seen)
     assert min(timing[k] for k in ("wait_s", "prepare_s", "cut_s")) >= 0
 
 
