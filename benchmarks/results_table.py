@@ -662,6 +662,7 @@ OWN_REPORT = {
     "learn_open_drawer_cpu": "does GR-2 learn a task? tiny on open_drawer, 20 starts: results.md",
     "profile_datagen_h200_1024": "data generation by phase, 1,024 worlds: data_h200_b4096.md",
     "profile_datagen_h200_4096": "the same at 4,096 worlds, in data_h200_b4096.md",
+    "profile_datagen_h200_4096_codes": "the same with the encoder on the device (docs/status.md)",
     "one_lease_h100": "the one-lease recipe's stages and policy, in one_lease_h100/report.md",
     "one_lease_h100_20k": "the same on 20,000 demonstrations (the shipped policy): report.md",
 }
