@@ -43,12 +43,12 @@ tokenizer_train() {  # run dir name, extra overrides (word-split, unglobbed: [1,
       checkpoint_every=100000 keep_checkpoints=1 max_seconds=${TOK_SECONDS:-150} report_on_pause=1 \
       $2; set +f; }
 for s in "$@"; do case $s in
-  sim) step sim 200 python3 -m gr2jax.sim.bench --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
-  sim4096) step sim4096 150 python3 -m gr2jax.sim.bench --worlds 4096 --steps 10 \
+  sim) step sim 200 python3 benchmarks/bench_sim.py --worlds 1024 4096 --steps 10 --out $R/sim_gpu.json ;;
+  sim4096) step sim4096 150 python3 benchmarks/bench_sim.py --worlds 4096 --steps 10 \
       $([ "${WALLS:-false}" = true ] && echo --wall-contacts) --out $R/sim_gpu_4096.json ;;
   eval_expert) step eval_expert 240 python3 experiments/eval_sim.py policy=expert n=1000 variant=D \
       progress=false wall_contacts=${WALLS:-false} out=$R/eval_expert ;;
-  experts_*) step $s ${EXPERT_LIMIT:-260} python3 -m gr2jax.sim.expert_report n=${EXPERT_N:-100} variants=${s#experts_} \
+  experts_*) step $s ${EXPERT_LIMIT:-260} python3 benchmarks/expert_report.py n=${EXPERT_N:-100} variants=${s#experts_} \
       wall_contacts=${WALLS:-false} out=$R/experts_gpu_${s#experts_}.json ;;
   tokenizer) step tokenizer 90 python3 benchmarks/bench_tokenizer.py preset=default batch=1024 out=$R/tokenizer_gpu.json ;;
   eval_gr2_*) step $s ${EVAL_LIMIT:-300} python3 benchmarks/bench_eval_gr2.py preset=${s#eval_gr2_} n=1000 \

@@ -137,7 +137,7 @@ def sim_rows(name: str, d: dict) -> list[list[str]]:
             _fmt(r["world_steps_per_s"]),
             _ratio(r["world_steps_per_s"], CEILINGS["mjx_world_steps_per_s"]) if gpu else "-",
             _fmt(r["frames_per_s_per_camera"]),
-            # gr2jax.sim.bench renders its 2 cameras (static, wrist) in each observe
+            # benchmarks/bench_sim.py renders its 2 cameras (static, wrist) in each observe
             _fmt(r.get("frames_per_s_all_cameras", 2 * r["frames_per_s_per_camera"])),
             _ratio(r["frames_per_s_per_camera"], CEILINGS["render_frames_per_s"]) if gpu else "-",
             f"{d.get('resolution', '?')}",

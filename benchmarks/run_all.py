@@ -60,8 +60,7 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
         ],
         "sim": [
             sys.executable,
-            "-m",
-            "gr2jax.sim.bench",
+            "benchmarks/bench_sim.py",
             "--worlds",
             *worlds,
             "--steps",
@@ -69,11 +68,10 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
             "--out",
             out("sim"),
         ],
-        # control.bench takes --out without the extension (it writes .json and .md beside)
+        # bench_control.py takes --out without the extension (it writes .json and .md beside)
         "control": [
             sys.executable,
-            "-m",
-            "gr2jax.control.bench",
+            "benchmarks/bench_control.py",
             "--out",
             str(RESULTS / f"control_{tag}"),
         ],
@@ -89,8 +87,7 @@ def benchmarks(dev: str, quick: bool) -> dict[str, list[str]]:
         ],
         "experts": [
             sys.executable,
-            "-m",
-            "gr2jax.sim.expert_report",
+            "benchmarks/expert_report.py",
             f"n={100 if gpu else 1 if quick else 3}",
             f"variants={'D' if quick and not gpu else 'A,B,C,D'}",
             f"out={out('experts')}",

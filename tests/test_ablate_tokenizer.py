@@ -87,7 +87,7 @@ def test_a_levers_run_trains_each_variant_on_one_split_and_writes_its_table(tmp_
     """Two steps per variant (a 4x-downsampling one, a per-view one) on a 10-scene store of
     32x32 frames: every variant is trained on the same frames, judged on the same held-out
     scenes, and its model lever is recorded."""
-    from gr2jax.data.store import DatasetWriter
+    from gr2jax.data.writer import DatasetWriter
     from gr2jax.tokenizer import synthetic_frames
 
     data = tmp_path / "videos"

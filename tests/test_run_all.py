@@ -8,17 +8,22 @@ from pathlib import Path
 
 import pytest
 
-from gr2jax.control import bench as control_bench
-from gr2jax.sim import bench as sim_bench
-
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("run_all", ROOT / "benchmarks" / "run_all.py")
-run_all = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(run_all)
 
-ARGPARSE_MODULES = {
-    "gr2jax.sim.bench": sim_bench.parser,
-    "gr2jax.control.bench": control_bench.parser,
+
+def _script(name: str):
+    """A benchmarks/ script as a module (they are programs, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+run_all = _script("run_all")
+control_bench, sim_bench = _script("bench_control"), _script("bench_sim")
+ARGPARSE_SCRIPTS = {
+    "benchmarks/bench_sim.py": sim_bench.parser,
+    "benchmarks/bench_control.py": control_bench.parser,
 }
 
 
@@ -39,8 +44,8 @@ def test_every_benchmark_command_is_runnable(dev, quick):
     tag = run_all.result_tag(dev, quick)
     for name, cmd in todo.items():
         program, args = _program(cmd)
-        if program in ARGPARSE_MODULES:
-            parsed = ARGPARSE_MODULES[program]().parse_args(args)  # SystemExit on a bad flag
+        if program in ARGPARSE_SCRIPTS:
+            parsed = ARGPARSE_SCRIPTS[program]().parse_args(args)  # SystemExit on a bad flag
             assert Path(parsed.out).name.startswith(f"{name}_{tag}"), (name, parsed.out)
         elif program.endswith(".py"):
             assert (ROOT / program).is_file(), f"{name}: {program} missing"
@@ -54,7 +59,7 @@ def test_every_benchmark_command_is_runnable(dev, quick):
 
 
 def test_control_out_has_no_extension():
-    # control.bench appends .json and .md itself
+    # bench_control.py appends .json and .md itself
     _, args = _program(run_all.benchmarks("cpu", False)["control"])
     out = control_bench.parser().parse_args(args).out
     assert out.endswith("control_cpu") and not out.endswith(".json")

@@ -9,13 +9,13 @@ from gr2jax.data.store import (
     FORMAT_VERSION,
     Dataset,
     DatasetError,
-    DatasetWriter,
     denormalize,
     normalize,
     open_dataset,
     stats_arrays,
 )
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
+from gr2jax.data.writer import DatasetWriter
 
 __all__ = [
     "FORMAT_VERSION",

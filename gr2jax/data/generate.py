@@ -85,11 +85,11 @@ from gr2jax.data.store import (
     EPISODES,
     META,
     DatasetError,
-    DatasetWriter,
     _episode_name,
     open_dataset,
     read_json_object,
 )
+from gr2jax.data.writer import DatasetWriter
 from gr2jax.locks import exclusive
 from gr2jax.rollout.engine import Runner
 from gr2jax.rollout.policy import Policy

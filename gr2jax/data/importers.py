@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gr2jax.data.store import DatasetError, DatasetWriter
+from gr2jax.data.store import DatasetError
+from gr2jax.data.writer import DatasetWriter
 
 AV_VERSION = "18.1.1"  # the PyAV release this importer is tested with
 _TIME_EPS = 1e-6  # frame timestamps are rounded to the stream's time base

@@ -183,23 +183,25 @@ def gr2_policy(
             codes.append(c.reshape(c.shape[0], n).astype(jnp.int32))
         return jnp.stack(codes, 1)
 
-    def act(params, carry, env_state, obs, task_id, emb):
-        del env_state, task_id
-        state = policy_state(obs.robot_obs, stats["robot_obs"])
-        h = push_history(carry, encode(params["tokenizer"], obs), state)
-        batch = {"codes": h.codes, "state": h.state, "step_mask": h.step_mask}
-        chunk = map_in_chunks(
-            lambda b, e: gr2_model.predict_actions(params["model"], cfg, b, e),
-            (batch, emb),
-            max_batch,
-        )
-        return denormalize_actions(chunk, stats["actions"]), h
-
     def observe(params, carry, env_state, obs, task_id, emb):
         """The frame and state into the history, as `act` does, without the transformer."""
         del env_state, task_id, emb
         state = policy_state(obs.robot_obs, stats["robot_obs"])
         return push_history(carry, encode(params["tokenizer"], obs), state)
+
+    def predict(params, carry, emb):
+        """The action chunk from the history as `observe` left it."""
+        batch = {"codes": carry.codes, "state": carry.state, "step_mask": carry.step_mask}
+        chunk = map_in_chunks(
+            lambda b, e: gr2_model.predict_actions(params["model"], cfg, b, e),
+            (batch, emb),
+            max_batch,
+        )
+        return denormalize_actions(chunk, stats["actions"])
+
+    def act(params, carry, env_state, obs, task_id, emb):
+        h = observe(params, carry, env_state, obs, task_id, emb)
+        return predict(params, h, emb), h
 
     imagine = None
     if decode_fn is not None:
@@ -223,6 +225,7 @@ def gr2_policy(
         imagine=imagine,
         name="gr2",
         observe=observe,
+        predict=predict,
     )
 
 

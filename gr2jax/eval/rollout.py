@@ -327,7 +327,15 @@ def make_step(
         task = task[:, 0]
         emb = instruction_table[task]
         obs = world.observe(rs.env)
-        if stride:
+        if stride and policy.predict is not None:  # observe always, predict when due
+            carry = policy.observe(params, carry, rs.env, obs, task, emb)
+            chunk = jax.lax.cond(
+                predict,
+                lambda c: policy.predict(params, c, emb).astype(jnp.float32),
+                lambda c: jnp.zeros((task.shape[0], policy.chunk, ACTION_DIM), jnp.float32),
+                carry,
+            )
+        elif stride:
             chunk, carry = predict_or_observe(predict, params, carry, rs.env, obs, task, emb)
         else:
             chunk, carry = policy.act(params, carry, rs.env, obs, task, emb)
@@ -439,7 +447,7 @@ class RolloutResult:
             "world_control_steps": computed,
             "active_world_control_steps": self.active_control_steps,
             "substeps": self.substeps,
-            # A world-step is one physics step of one world (gr2jax.sim.bench's unit).
+            # A world-step is one physics step of one world (benchmarks/bench_sim.py's unit).
             "world_steps_per_s": computed * self.substeps / run,
             "active_world_steps_per_s": self.active_control_steps * self.substeps / run,
             "control_steps_per_s": computed / run,

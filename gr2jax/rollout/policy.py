@@ -33,6 +33,10 @@ class Policy(NamedTuple):
     finished: optional carry -> bool [W]: the policy considers its subtask done (the scripted
         expert has followed its whole plan). The data engine ends an attempt that stays
         finished without success for a grace period instead of waiting for the step limit.
+    predict: optional (params, carry, instruction_embedding [W, D]) -> chunk, from the carry
+        `observe` left: `act` is `observe` then `predict`. With it the "stride" rule takes in
+        every step's observation once and predicts only on prediction steps (one image
+        encoder in the compiled step, not one in each branch of a cond).
     """
 
     init: Callable[..., Any]
@@ -44,6 +48,7 @@ class Policy(NamedTuple):
     name: str = "policy"
     observe: Callable[..., Any] | None = None
     finished: Callable[..., Any] | None = None
+    predict: Callable[..., Any] | None = None
 
 
 def tree_where(mask, on_true, on_false):

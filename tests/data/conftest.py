@@ -48,7 +48,7 @@ def episode_factory():
 @pytest.fixture
 def written(tmp_path, episodes, template):
     """A finalized demonstrations dataset of the `episodes` fixture; returns its path."""
-    from gr2jax.data.store import DatasetWriter
+    from gr2jax.data.writer import DatasetWriter
 
     path = tmp_path / "demos"
     with DatasetWriter(path, template) as w:

@@ -10,7 +10,8 @@ import pytest
 
 from gr2jax import checkpoint
 from gr2jax.config import ConfigError
-from gr2jax.data.store import DatasetWriter, open_dataset
+from gr2jax.data.store import open_dataset
+from gr2jax.data.writer import DatasetWriter
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED_TOKENIZER = REPO / "checkpoints" / "tokenizer_default"

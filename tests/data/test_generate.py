@@ -24,7 +24,7 @@ import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.config import ConfigError
 from gr2jax.data import generate as gen
 from gr2jax.data import open_dataset
-from gr2jax.data.store import DatasetWriter
+from gr2jax.data.writer import DatasetWriter
 from gr2jax.eval import sequences
 from gr2jax.rollout.policy import expert_policy
 from gr2jax.sim import env as sim_env

@@ -5,14 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from gr2jax.data import store
+from gr2jax.data import store, writer
 from gr2jax.data.store import (
     QUANTILE_BINS,
     STD_FLOOR,
     DatasetError,
-    DatasetWriter,
     open_dataset,
 )
+from gr2jax.data.writer import DatasetWriter
 
 VECTORS = ("robot_obs", "scene_obs", "actions")
 
@@ -153,6 +153,34 @@ def test_stats_match_numpy(tmp_path, episodes, template):
     assert stats["robot_obs"]["std"][3] < 0.1  # the linear std of these is ~3
 
 
+def test_stats_are_the_same_held_in_memory_streamed_or_after_a_resume(
+    tmp_path, episodes, template, monkeypatch
+):
+    """finalize holds the vectors in memory (this writer's as written, an earlier process's
+    read from disk) up to a size, else streams them from disk: the same stats every way."""
+    held = _write_with_flipping_roll(tmp_path / "held", episodes, template, seed=3).meta["stats"]
+    monkeypatch.setattr(writer, "STATS_IN_MEMORY_BYTES", 0)  # nothing fits: every pass streams
+    with DatasetWriter(tmp_path / "streamed", template) as w:
+        for ep in episodes:
+            w.add_episode(**ep)
+    assert w._vectors == {}
+    streamed = open_dataset(tmp_path / "streamed").meta["stats"]
+    monkeypatch.undo()
+    w = DatasetWriter(tmp_path / "resumed", template)
+    w.add_episode(**episodes[0])
+    del w  # an interrupted process: episode 0 is on disk only
+    with DatasetWriter(tmp_path / "resumed", template, resume=True) as w:
+        for ep in episodes[1:]:
+            w.add_episode(**ep)
+        assert sorted(w._vectors) == [f"{i:06d}" for i in range(1, len(episodes))]
+    resumed = open_dataset(tmp_path / "resumed").meta["stats"]
+    for name in ("robot_obs", "actions"):
+        for key in ("mean", "std", "min", "max", "q01", "q99"):
+            np.testing.assert_allclose(streamed[name][key], held[name][key], rtol=1e-9)
+            np.testing.assert_allclose(resumed[name][key], held[name][key], rtol=1e-9)
+        assert streamed[name]["count"] == resumed[name]["count"] == held[name]["count"]
+
+
 def test_old_stats_get_wrapped_angles_on_read(tmp_path, episodes, template):
     """A dataset whose meta.json predates the wrapped angles: normalization_stats gives them
     the circular stats a fresh finalize would write, and leaves meta.json as it is."""
@@ -185,7 +213,7 @@ def test_failure_mid_episode_leaves_no_partial_episode(tmp_path, episodes, templ
     w.add_episode(**episodes[0])
     w.add_episode(**episodes[1])
     calls = {"n": 0}
-    real_write = store._write_array
+    real_write = writer._write_array
 
     def flaky(p, arr):
         calls["n"] += 1
@@ -193,10 +221,10 @@ def test_failure_mid_episode_leaves_no_partial_episode(tmp_path, episodes, templ
             raise OSError("disk full (simulated)")
         real_write(p, arr)
 
-    monkeypatch.setattr(store, "_write_array", flaky)
+    monkeypatch.setattr(writer, "_write_array", flaky)
     with pytest.raises(OSError, match="disk full"):
         w.add_episode(**episodes[2])
-    monkeypatch.setattr(store, "_write_array", real_write)
+    monkeypatch.setattr(writer, "_write_array", real_write)
     ep_dir = path.with_name("d.partial") / "episodes"
     assert sorted(p.name for p in ep_dir.iterdir()) == ["000000", "000001"]
     assert w.num_episodes == 2

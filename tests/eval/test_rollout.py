@@ -349,6 +349,39 @@ def test_stride_scan_budget_covers_the_waits():
     np.testing.assert_array_equal(timed_out.subtask_steps[:, 0], [4] * W)
 
 
+def test_stride_with_predict_observes_every_step_and_matches_act():
+    """A policy with `predict` (act = observe then predict): under stride the step observes
+    every step and predicts only on prediction steps; the rollout equals the act/observe one."""
+    row = jnp.asarray((0.25, 0.5, 0.75), jnp.float32)
+
+    def predict(p, c, emb):
+        return jnp.zeros((emb.shape[0], 3, 7)).at[:, :, 0].set(row)
+
+    def observe(p, c, s, o, task, emb):
+        return c + 1  # observations taken in
+
+    def act(p, c, s, o, task, emb):
+        c = observe(p, c, s, o, task, emb)
+        return predict(p, c, emb), c
+
+    pol = Policy(
+        init=lambda key, w: jnp.zeros(w, jnp.int32),
+        reset=lambda c, m: c,
+        act=act,
+        observe=observe,
+        predict=predict,
+        chunk=3,
+    )
+    rule = ExecRule("stride", m=3)
+    split = run_toy(pol, rule=rule)
+    whole = run_toy(pol._replace(predict=None), rule=rule)
+    np.testing.assert_array_equal(split.scores, [5] * W)
+    np.testing.assert_array_equal(split.subtask_steps, whole.subtask_steps)
+    np.testing.assert_array_equal(split.final.env.x, whole.final.env.x)
+    np.testing.assert_array_equal(split.final.policy, whole.final.policy)  # one per step
+    np.testing.assert_array_equal(split.final.policy, [split.steps] * W)
+
+
 def test_stride_one_is_first():
     a = run_toy(stride_policy((0.5, 0.5)), rule=ExecRule("stride", m=1))
     b = run_toy(stride_policy((0.5, 0.5)), rule=ExecRule("first"))

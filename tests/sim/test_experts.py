@@ -1,6 +1,9 @@
 """Scripted experts: representative tasks succeed from a fixed start, a chain runs, the expert
 is jittable / vmappable over worlds doing different tasks."""
 
+import importlib.util
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,8 +11,14 @@ import pytest
 
 import gr2jax  # noqa: F401
 from gr2jax.sim import env as sim_env
-from gr2jax.sim import expert_report, experts
+from gr2jax.sim import experts
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
+
+_SPEC = importlib.util.spec_from_file_location(
+    "expert_report", Path(__file__).resolve().parents[2] / "benchmarks" / "expert_report.py"
+)
+expert_report = importlib.util.module_from_spec(_SPEC)  # a benchmarks/ program, not a package
+_SPEC.loader.exec_module(expert_report)
 
 # Long rollouts: `make test` runs them at XLA optimization level 1, not 0 (see Makefile).
 pytestmark = pytest.mark.long_programs

@@ -117,7 +117,7 @@ def test_config_refuses_bad_split_values():
 def test_clips_of_one_rollout_are_one_scene(tmp_path):
     """Episodes cut from one rollout (same variant and seed) share its randomised look, so they
     must land on the same side of the split; an episode without a seed is its own scene."""
-    from gr2jax.data.store import DatasetWriter
+    from gr2jax.data.writer import DatasetWriter
     from gr2jax.tokenizer.data import load_frames
 
     cams = {"static": [8, 8]}
@@ -148,7 +148,7 @@ def test_held_out_scenes_sample_every_variant(tmp_path):
     """The video corpus cycles variants A-D rollout by rollout. Numbered in corpus order,
     every 4th scene (and every 20th) would be variant D alone; numbered variant by variant,
     the held-out scenes come from all four, in proportion."""
-    from gr2jax.data.store import DatasetWriter
+    from gr2jax.data.writer import DatasetWriter
     from gr2jax.tokenizer.data import load_frames
 
     with DatasetWriter(

@@ -11,6 +11,7 @@ import pytest
 
 from gr2jax import checkpoint
 from gr2jax.config import ConfigError, apply_overrides, get_preset
+from gr2jax.data.writer import DatasetWriter
 from gr2jax.tokenizer import (
     frames_from_dataset,
     load_frames,
@@ -277,12 +278,11 @@ def test_loaded_tokenizer_round_trips_and_token_store_matches(trained, frames, t
 
 
 def test_episode_store_source_trains_views_and_tokenizes_per_episode(tmp_path, trained):
-    from gr2jax.data import store
 
     run_dir, _ = trained
     path = tmp_path / "videos"
     cams = {"static": [32, 32], "gripper": [32, 32]}
-    with store.DatasetWriter(path, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
+    with DatasetWriter(path, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
         for e in range(3):
             f = synthetic_frames(5, size=32, seed=10 + e)
             w.add_episode(frames={"static": f, "gripper": f[::-1].copy()}, caption=f"clip {e}")
@@ -314,12 +314,11 @@ def test_report_gives_held_out_psnr_per_scene_variant(tmp_path):
     """A corpus of rollouts cycling variants A-D: the held-out scenes sample every variant
     (scenes are numbered variant by variant) and the report breaks the held-out PSNR down by
     variant; the per-variant figures average back to the view's."""
-    from gr2jax.data import store
     from gr2jax.tokenizer.metrics import psnr
 
     path = tmp_path / "videos"
     cams = {"static": [32, 32]}
-    with store.DatasetWriter(path, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
+    with DatasetWriter(path, {"kind": "video", "cameras": cams, "control_rate_hz": 30}) as w:
         for rid in range(8):
             f = synthetic_frames(3, size=32, seed=rid)
             w.add_episode(frames={"static": f}, caption="c", variant="ABCD"[rid % 4], seed=rid)

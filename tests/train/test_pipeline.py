@@ -12,7 +12,7 @@ import pytest
 
 from gr2jax import checkpoint
 from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
-from gr2jax.data.store import DatasetWriter
+from gr2jax.data.writer import DatasetWriter
 from gr2jax.train.pipeline import FinetuneConfig, PretrainConfig, run_finetune, run_pretrain
 
 

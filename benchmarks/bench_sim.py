@@ -1,6 +1,6 @@
 """Benchmark the batched desk world: world-steps/s and rendered frames/s.
 
-    python -m gr2jax.sim.bench --worlds 1 64 --steps 5 --out bench_sim.json
+    python benchmarks/bench_sim.py --worlds 1 64 --steps 5 --out bench_sim.json
 
 A world-step is one physics step of one world (7 per 30 Hz control step by default); a frame
 is one camera image of one world at the configured resolution. Compile time is reported apart

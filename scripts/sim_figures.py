@@ -1,6 +1,6 @@
 """Write a PNG of both camera views (static | wrist) for each desk variant A-D.
 
-    python -m gr2jax.sim.figures --out-dir docs/figures --resolution 128
+    python scripts/sim_figures.py --out-dir docs/figures --resolution 128
 
 Each file `sim_views_<variant>.png` shows the reset layout of one symbolic state (LED on, bulb
 on in B/D, door left in B/D, drawer open in A/B) so fixtures and lights are visible. PNGs are

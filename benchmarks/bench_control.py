@@ -1,4 +1,4 @@
-"""`python -m gr2jax.control.bench` -> benchmarks/results/control_cpu.{json,md}.
+"""`python benchmarks/bench_control.py` -> benchmarks/results/control_cpu.{json,md}.
 
 Runs the deployment loop (deploy.py) on one variant-D world with a scripted noisy-chunk policy
 (goals around the desk, two of them low near the desk top and one near the cabinet door, so the
@@ -164,7 +164,7 @@ def _md(res: dict) -> str:
     rows = [
         "# Control on the CPU: smoothing + mink tracking at 200 Hz",
         "",
-        f"Device: {res['device']}. Produced by `python -m gr2jax.control.bench` "
+        f"Device: {res['device']}. Produced by `python benchmarks/bench_control.py` "
         f"({res['sim_seconds']} s of simulated time per row, variant D, scripted noisy chunks of "
         "k = 10 actions, 5 executed per policy call, physics dt 5 ms).",
         "",

@@ -1,7 +1,7 @@
 """Per-task success of the scripted experts over randomised feasible starts.
 
-    python -m gr2jax.sim.expert_report n=100 variants=A,B,C,D out=benchmarks/results/experts.json
-    python -m gr2jax.sim.expert_report n=8 variants=D tasks=open_drawer,turn_on_led
+    python benchmarks/expert_report.py n=100 variants=A,B,C,D out=benchmarks/results/experts.json
+    python benchmarks/expert_report.py n=8 variants=D tasks=open_drawer,turn_on_led
 
 Arguments are key=value: n (starts per task per variant), variants, tasks (default all 34),
 max_steps (per subtask, 360), batch (worlds per jitted call, default all), seed, wall_contacts
