@@ -512,10 +512,12 @@ def test_gr2_policy_history_and_actions():
     # observe takes a frame into the history exactly as act does, without predicting
     img = jnp.full((2, 64, 64, 3), 77, jnp.uint8)
     obs = ToyObs({"static": img, "wrist": img}, robot_obs)
-    _, acted = pol.act(params, cleared, None, obs, task, emb)
+    acted_chunk, acted = pol.act(params, cleared, None, obs, task, emb)
     observed = pol.observe(params, cleared, None, obs, task, emb)
     for a, o in zip(acted, observed, strict=True):
         np.testing.assert_array_equal(a, o)
+    # and predict, from what observe left, gives act's chunk (the stride rule's split)
+    np.testing.assert_array_equal(pol.predict(params, observed, emb), acted_chunk)
 
 
 def test_map_in_chunks_equals_one_pass_and_drops_padding():
