@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # only where the installed jaxlib knows them, so nothing is exported here.
 export PYTHONUNBUFFERED := 1
 
-.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease bench clean
+.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease embeddings bench clean
 
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
@@ -31,6 +31,7 @@ help:
 	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
 	@echo "make one-lease  data -> codes -> GR-2 from scratch -> CALVIN on D in one GPU lease (ARGS=\"scale=cpu\" on a CPU)"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
+	@echo "make embeddings rebuild the instruction-embedding table (ARGS=\"--check\" or --add TEXT)"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
 	@echo "make test-slow  run the slow tests too"
 	@echo "make lint       ruff check + format check"
@@ -82,6 +83,9 @@ one-lease: $(STAMP)
 
 eval-sim: $(STAMP)
 	$(PY) experiments/eval_sim.py policy=$(if $(CKPT),gr2,$(POLICY)) n=$(N) variant=$(VARIANT) $(if $(CKPT),ckpt=$(CKPT),) $(ARGS)
+
+embeddings: $(STAMP)
+	$(PY) experiments/instruction_table.py $(ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py $(ARGS)

@@ -32,7 +32,7 @@ for r in "${runs[@]}"; do name=${r%%:*}
 done
 # Export each candidate as it would ship (bf16 parameters, held-out PSNR float32 vs bf16).
 for r in "${runs[@]}"; do name=${r%%:*}
-  python3 -m gr2jax.tokenizer.export run="$R/$name" out="$R/ship_$name" max_drop_db=${MAX_DROP_DB:-0.1} \
+  python3 experiments/export_tokenizer.py run="$R/$name" out="$R/ship_$name" max_drop_db=${MAX_DROP_DB:-0.1} \
     > "$R/export_$name.log" 2>&1; echo "export $name rc=$?"; tail -n 2 "$R/export_$name.log"
 done
 echo "{\"stage\": \"total\", \"seconds\": $SECONDS}" >> "$R/stages.jsonl"

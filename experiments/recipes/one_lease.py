@@ -129,7 +129,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
             ],
         ],
         "export": [
-            *[PY, "-m", "gr2jax.model.export", f"run={root / 'ft'}"],
+            *[PY, "experiments/export_policy.py", f"run={root / 'ft'}"],
             *[f"out={root / 'policy'}", "dtype=bfloat16"],
         ],
         "eval": [

@@ -311,7 +311,7 @@ def load_gr2(
         return tok_model.decode(p, codes, tok_cfg, view)
 
     params = state["params"] if isinstance(state, dict) and "params" in state else state
-    # An export stores bf16 (gr2jax.model.export); inference widens it (exactly) to float32.
+    # An export stores bf16 (gr2jax/model/export.py); inference widens it (exactly) to float32.
     params = jax.tree_util.tree_map(
         lambda x: np.asarray(x, np.float32) if x.dtype == jnp.bfloat16 else x, params
     )

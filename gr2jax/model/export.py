@@ -1,18 +1,18 @@
 """Export a trained GR-2 run for shipping or carrying home: its parameters alone, in bf16.
 
-    python -m gr2jax.model.export run=runs/finetune_S out=checkpoints/gr2_calvin_abcd
+    export_params("runs/finetune_S", "checkpoints/gr2_calvin_abcd")   # or, from a shell:
+    python experiments/export_policy.py run=runs/finetune_S out=checkpoints/gr2_calvin_abcd
 
 Writes `out/step_XXXXXXXX/` from the run's latest step: the parameters only (no optimizer
 state, a third of a training checkpoint's size), stored as `dtype` (default bfloat16; `load_gr2`
 widens them to float32), with the run's config and metadata (normalisation statistics,
 instruction hashes, views) and the sha256 of the tokenizer checkpoint's arrays, so the export
 finds its tokenizer by content where the recorded path does not exist (a run trained on a GPU
-with the shipped tokenizer, evaluated here). Exit status 2: a wrong path or option.
+with the shipped tokenizer, evaluated here).
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import jax
@@ -20,8 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax import checkpoint
-from gr2jax.config import ConfigError, key_value_pairs, parse_value
-from gr2jax.errors import report_errors
+from gr2jax.config import ConfigError
 
 KEYS = {"run": str, "out": str, "dtype": str}
 DTYPES = ("bfloat16", "float32")
@@ -51,23 +50,3 @@ def export_params(run: str | Path, out: str | Path, dtype: str = "bfloat16") -> 
         metadata=metadata,
         max_shard_bytes=SHARD_BYTES,
     )
-
-
-def main(argv: list[str]) -> int:
-    def run() -> int:
-        args = {"dtype": "bfloat16"}
-        for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
-            args[key] = parse_value(text, KEYS[key], where=key)
-        missing = [k for k in ("run", "out") if k not in args]
-        if missing:
-            raise ConfigError(f"missing {', '.join(f'{k}=...' for k in missing)}")
-        path = export_params(args["run"], args["out"], args["dtype"])
-        size = sum(f.stat().st_size for f in path.iterdir())
-        print(f"exported {path} ({size / 1e6:.1f} MB, {args['dtype']})")
-        return 0
-
-    return report_errors("export", run)
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

@@ -4,8 +4,8 @@ A GPU machine cannot carry the 83 MB MiniLM weights package, so the frozen encod
 every instruction the simulated world uses (the training paraphrases and the held-out evaluation
 phrasing of the 34 tasks, and the generic caption of unlabelled video) are committed once:
 
-    python -m gr2jax.text.table            # rebuild checkpoints/instruction_embeddings.safetensors
-    python -m gr2jax.text.table --check    # compare the table with the encoder (exit 1 if off)
+    python experiments/instruction_table.py          # rebuild the table (checkpoints/)
+    python experiments/instruction_table.py --check  # against the encoder (exit 1 if off)
 
 File layout (safetensors): tensor ``embeddings`` float32 [N, 384] (unit rows, the order of
 ``texts``); metadata ``format``, ``texts`` (JSON list), ``text_sha256`` (JSON list, the sha256
@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -49,7 +48,7 @@ from gr2jax.text.minilm import (
 
 TABLE_FORMAT = 1
 TABLE_FILE = "instruction_embeddings.safetensors"
-REBUILD_COMMAND = "python -m gr2jax.text.table"
+REBUILD_COMMAND = "python experiments/instruction_table.py"
 DEFAULT_TABLE = SHIPPED_DIR / TABLE_FILE
 
 
@@ -210,40 +209,3 @@ def check_table(path: str | Path | None = None) -> float:
     table = load_table(path)
     emb = embed_sentences(table.texts, default_encoder())
     return float(np.max(np.abs(emb - table.embeddings))) if table.texts else 0.0
-
-
-def main(argv: list[str]) -> int:
-    from gr2jax.errors import report_errors
-
-    doc = "usage: python -m gr2jax.text.table [--check] [--out PATH] [--add TEXT ...]"
-    out, extra, check = None, [], False
-    args = list(argv)
-    while args:
-        a = args.pop(0)
-        if a in ("-h", "--help"):
-            print(__doc__)
-            return 0
-        if a == "--check":
-            check = True
-        elif a == "--out" and args:
-            out = args.pop(0)
-        elif a == "--add" and args:
-            extra.append(args.pop(0))
-        else:
-            print(f"table: unknown argument {a!r}; {doc}", file=sys.stderr)
-            return 2
-
-    def run() -> int:
-        if check:
-            diff = check_table(out)
-            print(f"{out or DEFAULT_TABLE}: largest difference to the encoder {diff:.2e}")
-            return 0 if diff < 1e-5 else 1
-        path = build_table(out, extra)
-        print(f"{path}: {len(load_table(path).texts)} instructions")
-        return 0
-
-    return report_errors("table", run)
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

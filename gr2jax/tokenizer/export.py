@@ -1,7 +1,8 @@
 """Export a trained tokenizer for shipping: parameters only, in bf16, checked on held-out frames.
 
-    python -m gr2jax.tokenizer.export run=runs/tokenizer_default out=checkpoints/tokenizer_default
-    python -m gr2jax.tokenizer.export out=checkpoints/tokenizer_default stamp=1   # then, on the CPU
+    python experiments/export_tokenizer.py run=runs/tokenizer_default \
+        out=checkpoints/tokenizer_default
+    python experiments/export_tokenizer.py out=checkpoints/tokenizer_default stamp=1  # on the CPU
 
 Writes `out/step_XXXXXXXX/` (a checkpoint `load_tokenizer` reads: the parameters alone, no
 optimizer state, stored as bfloat16 and widened to float32 on load), `out/export.json` (held-out
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import jax
@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax import checkpoint
-from gr2jax.config import from_dict, key_value_pairs, parse_value
-from gr2jax.errors import JobFailed, report_errors
+from gr2jax.config import from_dict
+from gr2jax.errors import JobFailed
 from gr2jax.fileio import atomic_write_text
 from gr2jax.tokenizer.config import TokenizerTrainConfig
 from gr2jax.tokenizer.data import load_frames, split_holdout
@@ -127,34 +127,3 @@ def stamp_sample_psnr(out: str | Path) -> dict[str, float]:
     report[f"sample_psnr_db_{platform}"] = sample_psnr(out)
     atomic_write_text(out / "export.json", json.dumps(report, indent=1))
     return report[f"sample_psnr_db_{platform}"]
-
-
-def main(argv: list[str]) -> int:
-    def run() -> int:
-        from gr2jax.config import ConfigError
-
-        args = dict(DEFAULTS)
-        for k, v in key_value_pairs(argv, KEYS, doc=__doc__):
-            args[k] = parse_value(v, KEYS[k], where=k)
-        if args["stamp"] and "out" in args:  # on the CPU, after an export came back
-            print(json.dumps(stamp_sample_psnr(args["out"])))
-            return 0
-        if "run" not in args or "out" not in args:
-            raise ConfigError("export needs run=<tokenizer run dir> and out=<export dir>")
-        rep = export(
-            args["run"],
-            args["out"],
-            dtype=args["dtype"],
-            sample_frames=args["sample_frames"],
-            max_drop_db=args["max_drop_db"],
-        )
-        print(json.dumps({k: rep[k] for k in ("psnr_db_float32", "psnr_drop_db", "bytes")}))
-        return 0
-
-    return report_errors("export", run)
-
-
-if __name__ == "__main__":
-    import gr2jax  # noqa: F401  (XLA flags before jax work)
-
-    sys.exit(main(sys.argv[1:]))

@@ -428,7 +428,7 @@ def load_tokenizer(path: str | Path, *, dtype: str | None = None) -> Tokenizer:
     if "opt" in meta["structure"].get("dict", {}):
         state, meta = restore_state(step_path, cfg)
         params = state["params"]
-    else:  # an exported checkpoint (gr2jax.tokenizer.export): parameters only, maybe bf16
+    else:  # an exported checkpoint (experiments/export_tokenizer.py): parameters only, maybe bf16
         params = restore_params(step_path, cfg)
     return Tokenizer(cfg.model, params, int(meta["step"]), str(step_path.resolve()))
 

@@ -85,8 +85,9 @@ def test_damaged_tables_are_refused_with_the_rebuild_command(tmp_path):
         tt.load_table(forged)
 
 
-def test_cli_check_and_bad_argument(capsys):
-    assert tt.main(["--check"]) == 0
+def test_cli_check_and_bad_argument(capsys, script):
+    cli = script("experiments/instruction_table.py")
+    assert cli.main(["--check"]) == 0
     assert "largest difference" in capsys.readouterr().out
-    assert tt.main(["--frobnicate"]) == 2
+    assert cli.main(["--frobnicate"]) == 2
     assert "unknown argument" in capsys.readouterr().err

@@ -64,8 +64,9 @@ def test_an_export_that_loses_too_much_is_refused_and_writes_nothing(run, tmp_pa
     assert not out.exists()
 
 
-def test_cli_reports_bad_arguments_in_one_line(capsys):
-    assert export.main(["run=/nowhere"]) == 2
+def test_cli_reports_bad_arguments_in_one_line(capsys, script):
+    cli = script("experiments/export_tokenizer.py")
+    assert cli.main(["run=/nowhere"]) == 2
     assert "needs run=" in capsys.readouterr().err
-    assert export.main(["run=/nowhere", "out=/tmp/x"]) == 2
+    assert cli.main(["run=/nowhere", "out=/tmp/x"]) == 2
     assert "does not exist" in capsys.readouterr().err

@@ -639,11 +639,12 @@ def test_training_stats_upgrade_old_dataset_and_keep_a_resumed_runs_own(tmp_path
 
 
 def test_a_bf16_export_loads_for_evaluation_and_finds_its_tokenizer_by_content(
-    tiny_runs, tmp_path, monkeypatch
+    tiny_runs, tmp_path, monkeypatch, script
 ):
-    """gr2jax.model.export: the parameters alone in bf16 (no optimizer state), widened to
-    float32 by load_gr2; trained elsewhere (its tokenizer path gone here), the export finds a
-    shipped tokenizer with the same arrays by their sha256."""
+    """gr2jax.model.export (its program: experiments/export_policy.py): the parameters alone
+    in bf16 (no optimizer state), widened to float32 by load_gr2; trained elsewhere (its
+    tokenizer path gone here), the export finds a shipped tokenizer with the same arrays by
+    their sha256."""
     import ml_dtypes
 
     from gr2jax.eval.policies import load_gr2
@@ -672,5 +673,6 @@ def test_a_bf16_export_loads_for_evaluation_and_finds_its_tokenizer_by_content(
     m["metadata"]["tokenizer"] = "/elsewhere/tokenizer/step_00000004"
     meta_file.write_text(json.dumps(m))
     assert load_gr2(step)[2]["tokenizer"] == str((shipped / "tokenizer_x" / tok.name).resolve())
-    assert export.main(["run=/nowhere", f"out={tmp_path / 'x'}"]) == 2
-    assert export.main([f"run={root / 'fine'}", f"out={tmp_path / 'x'}", "dtype=int8"]) == 2
+    cli = script("experiments/export_policy.py")
+    assert cli.main(["run=/nowhere", f"out={tmp_path / 'x'}"]) == 2
+    assert cli.main([f"run={root / 'fine'}", f"out={tmp_path / 'x'}", "dtype=int8"]) == 2
