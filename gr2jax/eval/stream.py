@@ -7,12 +7,13 @@ takes the next one.
 `rollout.run_rollout` gives every sequence its own world and runs the batch until the last
 sequence ends: a trained GR-2 XS at avg len 1.08 left 59% of the computed world-steps to
 finished, frozen worlds (`one_lease_h100_20k/eval/`, 2 x 500 worlds). Here the scan is the
-same (`rollout.make_step`: the execution rules, the stride waits, the bookkeeping), but between
-chunks the host reads the worlds' bookkeeping, collects each finished sequence's score and
-steps, and refills its world with the next sequence: a fresh env state from its layout
-(`fresh`), its tasks, a new Book that begins at subtask 0 (the policy's history and the
-execution buffer are cleared when it begins, as at every subtask). No world idles longer than
-a chunk while sequences wait.
+same (`rollout.make_step`: the execution rules, the stride waits, the bookkeeping), run by the
+rollout engine's refilling loop (gr2jax/rollout/engine.py `run_rollouts`, the one the data
+generation runs): between chunks the host reads the worlds' bookkeeping, collects each
+finished sequence's score and steps, and refills its world with the next sequence: a fresh
+env state from its layout (`fresh`), its tasks, a new Book that begins at subtask 0 (the
+policy's history and the execution buffer are cleared when it begins, as at every subtask).
+No world idles longer than a chunk while sequences wait.
 
 A refill lands at a chunk boundary (a multiple of `chunk_steps`), so with `chunk_steps` a
 multiple of `stride:M`'s M a refilled sequence begins at once, on a prediction step. Recorded
@@ -39,8 +40,8 @@ from gr2jax.eval.rollout import (
     make_chunk_fn,
     make_step,
     rollout_init,
-    scan_budget,
 )
+from gr2jax.rollout.engine import EngineShape, run_rollouts
 from gr2jax.rollout.policy import Policy, tree_where
 
 # fresh(index int [W]) -> (env_state [W], task_ids int32 [W, L]): world w reset for sequence
@@ -57,6 +58,77 @@ def _refill(world: World, rs, mask, env_fresh):
         book=tree_where(mask, init_book(num_worlds, length), rs.book),
         now=tree_where(mask, world.task_state(env_fresh), rs.now),
     )
+
+
+class _Sequence:
+    """One sequence's track: its score and subtask steps as the last chunk left them."""
+
+    def __init__(self, rollout: int):
+        self.rollout = rollout  # the sequence's index
+        self.score, self.steps = 0, None
+
+    def add(self, rec: dict, b: int) -> bool:
+        self.score, self.steps = int(rec["subtask"][b]), rec["subtask_steps"][b]
+        return bool(rec["done"][b])
+
+
+class _SequenceRunner:
+    """CALVIN's sequences as the rollout engine's runner (gr2jax/rollout/engine.py
+    run_rollouts): the carry is (RolloutState, task_ids), a chunk is `make_step`'s scan, and
+    its records are each world's bookkeeping at the chunk's end (the recorded worlds' frames
+    are kept here)."""
+
+    def __init__(self, world, policy, params, fresh, table, *, key, programs, options, worlds):
+        self.shape = EngineShape(0, worlds, 0, 0)
+        self.world, self.policy, self.params, self.table = world, policy, params, table
+        self.fresh, self.key, self.programs, self.options = fresh, key, programs, options
+        self.frames, self.compile_s, self.last = [], 0.0, None
+
+    def reset(self, index: np.ndarray):
+        env_state, task_ids = self.fresh(index)
+        return env_state, jnp.asarray(task_ids, jnp.int32), index
+
+    def begin(self, fresh):
+        t0 = time.perf_counter()
+        env_state, task_ids, index = fresh
+        world, policy = self.world, self.policy
+        rule, max_steps, record, chunk_steps = self.options
+        self.shapes = ("stream", self.shape.batch, task_ids.shape[1], *self.options)
+        if ("chunk", self.shapes) not in self.programs:
+            self.programs["init", self.shapes] = jax.jit(
+                lambda e, k, d: rollout_init(world, policy, e, k, d)
+            )
+            self.programs["refill", self.shapes] = jax.jit(
+                lambda rs, m, e: _refill(world, rs, m, e)
+            )
+        rs = self.programs["init", self.shapes](env_state, self.key, jnp.asarray(index < 0))
+        if ("chunk", self.shapes) not in self.programs:
+            step = make_step(world, policy, rule, max_steps=max_steps, record=record)
+            chunk_fn = make_chunk_fn(step, chunk_steps, donate=jax.default_backend() != "cpu")
+            self.programs["chunk", self.shapes] = chunk_fn.lower(
+                self.params, rs, task_ids, self.table
+            ).compile()
+        self.compile_s = time.perf_counter() - t0
+        return rs, task_ids
+
+    def refill(self, mask, fresh, carry):
+        (rs, task_ids), (env_fresh, tasks_fresh, _) = carry, fresh
+        rs = self.programs["refill", self.shapes](rs, mask, env_fresh)
+        return rs, jnp.where(mask[:, None], tasks_fresh, task_ids)
+
+    def chunk(self, carry):
+        rs, task_ids = carry
+        rs, ys = self.programs["chunk", self.shapes](self.params, rs, task_ids, self.table)
+        if ys is not None:
+            self.frames.append(ys)
+        self.last = rs
+        book = rs.book
+        rec = {"done": book.done, "subtask": book.subtask, "subtask_steps": book.subtask_steps}
+        return (rs, task_ids), rec
+
+    @staticmethod
+    def done(carry):
+        return carry[0].book.done
 
 
 def stream_rollouts(
@@ -79,87 +151,60 @@ def stream_rollouts(
 ) -> RolloutResult:
     """`total` sequences through `worlds` worlds; sequence i's score is `scores[i]`.
 
-    `record`: worlds (< worlds) recorded as in `rollout.run_rollout`; they run sequences
-    0..len(record)-1 and are not refilled. `programs`: compiled programs kept across calls
-    with the same world, policy and rule (keyed by the shapes and options)."""
+    Run on the rollout engine's refilling loop (gr2jax/rollout/engine.py run_rollouts, the one
+    `make data` runs): after every chunk the finished worlds take the next sequences, in world
+    order. `record`: worlds (< worlds) recorded as in `rollout.run_rollout`; they run
+    sequences 0..len(record)-1 and are not refilled. `programs`: compiled programs kept
+    across calls with the same world, policy and rule (keyed by the shapes and options)."""
     rule = ExecRule() if rule is None else rule
     if worlds < 1 or total < 1:
         raise ValueError(f"stream_rollouts: worlds={worlds} and total={total} must be >= 1")
     record = tuple(int(i) for i in record)
-    keep = np.zeros(worlds, bool)  # recorded worlds: never refilled
-    keep[list(record)] = True
-    assign = np.where(np.arange(worlds) < total, np.arange(worlds), -1)  # world -> sequence
-    queue = iter(range(min(worlds, total), total))
+    runner = _SequenceRunner(
+        world,
+        policy,
+        params,
+        fresh,
+        jnp.asarray(instruction_table, jnp.float32),
+        key=jax.random.PRNGKey(0) if key is None else key,
+        programs={} if programs is None else programs,
+        options=(rule, max_steps, record, chunk_steps),
+        worlds=worlds,
+    )
     scores = np.zeros(total, np.int64)
-    collected, completed = 0, 0  # sequences over, and the subtasks they completed
-    key = jax.random.PRNGKey(0) if key is None else key
-    instruction_table = jnp.asarray(instruction_table, jnp.float32)
-
-    t0 = time.perf_counter()
-    env_state, task_ids = fresh(assign)
-    task_ids = jnp.asarray(task_ids, jnp.int32)
-    length = task_ids.shape[1]
-    subtask_steps = np.zeros((total, length), np.int64)
-    programs = {} if programs is None else programs
-    shapes = ("stream", worlds, length, record, chunk_steps, max_steps, rule)
-    if ("init", shapes) not in programs:
-        programs["init", shapes] = jax.jit(lambda e, k, d: rollout_init(world, policy, e, k, d))
-        programs["refill", shapes] = jax.jit(lambda rs, m, e: _refill(world, rs, m, e))
-    rs = programs["init", shapes](env_state, key, jnp.asarray(assign < 0))
-    if ("chunk", shapes) not in programs:
-        step = make_step(world, policy, rule, max_steps=max_steps, record=record)
-        chunk_fn = make_chunk_fn(step, chunk_steps, donate=jax.default_backend() != "cpu")
-        programs["chunk", shapes] = chunk_fn.lower(
-            params, rs, task_ids, instruction_table
-        ).compile()
-    compiled, refill = programs["chunk", shapes], programs["refill", shapes]
-    compile_s = time.perf_counter() - t0
-
-    # Every sequence could in the worst case run after the others, in the same world.
-    budget = scan_budget(length, max_steps, rule) * math.ceil(total / worlds) + chunk_steps
-    limit = budget if max_total_steps is None else max_total_steps
+    subtask_steps: list = [None] * total
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=total, desc=f"eval {policy.name}", unit="seq")
-    frames = []
-    t1 = time.perf_counter()
-    steps_run = 0
-    while steps_run < limit:
-        rs, ys = compiled(params, rs, task_ids, instruction_table)
-        steps_run += chunk_steps
-        if record:
-            frames.append(jax.device_get(ys))
-        book = jax.device_get(rs.book)
-        over = np.nonzero(book.done & (assign >= 0))[0]
-        for w in over:
-            scores[assign[w]] = book.subtask[w]
-            subtask_steps[assign[w]] = book.subtask_steps[w]
-            completed += int(book.subtask[w])
-            assign[w] = -1
-        collected += len(over)
-        mask = np.zeros(worlds, bool)
-        for w in over:
-            if keep[w]:
-                continue
-            nxt = next(queue, None)
-            if nxt is None:
-                break
-            assign[w], mask[w] = nxt, True
-        if mask.any():
-            env_fresh, tasks_fresh = fresh(np.where(mask, assign, -1))
-            rs = refill(rs, jnp.asarray(mask), env_fresh)
-            task_ids = jnp.where(jnp.asarray(mask)[:, None], jnp.asarray(tasks_fresh), task_ids)
+    tally = {"over": 0, "completed": 0}
+
+    def on_done(track: _Sequence) -> None:
+        scores[track.rollout], subtask_steps[track.rollout] = track.score, track.steps
+        tally["over"] += 1
+        tally["completed"] += track.score
         if bar is not None:
-            bar.update(len(over))
-            bar.set_postfix(avg_len=f"{completed / max(collected, 1):.2f}")
-        if collected == total:
-            break
-    for w in np.nonzero(assign >= 0)[0]:  # cut short by max_total_steps: as they stand
-        scores[assign[w]] = book.subtask[w]
-        subtask_steps[assign[w]] = book.subtask_steps[w]
-    run_s = time.perf_counter() - t1
+            bar.update(1)
+            bar.set_postfix(avg_len=f"{tally['completed'] / tally['over']:.2f}")
+
+    def inputs(entries):  # one sequence index (or None: an empty world) per world
+        return (np.array([-1 if e is None else e for e in entries], np.int64),)
+
+    t0 = time.perf_counter()
+    max_chunks = None if max_total_steps is None else math.ceil(max_total_steps / chunk_steps)
+    unfinished = run_rollouts(
+        runner, range(total), inputs, _Sequence, on_done, keep_first=record, max_chunks=max_chunks
+    )
+    for track in unfinished:  # cut short by max_total_steps: as they stand
+        if track.steps is not None:
+            scores[track.rollout], subtask_steps[track.rollout] = track.score, track.steps
+    run_s = time.perf_counter() - t0 - runner.compile_s
     if bar is not None:
         bar.close()
-    return finished_result(rs, scores, subtask_steps, world, compile_s, run_s, frames, record)
+    length = runner.last.book.subtask_steps.shape[1]
+    steps = np.array([np.zeros(length) if x is None else x for x in subtask_steps], np.int64)
+    frames = [jax.device_get(f) for f in runner.frames]
+    return finished_result(
+        runner.last, scores, steps, world, runner.compile_s, run_s, frames, record
+    )

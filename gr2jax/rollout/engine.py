@@ -155,6 +155,11 @@ class Runner:
         """`shape.chunk` control steps of every world -> (worlds, records [B, chunk, ...])."""
         return self._chunk_fn(self.params, self.instruction_table, worlds)
 
+    @staticmethod
+    def done(worlds: Worlds) -> jax.Array:
+        """bool [B]: the worlds whose rollout is over."""
+        return worlds.slots.done
+
     # -- per world ------------------------------------------------------------------------
     def _reset_one(self, spec, rid, seed, params: SlotParams, dr):
         """dr: float32 [5] = colour, light, cam_pos, cam_rot jitter, use (> 0 = randomise)."""
@@ -307,7 +312,9 @@ def run_rollouts(
     on_chunk: Callable[[], None] | None = None,
     on_device: Callable[[dict], dict] | None = None,
     timing: dict | None = None,
-) -> None:
+    keep_first: Sequence[int] = (),
+    max_chunks: int | None = None,
+) -> list:
     """Roll out every plan entry on `runner.shape.batch` worlds.
 
     inputs(entries) -> the batched arguments of `runner.reset` for one plan entry (or None, an
@@ -329,6 +336,13 @@ def run_rollouts(
     the worlds that want them leave the device, and `records["rgb_row"][b]` is world b's row
     in `records["rgb"]` (-1: none).
 
+    The runner: `shape.batch`, `reset(*inputs)` -> fresh worlds, `begin(fresh)` -> the carry,
+    `refill(mask, fresh, carry)`, `chunk(carry)` -> (carry, records) and `done(carry)` -> bool
+    [B] (this module's Runner for demonstrations and video; gr2jax/eval/stream.py's for
+    CALVIN's evaluation). keep_first: worlds that run only their first rollout (recorded
+    worlds). max_chunks: stop after that many chunks; returns the tracks still running then
+    (none when every rollout ended).
+
     timing: a dict that receives where the host's time went (seconds): `wait_s` blocked on the
     device, `prepare_s` refilling and dispatching, `cut_s` cutting and writing (a worker
     thread's, overlapped with the device), `host_wait_s` the main thread waiting for that
@@ -339,13 +353,15 @@ def run_rollouts(
     tracks: list[Any] = [None] * batch
     worlds = None
 
+    keep, started = set(keep_first), [False] * batch
     clock = {"wait_s": 0.0, "prepare_s": 0.0, "cut_s": 0.0, "host_wait_s": 0.0}
     clock |= {"chunks": 0, "world_chunks": 0, "live_steps": 0, "busy_per_chunk": []}
 
     def cut(rec, chunk_tracks, done) -> None:
         t0 = time.perf_counter()
         rec = jax.device_get(rec)
-        clock["live_steps"] += int(np.asarray(rec["live"]).sum())
+        if "live" in rec:
+            clock["live_steps"] += int(np.asarray(rec["live"]).sum())
         finished = 0
         for b, track in enumerate(chunk_tracks):
             if track is None:
@@ -372,13 +388,16 @@ def run_rollouts(
             t0 = time.perf_counter()
             fill = []
             for b in range(batch):
-                if tracks[b] is None and queue:
+                if tracks[b] is None and queue and not (started[b] and b in keep):
                     tracks[b] = new_track(queue.popleft())
                     fill.append(b)
-            if all(t is None for t in tracks):
+                    started[b] = True
+            if all(t is None for t in tracks) or clock["chunks"] == max_chunks:
                 break
             if fill or worlds is None:
-                fresh = runner.reset(*inputs([t.rollout if t else None for t in tracks]))
+                filled = set(fill)  # the others keep their state: empty slots to reset
+                entries = [t.rollout if b in filled else None for b, t in enumerate(tracks)]
+                fresh = runner.reset(*inputs(entries))
                 if worlds is None:
                     worlds = runner.begin(fresh)
                 else:
@@ -399,7 +418,7 @@ def run_rollouts(
             clock["world_chunks"] += sum(tracked)
             clock["busy_per_chunk"].append(sum(tracked))
             t0 = time.perf_counter()
-            done = np.asarray(jax.device_get(worlds.slots.done))
+            done = np.asarray(jax.device_get(runner.done(worlds)))
             clock["wait_s"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             if previous is not None:
@@ -412,6 +431,7 @@ def run_rollouts(
             previous.result()
     if timing is not None:
         timing.update(clock)
+    return [t for t in tracks if t is not None]
 
 
 @jax.jit

@@ -40,7 +40,7 @@ from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, t
 from gr2jax.nn.attention import check_cudnn
 from gr2jax.parallel import DATA_AXIS, check_divisible
 from gr2jax.text.table import text_hashes
-from gr2jax.train import plots
+from gr2jax.train import plots, predictions
 from gr2jax.train.batches import model_batch
 from gr2jax.train.loop import LoopConfig, train
 from gr2jax.train.provenance import (  # noqa: F401  (re-exported: callers import them here)
@@ -673,7 +673,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     )
     summary = plots.write_summary(run_dir, config)
     if cfg.record and out["complete"]:  # a run paused by max_seconds records at its last step
-        plots.record_predictions(
+        predictions.record_predictions(
             run_dir, out["state"]["params"], model_cfg, val_fn(0), tokenizer, finetune=finetune
         )
     return {

@@ -38,6 +38,8 @@ class FakeRunner:
     def begin(self, slots):
         return engine.Worlds(slots, jnp.zeros(self.shape.batch, bool))
 
+    done = staticmethod(engine.Runner.done)
+
     def refill(self, mask, fresh, worlds):
         self.refilled.append(np.asarray(mask).copy())
         return engine.Worlds(tree_where(mask, fresh, worlds.slots), worlds.policy | mask)
