@@ -46,18 +46,4 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 bash scripts/gpu_job.sh start engine_bench env ROOT="$ROOT" STAGES="$STAGES" \
   bash scripts/lease_engine_bench.sh job
-pack() {
-  mkdir -p "$ROOT" && cp /tmp/gr2jax_jobs/engine_bench/log "$ROOT/job.log" 2>/dev/null
-  [ -n "${OUT:-}" ] || return 0
-  rm -rf /tmp/eb_pack && mkdir -p /tmp/eb_pack
-  OUT=/tmp/eb_pack bash scripts/lease_pack.sh "$ROOT" engine_bench >/dev/null
-  rm -f "$OUT"/engine_bench.tgz.part-* && mv /tmp/eb_pack/* "$OUT"/
-}
-SLICE=${SLICE:-60}; t0=$SECONDS; rc=3
-while (( rc == 3 && SECONDS - t0 < WAIT )); do
-  left=$(( WAIT - (SECONDS - t0) )); (( left > SLICE )) && left=$SLICE
-  TAIL=0 bash scripts/gpu_job.sh wait engine_bench "$left" >/dev/null; rc=$?
-  pack; echo "[$(( SECONDS - t0 )) s] $(tail -1 "$ROOT/stages.jsonl" 2>/dev/null)"
-done
-tr '\r' '\n' < /tmp/gr2jax_jobs/engine_bench/log | grep -v '^[[:space:]]*$' | tail -30
-exit $rc
+WAIT=$WAIT TAIL_LINES=30 exec bash scripts/lease_poll.sh engine_bench "$ROOT" engine_bench

@@ -17,21 +17,4 @@ export PYTHONPATH=/tmp/site:$PWD
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 bash scripts/gpu_job.sh start ol python3 experiments/recipes/one_lease.py root="$ROOT" \
   setup_seconds="$(cat /tmp/wheel_install_seconds 2>/dev/null || echo 0)" "$@"
-# Pack every SLICE seconds, not only at the end: a call cut off by the lease's time still
-# returns the stages finished before it (the parts are written aside, then moved into $OUT).
-pack() {
-  mkdir -p "$ROOT" && cp /tmp/gr2jax_jobs/ol/log "$ROOT/job.log" 2>/dev/null
-  [ -n "${OUT:-}" ] || return 0
-  rm -rf /tmp/ol_pack && mkdir -p /tmp/ol_pack
-  OUT=/tmp/ol_pack bash scripts/lease_pack.sh "$ROOT" one_lease './ft/step_*' >/dev/null
-  rm -f "$OUT"/one_lease.tgz.part-* && mv /tmp/ol_pack/* "$OUT"/
-}
-SLICE=${SLICE:-60}; t0=$SECONDS; rc=3
-while (( rc == 3 && SECONDS - t0 < WAIT )); do
-  left=$(( WAIT - (SECONDS - t0) )); (( left > SLICE )) && left=$SLICE
-  TAIL=0 bash scripts/gpu_job.sh wait ol "$left" >/dev/null; rc=$?
-  pack; echo "[$(( SECONDS - t0 )) s] $(tail -1 "$ROOT/stages.jsonl" 2>/dev/null)"
-done
-tr '\r' '\n' < /tmp/gr2jax_jobs/ol/log | grep -v '^[[:space:]]*$' | tail -25
-ls -la "${OUT:-/nonexistent}" 2>/dev/null | tail -3
-exit $rc
+WAIT=$WAIT exec bash scripts/lease_poll.sh ol "$ROOT" one_lease './ft/step_*'
