@@ -9,22 +9,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+ARGPARSE_SCRIPTS = ("benchmarks/bench_sim.py", "benchmarks/bench_control.py")
 
 
-def _script(name: str):
-    """A benchmarks/ script as a module (they are programs, not a package)."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-run_all = _script("run_all")
-control_bench, sim_bench = _script("bench_control"), _script("bench_sim")
-ARGPARSE_SCRIPTS = {
-    "benchmarks/bench_sim.py": sim_bench.parser,
-    "benchmarks/bench_control.py": control_bench.parser,
-}
+@pytest.fixture
+def run_all(script):
+    return script("benchmarks/run_all.py")
 
 
 def _program(cmd: list[str]) -> tuple[str, list[str]]:
@@ -37,7 +27,7 @@ def _program(cmd: list[str]) -> tuple[str, list[str]]:
 
 @pytest.mark.parametrize("dev", ["cpu", "h100"])
 @pytest.mark.parametrize("quick", [False, True])
-def test_every_benchmark_command_is_runnable(dev, quick):
+def test_every_benchmark_command_is_runnable(dev, quick, run_all, script):
     todo = run_all.benchmarks(dev, quick)
     assert {"model", "sim", "control", "tokenizer", "eval", "scaling"} <= set(todo)
     assert ("attention_check" in todo) == (dev != "cpu")
@@ -45,7 +35,7 @@ def test_every_benchmark_command_is_runnable(dev, quick):
     for name, cmd in todo.items():
         program, args = _program(cmd)
         if program in ARGPARSE_SCRIPTS:
-            parsed = ARGPARSE_SCRIPTS[program]().parse_args(args)  # SystemExit on a bad flag
+            parsed = script(program).parser().parse_args(args)  # SystemExit on a bad flag
             assert Path(parsed.out).name.startswith(f"{name}_{tag}"), (name, parsed.out)
         elif program.endswith(".py"):
             assert (ROOT / program).is_file(), f"{name}: {program} missing"
@@ -58,14 +48,14 @@ def test_every_benchmark_command_is_runnable(dev, quick):
             assert importlib.util.find_spec(program) is not None, f"{name}: {program} missing"
 
 
-def test_control_out_has_no_extension():
+def test_control_out_has_no_extension(run_all, script):
     # bench_control.py appends .json and .md itself
     _, args = _program(run_all.benchmarks("cpu", False)["control"])
-    out = control_bench.parser().parse_args(args).out
+    out = script("benchmarks/bench_control.py").parser().parse_args(args).out
     assert out.endswith("control_cpu") and not out.endswith(".json")
 
 
-def test_unknown_only_name_is_refused_before_anything_runs(monkeypatch):
+def test_unknown_only_name_is_refused_before_anything_runs(monkeypatch, run_all):
     monkeypatch.setattr(run_all, "device_tag", lambda: "cpu")
     ran = []
     monkeypatch.setattr(run_all.subprocess, "run", lambda *a, **k: ran.append(a))

@@ -362,7 +362,8 @@ def _write(
                 f"{writer.num_episodes} episodes, {time.time() - t0:.0f} s"
             )
 
-    timing: dict = {"rollouts_s": time.time()}
+    timing: dict = {}
+    t_rollouts = time.time()
     try:
         run_plan(
             runner,
@@ -377,7 +378,7 @@ def _write(
         )
     finally:
         bar.close()
-    timing["rollouts_s"] = time.time() - timing["rollouts_s"]
+    timing["rollouts_s"] = time.time() - t_rollouts
     if waiting:  # every rollout ends, so none can still wait for an earlier one
         raise RuntimeError(f"{len(waiting)} finished rollouts were never written")
     if writer.num_episodes == 0:

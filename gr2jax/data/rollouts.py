@@ -262,9 +262,10 @@ def run_plan(
 
 
 def chunk_encoder(tok, views: Sequence[str]) -> Callable[[dict], dict]:
-    """A chunk's records -> the same plus `codes` {view: uint16 [B, chunk, h, w]}: every frame
-    encoded on the device where it was rendered, one control step (B frames) per call, so
-    frames need not leave the device (20k episodes' frames are ~50 GB, their codes ~2 GB)."""
+    """{"rgb": {view: uint8 [R, chunk, H, W, 3]}} -> the same plus `codes` {view: uint16
+    [R, chunk, h, w]} (run_rollouts' on_device, R the rows it encodes): every frame encoded on
+    the device where it was rendered, one control step (R frames) per call, so frames need not
+    leave the device (20k episodes' frames are ~50 GB, their codes ~2 GB)."""
     return functools.partial(_encode_chunk, tok.params, cfg=tok.cfg, views=tuple(views))
 
 

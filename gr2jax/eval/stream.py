@@ -94,7 +94,7 @@ class _SequenceRunner:
         world, policy = self.world, self.policy
         rule, max_steps, record, chunk_steps = self.options
         self.shapes = ("stream", self.shape.batch, task_ids.shape[1], *self.options)
-        if ("chunk", self.shapes) not in self.programs:
+        if ("init", self.shapes) not in self.programs:
             self.programs["init", self.shapes] = jax.jit(
                 lambda e, k, d: rollout_init(world, policy, e, k, d)
             )

@@ -355,7 +355,8 @@ def run_rollouts(
 
     keep, started = set(keep_first), [False] * batch
     clock = {"wait_s": 0.0, "prepare_s": 0.0, "cut_s": 0.0, "host_wait_s": 0.0}
-    clock |= {"chunks": 0, "world_chunks": 0, "live_steps": 0, "busy_per_chunk": []}
+    busy: list[int] = []  # worlds holding a rollout, per chunk dispatched
+    clock["live_steps"] = 0
 
     def cut(rec, chunk_tracks, done) -> None:
         t0 = time.perf_counter()
@@ -392,7 +393,7 @@ def run_rollouts(
                     tracks[b] = new_track(queue.popleft())
                     fill.append(b)
                     started[b] = True
-            if all(t is None for t in tracks) or clock["chunks"] == max_chunks:
+            if all(t is None for t in tracks) or len(busy) == max_chunks:
                 break
             if fill or worlds is None:
                 filled = set(fill)  # the others keep their state: empty slots to reset
@@ -414,9 +415,7 @@ def run_rollouts(
                 if isinstance(leaf, jax.Array):
                     leaf.copy_to_host_async()
             clock["prepare_s"] += time.perf_counter() - t0
-            clock["chunks"] += 1
-            clock["world_chunks"] += sum(tracked)
-            clock["busy_per_chunk"].append(sum(tracked))
+            busy.append(sum(tracked))
             t0 = time.perf_counter()
             done = np.asarray(jax.device_get(runner.done(worlds)))
             clock["wait_s"] += time.perf_counter() - t0
@@ -430,7 +429,7 @@ def run_rollouts(
         if previous is not None:
             previous.result()
     if timing is not None:
-        timing.update(clock)
+        timing.update(clock, chunks=len(busy), world_chunks=sum(busy), busy_per_chunk=busy)
     return [t for t in tracks if t is not None]
 
 

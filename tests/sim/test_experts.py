@@ -1,9 +1,6 @@
 """Scripted experts: representative tasks succeed from a fixed start, a chain runs, the expert
 is jittable / vmappable over worlds doing different tasks."""
 
-import importlib.util
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,11 +11,11 @@ from gr2jax.sim import env as sim_env
 from gr2jax.sim import experts
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
 
-_SPEC = importlib.util.spec_from_file_location(
-    "expert_report", Path(__file__).resolve().parents[2] / "benchmarks" / "expert_report.py"
-)
-expert_report = importlib.util.module_from_spec(_SPEC)  # a benchmarks/ program, not a package
-_SPEC.loader.exec_module(expert_report)
+
+@pytest.fixture
+def expert_report(script):
+    return script("benchmarks/expert_report.py")
+
 
 # Long rollouts: `make test` runs them at XLA optimization level 1, not 0 (see Makefile).
 pytestmark = pytest.mark.long_programs
@@ -78,7 +75,7 @@ def test_task_tables_cover_every_task():
     assert experts.TASK_BLOCK[TASK_INDEX["lift_pink_block_slider"]] == 2
 
 
-def test_feasible_starts_exist_for_every_task():
+def test_feasible_starts_exist_for_every_task(expert_report):
     rng = np.random.default_rng(0)
     for name in TASK_NAMES:
         rows = expert_report.draw_starts(name, "A", 2, rng)
@@ -121,7 +118,7 @@ def test_single_tasks_and_chains_succeed(env):
 
 
 @pytest.mark.slow
-def test_expert_report_small_batch(env):
+def test_expert_report_small_batch(env, expert_report):
     per, _ = expert_report.evaluate(
         env, ["close_drawer", "place_in_slider", "unstack_block"], ["B"], 2, max_steps=360
     )
