@@ -7,8 +7,9 @@ Phases of one refill loop (gr2jax/rollout/engine.py run_rollouts): reset + merge
 worlds, the jitted chunk (device), copying its records to the host, and the host's cutting of
 them into episodes (_Track.add). Then each per-step piece of the chunk alone, vmapped over the
 same worlds: observe (render both cameras), the expert's act, the oracle's task_state, env.step.
-With tokenizer=, each chunk's frames are encoded on the device (`encode_s`, as make_data
-tokenizer= does it) and only the frames=sample rollouts' frames are copied to the host.
+With tokenizer=, each chunk's live frames are encoded on the device in packs (`encode_s`,
+as make_data tokenizer= does it; then the last chunk again with other pack sizes and the views
+merged) and only the frames=sample rollouts' frames are copied to the host.
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ def main(argv):
         from gr2jax.tokenizer.store import store_views
 
         tok = load_tokenizer(args["tokenizer"])
-        encode = gen.chunk_encoder(tok, store_views(tok, gen.CAMERAS))
+        views = store_views(tok, gen.CAMERAS)
+        encode = gen.frame_encoder(tok, views)
     wants = [encode is None or gen.keeps_frames("sample", r.rid) for r in plan]
     tracks = [gen._Track(r, cfg.video, w) for r, w in zip(plan, wants, strict=True)]
     t_build = time.perf_counter() - t0
@@ -78,14 +80,14 @@ def main(argv):
         jax.block_until_ready(rec)
         t2 = time.perf_counter()
         raw = rec  # the last chunk's frames: the encoder variants below are timed on them
+        live = int(np.asarray(rec["live"]).sum())
         if encode is not None:
-            rec = jax.block_until_ready(encode(rec))
+            rec = jax.block_until_ready(engine._with_on_device(rec, encode, live))
         t_enc = time.perf_counter()
         rec = jax.device_get(engine._with_wanted_frames(rec, wants))
         t3 = time.perf_counter()
         finished = sum(bool(t.add(rec, j)) for j, t in enumerate(tracks) if not t.finished)
         t4 = time.perf_counter()
-        live = int(np.asarray(rec["live"]).sum())
         rows.append(
             {
                 "chunk": i,
@@ -126,22 +128,26 @@ def main(argv):
         cost = cost[0] if isinstance(cost, list) else cost
         pieces["encode_gflop_per_frame"] = float(cost["flops"]) / b / 1e9
         pieces["encode_one_step_s"], _ = _timed(one, tok.params, frames, reps=reps)
-        steady = [r["encode_s"] for r in rows[1:]] or [rows[0]["encode_s"]]
-        frames_per_chunk = b * args["chunk"] * len(encode.keywords["views"])
+        steady = [r for r in rows[1:]] or rows[:1]
+        frames_encoded = np.mean([r["live_steps"] for r in steady]) * len(views)
         pieces["encode_tflop_per_s"] = (
-            pieces["encode_gflop_per_frame"] * frames_per_chunk / np.mean(steady) / 1e3
+            pieces["encode_gflop_per_frame"]
+            * frames_encoded
+            / np.mean([r["encode_s"] for r in steady])
+            / 1e3
         )
-        # The same chunk's frames encoded with other batchings (control steps per call, the
-        # views in one call): the codes are the same, only the time may differ.
-        views = encode.keywords["views"]
-        base = jax.device_get(encode(raw)["codes"])
+        # The same chunk's live frames encoded with other batchings (packs per chunk, the views
+        # in one call): the codes are the same, only the time may differ.
+        n_live = int(np.asarray(raw["live"]).sum())
+        base = jax.device_get(engine._with_on_device(raw, encode, n_live)["codes"])
         variants = {}
-        for steps_per_call in (1, 2, 4):
+        for packs in (8, 16, 32):
             for merge in (False, True) if tok.cfg.shared_views else (False,):
-                fn = gen.chunk_encoder(tok, views, steps_per_call=steps_per_call, merge_views=merge)
-                secs, out = _timed(fn, raw, reps=reps)
+                fn = gen.frame_encoder(tok, views, merge_views=merge)
+                run = lambda r, fn=fn, packs=packs: engine._with_on_device(r, fn, n_live, packs)  # noqa: E731
+                secs, out = _timed(run, raw, reps=reps)
                 same = np.mean([np.mean(np.asarray(out["codes"][v]) == base[v]) for v in views])
-                variants[f"steps{steps_per_call}_merge{int(merge)}"] = {
+                variants[f"packs{packs}_merge{int(merge)}"] = {
                     "s": secs,
                     "codes_equal": float(same),
                 }

@@ -73,8 +73,8 @@ from gr2jax.data.plan import (  # noqa: F401  (re-exported)
 from gr2jax.data.rollouts import (  # noqa: F401  (re-exported)
     _Track,
     check_runner,
-    chunk_encoder,
     engine_shape,
+    frame_encoder,
     reset_inputs,
     run_plan,
     runner_for,
@@ -181,7 +181,7 @@ def _write(
         return Result(path, True, len(state), gen, time.time() - t0, store)
     codes = _open_codes(tok, path, cfg, writer, say) if tok else None
     target = writer if codes is None else _CodedWriter(writer, codes)
-    encode = chunk_encoder(tok, codes.views) if codes is not None else None
+    encode = frame_encoder(tok, codes.views) if codes is not None else None
     if runner is None:
         runner = runner_for(cfg, policy)
     elif not isinstance(runner, Runner):

@@ -124,13 +124,11 @@ _ARRAYS = ("robot_obs", "scene_obs", "actions")
 
 def _take(rec: Mapping, b: int, lo: int, hi: int) -> dict:
     """Steps lo..hi-1 of world b of a chunk record, copied (frames where the world's were
-    fetched, codes where the chunk was encoded: rows `rgb_row` and `encoded_row`, vectors,
-    oracle bits)."""
+    fetched, in row `rgb_row`; codes where the chunk was encoded; vectors, oracle bits)."""
     row = int(rec["rgb_row"][b]) if "rgb_row" in rec else b
     out = {f"rgb/{c}": np.array(v[row, lo:hi]) for c, v in rec["rgb"].items()} if row >= 0 else {}
-    code_row = int(rec["encoded_row"][b]) if "encoded_row" in rec else b
     for v, codes in rec.get("codes", {}).items():
-        out[f"codes/{v}"] = np.array(codes[code_row, lo:hi])
+        out[f"codes/{v}"] = np.array(codes[b, lo:hi])
     for k in (*_ARRAYS, "clip_ok", "j", "t"):
         out[k] = np.array(rec[k][b, lo:hi])
     return out
@@ -244,7 +242,7 @@ def run_plan(
 ) -> None:
     """Roll out every plan entry on the engine (gr2jax/rollout/engine.py run_rollouts), each
     cut into episodes by its _Track; `on_done(track)` per rollout, in completion order.
-    encode: a chunk's records -> the same with `codes` (`chunk_encoder`), on the device;
+    encode: run_rollouts' on_device, a pack of frames -> their `codes` (`frame_encoder`);
     wants_frames(rollout): whether its frames come to the host (else only its codes);
     timing: filled with where the host's time went (run_rollouts)."""
     check_runner(runner, cfg)
@@ -261,45 +259,28 @@ def run_plan(
     )
 
 
-def chunk_encoder(
-    tok, views: Sequence[str], *, steps_per_call: int = 1, merge_views: bool = False
+def frame_encoder(
+    tok, views: Sequence[str], *, merge_views: bool = False
 ) -> Callable[[dict], dict]:
-    """{"rgb": {view: uint8 [R, chunk, H, W, 3]}} -> the same plus `codes` {view: uint16
-    [R, chunk, h, w]} (run_rollouts' on_device, R the rows it encodes): every frame encoded on
-    the device where it was rendered, `steps_per_call` control steps (R frames each) per
-    encoder call, so frames need not leave the device (20k episodes' frames are ~50 GB, their
-    codes ~2 GB). merge_views: with a tokenizer shared by the views, encode the views' frames
-    in one call (one batch twice as large). Both change only the batching: the codes are the
+    """run_rollouts' on_device for a tokenizer: frames {view: uint8 [P, H, W, 3]} (a pack of
+    live steps gathered from a chunk) -> {"codes": {view: uint16 [P, h, w]}}, encoded on the
+    device where they were rendered, so frames need not leave it (20k episodes' frames are ~50
+    GB, their codes ~2 GB). merge_views: with a tokenizer shared by the views, encode the views'
+    frames in one call (one batch twice as large): only the batching changes, the codes are the
     same up to bf16 rounding at a quantiser's boundaries (benchmarks/profile_datagen.py times
-    them against each other)."""
+    the batchings against each other)."""
     if merge_views and not tok.cfg.shared_views:
         raise ValueError("merge_views needs a tokenizer shared by the views (shared_views)")
-    if steps_per_call < 1:
-        raise ValueError(f"steps_per_call must be >= 1, got {steps_per_call}")
     return functools.partial(
-        _encode_chunk,
-        tok.params,
-        cfg=tok.cfg,
-        views=tuple(views),
-        steps_per_call=steps_per_call,
-        merge_views=merge_views,
+        _encode_frames, tok.params, cfg=tok.cfg, views=tuple(views), merge_views=merge_views
     )
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "views", "steps_per_call", "merge_views"))
-def _encode_chunk(
-    params, rec: dict, cfg, views: tuple[str, ...], steps_per_call: int = 1, merge_views=False
-) -> dict:
+@functools.partial(jax.jit, static_argnames=("cfg", "views", "merge_views"))
+def _encode_frames(params, frames: dict, cfg, views: tuple[str, ...], merge_views=False) -> dict:
     from gr2jax.tokenizer.model import encode
 
-    steps = {v: jnp.swapaxes(rec["rgb"][v], 0, 1) for v in views}  # [chunk, R, H, W, 3]
-
-    def one(f):  # f: {view: [R, H, W, 3]} of one control step
-        if not merge_views:
-            return {v: encode(params, f[v], cfg, v) for v in views}
-        both = encode(params, jnp.concatenate([f[v] for v in views]), cfg, views[0])
-        return dict(zip(views, jnp.split(both, len(views)), strict=True))
-
-    batch = None if steps_per_call == 1 else steps_per_call
-    codes = jax.lax.map(one, steps, batch_size=batch)
-    return {**rec, "codes": {v: jnp.swapaxes(c, 0, 1) for v, c in codes.items()}}
+    if not merge_views:
+        return {"codes": {v: encode(params, frames[v], cfg, v) for v in views}}
+    both = encode(params, jnp.concatenate([frames[v] for v in views]), cfg, views[0])
+    return {"codes": dict(zip(views, jnp.split(both, len(views)), strict=True))}

@@ -25,7 +25,7 @@ from gr2jax.data.writer import DatasetWriter
 
 
 class _CodedWriter:
-    """A DatasetWriter whose every episode's codes (encoded on the device, `chunk_encoder`) go
+    """A DatasetWriter whose every episode's codes (encoded on the device, `frame_encoder`) go
     to a token store's writer; the dataset gets the frames the episode came with, if any."""
 
     def __init__(self, writer: DatasetWriter, codes):

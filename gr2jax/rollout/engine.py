@@ -24,6 +24,7 @@ records to per-rollout tracks on the host while the device runs the next chunk.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -35,6 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gr2jax.rollout.policy import Policy, expert_policy, tree_where
+
+ON_DEVICE_PACKS = 16  # a chunk's B x chunk step slots split into this many packs for on_device
 
 
 class EngineShape(NamedTuple):
@@ -314,6 +317,7 @@ def run_rollouts(
     timing: dict | None = None,
     keep_first: Sequence[int] = (),
     max_chunks: int | None = None,
+    on_device_packs: int = ON_DEVICE_PACKS,
 ) -> list:
     """Roll out every plan entry on `runner.shape.batch` worlds.
 
@@ -324,17 +328,18 @@ def run_rollouts(
 
     The host's work overlaps the device's: after a chunk only its worlds' `done` flags (a few
     bytes) are read on the main thread, which refills the finished worlds and dispatches the
-    next chunk, while a worker thread copies the chunk's records and cuts them into episodes
-    (`on_done` and `on_chunk` run there, one chunk at a time, in order).
+    next chunk; the chunk's own device work after it (`on_device`, the frames' gather) is
+    dispatched behind that next chunk, and a worker thread copies the chunk's records and cuts
+    them into episodes (`on_done` and `on_chunk` run there, one chunk at a time, in order).
 
     Frames are most of those bytes (4,096 worlds x 32 steps x two 64x64 cameras: 3.2 GB a
-    chunk). `on_device({"rgb": frames}) -> {name: array}` runs on the device before anything
-    is copied (a tokenizer's encoder turning frames into codes, 24x fewer bytes), on the rows
-    of the worlds that hold a rollout only (in the tail most worlds are empty: their frames
-    are not encoded); its outputs join the records, `records["encoded_row"][b]` being world
-    b's row in them. A track whose `wants_frames` is False gets no frames: only the frames of
-    the worlds that want them leave the device, and `records["rgb_row"][b]` is world b's row
-    in `records["rgb"]` (-1: none).
+    chunk). `on_device(frames {view: [P, ...]}) -> {name: tree of [P, ...]}` runs on the
+    device before anything is copied (a tokenizer's encoder turning frames into codes, 24x
+    fewer bytes), on the live steps' frames only, gathered in packs of P = B x chunk /
+    `on_device_packs` (a finished or empty world's steps are not encoded); its outputs join the
+    records as [B, chunk, ...] (zeros where a step was not live). A track whose `wants_frames`
+    is False gets no frames: only the frames of the worlds that want them leave the device,
+    and `records["rgb_row"][b]` is world b's row in `records["rgb"]` (-1: none).
 
     The runner: `shape.batch`, `reset(*inputs)` -> fresh worlds, `begin(fresh)` -> the carry,
     `refill(mask, fresh, carry)`, `chunk(carry)` -> (carry, records) and `done(carry)` -> bool
@@ -383,8 +388,33 @@ def run_rollouts(
     # most of a chunk, so a cut run after it did not overlap the device (35 of 184 s for
     # 20,000 demonstrations). One cut at a time, in chunk order: the callbacks see the same
     # sequence as before, and at most two chunks' records are on the host.
+    # Each chunk's device work after the chunk itself (the encoder, the frames' gather, the
+    # copies) is dispatched one chunk late, behind the next chunk: while the device encodes chunk
+    # k-1, the host reads chunk k's done flags and refills its worlds, so the device never waits
+    # for the host's Python between chunks. The host's cutting and writing runs on a worker
+    # thread (on an H200 a cut on the main thread did not overlap the device: 35 of 184 s for
+    # 20,000 demonstrations). One cut at a time, in chunk order: the callbacks see the same
+    # sequence as before, and at most two chunks' records are on the host.
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rollout-cut") as pool:
         previous = None  # the last chunk's cut
+        pending = None  # the last chunk: (records, its tracks, done flags, live steps)
+
+        def finish(chunk) -> None:  # the chunk's on-device work, its copy and its cut
+            nonlocal previous
+            rec, chunk_tracks, done, n_live = chunk
+            if on_device is not None:
+                rec = _with_on_device(rec, on_device, n_live, on_device_packs)
+            if "rgb" in rec:
+                rec = _with_wanted_frames(rec, [_wants_frames(t) for t in chunk_tracks])
+            for leaf in jax.tree.leaves(rec):
+                if isinstance(leaf, jax.Array):
+                    leaf.copy_to_host_async()
+            t0 = time.perf_counter()
+            if previous is not None:
+                previous.result()  # the chunk before's cut (and its errors)
+            clock["host_wait_s"] += time.perf_counter() - t0
+            previous = pool.submit(cut, rec, chunk_tracks, done)
+
         while True:
             t0 = time.perf_counter()
             fill = []
@@ -406,26 +436,20 @@ def run_rollouts(
                     mask[fill] = True
                     worlds = runner.refill(jnp.asarray(mask), fresh, worlds)
             worlds, rec = runner.chunk(worlds)
-            tracked = [t is not None for t in tracks]
-            if on_device is not None:
-                rec = _with_encoded(rec, on_device, tracked)
-            if "rgb" in rec:
-                rec = _with_wanted_frames(rec, [_wants_frames(t) for t in tracks])
-            for leaf in jax.tree.leaves(rec):
-                if isinstance(leaf, jax.Array):
-                    leaf.copy_to_host_async()
+            flags = (runner.done(worlds), _live_count(rec["live"]) if "live" in rec else 0)
+            busy.append(sum(t is not None for t in tracks))
+            if pending is not None:
+                finish(pending)
             clock["prepare_s"] += time.perf_counter() - t0
-            busy.append(sum(tracked))
             t0 = time.perf_counter()
-            done = np.asarray(jax.device_get(runner.done(worlds)))
+            done, n_live = jax.device_get(flags)
+            done = np.asarray(done)
             clock["wait_s"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            if previous is not None:
-                previous.result()  # the chunk before's cut (and its errors)
-            clock["host_wait_s"] += time.perf_counter() - t0
-            previous = pool.submit(cut, rec, list(tracks), done)
+            pending = (rec, list(tracks), done, int(n_live))
             for b in np.nonzero(done)[0]:
                 tracks[b] = None
+        if pending is not None:
+            finish(pending)
         if previous is not None:
             previous.result()
     if timing is not None:
@@ -442,7 +466,58 @@ def _wants_frames(track) -> bool | None:
     return None if track is None else bool(getattr(track, "wants_frames", True))
 
 
-ENCODE_FEW = 16  # on_device runs on all worlds, or on 1/ENCODE_FEW of them when so few are busy
+@jax.jit
+def _live_count(live):
+    return jnp.sum(live, dtype=jnp.int32)
+
+
+@jax.jit
+def _live_first(live):
+    """bool [B, chunk] -> int32 [B * chunk]: the flat (world, step) indices of the live steps
+    in order, then B * chunk (out of range) for the rest."""
+    flat = live.reshape(-1)
+    return jnp.nonzero(flat, size=flat.size, fill_value=flat.size)[0].astype(jnp.int32)
+
+
+@functools.partial(jax.jit, static_argnames="size")
+def _gather_pack(frames, index, start, size: int):
+    """frames {view: [B, chunk, ...]} -> {view: [size, ...]}, the steps index[start:start+size]
+    (past the live ones: step 0 again, encoded and dropped)."""
+    rows = jax.lax.dynamic_slice_in_dim(index, start, size)
+    return jax.tree.map(
+        lambda x: jnp.take(x.reshape((-1, *x.shape[2:])), rows, axis=0, mode="clip"), frames
+    )
+
+
+@functools.partial(jax.jit, static_argnames="size")
+def _scatter_pack(acc, out, index, start, size: int):
+    rows = jax.lax.dynamic_slice_in_dim(index, start, size)
+    return jax.tree.map(lambda a, o: a.at[rows].set(o, mode="drop"), acc, out)
+
+
+def _with_on_device(
+    rec: dict, on_device: Callable[[dict], dict], n_live: int, packs: int = ON_DEVICE_PACKS
+) -> dict:
+    """rec plus on_device's outputs for the live steps' frames, [B, chunk, ...] (zeros at the
+    steps of finished or empty worlds, which no track reads).
+
+    on_device(frames {view: [P, ...]}) -> {name: tree of [P, ...]} runs on packs of P = B x
+    chunk / packs live steps gathered from the chunk, as many packs as the live steps fill: a
+    world that finishes early in a chunk, or an empty one in the tail, costs no encoding, and
+    one pack shape serves every chunk (one compile)."""
+    live = rec["live"]
+    b, t = live.shape
+    size = -(-(b * t) // packs)
+    index = _live_first(live)
+    frames = rec["rgb"]
+    acc = None
+    for start in range(0, max(n_live, 1), size):
+        out = on_device(_gather_pack(frames, index, start, size=size))
+        if acc is None:
+            acc = jax.tree.map(lambda o: jnp.zeros((b * t, *o.shape[1:]), o.dtype), out)
+        acc = _scatter_pack(acc, out, index, start, size=size)
+    out = jax.tree.map(lambda a: a.reshape((b, t, *a.shape[1:])), acc)
+    return {**rec, **{k: v for k, v in out.items() if k != "rgb"}}
 
 
 def _row_index(
@@ -460,20 +535,6 @@ def _row_index(
     index = np.zeros(size or 1 << max(len(rows) - 1, 0).bit_length(), np.int32)
     index[: len(rows)] = rows
     return index, row_of
-
-
-def _with_encoded(rec: dict, on_device: Callable[[dict], dict], tracked: Sequence[bool]) -> dict:
-    """rec plus on_device's outputs for the frames of the tracked worlds (`encoded_row`): all
-    worlds' while more than 1/ENCODE_FEW are busy, else a fixed 1/ENCODE_FEW of rows (two
-    shapes: each is a compile of the encoder, seconds on a GPU)."""
-    few = max(len(tracked) // ENCODE_FEW, 1)
-    if sum(tracked) > few:
-        index, row_of = None, np.arange(len(tracked), dtype=np.int32)
-    else:
-        index, row_of = _row_index(tracked, few)
-    frames = rec["rgb"] if index is None else _rows(rec["rgb"], jnp.asarray(index))
-    out = on_device({"rgb": frames})
-    return {**rec, **{k: v for k, v in out.items() if k != "rgb"}, "encoded_row": row_of}
 
 
 def _with_wanted_frames(rec: dict, wants: Sequence[bool | None]) -> dict:

@@ -194,7 +194,7 @@ class TokenStoreWriter:
 
     def add_codes(self, index: int, codes) -> None:
         """codes: {view: uint16 [T, h, w]} of episode `index`, encoded already (on the device
-        that rendered it: gr2jax/data/generate.py chunk_encoder)."""
+        that rendered it: gr2jax/data/generate.py frame_encoder)."""
         lengths = {len(codes[v]) for v in self.views}
         if len(lengths) != 1:
             raise DataError(f"episode {index}: its views' codes have lengths {sorted(lengths)}")

@@ -368,8 +368,8 @@ def test_codes_written_in_the_same_pass_survive_a_crash_and_match_a_separate_enc
     """make_data tokenizer=: the token store is built while the dataset is written, resumed
     with it after a crash (the episodes the dataset drops lose their codes too), and holds
     what tokenizing the finished dataset afterwards gives; training takes it as is. (The pass
-    encodes a control step of every world per call, the separate store packed batches of 256
-    frames: the last bits differ, so codes on a quantiser's rounding boundary may flip.)"""
+    encodes packs of a chunk's live steps, the separate store packed batches of 256 frames:
+    the last bits differ, so codes on a quantiser's rounding boundary may flip.)"""
     from gr2jax.tokenizer import store as token_store
 
     tokenizer = REPO / "checkpoints" / "tokenizer_default"

@@ -76,12 +76,12 @@ class CodedTrack(Track):
 
     def add(self, rec, b):
         n = int(np.asarray(rec["live"][b]).sum())
-        codes = np.asarray(rec["codes"][rec["encoded_row"][b], :n, 0])
+        codes = np.asarray(rec["codes"][b, :n, 0])
         assert (codes == 10 * self.rollout + 1).all()
         return super().add(rec, b)
 
 
-def run(plan_lengths, batch, chunk, on_device=None, track=Track, timing=None):
+def run(plan_lengths, batch, chunk, on_device=None, track=Track, timing=None, packs=4):
     runner = FakeRunner(batch, chunk)
 
     def inputs(entries):
@@ -98,6 +98,7 @@ def run(plan_lengths, batch, chunk, on_device=None, track=Track, timing=None):
         finished.append,
         on_chunk=lambda: chunks.append(len(finished)),
         on_device=on_device,
+        on_device_packs=packs,
         timing=timing,
     )
     return runner, finished, chunks
@@ -123,26 +124,27 @@ def test_short_rollouts_finish_first_and_worlds_never_idle_past_a_chunk():
     # for a queued rollout (the last one frees world 1 with nothing left to run)
 
 
-def test_only_the_worlds_holding_a_rollout_are_encoded():
-    """In the tail most worlds are empty: once no more than 1/ENCODE_FEW are busy, on_device
-    sees only their frames (padded to that fixed count: one more compile, not one per count),
-    and each track finds its own codes through `encoded_row`."""
-    seen = []
+def test_only_live_steps_are_encoded_in_packs_of_one_shape():
+    """on_device sees the live steps' frames only, gathered in packs of B x chunk / packs
+    steps (one shape: one compile): a world that finished early in a chunk, or an empty one in
+    the tail, costs nothing, and each track still finds its own codes at its own steps."""
+    seen = []  # (pack shape, real frames in it)
 
-    def encode(rec):
-        frames = rec["rgb"]["view"]
-        seen.append(frames.shape[0])
-        return {"codes": 10 * frames + 1}
+    def encode(frames):
+        f = np.asarray(frames["view"])
+        seen.append(f.shape)
+        return {"codes": 10 * frames["view"] + 1}
 
-    lengths = [40] + [3] * 40
-    timing = {}
-    batch = 2 * engine.ENCODE_FEW
-    _, finished, _ = run(lengths, batch, 4, on_device=encode, track=CodedTrack, timing=timing)
+    lengths = [40] + [3] * 40 + [5, 6, 7]
+    timing, batch, chunk, packs = {}, 8, 4, 4
+    _, finished, _ = run(lengths, batch, chunk, encode, CodedTrack, timing, packs)
     assert sorted(t.rollout for t in finished) == list(range(len(lengths)))
-    assert seen[0] == batch and seen[-1] == 2  # all busy at first; the long one alone at the end
-    assert set(seen) == {batch, 2}
-    assert timing["chunks"] == len(seen) and timing["live_steps"] == sum(lengths)
-    assert 0 < timing["world_chunks"] <= batch * len(seen)
+    size = batch * chunk // packs
+    assert set(seen) == {(size, 1)}
+    # As many packs per chunk as its live steps fill: sum(lengths) steps, not chunks x B x chunk.
+    assert timing["live_steps"] == sum(lengths)
+    assert sum(lengths) / size <= len(seen) < sum(lengths) / size + timing["chunks"]
+    assert len(seen) < timing["chunks"] * packs
     assert min(timing[k] for k in ("wait_s", "prepare_s", "cut_s")) >= 0
 
 
