@@ -4,7 +4,10 @@
 
 One table per benchmark kind, one row per results file, each row naming the device the file
 says it ran on. Where an H100 ceiling was measured for the same kind of work (CEILINGS), a
-column gives our figure as a fraction of it. Files of unknown shape are listed, not fatal.
+column gives our figure as a fraction of it. Files of unknown shape are listed, not fatal; so
+is every other entry (reports, logs, figures), so RESULTS.md names all that results/ holds.
+Superseded runs live in results/archive/ and get one section at the end (SUPERSEDED says what
+replaced each), out of the tables.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
+ARCHIVE = RESULTS / "archive"
 
 # Ceilings measured on one H100 80 GB with jax 0.11.2 (and its datasheet peak)
 CEILINGS = {
@@ -663,8 +667,46 @@ OWN_REPORT = {
     "profile_datagen_h200_1024": "data generation by phase, 1,024 worlds: data_h200_b4096.md",
     "profile_datagen_h200_4096": "the same at 4,096 worlds, in data_h200_b4096.md",
     "profile_datagen_h200_4096_codes": "the same with the encoder on the device (docs/status.md)",
-    "one_lease_h100": "the one-lease recipe's stages and policy, in one_lease_h100/report.md",
-    "one_lease_h100_20k": "the same on 20,000 demonstrations (the shipped policy): report.md",
+    "one_lease_h100_20k": "the one-lease recipe's stages and the shipped policy, in report.md",
+}
+
+# Entries of results/ that are neither a results JSON nor a report beside one: described where
+# known (an entry missing here is listed by name).
+OTHER = {
+    "code_patch_cpu_frames": "predicted vs real frames of the two code_patch_cpu runs",
+    "datagen_h100_12k_longest_first": "the data stage of a 12,397-demonstration lease, its log",
+    "engine_bench_h200_session32": "the data-engine benchmarks of an H200 lease, their log",
+    "finetune_tiny_cpu": "`make finetune`'s default run end to end (wallclock.json, summary.md)",
+    "gripper_seeds_cpu": "gripper_cpu's reference and head_state_w1 at three seeds, side by side",
+    "issue9_tiny_cpu": "the issue-9 recipe end to end at tiny scale (results.md)",
+    "pretrain_tiny_cpu": "`make pretrain`'s default run end to end (wallclock.json, summary.md)",
+}
+
+# results/archive/: runs a later measurement of the same thing replaced, kept for the history
+# the docs tell (they cite them as archive/<name>): what each was and what replaced it.
+SUPERSEDED = {
+    "data_h100_bench": "session 10's generator, 400 rollouts; data_h200_b4096, datagen_h200",
+    "eval_expert_cpu": "n = 8, experts before the chain fixes; eval_expert_cpu_n100",
+    "eval_expert_cpu_n100_before_chain_fixes": "experts before the chain fixes; "
+    "eval_expert_cpu_n100",
+    "eval_expert_h100_session2_first": "1000 sequences, experts before the chain fixes; "
+    "eval_expert_h200",
+    "experts_cpu_D_n4_after_chain_fixes": "4 starts per task on D; experts_h100_D (100 starts)",
+    "model_h100": "B before the layernorm + GELU VJPs; model_h100_norm_gelu_vjp, "
+    "model_h100_b32_loop",
+    "one_lease_h100": "12,397 demonstrations, avg len 0.74; one_lease_h100_20k",
+    "sim_cpu_host_check_2026-12-16": "the host's speed on a slow day, for test_suite_cpu.md; "
+    "the simulator's figures are sim_cpu's",
+    "sim_cpu_host_check_2026-12-23": "the same on a slow day of session 25",
+    "sim_cpu_host_check_2026-12-23_late": "the same, after that session's last test run",
+    "tokenizer_default_h100_video_2048x120_by_variant": "f8 (8x8 codes), the last 8x8 default; "
+    "tokenizer_f4_h100_video_2048x120_8000steps",
+    "tokenizer_default_h100_video_large": "f8, 4,000 steps, judged on the corpus's last clips; "
+    "tokenizer_f4_h100_video_2048x120_8000steps",
+    "tokenizer_default_h200_video_2048x120_augmented_2452steps": "f8 + augmentation, 2,452 "
+    "steps (time box); tokenizer_f4_h100_video_2048x120_8000steps",
+    "tokenizer_default_h200_video_large_spread": "f8 on the 1,024-rollout corpus; "
+    "tokenizer_f4_h100_video_2048x120_8000steps",
 }
 
 
@@ -688,6 +730,8 @@ def result_files() -> list[tuple[str, dict]]:
     """(name, content) of every results JSON (eval runs are folders with results.json)."""
     out = []
     for p in sorted(RESULTS.iterdir()):
+        if p == ARCHIVE:
+            continue
         # eval runs, tokenizer reports, a recipe's evaluation (one_lease_<card>/eval/)
         for inner in ("results.json", "report.json", "eval/results.json"):
             if p.is_dir() and (p / inner).exists():
@@ -695,6 +739,58 @@ def result_files() -> list[tuple[str, dict]]:
         if p.suffix == ".json" and not p.name.startswith("SUMMARY"):
             out.append((p.stem, load(p)))
     return [(n, d) for n, d in out if isinstance(d, dict)]
+
+
+def entry_name(p: Path) -> str:
+    """A results/ entry's name: a folder's own, a file's stem (x.json and x.md are one entry)."""
+    return p.name if p.is_dir() else p.stem
+
+
+def other_entries(files: list[tuple[str, dict]]) -> list[str]:
+    """results/ entries no table row or OWN_REPORT line names (a report beside its JSON is
+    named by the JSON's row): folders of reports and figures, logs, lone reports."""
+    named = {Path(n).parts[0] for n, _ in files} | set(OWN_REPORT)
+    return sorted(
+        {
+            entry_name(p)
+            for p in RESULTS.iterdir()
+            if p != ARCHIVE and not p.name.startswith("SUMMARY") and entry_name(p) not in named
+        }
+    )
+
+
+def _device_of(d) -> str | None:
+    if not isinstance(d, dict):
+        return None
+    for where in (d, d.get("config"), d.get("throughput")):
+        if isinstance(where, dict) and isinstance(where.get("device"), str):
+            return where["device"]
+    return None
+
+
+def archive_rows() -> list[list[str]]:
+    """One row per archived entry: its name and files, the device it names, what replaced it."""
+    if not ARCHIVE.is_dir():
+        return []
+    entries: dict[str, list[Path]] = {}
+    for p in sorted(ARCHIVE.iterdir()):
+        entries.setdefault(entry_name(p), []).append(p)
+    rows = []
+    for name, paths in entries.items():
+        device = None
+        for p in paths:
+            inner = ("report.json", "results.json", "eval/results.json") if p.is_dir() else ("",)
+            for i in inner:
+                q = p / i if i else p
+                if q.suffix == ".json" and q.exists():
+                    device = device or _device_of(load(q))
+            if device is None and p.suffix == ".md":  # an eval report's line "..., device=X"
+                text = p.read_text(errors="replace")
+                if "device=" in text:
+                    device = text.split("device=", 1)[1].split("\n", 1)[0].strip()
+        kinds = ", ".join("folder" if p.is_dir() else p.suffix for p in paths)
+        rows.append([f"archive/{name}", kinds, device or "-", SUPERSEDED.get(name, "-")])
+    return rows
 
 
 def table_lines(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -733,6 +829,20 @@ def markdown(files: list[tuple[str, dict]]) -> str:
         lines += ["Files with a layout of their own: " + "; ".join(own) + ".", ""]
     if unknown:
         lines += ["Files not tabulated (other layout): " + ", ".join(sorted(set(unknown))), ""]
+    other = [f"`{n}`" + (f": {OTHER[n]}" if n in OTHER else "") for n in other_entries(files)]
+    if other:
+        lines += ["Other entries (reports, logs, figures): " + "; ".join(other) + ".", ""]
+    if archived := archive_rows():
+        lines += [
+            "## Archive: superseded runs",
+            "",
+            "Kept in `benchmarks/results/archive/` for the history the docs tell, out of the "
+            "tables above: runs a later measurement of the same thing replaced, and one-off "
+            "host checks.",
+            "",
+            *table_lines(["entry", "files", "device", "what it was; what replaced it"], archived),
+            "",
+        ]
     return "\n".join(lines)
 
 

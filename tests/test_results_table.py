@@ -19,6 +19,20 @@ def test_every_committed_results_file_is_tabulated():
         assert f"| {name} |" in md or name in table.OWN_REPORT, f"{name} has no row"
 
 
+def test_results_md_names_every_entry_and_lists_the_archive_apart():
+    files = table.result_files()
+    md = table.markdown(files)
+    assert not any(n.startswith("archive") for n, _ in files)  # archived runs leave the tables
+    for p in table.RESULTS.iterdir():
+        if p != table.ARCHIVE and not p.name.startswith("SUMMARY"):
+            name = table.entry_name(p)
+            assert f"| {name}" in md or f"`{name}`" in md, f"RESULTS.md does not name {p.name}"
+    archive = md[md.find("## Archive: superseded runs") :]
+    for p in table.ARCHIVE.iterdir() if table.ARCHIVE.is_dir() else ():
+        name = table.entry_name(p)
+        assert f"| archive/{name} |" in archive and name in table.SUPERSEDED, name
+
+
 def test_tokenizer_split_rows_show_both_runs_per_view():
     d = {
         "device": "cpu:cpu",

@@ -53,8 +53,9 @@ SCALES = {
         # 2,048 worlds: 20,650 demonstrations in 146 s on an H200, 164 s at 4,096 (whose
         # chains, all started at once, outlast the singles: benchmarks/results/datagen_h200.json)
         "data_batch": 2048,
-        # 12,000 with 7 min of training reached avg len 0.74 (one_lease_h100/); 20,000 (6 min
-        # with their codes since the frames stay on the device) with 13 min, 1.08
+        # 12,000 with 7 min of training reached avg len 0.74
+        # (benchmarks/results/archive/one_lease_h100/); 20,000 (6 min with their codes since
+        # the frames stay on the device) with 13 min, 1.08
         "demos": 20000,
         "frames": "sample",  # codes of every frame; frames of every 64th rollout (disk: 64 GiB)
         "preset": "XS",

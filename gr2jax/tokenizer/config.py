@@ -202,7 +202,7 @@ TINY = TokenizerConfig(
 )
 # 8 x 8 codes per 64 x 64 frame: the default until session 25. On an H100 (unaugmented, L1 = L2)
 # it stayed at 24.5 dB on the static view of held-out scenes
-# (tokenizer_default_h100_video_2048x120_by_variant).
+# (benchmarks/results/archive/tokenizer_default_h100_video_2048x120_by_variant).
 F8 = TokenizerConfig(dtype="bfloat16")
 # 16 x 16 codes per 64 x 64 frame: of every lever tried, the only one that moved the static view
 # on held-out scenes (+2.3 dB with augmentation on the CPU, tokenizer_levers_augment_cpu.md). On
