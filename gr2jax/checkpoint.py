@@ -204,6 +204,17 @@ def latest_step(run_dir: str | Path) -> int | None:
     return steps[-1] if steps else None
 
 
+def check_export_target(run: Path, out: str | Path) -> None:
+    """An export writes parameter-only steps (and keeps few): into its own run, or a folder
+    inside it or holding it, it would replace or delete the run's training checkpoints."""
+    run, target = Path(run).resolve(), Path(out).resolve()
+    if target == run or run in target.parents or target in run.parents:
+        raise InputError(
+            f"out={out}: the export would write into the run it reads ({run}), replacing its "
+            "training checkpoints; name a folder outside it (e.g. checkpoints/<name>)"
+        )
+
+
 def resolve_step_dir(path: str | Path, what: str = "checkpoint") -> Path:
     """A step dir as given, or a run dir's latest complete step; CheckpointError naming `what`
     when the path holds neither."""

@@ -11,6 +11,9 @@
 #            and the encoder's batchings timed against each other
 #   video480 (on request) the video set alone, 2,048 rollouts of 480 steps instead of 240
 #   datagen_c16  (on request) the datagen stage with 16 control steps per chunk instead of 32
+#   datagen_base (on request) the datagen stage with the package in baseline_src/ (an untracked
+#            copy of an earlier commit's gr2jax/: `git archive REV gr2jax | tar x -C baseline_src`),
+#            the same card's baseline for a change
 # The compilation cache is off: every stage's compile is a cold one, as on a fresh machine.
 # Every call polls up to WAIT seconds (default 540) and packs $ROOT (JSON, Markdown, logs)
 # into $OUT as engine_bench.tgz.part-*. Make the next call at once.
@@ -40,6 +43,9 @@ if [ "${1:-}" = job ]; then
                  tokenizer=$TOK out="$ROOT/datagen_${card:-gpu}_video480.json" ;;
       datagen_c16) python3 benchmarks/bench_datagen.py demos=20000 video=4096 batch=2048 chunk=16 \
                  tokenizer=$TOK out="$ROOT/datagen_${card:-gpu}_chunk16.json" ;;
+      datagen_base) PYTHONPATH=/tmp/site:$PWD/baseline_src python3 benchmarks/bench_datagen.py \
+                 demos=20000 video=4096 batch=2048 tokenizer=$TOK \
+                 out="$ROOT/datagen_${card:-gpu}_baseline.json" ;;
       eval_s5) eval_cmd exec=stride:5 out="$ROOT/eval_stride5" ;;
       eval_1) eval_cmd exec=first out="$ROOT/eval_first" ;;
       profile) python3 benchmarks/profile_datagen.py batch=2048 chunks=6 tokenizer=$TOK \

@@ -9,6 +9,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gr2jax import locks
@@ -102,3 +103,56 @@ def test_the_writers_hold_their_locks(tmp_path):
     with locks.exclusive(store, "tokenisation", option="out"):
         with pytest.raises(InputError, match="being written by another tokenisation"):
             tokenize_dataset("synthetic:4", shipped, store, progress=False)
+
+
+def test_a_gr2_job_is_refused_before_it_builds_anything(tmp_path):
+    """A second pre-training on a run_dir is refused at once: before the dataset, a tokenizer,
+    the token store or the run's text table is made for it (the lock used to come with the
+    training loop, after all of those)."""
+    from gr2jax.train.pipeline import PretrainConfig, run_pretrain
+
+    run, data = tmp_path / "run", tmp_path / "video"
+    cfg = PretrainConfig(run_dir=str(run), data=str(data), tokenizer=str(tmp_path / "tok"))
+    with locks.exclusive(run, "training run", option="run_dir"):
+        with pytest.raises(InputError, match="being written by another training run"):
+            run_pretrain(cfg)
+    assert not data.exists() and not (tmp_path / "tok").exists() and not run.exists()
+
+
+def test_tokenizer_training_and_exports_hold_their_locks(tmp_path):
+    from gr2jax.model.export import export_params
+    from gr2jax.tokenizer.train import train as train_tokenizer
+    from gr2jax.tokenizer.config import TokenizerTrainConfig
+
+    run = tmp_path / "tok"
+    with locks.exclusive(run, "tokenizer training run", option="run_dir"):
+        with pytest.raises(InputError, match="being written by another tokenizer training run"):
+            train_tokenizer(TokenizerTrainConfig(run_dir=str(run), data="synthetic:4"))
+    assert not run.exists()
+    src = tmp_path / "gr2"
+    from gr2jax import checkpoint
+
+    checkpoint.save(src, 3, {"params": {"w": np.ones(2, np.float32)}}, config={"model": {}})
+    out = tmp_path / "export"
+    with locks.exclusive(out, "export", option="out"):
+        with pytest.raises(InputError, match="being written by another export"):
+            export_params(src, out)
+    assert not out.exists()
+
+
+def test_an_export_into_its_own_run_is_refused_and_the_run_kept(tmp_path):
+    """An export keeps parameters only and few steps: written into the run it reads (or a
+    folder inside it) it would replace the run's training checkpoints."""
+    from gr2jax import checkpoint
+    from gr2jax.model.export import export_params
+
+    src = tmp_path / "gr2"
+    for step in (2, 3):
+        checkpoint.save(src, step, {"params": {"w": np.ones(2, np.float32)}, "opt": {}})
+    for out in (src, src / "export", tmp_path):
+        with pytest.raises(InputError, match="would write into the run it reads"):
+            export_params(src, out)
+    assert checkpoint.list_steps(src) == [2, 3]
+    state, _ = checkpoint.restore(src)
+    assert "opt" in state  # still the training checkpoint, not a parameter-only copy
+    assert export_params(src, tmp_path / "out").name == "step_00000003"

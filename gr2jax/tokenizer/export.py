@@ -29,6 +29,7 @@ from gr2jax import checkpoint
 from gr2jax.config import from_dict
 from gr2jax.errors import JobFailed
 from gr2jax.fileio import atomic_write_text
+from gr2jax.locks import exclusive
 from gr2jax.tokenizer.config import TokenizerTrainConfig
 from gr2jax.tokenizer.data import load_frames, split_holdout
 from gr2jax.tokenizer.report import evaluate
@@ -54,6 +55,7 @@ def export(run: str | Path, out: str | Path, *, dtype="bfloat16", sample_frames=
     from gr2jax.tokenizer.checkpoints import restore_state
 
     step_path = checkpoint.resolve_step_dir(run, "tokenizer checkpoint")
+    checkpoint.check_export_target(step_path.parent, out)
     meta = checkpoint.read_meta(step_path)
     cfg = from_dict(TokenizerTrainConfig, meta["config"], where=f"{step_path}/meta.json config")
     state, _ = restore_state(step_path, cfg)
@@ -82,16 +84,22 @@ def export(run: str | Path, out: str | Path, *, dtype="bfloat16", sample_frames=
             f"{max_drop_db}); nothing written: export dtype=float32 instead"
         )
     metadata = dict(meta.get("metadata", {}), export=report)
-    path = checkpoint.save(
-        out, int(meta["step"]), {"params": stored}, config=meta["config"], metadata=metadata, keep=1
-    )
-    report["bytes"] = sum(f.stat().st_size for f in path.iterdir())
-    k = sample_frames
-    np.savez_compressed(out / "sample_frames.npz", **{v: f[:k] for v, f in holdout.items()})
-    for name in COPIED:
-        if (step_path.parent / name).is_file():
-            shutil.copy2(step_path.parent / name, out / name)
-    atomic_write_text(out / "export.json", json.dumps(report, indent=1))
+    with exclusive(out, "export", option="out"):
+        path = checkpoint.save(
+            out,
+            int(meta["step"]),
+            {"params": stored},
+            config=meta["config"],
+            metadata=metadata,
+            keep=1,
+        )
+        report["bytes"] = sum(f.stat().st_size for f in path.iterdir())
+        k = sample_frames
+        np.savez_compressed(out / "sample_frames.npz", **{v: f[:k] for v, f in holdout.items()})
+        for name in COPIED:
+            if (step_path.parent / name).is_file():
+                shutil.copy2(step_path.parent / name, out / name)
+        atomic_write_text(out / "export.json", json.dumps(report, indent=1))
     return report
 
 

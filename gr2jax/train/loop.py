@@ -155,6 +155,11 @@ def all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def _last_good(run_dir: Path) -> int | None:
+    """The newest checkpoint verified against its checksums (what a rerun resumes from)."""
+    return checkpoint.latest_intact_step(run_dir, say=lambda _: None)
+
+
 def train(*, run_dir: str | Path, **kw) -> dict:
     """Run (or resume) training in `run_dir`, its only writer (gr2jax/locks.py): see
     `run_training`."""
@@ -236,7 +241,7 @@ def run_training(
             bar.close()
             raise TrainingDiverged(
                 f"{desc}: the loss or the state became non-finite by step {done} (last metrics "
-                f"{m}); last good checkpoint: step {checkpoint.latest_step(run_dir)} in "
+                f"{m}); last good checkpoint: step {_last_good(run_dir)} in "
                 f"{run_dir}{'; ' + diverged_hint if diverged_hint else ''}"
             )
 

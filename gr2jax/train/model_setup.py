@@ -1,12 +1,12 @@
 """A job's GR-2 config: the preset fitted to its token store (views, codebook, code grid, codes
-per image token), and the checks that a fine-tune's model can take its pre-trained weights."""
+per image token). The checks that a fine-tune's model can take its pre-trained weights are in
+train/provenance.py."""
 
 from __future__ import annotations
 
 import dataclasses
 
-from gr2jax import checkpoint
-from gr2jax.config import ConfigError, get_preset, to_dict, weight_config
+from gr2jax.config import ConfigError, get_preset
 from gr2jax.model import GR2Config
 from gr2jax.train.job_config import JobConfig
 
@@ -89,69 +89,3 @@ def model_config(
         views=views,
         per_view_codes=not tokenizer["config"].get("shared_views", True),
     )
-
-
-SHARED_FIELDS = (
-    "backbone",
-    "views",
-    "grid",
-    "code_patch",
-    "codebook_size",
-    "per_view_codes",
-    "history",
-    "text_dim",
-)
-
-
-JOB_MODEL_FIELDS = ("grid", "code_patch")  # GR2Config fields a job sets by name
-
-
-def pretrained_config(init: str) -> dict:
-    """The saved config ({"model", "job", "kind"}) of the pre-training checkpoint `init` (run or
-    step dir), read from its metadata alone: a missing path, or a checkpoint of something else
-    (a tokenizer's), is refused before the job builds anything."""
-    step_dir = checkpoint.resolve_step_dir(init, "GR-2 pre-training checkpoint")
-    config = checkpoint.read_meta(step_dir).get("config", {})
-    model = config.get("model")
-    if not isinstance(model, dict) or "backbone" not in model:
-        raise ConfigError(
-            f"init={init}: {step_dir} is not a GR-2 checkpoint (its config has no "
-            "model.backbone; a tokenizer run?); pass the run_dir of an experiments/pretrain.py "
-            "run, or init= to train from scratch"
-        )
-    return config
-
-
-def delta_t_notice(pre_job: dict, cfg: JobConfig) -> str | None:
-    """A warning when fine-tuning predicts frames another delta_t ahead than its pre-training
-    did (allowed: no weight shape depends on it, but the video head starts from the other
-    target; GR-1 keeps 3 for both)."""
-    pre = pre_job.get("delta_t")
-    if pre is None or pre == cfg.delta_t:
-        return None
-    return (
-        f"warning: init={cfg.init} was pre-trained to predict the frame delta_t={pre} steps "
-        f"ahead, this fine-tuning predicts delta_t={cfg.delta_t}: its video head starts from "
-        f"another target (pass delta_t={pre} to keep it)"
-    )
-
-
-def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
-    """The fields that shape shared weights must agree between pre-training and fine-tuning."""
-    # Both as JSON sees them (tuples -> lists), so saved and live configs compare directly.
-    want, pre_model = weight_config(to_dict(model_cfg)), weight_config(pre_model)
-    defaults = weight_config(to_dict(GR2Config()))  # a checkpoint older than a field had it so
-    for field in SHARED_FIELDS:
-        have = pre_model.get(field, defaults[field])
-        if have != want[field]:
-            # The grid comes from the token store; code_patch is a job option to repeat.
-            if field == "grid":
-                fix = f"use the tokenizer it was pre-trained on (a {have}x{have} code grid)"
-            elif field in JOB_MODEL_FIELDS:
-                fix = f"pass {field}={have} and use the same tokenizer"
-            else:
-                fix = "use the same preset and tokenizer"
-            raise ConfigError(
-                f"{where} was pre-trained with {field}={have}, this fine-tuning run "
-                f"has {field}={want[field]}; {fix}"
-            )

@@ -33,6 +33,7 @@ from gr2jax.data.stats import STATS_OF, episodes_stats
 from gr2jax.data.store import open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
 from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
+from gr2jax.locks import exclusive
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
 from gr2jax.nn.attention import check_cudnn
 from gr2jax.parallel import DATA_AXIS, check_divisible
@@ -40,25 +41,25 @@ from gr2jax.text.table import text_hashes
 from gr2jax.train import plots, predictions
 from gr2jax.train.batches import model_batch
 from gr2jax.train.job_config import FinetuneConfig, JobConfig, PretrainConfig  # noqa: F401
-from gr2jax.train.loop import LoopConfig, train
+from gr2jax.train.loop import LoopConfig, run_training
 from gr2jax.train.model_setup import (  # noqa: F401  (re-exported: callers import them here)
-    JOB_MODEL_FIELDS,
-    SHARED_FIELDS,
     auto_code_patch,
-    check_pretrained_compatible,
-    delta_t_notice,
     grid_notice,
     model_config,
-    pretrained_config,
 )
 from gr2jax.train.provenance import (  # noqa: F401  (re-exported: callers import them here)
     CONTENT_PREFIX,
+    JOB_MODEL_FIELDS,
+    SHARED_FIELDS,
+    check_pretrained_compatible,
     check_same_dataset,
     check_same_schedule,
     check_same_subset,
     check_same_tokenizer,
     check_token_store,
     dataset_fingerprint,
+    delta_t_notice,
+    pretrained_config,
     recorded_tokenizer,
     refuse_new_tokenizer,
     saved_run_model,
@@ -306,6 +307,13 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
         check_cudnn(cfg.dtype)  # a CUDA GPU: refused here, not at the first traced step
     ndev = cfg.num_devices or jax.device_count()
     check_divisible(cfg.batch_size, ndev)
+    # The run's only writer from here (gr2jax/locks.py), before a tokenizer, a token store or
+    # the text table is built for it: a second job on this run_dir is refused at once.
+    with exclusive(cfg.run_dir, "training run", option="run_dir"):
+        return _run_stages(cfg, finetune=finetune)
+
+
+def _run_stages(cfg: JobConfig, *, finetune: bool) -> dict:
     ensure_dataset(cfg.data)
     ds = open_dataset(cfg.data)
     if finetune and ds.kind != "demonstrations":  # pre-training reads either kind's frames
@@ -418,7 +426,7 @@ def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     from gr2jax.model.gr2 import make_layout
 
     tokens = cfg.batch_size * make_layout(model_cfg, finetune=finetune).length
-    out = train(
+    out = run_training(
         run_dir=run_dir,
         init_state=init_train_state(params, opt),
         train_step=step,

@@ -5,7 +5,8 @@ job whose parts do not match what its checkpoint records: resuming on another da
 content fingerprint), on another tokenizer's codes (by path, else by the weights' hash), with a
 token store of other episodes, on another subset of training episodes, or with another batch
 size, learning rate or seed than the run was trained with (`allow_config_change=true` lets a
-run go on with new ones).
+run go on with new ones); and a fine-tune whose pre-trained checkpoint is not a GR-2 one, or
+whose model could not take its weights.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import sys
 from pathlib import Path
 
 from gr2jax import checkpoint
-from gr2jax.config import ConfigError
+from gr2jax.config import ConfigError, to_dict, weight_config
+from gr2jax.model import GR2Config
 
 # The training options a resumed run keeps: changed, the run continues as another experiment
 # (a new batch size or learning rate changes what the schedule and the optimizer state mean,
@@ -195,3 +197,69 @@ def check_same_subset(run_dir: str | Path, subset: dict) -> None:
             f"{subset['episodes']} at data_fraction={subset['fraction']}, subset_seed="
             f"{subset['seed']}): name another run_dir= or use the saved settings"
         )
+
+
+SHARED_FIELDS = (
+    "backbone",
+    "views",
+    "grid",
+    "code_patch",
+    "codebook_size",
+    "per_view_codes",
+    "history",
+    "text_dim",
+)
+
+
+JOB_MODEL_FIELDS = ("grid", "code_patch")  # GR2Config fields a job sets by name
+
+
+def pretrained_config(init: str) -> dict:
+    """The saved config ({"model", "job", "kind"}) of the pre-training checkpoint `init` (run or
+    step dir), read from its metadata alone: a missing path, or a checkpoint of something else
+    (a tokenizer's), is refused before the job builds anything."""
+    step_dir = checkpoint.resolve_step_dir(init, "GR-2 pre-training checkpoint")
+    config = checkpoint.read_meta(step_dir).get("config", {})
+    model = config.get("model")
+    if not isinstance(model, dict) or "backbone" not in model:
+        raise ConfigError(
+            f"init={init}: {step_dir} is not a GR-2 checkpoint (its config has no "
+            "model.backbone; a tokenizer run?); pass the run_dir of an experiments/pretrain.py "
+            "run, or init= to train from scratch"
+        )
+    return config
+
+
+def delta_t_notice(pre_job: dict, cfg) -> str | None:
+    """A warning when fine-tuning predicts frames another delta_t ahead than its pre-training
+    did (allowed: no weight shape depends on it, but the video head starts from the other
+    target; GR-1 keeps 3 for both)."""
+    pre = pre_job.get("delta_t")
+    if pre is None or pre == cfg.delta_t:
+        return None
+    return (
+        f"warning: init={cfg.init} was pre-trained to predict the frame delta_t={pre} steps "
+        f"ahead, this fine-tuning predicts delta_t={cfg.delta_t}: its video head starts from "
+        f"another target (pass delta_t={pre} to keep it)"
+    )
+
+
+def check_pretrained_compatible(pre_model: dict, model_cfg: GR2Config, where: str) -> None:
+    """The fields that shape shared weights must agree between pre-training and fine-tuning."""
+    # Both as JSON sees them (tuples -> lists), so saved and live configs compare directly.
+    want, pre_model = weight_config(to_dict(model_cfg)), weight_config(pre_model)
+    defaults = weight_config(to_dict(GR2Config()))  # a checkpoint older than a field had it so
+    for field in SHARED_FIELDS:
+        have = pre_model.get(field, defaults[field])
+        if have != want[field]:
+            # The grid comes from the token store; code_patch is a job option to repeat.
+            if field == "grid":
+                fix = f"use the tokenizer it was pre-trained on (a {have}x{have} code grid)"
+            elif field in JOB_MODEL_FIELDS:
+                fix = f"pass {field}={have} and use the same tokenizer"
+            else:
+                fix = "use the same preset and tokenizer"
+            raise ConfigError(
+                f"{where} was pre-trained with {field}={have}, this fine-tuning run "
+                f"has {field}={want[field]}; {fix}"
+            )

@@ -116,6 +116,26 @@ def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(restored["params"]))
 
 
+def test_the_nan_message_names_a_verified_checkpoint(tmp_path):
+    """The step the message names is one a rerun can resume from: a damaged newest checkpoint
+    (a flipped byte) is passed over for the one before it."""
+
+    def poisoned(step):
+        batch = window_batch(step)
+        if step == 9:  # step 8 is saved by now: damage it
+            f = checkpoint.array_files(checkpoint.step_dir(tmp_path, 8))[-1]
+            data = bytearray(f.read_bytes())
+            data[-3] ^= 0x01
+            f.write_bytes(bytes(data))
+        if step >= 9:
+            batch["text"] = batch["text"] * np.nan
+        return batch
+
+    with pytest.raises(TrainingDiverged, match="last good checkpoint: step 4 in"):
+        _run(tmp_path, 12, batch_fn=poisoned)
+    assert checkpoint.latest_intact_step(tmp_path) == 4
+
+
 def test_checkpoint_of_another_model_is_refused(tmp_path):
     _run(tmp_path, 4, model="tiny-test")
     with pytest.raises(checkpoint.CheckpointError, match="another model config"):
