@@ -32,7 +32,11 @@ from safetensors.numpy import load_file, save_file
 
 from gr2jax.errors import InputError
 
-FORMAT_VERSION = 1
+# 2: every checkpoint records its arrays files' sha256 (arrays_sha256), verified on load.
+# 1: written before the checksums (or with them, from the sessions that added them): loads,
+# verified where it records them, else with a note that it cannot be.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 # The repository's shipped artifacts (the tokenizer, the instruction-embedding table): found
 # beside the package, so a job started from another directory still uses them.
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
@@ -308,10 +312,13 @@ def read_meta(path: str | Path) -> dict:
     for field in ("format_version", "step", "structure"):
         if field not in meta:
             raise CheckpointError(f"{meta_file} lacks the field {field!r}")
-    if meta["format_version"] != FORMAT_VERSION:
+    if meta["format_version"] not in READABLE_VERSIONS:
         raise CheckpointError(
-            f"{meta_file}: format_version {meta['format_version']}, expected {FORMAT_VERSION}"
+            f"{meta_file}: format_version {meta['format_version']}, expected one of "
+            f"{', '.join(map(str, READABLE_VERSIONS))} (a newer gr2jax wrote it?)"
         )
+    if meta["format_version"] >= 2 and not meta.get("arrays_sha256"):
+        raise CheckpointError(f"{meta_file} lacks its arrays' checksums (arrays_sha256)")
     return meta
 
 
@@ -351,6 +358,23 @@ def file_digests(step_dir: str | Path) -> dict[str, str]:
     return {f.name: _file_digest(f) for f in array_files(step_dir)}
 
 
+_UNVERIFIED_NOTED: set[Path] = set()
+
+
+def _note_unverified(step_dir: Path) -> None:
+    """One line per checkpoint (per process) that predates the checksums: it loads as saved."""
+    key = step_dir.resolve()
+    if key not in _UNVERIFIED_NOTED:
+        _UNVERIFIED_NOTED.add(key)
+        import sys
+
+        print(
+            f"note: {step_dir} was saved before checkpoints recorded checksums (format 1): "
+            "loaded unverified",
+            file=sys.stderr,
+        )
+
+
 def verify(step_dir: str | Path, meta: dict | None = None) -> None:
     """CheckpointError naming the first arrays file whose bytes are not those saved (a flipped
     bit, a truncated or swapped copy). Checkpoints saved before the checksums were recorded
@@ -358,6 +382,7 @@ def verify(step_dir: str | Path, meta: dict | None = None) -> None:
     step_dir = Path(step_dir)
     recorded = (meta if meta is not None else read_meta(step_dir)).get("arrays_sha256")
     if not recorded:
+        _note_unverified(step_dir)
         return
     have = {f.name: f for f in array_files(step_dir)}
     for name, digest in sorted(recorded.items()):

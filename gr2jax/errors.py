@@ -46,6 +46,13 @@ def describe(e: BaseException) -> str:
     return str(e)
 
 
+def check_folder(path: str | Path, option: str) -> None:
+    """An InputError where a folder option names an existing file (a run, a tokenizer, an
+    output), before anything is trained or written there."""
+    if Path(path).is_file():
+        raise InputError(f"{option}={path} is a file, where a folder was expected")
+
+
 def report_errors(name: str, body: Callable[[], int]) -> int:
     """`body()`'s exit status, or, for an InputError / OSError or a JobFailed, the message on
     stderr as `name: ...` and exit status 2 or 1. Other exceptions propagate (a bug)."""

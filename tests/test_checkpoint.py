@@ -108,6 +108,7 @@ def test_a_truncated_arrays_file_is_named(tmp_path):
         checkpoint.restore(tmp_path)  # caught by its checksum
     meta = json.loads((path / "meta.json").read_text())
     del meta["arrays_sha256"]  # saved before checksums: safetensors' own check names it
+    meta["format_version"] = 1
     (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="arrays.safetensors: not a readable"):
         checkpoint.restore(tmp_path)

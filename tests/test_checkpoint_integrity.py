@@ -54,11 +54,18 @@ def test_a_resume_falls_back_to_the_newest_intact_step(tmp_path):
     assert start == 2 and float(state["params"]["w"][0, 0]) == 2.0
 
 
-def test_checkpoints_saved_before_the_checksums_still_load(tmp_path):
+def test_checkpoints_saved_before_the_checksums_still_load(tmp_path, capsys):
     step = checkpoint.save(tmp_path, 5, _state(5.0))
     meta = json.loads((step / checkpoint.META).read_text())
+    assert meta["format_version"] == checkpoint.FORMAT_VERSION == 2
     del meta["arrays_sha256"]
     (step / checkpoint.META).write_text(json.dumps(meta))
-    _flip_a_byte(step)  # nothing recorded to compare with: loads (as before)
+    with pytest.raises(checkpoint.CheckpointError, match="lacks its arrays' checksums"):
+        checkpoint.restore(step)  # format 2 always records them: a missing record is damage
+    meta["format_version"] = 1  # as written before the checksums
+    (step / checkpoint.META).write_text(json.dumps(meta))
+    _flip_a_byte(step)  # nothing recorded to compare with: loads (as before), with a note
     assert checkpoint.latest_intact_step(tmp_path) == 5
     checkpoint.restore(step)
+    err = capsys.readouterr().err
+    assert err.count("saved before checkpoints recorded checksums (format 1)") == 1

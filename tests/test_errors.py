@@ -144,3 +144,22 @@ def test_a_folder_option_naming_a_file_is_a_sentence(tmp_path, capsys):
     assert errors.report_errors("finetune", make_run_dir(a_file / "step_1")) == 2
     assert f"{a_file} is a file, where a folder was expected" in capsys.readouterr().err
     assert a_file.read_text() == "mine"  # nothing lost
+
+
+def test_folder_options_naming_a_file_through_the_programs(tmp_path, capsys):
+    """The real entry points, each given a file where a folder goes: one sentence, exit 2, the
+    file untouched (a tokenizer= file used to be 'trained' as an empty run)."""
+    from gr2jax.tokenizer.store import tokenize_dataset
+    from gr2jax.train.pipeline import PretrainConfig, ensure_tokenizer
+
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("mine")
+    with pytest.raises(errors.InputError, match="tokenizer=.*is a file, where a folder was"):
+        ensure_tokenizer(PretrainConfig(tokenizer=str(a_file)), [])
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "tokenizer_default"
+    with pytest.raises(errors.InputError, match="out=.*is a file, where a folder was"):
+        tokenize_dataset("synthetic:4", shipped, a_file, progress=False)
+    make_data = load_cli("make_data")
+    assert make_data.main([f"out={a_file}", "what=demos"]) == 2
+    assert "is a file, where a folder was expected" in capsys.readouterr().err
+    assert a_file.read_text() == "mine"

@@ -121,8 +121,8 @@ def test_a_gr2_job_is_refused_before_it_builds_anything(tmp_path):
 
 def test_tokenizer_training_and_exports_hold_their_locks(tmp_path):
     from gr2jax.model.export import export_params
-    from gr2jax.tokenizer.train import train as train_tokenizer
     from gr2jax.tokenizer.config import TokenizerTrainConfig
+    from gr2jax.tokenizer.train import train as train_tokenizer
 
     run = tmp_path / "tok"
     with locks.exclusive(run, "tokenizer training run", option="run_dir"):

@@ -40,6 +40,7 @@ def test_bad_options_are_one_clear_line():
         (["bogus=1"], "unknown option 'bogus'"),
         (["demos=many"], "demos='many': expected a int"),
         (["demos"], "expected key=value"),
+        (["setup_seconds=abc"], "setup_seconds='abc': expected a number of seconds"),
     ):
         with pytest.raises(InputError, match=message):
             one_lease.parse(argv)
@@ -56,6 +57,14 @@ def test_finished_stages_are_skipped_and_another_recipe_in_the_root_is_refused(t
     assert json.loads((root / "report.json").read_text())["preset"] == "tiny"
     assert one_lease.main([*args, "demos=41"]) == 2
     assert "holds the stages of another recipe" in capsys.readouterr().err
+    (root / "recipe.json").write_text('{"scale": "cp')  # a torn or hand-damaged record
+    assert one_lease.main(args) == 2
+    assert "recipe.json is not the JSON a run of this recipe writes" in capsys.readouterr().err
+    from gr2jax.locks import exclusive
+
+    with exclusive(root.resolve(), "one-lease recipe", option="root"):
+        assert one_lease.main(args) == 2  # a second recipe on the root, refused at once
+    assert "being written by another one-lease recipe" in capsys.readouterr().err
 
 
 def test_the_report_sums_the_stages_and_reads_training_export_and_evaluation(tmp_path):

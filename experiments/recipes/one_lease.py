@@ -272,7 +272,10 @@ def parse(argv: list[str]) -> tuple[dict, Path, float | None]:
         if key.startswith("ft."):
             extra.append(f"{key[3:]}={text}")
         elif key == "setup_seconds":
-            setup = float(text)
+            try:
+                setup = float(text)
+            except ValueError:
+                raise InputError(f"setup_seconds={text!r}: expected a number of seconds") from None
         elif key not in OPTIONS:
             raise InputError(f"unknown option {key!r}; options: {', '.join(sorted(OPTIONS))}")
         else:
@@ -300,10 +303,20 @@ def _main(argv: list[str]) -> int:
         return _run(o, root, setup)
 
 
+def _read_recipe(saved: Path) -> dict:
+    try:
+        return json.loads(saved.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise InputError(
+            f"{saved} is not the JSON a run of this recipe writes (damaged?): repair or remove "
+            "it, or name another root="
+        ) from None
+
+
 def _run(o: dict, root: Path, setup: float | None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     saved = root / "recipe.json"
-    if saved.is_file() and json.loads(saved.read_text()) != o:
+    if saved.is_file() and _read_recipe(saved) != o:
         raise InputError(
             f"root={root} holds the stages of another recipe ({saved}): name another root="
         )

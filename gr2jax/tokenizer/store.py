@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 
 from gr2jax.checkpoint import replace_dir
 from gr2jax.config import ConfigError, to_dict
+from gr2jax.errors import check_folder
 from gr2jax.locks import exclusive
 from gr2jax.tokenizer.checkpoints import Tokenizer, load_tokenizer
 from gr2jax.tokenizer.data import DataError, dataset_views, is_synthetic, iter_episodes
@@ -115,6 +116,7 @@ def tokenize_dataset(
     """
     tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
     out_dir = Path(out_dir)
+    check_folder(out_dir, "out")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     with exclusive(out_dir, "tokenisation", option="out"):
         if out_dir.exists():

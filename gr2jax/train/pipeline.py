@@ -32,7 +32,7 @@ from gr2jax.config import (
 from gr2jax.data.stats import STATS_OF, episodes_stats
 from gr2jax.data.store import open_dataset
 from gr2jax.data.windows import WindowConfig, WindowSampler, dataset_episodes
-from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
+from gr2jax.errors import PAUSED_EXIT_STATUS, check_folder, report_errors
 from gr2jax.locks import exclusive
 from gr2jax.model import GR2Config, finetune_loss, init_params, pretrain_loss, transfer_pretrained
 from gr2jax.nn.attention import check_cudnn
@@ -96,6 +96,7 @@ def ensure_tokenizer(cfg: JobConfig, keep_codes_of: list[tuple[str, str]]) -> st
     import gr2jax.tokenizer.config  # noqa: F401  (registers the tokenizer presets)
     from gr2jax.tokenizer.train import train as train_tokenizer
 
+    check_folder(cfg.tokenizer, "tokenizer")  # a file: not a tokenizer to train there
     if checkpoint.latest_step(cfg.tokenizer) is not None:
         return cfg.tokenizer
     refuse_new_tokenizer(cfg.tokenizer, keep_codes_of)
