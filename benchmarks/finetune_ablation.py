@@ -9,7 +9,6 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from gr2jax.config import apply_overrides
 from gr2jax.train import pipeline
 
 # Options every ablation takes (values as typed; each script adds its own).
@@ -48,7 +47,7 @@ def finetune_job(opts: dict, run_dir: Path, seed: int, overrides: Sequence[str] 
         seed=seed,
         record=False,
     )
-    return apply_overrides(base, list(overrides))
+    return pipeline.job_overrides(base, list(overrides))
 
 
 def run_job(job) -> tuple[float, list[dict]]:

@@ -342,24 +342,35 @@ def from_dict(cls: type[T], data: dict, *, where: str | None = None) -> T:
     return cls(**values)
 
 
-def describe_fields(config) -> str:
-    """`key=default` per field of a (nested) config, each with the comment its source gives
-    (the lines above the field and the one beside it): the `-h` text of the job commands."""
+def describe_fields(config, prefix: str = "") -> str:
+    """`key=default  (type)` per field of a (nested) config, each with its help: the field's
+    `metadata["help"]`, else the comment its source gives (the lines above the field and the
+    one beside it); nested configs' fields as `parent.key`. The `-h` text of the commands."""
     lines, comments = [], {}
     for cls in reversed(type(config).__mro__):  # a subclass's comment wins over its base's
         if dataclasses.is_dataclass(cls):
             comments.update(_field_comments(cls))
+    hints = _type_hints(type(config))
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         if dataclasses.is_dataclass(value):
-            lines.append(f"{f.name}.<key>=...  (see {type(value).__name__})")
+            lines.append(describe_fields(value, f"{prefix}{f.name}."))
             continue
-        lines.append(f"{f.name}={_format_default(value)}")
-        if comments.get(f.name):
-            lines += textwrap.wrap(
-                comments[f.name], 96, initial_indent="    ", subsequent_indent="    "
-            )
+        lines.append(f"{prefix}{f.name}={_format_default(value)}  ({_type_name(hints[f.name])})")
+        text = f.metadata.get("help") or comments.get(f.name)
+        if text:
+            lines += textwrap.wrap(text, 96, initial_indent="    ", subsequent_indent="    ")
     return "\n".join(lines)
+
+
+def _type_name(tp) -> str:
+    if typing.get_origin(tp) is Literal:
+        return _describe(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(tp))
+    if typing.get_args(tp):
+        return str(tp).replace("typing.", "")
+    return "None" if tp is type(None) else getattr(tp, "__name__", str(tp))
 
 
 def _format_default(value: Any) -> str:

@@ -138,13 +138,32 @@ class _Redefined(_Commented):
     colour: str = "#fff"  # a '#' in the default is not the comment
 
 
-def test_describe_fields_gives_defaults_with_their_source_comments():
-    assert describe_fields(_Commented()).splitlines() == [
-        "steps=10",
+def test_describe_fields_gives_defaults_types_and_help():
+    """-h's text: key=default (type), the field's metadata help or else its source comments,
+    nested configs' fields under their parent's name."""
+    lines = describe_fields(_Commented()).splitlines()
+    assert lines[:4] == [
+        "steps=10  (int)",
         "    Two lines above the field. and one beside",
-        "views=[static,wrist]",
-        "model.<key>=...  (see TransformerConfig)",
+        "views=[static,wrist]  (tuple[str, ...])",
+        "model.depth=2  (int)",
     ]
+    assert "model.attention=xla  (one of 'xla', 'cudnn')" in lines
+    assert len([x for x in lines if x.startswith("model.")]) == len(
+        dataclasses.fields(TransformerConfig)
+    )
     lines = describe_fields(_Redefined()).splitlines()
-    assert lines[:2] == ["steps=20", "    a subclass's own default, no comment of its own above"]
-    assert lines[-2:] == ["colour=#fff", "    a '#' in the default is not the comment"]
+    assert lines[:2] == [
+        "steps=20  (int)",
+        "    a subclass's own default, no comment of its own above",
+    ]
+    assert lines[-2:] == ["colour=#fff  (str)", "    a '#' in the default is not the comment"]
+
+    @dataclasses.dataclass(frozen=True)
+    class _WithHelp:
+        seed: int | None = dataclasses.field(default=None, metadata={"help": "from metadata"})
+
+    assert describe_fields(_WithHelp()).splitlines() == [
+        "seed=None  (int | None)",
+        "    from metadata",
+    ]

@@ -5,10 +5,51 @@ gr2jax/train/pipeline.py runs them."""
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from gr2jax import checkpoint
-from gr2jax.config import ConfigError, check_at_least, check_choices
+from gr2jax.config import ConfigError, apply_overrides, check_at_least, check_choices, get_preset
+from gr2jax.model import GR2Config
+
+# The job options that were GR2Config fields, kept as aliases of `model.<key>=` overrides;
+# their old "keep the preset's" values are dropped (they change nothing).
+MODEL_ALIASES = {
+    "dtype": ("backbone.dtype", ""),
+    "attention": ("backbone.attention", ""),
+    "remat": ("backbone.remat", ""),
+    "scan_unroll": ("backbone.scan_unroll", "-1"),
+    "grid": ("grid", "0"),
+    "gripper_weight": ("gripper_weight", None),
+    "state_in_action_head": ("state_in_action_head", None),
+}
+
+
+def job_overrides(config: JobConfig, argv: list[str] | tuple[str, ...]) -> JobConfig:
+    """`config` with command-line `key=value` overrides: `model.<key>=` (and the aliases in
+    MODEL_ALIASES) join its `model` overrides, the rest are its own fields."""
+    own, model = [], []
+    for item in argv:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if sep and key.startswith("model."):
+            model.append(f"{key[len('model.') :]}={text}")
+        elif sep and key in MODEL_ALIASES:
+            field, keep = MODEL_ALIASES[key]
+            if key == "gripper_weight" and _negative(text):
+                continue  # < 0 used to mean "the preset's"
+            if text.strip() != keep:
+                model.append(f"{field}={text}")
+        else:
+            own.append(item)
+    config = apply_overrides(config, own)
+    return dataclasses.replace(config, model=(*config.model, *model)) if model else config
+
+
+def _negative(text: str) -> bool:
+    try:
+        return float(text) < 0
+    except ValueError:
+        return False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,13 +77,14 @@ class JobConfig:
     log_every: int = 10
     ckpt_every: int = 50
     val_every: int = 50
-    dtype: Literal["", "float32", "bfloat16", "float16"] = ""  # "": the preset's (float32)
-    attention: Literal["", "xla", "cudnn"] = ""  # "" keeps the preset's (xla); cudnn on GPU
-    remat: Literal["", "none", "full", "dots", "dots_no_batch"] = ""  # "": the preset's
-    scan_unroll: int = -1  # -1 keeps the preset's (0 = auto: every layer on a GPU); see nn.stack
-    # Image codes per side per view: 0 takes the token store's (16 from the default tokenizer,
-    # downsample 4 on 64x64 frames; 8 from tiny or f8, downsample 8); a number is checked.
-    grid: int = 0
+    # GR-2 model overrides applied to the preset, `model.<key>=value` on the command line:
+    # model.backbone.dtype=bfloat16 and model.backbone.attention=cudnn (a GPU's),
+    # model.backbone.remat=dots, model.backbone.scan_unroll=0 (auto), model.gripper_weight=1
+    # (fine-tuning), model.grid=16 (checked against the token store, whose code grid the model
+    # takes); fields not named keep the preset's (GR2Config, gr2jax/model/config.py). The flat
+    # dtype=, attention=, remat=, scan_unroll=, grid=, gripper_weight= and
+    # state_in_action_head= still work, as aliases of these.
+    model: tuple[str, ...] = ()
     # Codes per image token along each side (GR2Config.code_patch). 0 (auto): the run's own
     # checkpoint's when resuming, the pre-trained model's when fine-tuning from one, else the
     # block that keeps the preset's tokens per view
@@ -65,10 +107,11 @@ class JobConfig:
 
     def __post_init__(self):
         check_choices(self)
-        if self.attention == "cudnn" and self.dtype in ("", "float32"):
+        bb = self.model_preset().backbone  # an unknown preset or model key: refused here
+        if bb.attention == "cudnn" and bb.dtype == "float32":
             raise ConfigError(
                 "attention=cudnn needs dtype=bfloat16 (or float16): cuDNN's fused attention "
-                f"has no float32 kernel (dtype={self.dtype or 'the preset float32'})"
+                "has no float32 kernel (model.backbone.dtype=float32)"
             )
         check_at_least(
             self,
@@ -86,18 +129,23 @@ class JobConfig:
         # warmup_steps > steps is fine: the schedule clamps it to steps
         check_at_least(self, ("val_episodes", "num_devices", "weight_decay", "warmup_steps"), 0)
         check_at_least(self, ("lr",), 0, strict=True)
-        if self.scan_unroll < -1:
-            raise ConfigError(
-                f"scan_unroll must be >= -1 (-1 = the preset's, 0 = auto), got {self.scan_unroll}"
-            )
         if self.max_seconds < 0:
             raise ConfigError(f"max_seconds must be >= 0 (0 = no limit), got {self.max_seconds}")
-        if self.grid < 0:
-            raise ConfigError(f"grid must be >= 0 (0 = the token store's), got {self.grid}")
         if self.code_patch < 0:
             raise ConfigError(
                 f"code_patch must be >= 0 (0 = auto, 1 = a token per code), got {self.code_patch}"
             )
+
+    def model_preset(self) -> GR2Config:
+        """The preset with this job's `model` overrides (before the token store fits it)."""
+        try:
+            return apply_overrides(get_preset("gr2", self.preset), list(self.model))
+        except ConfigError as e:
+            raise ConfigError(f"model: {e}") from None
+
+    def model_overridden(self, key: str) -> bool:
+        """Whether the job names GR2Config field `key` (e.g. "grid") among its overrides."""
+        return any(item.partition("=")[0].strip() == key for item in self.model)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,11 +165,6 @@ class FinetuneConfig(JobConfig):
     # random by `subset_seed` and recorded by the sha256 of their list (metadata.train_subset).
     data_fraction: float = 1.0
     subset_seed: int = 0
-    # The gripper BCE's weight in the loss; < 0 keeps the preset's (GR-MG's 0.01). A short or
-    # small fine-tune may not learn the gripper at 0.01 (benchmarks/results/gripper_cpu.md).
-    gripper_weight: float = -1.0
-    # The step's state as a token of the action head's decoder too (GR2Config).
-    state_in_action_head: bool = False
     # Keep only episodes of these desk variants, e.g. "ABC" for CALVIN's ABC -> D split ("" = all);
     # the normalisation statistics are then those of these variants' episodes alone.
     variants: str = ""
@@ -133,3 +176,22 @@ class FinetuneConfig(JobConfig):
             raise ConfigError(f"variants={self.variants!r}: letters A-D only, got {bad}")
         if not 0 < self.data_fraction <= 1:
             raise ConfigError(f"data_fraction must be in (0, 1], got {self.data_fraction}")
+
+
+class EpisodeChoice(NamedTuple):
+    """Which episodes a job trains on and where its weights start: a fine-tune's options, and
+    for pre-training every episode from scratch."""
+
+    init: str = ""
+    freeze_backbone: bool = False
+    data_fraction: float = 1.0
+    subset_seed: int = 0
+    variants: str = ""
+
+
+def episode_choice(cfg: JobConfig) -> EpisodeChoice:
+    if not isinstance(cfg, FinetuneConfig):
+        return EpisodeChoice()
+    return EpisodeChoice(
+        cfg.init, cfg.freeze_backbone, cfg.data_fraction, cfg.subset_seed, cfg.variants
+    )

@@ -53,36 +53,22 @@ def model_config(
     views = tuple(v for v in ("static", "wrist") if v in store_meta["views"])
     views = views or tuple(store_meta["views"])
     tokenizer = store_meta["tokenizer"]
-    base = get_preset("gr2", cfg.preset)
-    bb = base.backbone
-    bb = dataclasses.replace(
-        bb,
-        dtype=cfg.dtype or bb.dtype,
-        attention=cfg.attention or bb.attention,
-        remat=cfg.remat or bb.remat,
-        scan_unroll=bb.scan_unroll if cfg.scan_unroll < 0 else cfg.scan_unroll,
-    )
-    if cfg.grid and grid != cfg.grid:
+    base = cfg.model_preset()  # the preset with the job's model.<key>= overrides
+    if cfg.model_overridden("grid") and grid != base.grid:
         raise ConfigError(
             f"the token store has {grid}x{grid} codes per view, this run asks for grid="
-            f"{cfg.grid}: leave grid= out to train on the store's codes, or use a tokenizer "
-            f"with downsample image_size/{cfg.grid}"
+            f"{base.grid}: leave grid= out to train on the store's codes, or use a tokenizer "
+            f"with downsample image_size/{base.grid}"
         )
-    code_patch = cfg.code_patch or auto_code_patch(grid, base.grid, saved_model)
+    preset_grid = get_preset("gr2", cfg.preset).grid
+    code_patch = cfg.code_patch or auto_code_patch(grid, preset_grid, saved_model)
     if grid % code_patch:
         raise ConfigError(
             f"code_patch={code_patch} does not divide the token store's {grid}x{grid} code "
             f"grid: each image token takes a code_patch x code_patch block of codes"
         )
-    head = {}  # fine-tuning's action-head options (pre-training has no action head)
-    if getattr(cfg, "gripper_weight", -1.0) >= 0:
-        head["gripper_weight"] = cfg.gripper_weight
-    if getattr(cfg, "state_in_action_head", False):
-        head["state_in_action_head"] = True
     return dataclasses.replace(
         base,
-        **head,
-        backbone=bb,
         grid=grid,
         code_patch=code_patch,
         codebook_size=tokenizer["codebook_size"],

@@ -24,7 +24,6 @@ import numpy as np
 from gr2jax import checkpoint, optim
 from gr2jax.config import (
     ConfigError,
-    apply_overrides,
     describe_fields,
     get_preset,
     to_dict,
@@ -40,7 +39,13 @@ from gr2jax.parallel import DATA_AXIS, check_divisible
 from gr2jax.text.table import text_hashes
 from gr2jax.train import plots, predictions
 from gr2jax.train.batches import model_batch
-from gr2jax.train.job_config import FinetuneConfig, JobConfig, PretrainConfig  # noqa: F401
+from gr2jax.train.job_config import (  # noqa: F401
+    FinetuneConfig,
+    JobConfig,
+    PretrainConfig,
+    episode_choice,
+    job_overrides,
+)
 from gr2jax.train.loop import LoopConfig, run_training
 from gr2jax.train.model_setup import (  # noqa: F401  (re-exported: callers import them here)
     auto_code_patch,
@@ -155,7 +160,8 @@ def split_episodes(ds, cfg: JobConfig, data_fraction: float = 1.0) -> tuple[list
     and subset: arms of a comparison share it; not the last ones written, which a generation's
     order makes mostly chain subtasks), and of the rest a `data_fraction` drawn at random by
     `subset_seed` (all of them at 1)."""
-    variants = getattr(cfg, "variants", "")
+    choice = episode_choice(cfg)
+    variants = choice.variants
     keep = variant_episodes(ds, variants)
     n, n_val = len(keep), cfg.val_episodes
     which = f" of variants {variants}" if variants else ""
@@ -171,7 +177,7 @@ def split_episodes(ds, cfg: JobConfig, data_fraction: float = 1.0) -> tuple[list
     train_idx = [i for j, i in enumerate(keep) if j not in held]
     k = max(1, int(round(len(train_idx) * data_fraction)))
     if k < len(train_idx):  # not the first k: those are the earliest-written rollouts' episodes
-        rng = np.random.default_rng([getattr(cfg, "subset_seed", 0), SUBSET_STREAM])
+        rng = np.random.default_rng([choice.subset_seed, SUBSET_STREAM])
         train_idx = sorted(int(i) for i in rng.choice(train_idx, k, replace=False))
     return train_idx, val_idx or train_idx[:1]
 
@@ -304,8 +310,9 @@ def variant_stats(ds, keep: list[int], variants: str) -> dict:
 
 def _run(cfg: JobConfig, *, finetune: bool) -> dict:
     get_preset("gr2", cfg.preset)  # unknown preset: refuse before any work
-    if cfg.attention == "cudnn":
-        check_cudnn(cfg.dtype)  # a CUDA GPU: refused here, not at the first traced step
+    bb = cfg.model_preset().backbone
+    if bb.attention == "cudnn":
+        check_cudnn(bb.dtype)  # a CUDA GPU: refused here, not at the first traced step
     ndev = cfg.num_devices or jax.device_count()
     check_divisible(cfg.batch_size, ndev)
     # The run's only writer from here (gr2jax/locks.py), before a tokenizer, a token store or
@@ -328,13 +335,14 @@ def _run_stages(cfg: JobConfig, *, finetune: bool) -> dict:
     # and before the token store is (re)built.
     runs = [(cfg.run_dir, "run_dir")]
     pre_model = None  # the pre-trained model's config, when fine-tuning from one
-    if finetune and getattr(cfg, "init", ""):
-        pre_config = pretrained_config(cfg.init)
+    choice = episode_choice(cfg)
+    if finetune and choice.init:
+        pre_config = pretrained_config(choice.init)
         pre_model = pre_config["model"]
         notice = delta_t_notice(pre_config.get("job", {}), cfg)
         if notice:
             print(notice, file=sys.stderr)
-        runs.append((cfg.init, "init"))
+        runs.append((choice.init, "init"))
     tokenizer = ensure_tokenizer(cfg, runs)
     tokenizer_step = tokenizer_checkpoint(tokenizer)
     for run, role in runs:
@@ -351,17 +359,17 @@ def _run_stages(cfg: JobConfig, *, finetune: bool) -> dict:
     # code_patch=0 follows the run's own checkpoint when resuming, else the pre-trained model.
     model_cfg = model_config(cfg, tmeta, grid, saved_run_model(cfg.run_dir) or pre_model)
     if pre_model is not None:  # before the text cache, the samplers and the restore
-        check_pretrained_compatible(pre_model, model_cfg, cfg.init)
+        check_pretrained_compatible(pre_model, model_cfg, choice.init)
     notice = grid_notice(cfg, model_cfg)
     if notice:
         print(notice, file=sys.stderr)
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     text_table = _text_table(ds, run_dir)
-    stats = training_stats(ds, run_dir, getattr(cfg, "variants", "")) if finetune else None
-    fraction = getattr(cfg, "data_fraction", 1.0)
+    stats = training_stats(ds, run_dir, choice.variants) if finetune else None
+    fraction = choice.data_fraction
     split = split_episodes(ds, cfg, fraction)
-    subset = subset_record(split[0], fraction, getattr(cfg, "subset_seed", 0))
+    subset = subset_record(split[0], fraction, choice.subset_seed)
     check_same_subset(cfg.run_dir, subset)  # before the samplers read every episode
     train_s, val_s, n_train = _samplers(ds, codes, model_cfg, cfg, split=split)
 
@@ -378,9 +386,9 @@ def _run_stages(cfg: JobConfig, *, finetune: bool) -> dict:
     params = init_params(jax.random.key(cfg.seed), model_cfg, finetune=finetune)
     frozen = ()  # parameter groups the optimizer leaves alone
     if pre_model is not None:
-        pre, _ = checkpoint.restore(cfg.init)
+        pre, _ = checkpoint.restore(choice.init)
         params = transfer_pretrained(params, jax.tree.map(np.asarray, pre["params"]))
-        if getattr(cfg, "freeze_backbone", False):
+        if choice.freeze_backbone:
             frozen = ("backbone",)
     fit = bool(cfg.fit_schedule and cfg.max_seconds)  # a time box sets the schedule's end
     opt, step, evaluate = job_steps(
@@ -474,10 +482,14 @@ def job_main(name: str, noun: str, config: JobConfig, run, argv: list[str]) -> i
 
 def _run_job(noun: str, config: JobConfig, run, argv: list[str]) -> int:
     if "-h" in argv or "--help" in argv:
+        preset = next((a[len("preset=") :] for a in argv if a.startswith("preset=")), None)
+        preset = preset or config.preset
         print(f"{noun}: key=value overrides of {type(config).__name__} (defaults shown)\n")
         print(describe_fields(config))
+        print(f"\nmodel.<key>=value: the GR2Config of preset {preset!r}, as it stands\n")
+        print(describe_fields(get_preset("gr2", preset), "model."))
         return 0
-    cfg = apply_overrides(config, argv)
+    cfg = job_overrides(config, argv)
     out = run(cfg)
     if not out["complete"]:
         print(

@@ -11,9 +11,15 @@ import numpy as np
 import pytest
 
 from gr2jax import checkpoint
-from gr2jax.config import ConfigError, apply_overrides, get_preset, register_preset, to_dict
+from gr2jax.config import ConfigError, get_preset, register_preset, to_dict
 from gr2jax.data.writer import DatasetWriter
-from gr2jax.train.pipeline import FinetuneConfig, PretrainConfig, run_finetune, run_pretrain
+from gr2jax.train.pipeline import (
+    FinetuneConfig,
+    PretrainConfig,
+    job_overrides,
+    run_finetune,
+    run_pretrain,
+)
 
 
 def _write_dataset(path, kind, episodes=4, length=12):
@@ -316,9 +322,12 @@ def test_max_seconds_pauses_pretraining_and_the_same_command_finishes(tiny_runs,
         ({"val_episodes": -1}, "val_episodes must be >= 0"),
         ({"lr": 0.0}, "lr must be > 0"),
         ({"warmup_steps": -1}, "warmup_steps must be >= 0"),
-        ({"scan_unroll": -2}, "scan_unroll must be >= -1"),
-        ({"dtype": "fp8"}, "PretrainConfig.dtype: 'fp8' is not valid; expected one of ''"),
-        ({"attention": "flash"}, "expected one of '', 'xla', 'cudnn'"),
+        ({"scan_unroll": -2}, "scan_unroll must be >= 0"),
+        ({"dtype": "fp8"}, "TransformerConfig.dtype: 'fp8' is not valid; expected one of"),
+        ({"model.backbone.dtype": "fp8"}, "TransformerConfig.dtype: 'fp8' is not valid"),
+        ({"attention": "flash"}, "expected one of 'xla', 'cudnn'"),
+        ({"model.backbone.depht": 3}, "unknown config key 'backbone.depht'"),
+        ({"grid": -1}, "GR2Config.grid must be positive"),
         ({"attention": "cudnn"}, "attention=cudnn needs dtype=bfloat16"),
         ({"attention": "cudnn", "dtype": "float32"}, "no float32 kernel"),
         ({"backend": "pjit"}, "expected one of 'shard_map', 'pmap'"),
@@ -328,10 +337,10 @@ def test_invalid_job_values_are_refused_before_any_work(overrides, message):
     """Each of these used to pass the config and fail later (a ZeroDivisionError, a KeyError
     in the model, an optimizer ValueError after the token store was built), or, for
     val_episodes=-1, train on a silently different split."""
-    with pytest.raises(ConfigError, match=message):
-        PretrainConfig(**overrides)
-    with pytest.raises(ConfigError, match=message.replace("PretrainConfig.", "")):
-        apply_overrides(FinetuneConfig(), [f"{k}={v}" for k, v in overrides.items()])
+    argv = [f"{k}={v}" for k, v in overrides.items()]
+    for config in (PretrainConfig(), FinetuneConfig()):
+        with pytest.raises(ConfigError, match=message.replace("PretrainConfig.", "")):
+            job_overrides(config, argv)
 
 
 def test_a_changed_delta_t_is_noticed_not_refused():
@@ -457,7 +466,7 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
     assert "2x2 codes per image token (chosen by code_patch=0), 64 image tokens" in grid_notice(
         job, auto
     )
-    assert model_config(PretrainConfig(preset="tiny", grid=16), store(True), 16) == auto
+    assert model_config(PretrainConfig(preset="tiny", model=("grid=16",)), store(True), 16) == auto
     per_code = PretrainConfig(preset="tiny", code_patch=1)
     assert model_config(per_code, store(True), 16).tokens_per_view == 256  # a token per code
     assert "(as asked), 256 image tokens" in grid_notice(
@@ -471,9 +480,7 @@ def test_the_model_takes_views_codebook_and_code_tables_from_the_token_store():
     assert model_config(job, store(True), 8, saved_model=pre).code_patch == 1  # other grid
     assert auto_code_patch(12, 8) == 1 and auto_code_patch(32, 8) == 4
     with pytest.raises(ConfigError, match="16x16 codes per view, this run asks for grid=8"):
-        model_config(PretrainConfig(preset="tiny", grid=8), store(True), 16)
-    with pytest.raises(ConfigError, match="grid must be >= 0"):
-        PretrainConfig(grid=-1)
+        model_config(PretrainConfig(preset="tiny", model=("grid=8",)), store(True), 16)
     with pytest.raises(ConfigError, match="code_patch=3 does not divide the token store's 16x16"):
         model_config(PretrainConfig(preset="tiny", code_patch=3), store(True), 16)
     with pytest.raises(ConfigError, match="code_patch must be >= 0"):
@@ -676,3 +683,36 @@ def test_a_bf16_export_loads_for_evaluation_and_finds_its_tokenizer_by_content(
     cli = script("experiments/export_policy.py")
     assert cli.main(["run=/nowhere", f"out={tmp_path / 'x'}"]) == 2
     assert cli.main([f"run={root / 'fine'}", f"out={tmp_path / 'x'}", "dtype=int8"]) == 2
+
+
+def test_model_overrides_reach_the_preset_and_the_old_flat_keys_are_aliases(capsys):
+    """`model.<key>=` overrides any GR2Config field of the preset (no placeholder fields on
+    the job); dtype=, attention=, remat=, scan_unroll=, grid=, gripper_weight= and
+    state_in_action_head= are aliases, their old "the preset's" values changing nothing."""
+    from gr2jax.train.pipeline import job_main
+
+    cfg = job_overrides(
+        FinetuneConfig(),
+        ["model.backbone.depth=6", "dtype=bfloat16", "gripper_weight=1", "steps=7"],
+    )
+    assert cfg.steps == 7 and cfg.model == (
+        "backbone.depth=6",
+        "backbone.dtype=bfloat16",
+        "gripper_weight=1",
+    )
+    model = cfg.model_preset()
+    assert (model.backbone.depth, model.backbone.dtype, model.gripper_weight) == (
+        6,
+        "bfloat16",
+        1.0,
+    )
+    tiny = get_preset("gr2", "tiny")
+    keep = ["dtype=", "attention=", "remat=", "scan_unroll=-1", "grid=0", "gripper_weight=-1"]
+    assert job_overrides(FinetuneConfig(), keep).model == ()
+    assert job_overrides(FinetuneConfig(), keep).model_preset() == tiny
+    assert job_overrides(PretrainConfig(), ["grid=16"]).model_overridden("grid")
+    assert not PretrainConfig().model_overridden("grid")
+    assert job_main("finetune", "fine-tuning", FinetuneConfig(), None, ["-h"]) == 0
+    help_text = capsys.readouterr().out
+    assert "model=[]  (tuple[str, ...])" in help_text
+    assert "model.backbone.depth=4  (int)" in help_text and "model.gripper_weight=" in help_text
