@@ -676,6 +676,7 @@ OTHER = {
     "code_patch_cpu_frames": "predicted vs real frames of the two code_patch_cpu runs",
     "datagen_h100_12k_longest_first": "the data stage of a 12,397-demonstration lease, its log",
     "engine_bench_h200_session32": "the data-engine benchmarks of an H200 lease, their log",
+    "engine_bench_h200_session33": "the live-step packs against the engine before, one H200",
     "finetune_tiny_cpu": "`make finetune`'s default run end to end (wallclock.json, summary.md)",
     "gripper_seeds_cpu": "gripper_cpu's reference and head_state_w1 at three seeds, side by side",
     "issue9_tiny_cpu": "the issue-9 recipe end to end at tiny scale (results.md)",
