@@ -27,7 +27,7 @@ def test_the_gpu_recipe_trains_from_scratch_on_the_shipped_tokenizer_in_one_time
     store = next(a.partition("=")[2] for a in ft if a.startswith("token_store="))
     assert Path(store).parent == root / "data" and "demos_large_tokens_" in store
     assert "warmup_steps=100" in ft
-    assert "preset=XS" in ft and "attention=cudnn" in ft
+    assert "preset=XS" in ft and "model.backbone.attention=cudnn" in ft
     assert "exec=stride:5" in todo["eval"] and "n=1000" in todo["eval"]
     assert "worlds=500" in todo["eval"] and "stream=true" in todo["eval"]
     cpu, _, _ = one_lease.parse(["scale=cpu"])

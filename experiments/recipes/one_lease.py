@@ -102,7 +102,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
 
     data = root / "data" / f"demos_{o['data_preset']}"
     codes = token_store_path(data, resolve_step_dir(TOKENIZER, "tokenizer checkpoint").resolve())
-    fast = ["dtype=bfloat16", "attention=cudnn"] if o["gpu"] else []
+    fast = ["model.backbone.dtype=bfloat16", "model.backbone.attention=cudnn"] if o["gpu"] else []
     every = (
         ["log_every=100", "val_every=1000", "ckpt_every=2000"]
         if o["gpu"]
@@ -120,7 +120,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
             *[PY, "experiments/finetune.py", f"preset={o['preset']}", f"data={data}"],
             *[f"token_store={codes}", f"tokenizer={TOKENIZER}", "init="],
             *[f"run_dir={root / 'ft'}", f"steps={o['steps']}", f"batch_size={o['batch']}"],
-            *[f"lr={o['lr']}", f"max_seconds={o['ft_seconds']}", "gripper_weight=1"],
+            *[f"lr={o['lr']}", f"max_seconds={o['ft_seconds']}", "model.gripper_weight=1"],
             f"val_episodes={o['val_episodes']}",
             *[
                 "state_in_action_head=true",

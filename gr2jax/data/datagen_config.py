@@ -16,8 +16,9 @@ from gr2jax.errors import JobFailed
 from gr2jax.sim.task_catalog import TASK_INDEX
 
 # Enters each dataset's config hash and meta["info"]: bump a kind's version whenever its data
-# changes for the same config. Video 2: achievement segmentation (VideoConfig.segment).
-GENERATOR_VERSIONS = {"demos": 1, "video": 2}
+# changes for the same config. Video 2: achievement segmentation (VideoConfig.segment). Demos 2:
+# rollouts start (and their episodes are written) longest expected first (plan.longest_first).
+GENERATOR_VERSIONS = {"demos": 2, "video": 2}
 PROGRESS_SUFFIX = ".progress.json"  # sibling of the dataset folder while a write is unfinished
 EXPERT_NAME = "sim.experts"
 GENERIC_CAPTION = "the robot arm moves above the desk"

@@ -168,16 +168,48 @@ def plan_demos(cfg: DataConfig) -> list[Rollout]:
     return out
 
 
+# The scripted expert's mean control steps per task (100 starts per task in each of A-D,
+# benchmarks/results/experts_h100_{A,D}.json and experts_h200_BC.json): only the order in
+# which rollouts start depends on them.
+EXPERT_STEPS = {
+    "rotate_red_block_right": 115, "rotate_red_block_left": 116,
+    "rotate_blue_block_right": 116, "rotate_blue_block_left": 116,
+    "rotate_pink_block_right": 116, "rotate_pink_block_left": 116,
+    "push_red_block_right": 95, "push_red_block_left": 93,
+    "push_blue_block_right": 95, "push_blue_block_left": 94,
+    "push_pink_block_right": 95, "push_pink_block_left": 95,
+    "move_slider_left": 84, "move_slider_right": 93, "open_drawer": 110, "close_drawer": 127,
+    "lift_red_block_table": 72, "lift_red_block_slider": 70, "lift_red_block_drawer": 101,
+    "lift_blue_block_table": 72, "lift_blue_block_slider": 69, "lift_blue_block_drawer": 101,
+    "lift_pink_block_table": 73, "lift_pink_block_slider": 70, "lift_pink_block_drawer": 101,
+    "place_in_slider": 105, "place_in_drawer": 133, "stack_block": 68, "unstack_block": 50,
+    "turn_on_lightbulb": 74, "turn_off_lightbulb": 77, "turn_on_led": 60, "turn_off_led": 60,
+    "push_into_drawer": 182,
+}  # fmt: skip
+
+
+def expected_steps(rollout: Rollout) -> int:
+    """The expert's expected control steps for a rollout's tasks (EXPERT_STEPS summed)."""
+    return sum(EXPERT_STEPS.get(t, 100) for t in rollout.tasks)
+
+
 def longest_first(rollouts: Sequence[Rollout]) -> list[Rollout]:
-    """The rollouts in the order they start on the engine: most subtasks first (stable).
+    """The rollouts in the order they start on the engine: the longest expected first (most
+    subtasks, then the expert's expected steps; stable), so the last to start are the
+    shortest.
 
     The worlds run in one batch of fixed shape, so the last rollouts to start set the tail,
     where most worlds idle. In plan order the 5-task chains came last: on an H100, 12,000
     demonstrations at 4,096 worlds spent 130 of 345 s on their last 600 rollouts, mostly
-    chains. Started first, they run beside the singles; there the stage was not measurably
-    shorter (272 s after the compile), since a step's cost grows with the episodes being cut
-    and encoded (datagen_h100_12k_longest_first.log), but no world idles behind a late chain."""
-    return sorted(rollouts, key=lambda r: -len(r.tasks))
+    chains (datagen_h100_12k_longest_first.log). Started first, they run beside the singles;
+    the singles then by expected length (lifts and the LED last, ~60-70 steps; a block's
+    rotation or the drawer first, ~110-130): in a scheduling model of 20,000 demonstrations at
+    2,048 worlds x 32 steps (tests/data/test_plan_order.py) that takes 5 chunks of a mostly
+    empty batch off the tail."""
+    # A video rollout runs its step budget whatever its tasks: those keep their plan order.
+    return sorted(
+        rollouts, key=lambda r: (-len(r.tasks), 0 if r.kind == "video" else -expected_steps(r))
+    )
 
 
 def plan_video(cfg: DataConfig) -> list[Rollout]:

@@ -24,6 +24,7 @@ import gr2jax  # noqa: F401  (XLA flags before jax)
 from gr2jax.config import ConfigError
 from gr2jax.data import generate as gen
 from gr2jax.data import open_dataset
+from gr2jax.data.plan import expected_steps
 from gr2jax.data.writer import DatasetWriter
 from gr2jax.eval import sequences
 from gr2jax.rollout.policy import expert_policy
@@ -155,10 +156,12 @@ def test_plans_are_valid_deterministic_and_seeded():
     for r in chains:
         assert r.state in initial and len(r.tasks) == 5
         assert sequences.is_valid_sequence(r.state, r.tasks)
-    # The engine starts the chains first (the longest rollouts set the batch's tail), each kind
-    # in plan order.
+    # The engine starts the chains first (the longest rollouts set the batch's tail), then the
+    # singles, each kind longest expected first (ties in plan order).
     started = gen.longest_first(plan)
-    assert started == chains + singles
+    assert sorted(started, key=lambda r: r.rid) == sorted(plan, key=lambda r: r.rid)
+    assert started[: len(chains)] == sorted(chains, key=lambda r: -expected_steps(r))
+    assert started[len(chains) :] == sorted(singles, key=lambda r: -expected_steps(r))
     other = gen.plan_demos(gen.get_data_config("default", ["seed=1", "demos.chains_per_variant=3"]))
     assert [r.tasks for r in other] != [r.tasks for r in plan]
     for r in gen.plan_video(cfg):
