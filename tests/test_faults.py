@@ -1,7 +1,8 @@
 """Fault injection (issue 43 item 7): a training run killed with SIGKILL at random steps, each
 time resumed by the same command, ends where an uninterrupted run ends; its log holds every
 step once. The tokenizer's command is the cheapest real job on the shared training loop
-(gr2jax/train/loop.py), so it stands for GR-2's too. The other probes have their own tests:
+(gr2jax/train/loop.py), so it stands for GR-2's too; and `make_data` killed mid-write resumes to
+the uninterrupted dataset. The other probes have their own tests:
 flipped and truncated checkpoints (test_checkpoint_integrity.py), a crash in the middle of a
 generation (tests/data/test_generate.py), two writers on one folder (test_locks.py)."""
 
@@ -102,3 +103,55 @@ def test_a_run_killed_at_random_steps_resumes_to_the_uninterrupted_result(tmp_pa
     a, b = load_tokenizer(killed).params, load_tokenizer(whole).params
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+DATA_ARGS = [
+    "preset=default",
+    "what=demos",
+    "variants=A",
+    "batch=1",  # one world: the episodes end one after another
+    "chunk=16",
+    "demos.singles_per_variant=3",
+    "demos.chains_per_variant=0",
+    "progress=false",
+]
+
+
+def _written(out: Path) -> int:
+    folder = out / "demos_default.partial" / "episodes"
+    try:
+        return sum(1 for p in folder.iterdir() if not p.name.startswith("."))
+    except FileNotFoundError:
+        return 0
+
+
+@pytest.mark.slow
+def test_a_generation_killed_mid_write_resumes_to_the_uninterrupted_dataset(tmp_path):
+    """make_data SIGKILLed once an episode is on disk (not at a Python exception, as
+    tests/data/test_generate.py crashes it): the same command resumes and the dataset equals an
+    uninterrupted one's, episode for episode (sources in order, the content fingerprint)."""
+    from gr2jax.data import open_dataset
+
+    env = _env(tmp_path)
+    cmd = [sys.executable, str(REPO / "experiments" / "make_data.py"), *DATA_ARGS]
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run([*cmd, f"out={whole}"], env=env, check=True, capture_output=True)
+    proc = subprocess.Popen(
+        [*cmd, f"out={killed}"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    t0 = time.monotonic()
+    try:
+        while proc.poll() is None and _written(killed) < 1:
+            assert time.monotonic() - t0 < 300, "no episode written in 300 s"
+            time.sleep(0.05)
+        assert proc.poll() is None, "the generation had finished before its kill"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert not (killed / "demos_default").exists()  # still the partial write
+    done = subprocess.run([*cmd, f"out={killed}"], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    a, b = open_dataset(killed / "demos_default"), open_dataset(whole / "demos_default")
+    assert len(a) == len(b) == 3
+    assert [a.record(i)["source"] for i in range(3)] == [b.record(i)["source"] for i in range(3)]
+    assert a.meta["fingerprint"] == b.meta["fingerprint"]
