@@ -7,30 +7,31 @@ gr2jax/model/export.py `export_params` does the work (what is written: its docst
 status 2: a wrong path or option.
 """
 
+import dataclasses
 import sys
+from typing import Literal
 
 import gr2jax  # noqa: F401  (XLA flags before jax work)
-from gr2jax.config import ConfigError, key_value_pairs, parse_value
-from gr2jax.errors import report_errors
-from gr2jax.model.export import DTYPES, export_params
+from gr2jax import cli
+from gr2jax.model.export import export_params
 
-KEYS = {"run": str, "out": str, "dtype": str}
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    run: str = ""  # the GR-2 run (or step dir) to export (required)
+    out: str = ""  # the export's folder, outside the run (required)
+    dtype: Literal["bfloat16", "float32"] = "bfloat16"  # the stored parameters' dtype
+
+
+def run(o: Options) -> int:
+    path = export_params(o.run, o.out, o.dtype)
+    size = sum(f.stat().st_size for f in path.iterdir())
+    print(f"exported {path} ({size / 1e6:.1f} MB, {o.dtype})")
+    return 0
 
 
 def main(argv: list[str]) -> int:
-    def run() -> int:
-        args = {"dtype": DTYPES[0]}
-        for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
-            args[key] = parse_value(text, KEYS[key], where=key)
-        missing = [k for k in ("run", "out") if k not in args]
-        if missing:
-            raise ConfigError(f"missing {', '.join(f'{k}=...' for k in missing)}")
-        path = export_params(args["run"], args["out"], args["dtype"])
-        size = sum(f.stat().st_size for f in path.iterdir())
-        print(f"exported {path} ({size / 1e6:.1f} MB, {args['dtype']})")
-        return 0
-
-    return report_errors("export", run)
+    return cli.main("export_policy", __doc__, Options(), run, argv, required=("run", "out"))
 
 
 if __name__ == "__main__":

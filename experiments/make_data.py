@@ -18,68 +18,68 @@ Exit status 2: an option or path that is wrong (the message says what was expect
 successful rollout to write.
 """
 
+import dataclasses
 import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, parse_value
+from gr2jax import cli
+from gr2jax.config import ConfigError, describe_fields
 from gr2jax.data.generate import DataConfig, get_data_config, make_data, with_demo_count
-from gr2jax.errors import report_errors
-
-KEYS = {
-    "preset": str,
-    "out": str,
-    "what": tuple[str, ...],
-    "overwrite": bool,
-    "progress": bool,
-    "demos": int,
-    "tokenizer": str,
-}
-DEFAULTS = {
-    "preset": "default",
-    "out": "data",
-    "what": ("demos", "video"),
-    "overwrite": False,
-    "progress": True,
-    "tokenizer": "",
-}
 
 
-def parse(argv: list[str]) -> tuple[dict, DataConfig]:
-    """(script arguments, DataConfig); every key not in KEYS is a DataConfig override."""
-    args, overrides = dict(DEFAULTS), []
-    for item in argv:
-        if item in ("-h", "--help"):
-            print(__doc__)
-            sys.exit(0)
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ConfigError(f"argument {item!r}: expected key=value")
-        if key in KEYS:
-            args[key] = parse_value(text, KEYS[key], where=key)
-        else:
-            overrides.append(item)
-    bad = [w for w in args["what"] if w not in ("demos", "video")]
-    if bad or not args["what"]:
-        raise ConfigError(f"what={','.join(args['what'])}: expected demos and/or video")
-    cfg = get_data_config(args["preset"], overrides)
-    if "demos" in args:  # a size: about N demonstrations, split as demo_counts says
-        cfg = with_demo_count(cfg, args["demos"])
-    return args, cfg
+@dataclasses.dataclass(frozen=True)
+class Options:
+    preset: str = "default"  # the DataConfig preset: default (a CPU's minutes) or large (GPU)
+    out: str = "data"  # writes <out>/demos_<preset>/ and <out>/video_<preset>/
+    what: tuple[str, ...] = ("demos", "video")
+    overwrite: bool = False  # regenerate a finished dataset of the same config hash
+    progress: bool = True  # a progress bar (false: a plain line every 30 s)
+    demos: int | None = None  # about N demonstrations (80% singles, 20% from 5-task chains)
+    # A tokenizer checkpoint: every frame encoded in the same pass, each dataset's token store
+    # written beside it ("" = none)
+    tokenizer: str = ""
+
+    def __post_init__(self):
+        bad = [w for w in self.what if w not in ("demos", "video")]
+        if bad or not self.what:
+            raise ConfigError(f"what={','.join(self.what)}: expected demos and/or video")
+
+
+def parse(argv: list[str]) -> tuple[Options, DataConfig]:
+    """(the program's options, the DataConfig); every other key is a DataConfig override."""
+    args, overrides = cli.parse(Options(), argv, rest=True)
+    return args, data_config(args, overrides)
+
+
+def data_config(args: Options, overrides: list[str]) -> DataConfig:
+    cfg = get_data_config(args.preset, overrides)
+    if args.demos is not None:  # a size: about N demonstrations, split as demo_counts says
+        cfg = with_demo_count(cfg, args.demos)
+    return cfg
+
+
+def config_help(argv) -> str:
+    preset = next((a.partition("=")[2] for a in argv if a.startswith("preset=")), "default")
+    keys = describe_fields(get_data_config(preset, []))
+    return f"DataConfig keys (preset {preset!r}, dotted for demos./video.):\n{keys}"
 
 
 def main(argv: list[str]) -> int:
-    return report_errors("make_data", lambda: run(*parse(argv)))
+    def job(args: Options, overrides: list[str]) -> int:
+        return run(args, data_config(args, overrides))
+
+    return cli.main("make_data", __doc__, Options(), job, argv, rest=True, config_help=config_help)
 
 
-def run(args: dict, cfg: DataConfig) -> int:
+def run(args: Options, cfg: DataConfig) -> int:
     results = make_data(
         cfg,
-        args["out"],
-        preset=args["preset"],
-        what=args["what"],
-        overwrite=args["overwrite"],
-        progress=args["progress"],
-        tokenizer=args["tokenizer"] or None,
+        args.out,
+        preset=args.preset,
+        what=args.what,
+        overwrite=args.overwrite,
+        progress=args.progress,
+        tokenizer=args.tokenizer or None,
     )
     for what, r in results.items():
         state = "existing (skipped)" if r.skipped else f"written in {r.seconds:.0f} s"

@@ -9,54 +9,41 @@ directory renamed into place at the end. Exit status 2: an option, path, dataset
 checkpoint that is wrong (the message says what was expected).
 """
 
+import dataclasses
 import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, key_value_pairs, parse_value
-from gr2jax.errors import report_errors
+from gr2jax import cli
+from gr2jax.config import ConfigError
 from gr2jax.tokenizer.checkpoints import load_tokenizer
 from gr2jax.tokenizer.store import tokenize_dataset
 
-KEYS = {
-    "data": str,
-    "checkpoint": str,
-    "out": str,
-    "views": tuple[str, ...],
-    "batch": int,
-    "overwrite": bool,
-    "dtype": str | None,
-}
-REQUIRED = ("data", "checkpoint", "out")
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    data: str = ""  # the dataset (a store dir, or frames.npz) (required)
+    checkpoint: str = ""  # the tokenizer run or export (required)
+    out: str = ""  # the token store's folder (required)
+    views: tuple[str, ...] = ()  # () = every view the tokenizer knows
+    batch: int = 256  # frames per encode call
+    overwrite: bool = False  # replace an existing store at out
+    dtype: str | None = None  # the tokenizer's compute dtype (None: as saved)
+
+    def __post_init__(self):
+        if self.batch < 1:
+            raise ConfigError(f"batch={self.batch} must be >= 1 (frames per encode call)")
 
 
-def parse(argv: list[str]) -> dict:
-    args = {"views": (), "batch": 256, "overwrite": False, "dtype": None}
-    for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
-        args[key] = parse_value(text, KEYS[key], where=key)
-    missing = [k for k in REQUIRED if k not in args]
-    if missing:
-        raise ConfigError(f"missing {', '.join(f'{k}=...' for k in missing)}")
-    if args["batch"] < 1:
-        raise ConfigError(f"batch={args['batch']} must be >= 1 (frames per encode call)")
-    return args
+def run(o: Options) -> int:
+    tok = load_tokenizer(o.checkpoint, dtype=o.dtype)
+    out = tokenize_dataset(o.data, tok, o.out, views=o.views, batch=o.batch, overwrite=o.overwrite)
+    print(f"token store: {out} (tokenizer step {tok.step})")
+    return 0
 
 
 def main(argv: list[str]) -> int:
-    return report_errors("tokenize_dataset", lambda: run(parse(argv)))
-
-
-def run(args: dict) -> int:
-    tok = load_tokenizer(args["checkpoint"], dtype=args["dtype"])
-    out = tokenize_dataset(
-        args["data"],
-        tok,
-        args["out"],
-        views=args["views"],
-        batch=args["batch"],
-        overwrite=args["overwrite"],
-    )
-    print(f"token store: {out} (tokenizer step {tok.step})")
-    return 0
+    required = ("data", "checkpoint", "out")
+    return cli.main("tokenize_dataset", __doc__, Options(), run, argv, required=required)
 
 
 if __name__ == "__main__":

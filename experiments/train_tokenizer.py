@@ -9,51 +9,73 @@
 Keys are the fields of gr2jax.tokenizer.config.TokenizerTrainConfig (model.* for the
 TokenizerConfig); presets: tiny, default (16 x 16 codes per 64 x 64 frame; f4 is its old
 name), default_gan, f8 (8 x 8 codes).
-Extra keys: stop_at=N (stop after step N), max_seconds=S (stop with a checkpoint after S
-seconds; exit status 75, run again to resume), report_on_pause=1 (a paused run still writes its
-report at the step it reached).
+Its own keys: stop_at, max_seconds, report_on_pause (-h lists them, and the config's).
 Exit status 2: an option, path, dataset or checkpoint that is wrong (the message says what was
 expected); 1: a loss or state gone non-finite (the last good checkpoint is kept).
 """
 
+import dataclasses
 import json
 import sys
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, apply_overrides, get_preset, parse_value, preset_names
-from gr2jax.errors import PAUSED_EXIT_STATUS, report_errors
+from gr2jax import cli
+from gr2jax.config import ConfigError, apply_overrides, describe_fields, get_preset, preset_names
+from gr2jax.errors import PAUSED_EXIT_STATUS
 from gr2jax.tokenizer.train import train
 
 
+@dataclasses.dataclass(frozen=True)
+class Options:
+    preset: str = "default"  # the TokenizerTrainConfig preset (tiny, default, default_gan, f8)
+    stop_at: int | None = None  # stop after this step (a checkpoint; rerun to go on)
+    # Stop with a checkpoint after this many seconds (exit status 75; rerun to resume)
+    max_seconds: float | None = None
+    report_on_pause: bool = False  # a paused run still writes its report at the step it reached
+
+    def __post_init__(self):
+        if self.max_seconds is not None and self.max_seconds <= 0:
+            raise ConfigError(f"max_seconds must be > 0, got {self.max_seconds}")
+
+
 def parse(argv: list[str]):
-    preset, stop_at, max_seconds, overrides = "default", None, None, []
-    report_on_pause = False
-    for arg in argv:
-        if arg in ("-h", "--help"):
-            print(__doc__)
-            sys.exit(0)
-        if arg.startswith("preset="):
-            preset = arg.split("=", 1)[1]
-        elif arg.startswith("stop_at="):
-            stop_at = parse_value(arg.split("=", 1)[1], int, where="stop_at")
-        elif arg.startswith("report_on_pause="):
-            report_on_pause = parse_value(arg.split("=", 1)[1], bool, where="report_on_pause")
-        elif arg.startswith("max_seconds="):
-            max_seconds = parse_value(arg.split("=", 1)[1], float, where="max_seconds")
-            if max_seconds <= 0:
-                raise ConfigError(f"max_seconds must be > 0, got {max_seconds}")
-        else:
-            overrides.append(arg)
-    if preset not in preset_names("tokenizer_train"):
+    """(the TokenizerTrainConfig, train()'s options); the other keys override the config."""
+    o, overrides = cli.parse(Options(), argv, rest=True)
+    return training_config(o, overrides), _train_options(o)
+
+
+def training_config(o: Options, overrides: list[str]):
+    if o.preset not in preset_names("tokenizer_train"):
         raise ConfigError(
-            f"unknown preset {preset!r}; choose one of {', '.join(preset_names('tokenizer_train'))}"
+            f"unknown preset {o.preset!r}; choose one of "
+            f"{', '.join(preset_names('tokenizer_train'))}"
         )
-    cfg = apply_overrides(get_preset("tokenizer_train", preset), overrides)
-    return cfg, {"stop_at": stop_at, "max_seconds": max_seconds, "report_on_pause": report_on_pause}
+    return apply_overrides(get_preset("tokenizer_train", o.preset), overrides)
+
+
+def _train_options(o: Options) -> dict:
+    return {
+        "stop_at": o.stop_at,
+        "max_seconds": o.max_seconds,
+        "report_on_pause": o.report_on_pause,
+    }
+
+
+def config_help(argv) -> str:
+    import gr2jax.tokenizer.config  # noqa: F401  (registers the presets)
+
+    preset = next((a.partition("=")[2] for a in argv if a.startswith("preset=")), "default")
+    keys = describe_fields(get_preset("tokenizer_train", preset))
+    return f"TokenizerTrainConfig keys (preset {preset!r}):\n{keys}"
 
 
 def main(argv: list[str]) -> int:
-    return report_errors("train_tokenizer", lambda: run(*parse(argv)))
+    def job(o: Options, overrides: list[str]) -> int:
+        return run(training_config(o, overrides), _train_options(o))
+
+    return cli.main(
+        "train_tokenizer", __doc__, Options(), job, argv, rest=True, config_help=config_help
+    )
 
 
 def run(cfg, options: dict) -> int:

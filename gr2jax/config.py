@@ -190,9 +190,9 @@ def parse_value(text: str, tp, *, where: str) -> Any:
                 return parse_value(text, arg, where=where)
             except ConfigError:
                 continue
-        raise ConfigError(
-            f"{where}: cannot read {text!r} as {' or '.join(_describe(a) for a in args)}"
-        )
+        kinds = " or ".join(_describe(a) for a in args if a is not type(None))
+        none = " (or none)" if type(None) in args else ""
+        raise ConfigError(f"{where}: cannot read {text!r} as {kinds}{none}")
     if origin is Literal:
         for choice in args:
             if str(choice) == text:

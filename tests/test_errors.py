@@ -73,7 +73,7 @@ def test_every_cli_refuses_an_unknown_option_in_one_line(name, capsys):
 
 def test_cli_messages_for_bad_values(capsys):
     assert load_cli("train_tokenizer").main(["stop_at=soon"]) == 2
-    assert "stop_at: 'soon' is not a valid int" in capsys.readouterr().err
+    assert "stop_at: cannot read 'soon' as int (or none)" in capsys.readouterr().err
     # Caught when the rule is built, before any environment is compiled.
     assert load_cli("eval_sim").main(["exec=chunk:x"]) == 2
     assert "execution rule 'chunk:x'; expected first, chunk:M" in capsys.readouterr().err

@@ -209,7 +209,7 @@ def test_cli_parses_keys_and_overrides(tmp_path, capsys):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     args, cfg = mod.parse(["preset=default", "out=/tmp/x", "what=demos", "batch=2"])
-    assert args["out"] == "/tmp/x" and args["what"] == ("demos",) and cfg.batch == 2
+    assert args.out == "/tmp/x" and args.what == ("demos",) and cfg.batch == 2
     with pytest.raises(ConfigError, match="what=pictures: expected demos and/or video"):
         mod.parse(["what=pictures"])
     # A dataset that would plan no rollout is refused (exit 2) before any compile or write.
