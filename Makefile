@@ -31,7 +31,7 @@ help:
 	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
 	@echo "make one-lease  data -> codes -> GR-2 from scratch -> CALVIN on D in one GPU lease (ARGS=\"scale=cpu\" on a CPU)"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
-	@echo "make embeddings rebuild the instruction-embedding table (ARGS=\"--check\" or --add TEXT)"
+	@echo "make embeddings rebuild the instruction-embedding table (ARGS=\"check=true\" or add=TEXT)"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
 	@echo "make test-slow  run the slow tests too"
 	@echo "make lint       ruff check + format check"

@@ -35,75 +35,54 @@ option, path or checkpoint that is wrong (the message says what was expected); 7
 max_seconds (the finished parts are kept).
 """
 
-from __future__ import annotations
-
+import dataclasses
 import sys
 import time
 import typing
 from pathlib import Path
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
-from gr2jax.config import ConfigError, TransformerConfig, key_value_pairs, parse_value
-from gr2jax.errors import report_errors
+from gr2jax import cli
+from gr2jax.config import ConfigError, TransformerConfig
 
 # The policy this repository ships (issue 38, under checkpoint.SHIPPED_DIR): what policy=gr2
 # evaluates without ckpt=.
 SHIPPED_POLICY = "gr2_calvin_abcd"
-KEYS = {
-    "policy": str,
-    "ckpt": str,
-    "tokenizer": str,
-    "n": int,
-    "variant": str,
-    "chunk_steps": int,
-    "out": str,
-    "record": int,
-    "exec": str,
-    "max_steps": int,
-    "seed": int,
-    "progress": bool,
-    "dtype": str,
-    "attention": str,
-    "policy_batch": int,
-    "wall_contacts": bool,
-    "worlds": int,
-    "stream": bool,
-    "max_seconds": float,
-}
 POLICIES = ("expert", "random", "gr2")
 BACKBONE_KEYS = ("dtype", "attention")  # GR-2 inference overrides of TransformerConfig fields
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    policy: str = ""  # expert, random or gr2 ("": the expert where the tree has it, else random)
+    ckpt: str = ""  # a GR-2 fine-tuning run or step dir (implies policy=gr2)
+    tokenizer: str = ""  # a GR-2 policy's tokenizer ("": the one its checkpoint records)
+    n: int = 8  # the first n of CALVIN's evaluation list for n (1000: the benchmark)
+    variant: str = "D"
+    chunk_steps: int = 60  # control steps per jitted call
+    out: str = ""  # "": runs/eval/<policy>[_<run>]_<variant>_n<n>
+    record: int = 0  # sequences (the first ones) recorded into out/recording.rrd
+    exec: str = "first"  # first | chunk:M | stride:M | ensemble[:COEF]
+    max_steps: int = 360  # control steps per subtask (CALVIN's 360)
+    seed: int = 0
+    progress: bool = True
+    dtype: str = ""  # GR-2 inference override of the backbone's dtype ("": as trained)
+    attention: str = ""  # GR-2 inference override: xla or cudnn ("": as trained)
+    policy_batch: int = 256  # worlds per GR-2 transformer pass (0: all at once)
+    wall_contacts: bool = False  # blocks also collide with the drawer walls and door
+    worlds: int = 0  # sequences run as parallel worlds at once (0: all n)
+    stream: bool = False  # with worlds < n: stream the sequences through the worlds
+    max_seconds: float = 0.0  # do not start a part that would end past this (0: no limit)
 
 
 def parse(argv: list[str]) -> dict:
     from gr2jax.eval.policies import experts_available
 
-    args = {
-        "policy": "expert" if experts_available() else "random",
-        "ckpt": "",
-        "tokenizer": "",
-        "n": 8,
-        "variant": "D",
-        "chunk_steps": 60,
-        "out": "",
-        "record": 0,
-        "exec": "first",
-        "max_steps": 360,
-        "seed": 0,
-        "progress": True,
-        "dtype": "",
-        "attention": "",
-        "policy_batch": 256,
-        "wall_contacts": False,
-        "worlds": 0,
-        "stream": False,
-        "max_seconds": 0.0,
-    }
-    given = set()
-    for key, text in key_value_pairs(argv, KEYS, doc=__doc__):
-        if text == "" and key in ("ckpt", "tokenizer", "out", *BACKBONE_KEYS):
-            continue  # `make eval-sim CKPT=` passes an empty value: keep the default
-        args[key] = parse_value(text, KEYS[key], where=key)
-        given.add(key)
+    options, _ = cli.parse(Options(), argv)
+    args = dataclasses.asdict(options)
+    args["policy"] = args["policy"] or ("expert" if experts_available() else "random")
+    # `make eval-sim CKPT=` passes an empty value: that keeps the default, as if not given
+    given = {k for k, sep, text in (a.partition("=") for a in argv) if sep and text != ""}
     if "ckpt" in given and "policy" not in given:
         args["policy"] = "gr2"  # a checkpoint is a GR-2 policy's
     if args["policy"] not in POLICIES:
@@ -211,7 +190,8 @@ def build(args: dict):
 
 
 def main(argv: list[str]) -> int:
-    return report_errors("eval_sim", lambda: run(parse(argv)))
+    # parse() reads argv itself: its checks depend on which keys were given, not only on values
+    return cli.main("eval_sim", __doc__, Options(), lambda _: run(parse(argv)), argv)
 
 
 def run(args: dict) -> int:

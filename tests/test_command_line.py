@@ -51,6 +51,8 @@ def _program(name):
         ("tokenize_dataset", "batch=256  (int)"),
         ("make_data", "demos=None  (int | None)"),
         ("train_tokenizer", "stop_at=None  (int | None)"),
+        ("eval_sim", "worlds=0  (int)"),
+        ("instruction_table", "check=false  (bool)"),
     ],
 )
 def test_every_program_lists_its_options_with_types(name, line, capsys):

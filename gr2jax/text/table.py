@@ -5,7 +5,7 @@ every instruction the simulated world uses (the training paraphrases and the hel
 phrasing of the 34 tasks, and the generic caption of unlabelled video) are committed once:
 
     python experiments/instruction_table.py          # rebuild the table (checkpoints/)
-    python experiments/instruction_table.py --check  # against the encoder (exit 1 if off)
+    python experiments/instruction_table.py check=true  # against the encoder (exit 1 if off)
 
 File layout (safetensors): tensor ``embeddings`` float32 [N, 384] (unit rows, the order of
 ``texts``); metadata ``format``, ``texts`` (JSON list), ``text_sha256`` (JSON list, the sha256

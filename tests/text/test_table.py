@@ -87,7 +87,10 @@ def test_damaged_tables_are_refused_with_the_rebuild_command(tmp_path):
 
 def test_cli_check_and_bad_argument(capsys, script):
     cli = script("experiments/instruction_table.py")
-    assert cli.main(["--check"]) == 0
+    assert cli.main(["check=true"]) == 0
     assert "largest difference" in capsys.readouterr().out
-    assert cli.main(["--frobnicate"]) == 2
-    assert "unknown argument" in capsys.readouterr().err
+    assert cli.main(["--check"]) == 0  # the flag it took before key=value options
+    assert "largest difference" in capsys.readouterr().out
+    assert cli.main(["frobnicate=1"]) == 2
+    assert "unknown option 'frobnicate'" in capsys.readouterr().err
+    assert cli._key_values(["add=a, b", "--add", "c", "out=t"]) == (["out=t"], ("a, b", "c"))
