@@ -69,3 +69,20 @@ def test_checkpoints_saved_before_the_checksums_still_load(tmp_path, capsys):
     checkpoint.restore(step)
     err = capsys.readouterr().err
     assert err.count("saved before checkpoints recorded checksums (format 1)") == 1
+
+
+def test_a_save_fsyncs_its_arrays_its_meta_and_the_run_dir(tmp_path, monkeypatch):
+    """What a power cut after save() returns cannot lose: every arrays file and meta.json are
+    on disk before the step dir is renamed into place, and the rename itself (the run dir)."""
+    synced, real_fsync = [], checkpoint._fsync
+    monkeypatch.setattr(checkpoint, "_fsync", lambda p: (synced.append(p), real_fsync(p)))
+    calls, real_os_fsync = [], checkpoint.os.fsync
+    monkeypatch.setattr(checkpoint.os, "fsync", lambda fd: (calls.append(fd), real_os_fsync(fd)))
+    state = {"params": {f"w{i}": np.full((300, 300), i, np.float32) for i in range(3)}}
+    step = checkpoint.save(tmp_path, 7, state, max_shard_bytes=400_000)  # three shards
+    shards = checkpoint.array_files(step)
+    assert len(shards) == 3
+    names = [p.name for p in synced]
+    assert sorted(n for n in names if n.startswith("arrays")) == sorted(f.name for f in shards)
+    assert synced[-1] == tmp_path  # the run dir, after the rename
+    assert len(calls) >= len(shards) + 2  # the shards, meta.json and the run dir

@@ -345,6 +345,12 @@ def _save(path, arr):
     np.save(path, arr)
 
 
+def _nan_at(path, step):
+    a = np.load(path)
+    a[step, 0] = np.nan
+    np.save(path, a)
+
+
 @pytest.mark.parametrize(
     "corrupt, field, text",
     [
@@ -385,6 +391,17 @@ def _save(path, arr):
             "instruction",
             "an empty text",
         ),
+        (lambda d: _nan_at(d / "robot_obs.npy", 3), "robot_obs", "NaN or Inf at step 3"),
+        (lambda d: _nan_at(d / "scene_obs.npy", 0), "scene_obs", "NaN or Inf at step 0"),
+        (  # a lone surrogate, as bytes decoded with errors="surrogateescape" leave it
+            lambda d: (d / "episode.json").write_text(
+                json.dumps(
+                    {"length": 9, "instruction": "dr\udce4wer", "task": "b", "success": True}
+                )
+            ),
+            "instruction",
+            "is not UTF-8",
+        ),
         (lambda d: (d / "robot_obs.npy").write_bytes(b"garbage"), "robot_obs", "unreadable"),
         (
             lambda d: (d / "episode.json").write_text(
@@ -421,6 +438,8 @@ def test_missing_episode_folder(written):
         (lambda e: e["frames"].pop("gripper"), "frames.gripper"),
         (lambda e: e["frames"].update(side=e["frames"]["static"]), "frames"),
         (lambda e: e["actions"].__setitem__((0, 0), np.nan), "actions"),
+        (lambda e: e["robot_obs"].__setitem__((2, 1), np.inf), "robot_obs"),
+        (lambda e: e["scene_obs"].__setitem__((0, 0), np.nan), "scene_obs"),
         (lambda e: e.update(actions=e["actions"][:-1]), "actions"),
         (lambda e: e.update(robot_obs=e["robot_obs"].astype(np.int32)), "robot_obs"),
         (lambda e: e.update(task=None), "task"),
