@@ -520,19 +520,17 @@ def _with_on_device(
     return {**rec, **{k: v for k, v in out.items() if k != "rgb"}}
 
 
-def _row_index(
-    keep: Sequence[bool], size: int | None = None
-) -> tuple[np.ndarray | None, np.ndarray]:
-    """(index, row_of) for gathering the rows in `keep`: index int32 [R], padded to `size` or
-    else to a power of two (a few gather programs serve every count; None where every row is
-    kept), and row_of int32 [B], each world's row in the gathered array (-1 for none)."""
+def _row_index(keep: Sequence[bool]) -> tuple[np.ndarray | None, np.ndarray]:
+    """(index, row_of) for gathering the rows in `keep`: index int32 [R], padded to a power of
+    two (a few gather programs serve every count; None where every row is kept), and row_of
+    int32 [B], each world's row in the gathered array (-1 for none)."""
     keep = np.asarray(keep, bool)
     if keep.all():
         return None, np.arange(len(keep), dtype=np.int32)
     rows = np.nonzero(keep)[0]
     row_of = np.full(len(keep), -1, np.int32)
     row_of[rows] = np.arange(len(rows), dtype=np.int32)
-    index = np.zeros(size or 1 << max(len(rows) - 1, 0).bit_length(), np.int32)
+    index = np.zeros(1 << max(len(rows) - 1, 0).bit_length(), np.int32)
     index[: len(rows)] = rows
     return index, row_of
 
