@@ -7,11 +7,9 @@ Phases of one refill loop (gr2jax/rollout/engine.py run_rollouts): reset + merge
 worlds, the jitted chunk (device), copying its records to the host, and the host's cutting of
 them into episodes (_Track.add). Then each per-step piece of the chunk alone, vmapped over the
 same worlds: observe (render both cameras), the expert's act, the oracle's task_state, env.step.
-The expert acts from the state, so the chunk keeps what the cameras read and the frames are
-drawn after it, for the live steps only. With tokenizer=, each chunk's live frames are drawn
-and encoded on the device in packs (`encode_s`, as make_data tokenizer= does it; then the last
-chunk again with other pack sizes and the views merged, and drawn alone: `render_live_s`) and
-only the frames=sample rollouts' frames are copied to the host.
+With tokenizer=, each chunk's live frames are encoded on the device in packs (`encode_s`,
+as make_data tokenizer= does it; then the last chunk again with other pack sizes and the views
+merged) and only the frames=sample rollouts' frames are copied to the host.
 """
 
 from __future__ import annotations
@@ -72,7 +70,6 @@ def main(argv):
     t_build = time.perf_counter() - t0
     rows = []
     worlds = None
-    draw = runner.render_rows  # the expert acts from the state: frames are drawn after a chunk
     for i in range(args["chunks"]):
         t0 = time.perf_counter()
         if worlds is None:
@@ -85,9 +82,9 @@ def main(argv):
         raw = rec  # the last chunk's frames: the encoder variants below are timed on them
         live = int(np.asarray(rec["live"]).sum())
         if encode is not None:
-            rec = jax.block_until_ready(engine._with_on_device(rec, encode, live, render=draw))
+            rec = jax.block_until_ready(engine._with_on_device(rec, encode, live))
         t_enc = time.perf_counter()
-        rec = jax.device_get(engine._with_wanted_frames(rec, wants, draw))
+        rec = jax.device_get(engine._with_wanted_frames(rec, wants))
         t3 = time.perf_counter()
         finished = sum(bool(t.add(rec, j)) for j, t in enumerate(tracks) if not t.finished)
         t4 = time.perf_counter()
@@ -142,22 +139,19 @@ def main(argv):
         # The same chunk's live frames encoded with other batchings (packs per chunk, the views
         # in one call): the codes are the same, only the time may differ.
         n_live = int(np.asarray(raw["live"]).sum())
-        base = jax.device_get(engine._with_on_device(raw, encode, n_live, render=draw)["codes"])
+        base = jax.device_get(engine._with_on_device(raw, encode, n_live)["codes"])
         variants = {}
         for packs in (8, 16, 32):
             for merge in (False, True) if tok.cfg.shared_views else (False,):
                 fn = gen.frame_encoder(tok, views, merge_views=merge)
-                secs, out = _timed(engine._with_on_device, raw, fn, n_live, packs, draw, reps=reps)
+                run = lambda r, fn=fn, packs=packs: engine._with_on_device(r, fn, n_live, packs)  # noqa: E731
+                secs, out = _timed(run, raw, reps=reps)
                 same = np.mean([np.mean(np.asarray(out["codes"][v]) == base[v]) for v in views])
                 variants[f"packs{packs}_merge{int(merge)}"] = {
                     "s": secs,
                     "codes_equal": float(same),
                 }
         pieces["encode_variants"] = variants
-        if draw is not None:  # the live steps' frames drawn alone (the encode_s rows include it)
-            first = lambda f: {"px": jax.tree.map(lambda x: x[:, 0, 0], f)}  # noqa: E731
-            run = lambda r: engine._with_on_device(r, first, n_live, render=draw)  # noqa: E731
-            pieces["render_live_s"], _ = _timed(run, raw, reps=reps)
     device = jax.devices()[0]
     report = {
         "device": f"{device.platform}:{device.device_kind}",

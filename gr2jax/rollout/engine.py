@@ -8,9 +8,7 @@ TaskState it began from, the clip or video segment's first TaskState, step count
 rollout's own parameters (`SlotParams`: its task list, action noise, perturbations, limits);
 the policy's carry rides beside the slots, batched over worlds (`Worlds`). One control step:
 
-1. per world: observe (render both cameras, or, for a policy that acts from the state alone,
-   keep what they would read: `Runner.render_rows` draws those steps after the chunk, in
-   bulk, only the steps something reads), check the current subtask's oracle against its
+1. per world: observe (render both cameras), check the current subtask's oracle against its
    start, time out an attempt (step limit, or the policy finished without success for a grace
    period), move on to the next subtask;
 2. for the whole batch: the policy's history is cleared where a subtask begins, then it acts
@@ -105,7 +103,6 @@ class Checked(NamedTuple):
     j: jax.Array
     task: jax.Array  # the subtask the policy attempts from this step
     start: Any
-    view: Any = None  # env.RenderInputs, where the cameras render after the chunk
 
 
 class Runner:
@@ -151,12 +148,6 @@ class Runner:
         self.instruction_table = jnp.asarray(instruction_table, jnp.float32)
         self.cameras = {c.name: [c.height, c.width] for c in self.env_config.cameras}
         self._sim_env, self._render, self._tasks = sim_env, render, tasks
-        # A policy that acts from the state alone (the scripted experts) needs no frames inside
-        # the scan: the step keeps the few kB its cameras read, and the frames of the steps
-        # that are kept are drawn after the chunk (run_rollouts). At 2,048 worlds the two
-        # cameras were ~19 of ~21 us a world-step, spent on finished and empty worlds too.
-        self.renders_later = not policy.needs_images
-        self.render_rows = jax.jit(self._render_rows) if self.renders_later else None
         self.reset = jax.jit(jax.vmap(self._reset_one))
         self.begin = jax.jit(self._begin)
         self.refill = jax.jit(self._refill)
@@ -166,12 +157,6 @@ class Runner:
     def chunk(self, worlds: Worlds) -> tuple[Worlds, dict]:
         """`shape.chunk` control steps of every world -> (worlds, records [B, chunk, ...])."""
         return self._chunk_fn(self.params, self.instruction_table, worlds)
-
-    def _render_rows(self, views):
-        """env.RenderInputs with leaves [N, ...] -> {camera: uint8 [N, H, W, 3]}, rendered
-        `shape.batch` worlds at a time (the scan's own width: its memory, not N's)."""
-        draw = lambda v: {k: rgb for k, (rgb, _, _) in self.env.render_from(v).items()}  # noqa: E731
-        return jax.lax.map(draw, views, batch_size=self.shape.batch)
 
     @staticmethod
     def done(worlds: Worlds) -> jax.Array:
@@ -211,7 +196,7 @@ class Runner:
         """Observe, check the oracle, decide whether the current subtask ends here."""
         env, p, tasks = self.env, s.params, self._tasks
         live = ~s.done
-        obs = env.observe(s.env, images=not self.renders_later)
+        obs = env.observe(s.env)
         now = tasks.task_state(env, s.env)
         clip_len = jnp.maximum(p.clip_len, 1)
         fixed_cut = (p.clip_len > 0) & (s.t % clip_len == 0)
@@ -239,7 +224,6 @@ class Runner:
             j=j,
             task=p.tasks[jnp.minimum(j, last)],
             start=tree_where(advance, now, s.start),
-            view=env.render_inputs(s.env) if self.renders_later else None,
         )
 
     def _move(self, s: Slot, c: Checked, action, finished):
@@ -277,9 +261,8 @@ class Runner:
             key=key,
             params=p,
         )
-        frames = {"render": c.view} if self.renders_later else {"rgb": c.obs.rgb}
         record = {
-            **frames,
+            "rgb": c.obs.rgb,
             "robot_obs": c.obs.robot_obs,
             "scene_obs": c.obs.scene_obs,
             "actions": executed,
@@ -371,7 +354,6 @@ def run_rollouts(
     worker (host-bound), plus `chunks`, `world_chunks` (worlds holding a rollout, summed over
     chunks; `busy_per_chunk` lists them: the tail's shape) and `live_steps`."""
     batch = runner.shape.batch
-    render = getattr(runner, "render_rows", None)  # None: the frames come with the records
     queue = deque(plan)
     tracks: list[Any] = [None] * batch
     worlds = None
@@ -421,10 +403,9 @@ def run_rollouts(
             nonlocal previous
             rec, chunk_tracks, done, n_live = chunk
             if on_device is not None:
-                rec = _with_on_device(rec, on_device, n_live, on_device_packs, render)
-            if "rgb" in rec or "render" in rec:
-                wants = [_wants_frames(t) for t in chunk_tracks]
-                rec = _with_wanted_frames(rec, wants, render)
+                rec = _with_on_device(rec, on_device, n_live, on_device_packs)
+            if "rgb" in rec:
+                rec = _with_wanted_frames(rec, [_wants_frames(t) for t in chunk_tracks])
             for leaf in jax.tree.leaves(rec):
                 if isinstance(leaf, jax.Array):
                     leaf.copy_to_host_async()
@@ -515,11 +496,7 @@ def _scatter_pack(acc, out, index, start, size: int):
 
 
 def _with_on_device(
-    rec: dict,
-    on_device: Callable[[dict], dict],
-    n_live: int,
-    packs: int = ON_DEVICE_PACKS,
-    render: Callable[[Any], dict] | None = None,
+    rec: dict, on_device: Callable[[dict], dict], n_live: int, packs: int = ON_DEVICE_PACKS
 ) -> dict:
     """rec plus on_device's outputs for the live steps' frames, [B, chunk, ...] (zeros at the
     steps of finished or empty worlds, which no track reads).
@@ -527,18 +504,15 @@ def _with_on_device(
     on_device(frames {view: [P, ...]}) -> {name: tree of [P, ...]} runs on packs of P = B x
     chunk / packs live steps gathered from the chunk, as many packs as the live steps fill: a
     world that finishes early in a chunk, or an empty one in the tail, costs no encoding, and
-    one pack shape serves every chunk (one compile). render: the Runner's `render_rows`,
-    where the records hold what the cameras read (`render`) instead of frames: each pack is
-    rendered, then handed to on_device."""
+    one pack shape serves every chunk (one compile)."""
     live = rec["live"]
     b, t = live.shape
     size = -(-(b * t) // packs)
     index = _live_first(live)
-    source = rec["rgb"] if render is None else rec["render"]
+    frames = rec["rgb"]
     acc = None
     for start in range(0, max(n_live, 1), size):
-        pack = _gather_pack(source, index, start, size=size)
-        out = on_device(pack if render is None else render(pack))
+        out = on_device(_gather_pack(frames, index, start, size=size))
         if acc is None:
             acc = jax.tree.map(lambda o: jnp.zeros((b * t, *o.shape[1:]), o.dtype), out)
         acc = _scatter_pack(acc, out, index, start, size=size)
@@ -561,33 +535,12 @@ def _row_index(keep: Sequence[bool]) -> tuple[np.ndarray | None, np.ndarray]:
     return index, row_of
 
 
-def _with_wanted_frames(
-    rec: dict, wants: Sequence[bool | None], render: Callable[[Any], dict] | None = None
-) -> dict:
+def _with_wanted_frames(rec: dict, wants: Sequence[bool | None]) -> dict:
     """rec with `rgb` cut to the rows of the worlds that want frames (`rgb_row`: world -> row,
-    -1 for none; None: an empty world). render: the Runner's `render_rows`, where the records
-    hold what the cameras read (`render`, dropped here): only those rows are rendered."""
-    rest = {k: v for k, v in rec.items() if k not in ("rgb", "render")}
+    -1 for none; None: an empty world)."""
     if all(w is not False for w in wants):  # every rollout keeps its frames: no gather
-        index, row_of = None, np.arange(len(wants), dtype=np.int32)
-    else:
-        index, row_of = _row_index([bool(w) for w in wants])
+        return {**rec, "rgb_row": np.arange(len(wants), dtype=np.int32)}
+    index, row_of = _row_index([bool(w) for w in wants])
     if not (row_of >= 0).any():
-        return {**rest, "rgb": {}, "rgb_row": row_of}
-    if render is None:
-        rgb = rec["rgb"] if index is None else _rows(rec["rgb"], jnp.asarray(index))
-    else:
-        views = rec["render"] if index is None else _rows(rec["render"], jnp.asarray(index))
-        rgb = _unflatten(render(_flatten(views)), views)
-    return {**rest, "rgb": rgb, "rgb_row": row_of}
-
-
-@jax.jit
-def _flatten(tree):
-    return jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), tree)
-
-
-def _unflatten(frames: dict, like) -> dict:
-    """{view: [R * chunk, ...]} -> {view: [R, chunk, ...]}, shaped like `like`'s leaves."""
-    r, t = jax.tree.leaves(like)[0].shape[:2]
-    return jax.tree.map(lambda x: x.reshape((r, t, *x.shape[1:])), frames)
+        return {**{k: v for k, v in rec.items() if k != "rgb"}, "rgb": {}, "rgb_row": row_of}
+    return {**rec, "rgb": _rows(rec["rgb"], jnp.asarray(index)), "rgb_row": row_of}

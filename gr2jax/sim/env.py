@@ -153,21 +153,6 @@ class EnvState(NamedTuple):
     render_params: render.RenderParams
 
 
-class RenderInputs(NamedTuple):
-    """The part of a world's state its cameras read (`Env.render_inputs`): geom and camera
-    poses under mjx.Data's names (render_camera reads them from here as from mjx.Data), the
-    variant, the LED and bulb, the world's RenderParams."""
-
-    geom_xpos: jax.Array  # [G, 3]
-    geom_xmat: jax.Array  # [G, 3, 3]
-    cam_xpos: jax.Array  # [C, 3]
-    cam_xmat: jax.Array  # [C, 3, 3]
-    variant: jax.Array  # int32
-    led: jax.Array
-    lightbulb: jax.Array
-    render_params: render.RenderParams
-
-
 class Obs(NamedTuple):
     """rgb_* uint8 [H, W, 3], depth_* float32 [H, W], seg_* int32 [H, W] per camera (dicts keyed
     by camera name), robot_obs [15], scene_obs [24]."""
@@ -418,59 +403,36 @@ class Env:
             [d.qpos[idx.fixture_qpos], state.lightbulb[None], state.led[None], blocks]
         )
 
-    def render_inputs(self, state: EnvState) -> RenderInputs:
-        """What the cameras read from a world's state: a few kB, so a rollout can keep them
-        per step and render only the steps it needs, later and in bulk."""
-        d = state.data
-        return RenderInputs(
-            geom_xpos=d.geom_xpos,
-            geom_xmat=d.geom_xmat,
-            cam_xpos=d.cam_xpos,
-            cam_xmat=d.cam_xmat,
-            variant=state.variant,
-            led=state.led,
-            lightbulb=state.lightbulb,
-            render_params=state.render_params,
-        )
-
-    def render_from(self, inputs: RenderInputs):
-        """Per camera name: (rgb [H, W, 3] uint8, depth [H, W], seg [H, W]), from one world's
-        RenderInputs (`render_state(s)` is `render_from(render_inputs(s))`)."""
-        m = self.model_for(inputs.variant)
+    def render_state(self, state: EnvState):
+        """Per camera name: (rgb [H, W, 3] uint8, depth [H, W], seg [H, W])."""
+        m = self.model_for(state.variant)
         idx = self.index
         albedo = render.geom_albedo(m)
         led_rgb = jnp.where(
-            inputs.led > 0.5, jnp.array([0.2, 1.0, 0.25]), jnp.array([0.05, 0.22, 0.05])
+            state.led > 0.5, jnp.array([0.2, 1.0, 0.25]), jnp.array([0.05, 0.22, 0.05])
         )
         bulb_rgb = jnp.where(
-            inputs.lightbulb > 0.5, jnp.array([1.0, 0.92, 0.35]), jnp.array([0.35, 0.33, 0.2])
+            state.lightbulb > 0.5, jnp.array([1.0, 0.92, 0.35]), jnp.array([0.35, 0.33, 0.2])
         )
         albedo = albedo.at[idx.led_geom].set(led_rgb).at[idx.bulb_geom].set(bulb_rgb)
         emissive = jnp.zeros(self.model.ngeom)
-        emissive = emissive.at[idx.led_geom].set(inputs.led).at[idx.bulb_geom].set(inputs.lightbulb)
+        emissive = emissive.at[idx.led_geom].set(state.led).at[idx.bulb_geom].set(state.lightbulb)
         out = {}
         for cam_id, spec in zip(self.camera_ids, self.config.cameras, strict=True):
             out[spec.name] = render.render_camera(
                 m,
-                inputs,  # the poses render_camera reads, under mjx.Data's field names
+                state.data,
                 cam_id,
                 spec,
-                inputs.render_params,
+                state.render_params,
                 albedo=albedo,
                 emissive=emissive,
-                texture=self.textures[inputs.variant],
+                texture=self.textures[state.variant],
             )
         return out
 
-    def render_state(self, state: EnvState):
-        """Per camera name: (rgb [H, W, 3] uint8, depth [H, W], seg [H, W])."""
-        return self.render_from(self.render_inputs(state))
-
-    def observe(self, state: EnvState, images: bool = True) -> Obs:
-        """The observation; images=False (or EnvConfig.render_images=False) leaves the camera
-        dicts empty: a policy that acts from the state alone, whose rollout renders later from
-        `render_inputs`."""
-        images = self.render_state(state) if images and self.config.render_images else {}
+    def observe(self, state: EnvState) -> Obs:
+        images = self.render_state(state) if self.config.render_images else {}
         return Obs(
             rgb={k: v[0] for k, v in images.items()},
             depth={k: v[1] for k, v in images.items()},

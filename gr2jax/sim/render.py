@@ -185,8 +185,7 @@ def render_camera(
     emissive=None,
     texture=None,
 ):
-    """Render one camera of one world. d: mjx.Data, or anything with its geom_xpos, geom_xmat,
-    cam_xpos and cam_xmat (env.RenderInputs: a rollout that renders after the fact).
+    """Render one camera of one world.
 
     albedo [G, 3] overrides the model colours (e.g. LED on/off), emissive [G] in [0, 1] mixes in
     unshaded colour, texture [G, 3] = stripe (amplitude, cycles/m along local x, along local y).

@@ -613,34 +613,3 @@ def test_video_worlds_are_domain_randomised(runner):
     assert np.abs(np.asarray(rp.cam_pos_offset[0])).max() > 0
     assert np.all(np.asarray(rp.cam_pos_offset[1]) == 0)
     assert bool(slots.done[2]) and not bool(slots.done[0])  # empty slots start done
-
-
-def test_frames_rendered_after_the_chunk_are_each_steps_own(runner):
-    """A state-only policy's scan keeps what the cameras read (`render`), not frames; the
-    engine draws the kept worlds' frames after the chunk. Each must be the frame of its own
-    (world, step): the fresh world's render at step 0, its recorded poses' render later."""
-    from gr2jax.rollout import engine
-
-    cfg = tiny()
-    assert runner.renders_later and runner.render_rows is not None
-    plan = [_single(0, "lift_red_block_table"), _single(1, "lift_blue_block_table", "A")]
-    fresh = runner.reset(*gen.reset_inputs(cfg, plan + [None, None]))
-    worlds, rec = runner.chunk(runner.begin(fresh))
-    assert "rgb" not in rec and "render" in rec
-    out = engine._with_wanted_frames(rec, [False, True, None, None], runner.render_rows)
-    assert "render" not in out and list(out["rgb_row"]) == [-1, 0, -1, -1]
-    size = runner.shape.image_size
-    draw = jax.jit(runner.env.render_state)
-    first = draw(jax.tree.map(lambda x: x[1], fresh.env))
-    for view, frames in out["rgb"].items():
-        assert frames.shape[1:] == (runner.shape.chunk, size, size, 3)
-        np.testing.assert_array_equal(frames[0, 0], first[view][0])
-        assert not np.array_equal(frames[0, 0], frames[0, -1])  # the arm moved
-    one = jax.jit(runner.env.render_from)
-    for t in (5, runner.shape.chunk - 1):
-        drawn = one(jax.tree.map(lambda x, t=t: x[1, t], rec["render"]))
-        for view, frames in out["rgb"].items():
-            np.testing.assert_array_equal(frames[0, t], drawn[view][0])
-    every = engine._with_wanted_frames(rec, [True] * 4, runner.render_rows)["rgb"]
-    for view, frames in every.items():
-        np.testing.assert_array_equal(frames[1], out["rgb"][view][0])
