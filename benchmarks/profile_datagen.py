@@ -126,15 +126,16 @@ def main(argv):
         # out (0.03 instead of 3.0 GFLOP a frame on an H200).
         cost = one.lower(tok.params, frames).cost_analysis()
         cost = cost[0] if isinstance(cost, list) else cost
-        pieces["encode_gflop_per_frame"] = float(cost["flops"]) / b / 1e9
+        flops = (cost or {}).get("flops")  # None where jax gives no analysis (0.11 on a GPU)
+        gflop = float(flops) / b / 1e9 if flops else None
+        pieces["encode_gflop_per_frame"] = gflop
         pieces["encode_one_step_s"], _ = _timed(one, tok.params, frames, reps=reps)
         steady = [r for r in rows[1:]] or rows[:1]
         frames_encoded = np.mean([r["live_steps"] for r in steady]) * len(views)
         pieces["encode_tflop_per_s"] = (
-            pieces["encode_gflop_per_frame"]
-            * frames_encoded
-            / np.mean([r["encode_s"] for r in steady])
-            / 1e3
+            gflop * frames_encoded / np.mean([r["encode_s"] for r in steady]) / 1e3
+            if gflop
+            else None
         )
         # The same chunk's live frames encoded with other batchings (packs per chunk, the views
         # in one call): the codes are the same, only the time may differ.

@@ -667,6 +667,8 @@ OWN_REPORT = {
     "profile_datagen_h200_1024": "data generation by phase, 1,024 worlds: data_h200_b4096.md",
     "profile_datagen_h200_4096": "the same at 4,096 worlds, in data_h200_b4096.md",
     "profile_datagen_h200_4096_codes": "the same with the encoder on the device (docs/status.md)",
+    "profile_datagen_h200_2048_codes": "2,048 worlds, frames drawn after the chunk (reverted): "
+    "the cost of a live step's physics, rendering and encoding",
     "one_lease_h100_20k": "the one-lease recipe's stages and the shipped policy, in report.md",
 }
 
@@ -677,6 +679,8 @@ OTHER = {
     "datagen_h100_12k_longest_first": "the data stage of a 12,397-demonstration lease, its log",
     "engine_bench_h200_session32": "the data-engine benchmarks of an H200 lease, their log",
     "engine_bench_h200_session33": "the live-step packs against the engine before, one H200",
+    "engine_bench_h200_session34": "longest-first singles; frames drawn after the chunk "
+    "(reverted); 4,096 worlds; the profile, one H200",
     "finetune_tiny_cpu": "`make finetune`'s default run end to end (wallclock.json, summary.md)",
     "gripper_seeds_cpu": "gripper_cpu's reference and head_state_w1 at three seeds, side by side",
     "issue9_tiny_cpu": "the issue-9 recipe end to end at tiny scale (results.md)",
@@ -687,6 +691,8 @@ OTHER = {
 # the docs tell (they cite them as archive/<name>): what each was and what replaced it.
 SUPERSEDED = {
     "data_h100_bench": "session 10's generator, 400 rollouts; data_h200_b4096, datagen_h200",
+    "datagen_h200_session33": "the live-step packs, singles in plan order, 157/s; datagen_h200",
+    "datagen_h200_before_live_packs": "every step's frames encoded, 136/s; datagen_h200",
     "eval_expert_cpu": "n = 8, experts before the chain fixes; eval_expert_cpu_n100",
     "eval_expert_cpu_n100_before_chain_fixes": "experts before the chain fixes; "
     "eval_expert_cpu_n100",
