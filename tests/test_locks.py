@@ -105,6 +105,28 @@ def test_the_writers_hold_their_locks(tmp_path):
             tokenize_dataset("synthetic:4", shipped, store, progress=False)
 
 
+def test_the_video_importer_and_the_automatic_token_store_hold_their_locks(tmp_path):
+    """A video import into a folder being written is refused before an index is read; the
+    automatic token store (a GR-2 job's) is checked, removed and rebuilt under its lock, so a
+    second job building it meanwhile is refused instead of finding it half removed."""
+    from gr2jax.data import importers
+    from gr2jax.tokenizer.store import ensure_token_store, token_store_path
+
+    out = tmp_path / "corpus"
+    with locks.exclusive(out, "video import", option="out"):
+        with pytest.raises(InputError, match="being written by another video import"):
+            importers.import_video_corpus(tmp_path / "no_index.csv", out, progress=False)
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "tokenizer_default"
+    step = sorted(shipped.glob("step_*"))[-1]
+    store = token_store_path(str(tmp_path / "demos"), step)
+    store.mkdir(parents=True)
+    (store / "meta.json").write_text("{torn")  # a store the job would remove and rebuild
+    with locks.exclusive(store, "tokenisation", option="out"):
+        with pytest.raises(InputError, match="being written by another tokenisation"):
+            ensure_token_store(str(tmp_path / "demos"), shipped, step, [4])
+    assert (store / "meta.json").read_text() == "{torn"  # left to its writer
+
+
 def test_a_gr2_job_is_refused_before_it_builds_anything(tmp_path):
     """A second pre-training on a run_dir is refused at once: before the dataset, a tokenizer,
     the token store or the run's text table is made for it (the lock used to come with the

@@ -23,6 +23,7 @@ import numpy as np
 
 from gr2jax.data.store import DatasetError
 from gr2jax.data.writer import DatasetWriter
+from gr2jax.locks import exclusive
 
 AV_VERSION = "18.1.1"  # the PyAV release this importer is tested with
 _TIME_EPS = 1e-6  # frame timestamps are rounded to the stream's time base
@@ -247,35 +248,46 @@ def import_video_corpus(
     if on_error not in ("skip", "raise"):
         raise ValueError(f"on_error must be 'skip' or 'raise', got {on_error!r}")
     av = require_av()
-    entries = read_index(
-        index, video_root=video_root, path_column=path_column, caption_column=caption_column
-    )
-    template = {
-        "kind": "video",
-        "cameras": {camera: list(resolution)},
-        "control_rate_hz": float(fps),
-        "info": {"importer": "gr2jax.data.importers", "index": str(index), "pyav": av.__version__},
-    }
-    writer = DatasetWriter(out, template, overwrite=overwrite)
-    skipped, frames_total = [], 0
-    for entry in _progress(entries, progress):
-        try:
-            frames = decode_video(entry.path, fps=fps, resolution=resolution, max_frames=max_frames)
-            if frames.shape[0] < min_frames:
-                raise ValueError(f"{frames.shape[0]} frames at {fps} fps, need {min_frames}")
-        except (av.error.FFmpegError, ValueError, IndexError) as e:  # IndexError: no video stream
-            if on_error == "raise":
-                raise DatasetError(
-                    entry.path, None, f"cannot import: {e}", "a decodable video"
-                ) from e
-            skipped.append(f"{entry.path}: {e}")
-            continue
-        writer.add_episode(frames={camera: frames}, caption=entry.caption, source=str(entry.path))
-        frames_total += frames.shape[0]
-    if writer.num_episodes == 0:
-        raise DatasetError(index, None, f"no video could be imported: {skipped[:3]}", ">= 1 video")
-    ds = writer.finalize(info={"skipped": skipped})
-    return ImportReport(ds.path, len(ds), frames_total, skipped)
+    with exclusive(out, "video import", option="out"):  # one writer per dataset folder
+        entries = read_index(
+            index, video_root=video_root, path_column=path_column, caption_column=caption_column
+        )
+        template = {
+            "kind": "video",
+            "cameras": {camera: list(resolution)},
+            "control_rate_hz": float(fps),
+            "info": {
+                "importer": "gr2jax.data.importers",
+                "index": str(index),
+                "pyav": av.__version__,
+            },
+        }
+        writer = DatasetWriter(out, template, overwrite=overwrite)
+        skipped, frames_total = [], 0
+        for entry in _progress(entries, progress):
+            try:
+                frames = decode_video(
+                    entry.path, fps=fps, resolution=resolution, max_frames=max_frames
+                )
+                if frames.shape[0] < min_frames:
+                    raise ValueError(f"{frames.shape[0]} frames at {fps} fps, need {min_frames}")
+            except (av.error.FFmpegError, ValueError, IndexError) as e:  # IndexError: no stream
+                if on_error == "raise":
+                    raise DatasetError(
+                        entry.path, None, f"cannot import: {e}", "a decodable video"
+                    ) from e
+                skipped.append(f"{entry.path}: {e}")
+                continue
+            writer.add_episode(
+                frames={camera: frames}, caption=entry.caption, source=str(entry.path)
+            )
+            frames_total += frames.shape[0]
+        if writer.num_episodes == 0:
+            raise DatasetError(
+                index, None, f"no video could be imported: {skipped[:3]}", ">= 1 video"
+            )
+        ds = writer.finalize(info={"skipped": skipped})
+        return ImportReport(ds.path, len(ds), frames_total, skipped)
 
 
 def _progress(items: list, enabled: bool):

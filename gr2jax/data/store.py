@@ -397,8 +397,13 @@ def _check_info(info: Mapping, kind: str, file: Path) -> None:
     _check_text(info[key], file, key)
 
 
-def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict:
-    """Read and validate one episode folder against `meta` (cameras, kind, layouts)."""
+def load_episode_dir(
+    folder: Path, meta: Mapping, *, mmap: bool = False, verify: bool = False
+) -> dict:
+    """Read and validate one episode folder against `meta` (cameras, kind, layouts).
+    verify: also recompute the episode's sha256 (`episode_digest`) and refuse it where it
+    differs from the one recorded when it was written (episodes written before the digest
+    have none, and pass)."""
     info_file = folder / EPISODE_INFO
     info = read_json_object(info_file, "episode info")
     _check_info(info, meta["kind"], info_file)
@@ -420,6 +425,13 @@ def load_episode_dir(folder: Path, meta: Mapping, *, mmap: bool = False) -> dict
         # (3 files each, a few KB) exhausted a GPU host's 65,536 descriptors.
         arrays[field] = _load_array(path, field, mmap and field.startswith("frames_"))
         _check_array(arrays[field], spec, path, field, length)
+    if verify and "sha256" in info and episode_digest(arrays, info) != info["sha256"]:
+        raise DatasetError(
+            folder,
+            "sha256",
+            "its files differ from the sha256 recorded when it was written (changed on disk)",
+            "the episode as written (restore the folder, or regenerate the dataset)",
+        )
     ep = {k: v for k, v in info.items()}
     # None: written without frames (make_data frames=sample): its codes are in a token store.
     ep["frames"] = {cam: arrays[f"frames_{cam}"] for cam in meta["cameras"]} if has_frames else None
@@ -477,7 +489,7 @@ class Dataset:
         or none, its pictures only as codes in the token store made in the same pass)."""
         return self._records[i].get("frames", True)
 
-    def episode(self, i: int, *, mmap: bool = False) -> dict:
+    def episode(self, i: int, *, mmap: bool = False, verify: bool = False) -> dict:
         """Episode i as a dict.
 
         Demonstrations: frames {camera: uint8 [T, H, W, 3]}, robot_obs float32 [T, 15], scene_obs
@@ -485,11 +497,13 @@ class Dataset:
         instruction_index. Video: frames, caption, length, instruction_index (+ source, variant,
         seed when known). With mmap=True arrays are read-only memory maps (nothing is read until
         indexed); otherwise they are loaded. frames is None where `has_frames(i)` is False.
+        verify=True recomputes the episode's sha256 and refuses it (DatasetError naming the
+        folder) where its files no longer match what was written.
         """
         if not -len(self) <= i < len(self):
             raise IndexError(f"episode {i} out of range for {len(self)} episodes in {self.path}")
         rec = self._records[i]
-        ep = load_episode_dir(self.path / rec["file"], self.meta, mmap=mmap)
+        ep = load_episode_dir(self.path / rec["file"], self.meta, mmap=mmap, verify=verify)
         info = self.path / rec["file"] / EPISODE_INFO
         _expect(
             ep["length"] == rec["length"],
@@ -516,10 +530,12 @@ class Dataset:
 
         return wrap_angle_stats(dict(self.meta.get("stats") or {}), arrays)
 
-    def validate(self) -> None:
-        """Check every episode's files (headers only: arrays are memory-mapped, not read)."""
+    def validate(self, contents: bool = False) -> None:
+        """Check every episode's files: their headers (arrays memory-mapped, not read), and
+        with contents=True their bytes against each episode's recorded sha256 (which hashes
+        the vectors and texts whole and the frames on a 4x4 pixel grid)."""
         for i in range(len(self)):
-            self.episode(i, mmap=True)
+            self.episode(i, mmap=True, verify=contents)
 
 
 def open_dataset(path: str | Path) -> Dataset:

@@ -71,24 +71,28 @@ def ensure_token_store(
     content `fingerprint` differ): a dataset regenerated at the same path must not keep the old
     codes."""
     out = token_store_path(data, tokenizer_step)
-    meta = None
-    if out.exists():
-        try:
-            meta = read_store_meta(out)
-        except DataError as e:  # ours (the automatic path, by its name): rebuilt, not refused
-            print(f"{e}: rebuilding it", file=sys.stderr)
-            shutil.rmtree(out)  # torn or foreign: tokenize_dataset's overwrite would refuse it
-    if meta is not None and meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
-        if built_from_these_episodes(meta, lengths, fingerprint):
-            return str(out)
-        print(
-            f"note: {data} changed since its token store {out} was built ({meta['episodes']} "
-            f"episodes then, {len(lengths)} now; contents "
-            f"{'equal' if meta.get('source_fingerprint') == fingerprint else 'differ'}): "
-            "rebuilding it",
-            file=sys.stderr,
-        )
-    tokenize_dataset(data, tokenizer, out, overwrite=True, batch=default_encode_batch())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Checked, removed and rebuilt under the store's lock: another job building the same store
+    # meanwhile is refused (exit 2) instead of finding it half removed.
+    with exclusive(out, "tokenisation", option="data"):
+        meta = None
+        if out.exists():
+            try:
+                meta = read_store_meta(out)
+            except DataError as e:  # ours (the automatic path, by its name): rebuilt
+                print(f"{e}: rebuilding it", file=sys.stderr)
+                shutil.rmtree(out)  # torn or foreign: the overwrite below would refuse it
+        if meta is not None and meta["tokenizer"]["checkpoint"] == str(tokenizer_step):
+            if built_from_these_episodes(meta, lengths, fingerprint):
+                return str(out)
+            print(
+                f"note: {data} changed since its token store {out} was built "
+                f"({meta['episodes']} episodes then, {len(lengths)} now; contents "
+                f"{'equal' if meta.get('source_fingerprint') == fingerprint else 'differ'}): "
+                "rebuilding it",
+                file=sys.stderr,
+            )
+        _tokenize_locked(data, tokenizer, out, (), default_encode_batch(), True, True)
     return str(out)
 
 
@@ -114,19 +118,24 @@ def tokenize_dataset(
 
     views: default all views the tokenizer knows (a per-view tokenizer needs the views it has).
     """
-    tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
     out_dir = Path(out_dir)
     check_folder(out_dir, "out")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     with exclusive(out_dir, "tokenisation", option="out"):
-        if out_dir.exists():
-            if not overwrite:
-                raise FileExistsError(
-                    f"token store {out_dir} exists; pass overwrite=true to replace it"
-                )
-            check_replaceable(out_dir, source, tok.path)
-        views = store_views(tok, dataset_views(source), views)
-        return _write_store(tok, source, out_dir, views, batch, progress)
+        return _tokenize_locked(source, tokenizer, out_dir, views, batch, overwrite, progress)
+
+
+def _tokenize_locked(source, tokenizer, out_dir: Path, views, batch, overwrite, progress) -> Path:
+    """tokenize_dataset's work, its caller holding out_dir's lock."""
+    tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
+    if out_dir.exists():
+        if not overwrite:
+            raise FileExistsError(
+                f"token store {out_dir} exists; pass overwrite=true to replace it"
+            )
+        check_replaceable(out_dir, source, tok.path)
+    views = store_views(tok, dataset_views(source), views)
+    return _write_store(tok, source, out_dir, views, batch, progress)
 
 
 def _write_store(tok, source, out_dir: Path, views, batch: int, progress: bool) -> Path:

@@ -422,6 +422,50 @@ def test_malformed_episode_names_field(written, corrupt, field, text):
     ds.episode(1)  # the other episodes still read
 
 
+def _flip_byte(path, offset_from_end):
+    data = bytearray(path.read_bytes())
+    data[-offset_from_end] ^= 0x01
+    path.write_bytes(data)
+
+
+@pytest.mark.parametrize(
+    "file, back",
+    [("actions.npy", 3), ("robot_obs.npy", 40), ("frames_static.npy", 10 * 3 * 2)],
+)
+def test_a_byte_changed_on_disk_is_found_where_the_contents_are_verified(written, file, back):
+    """Each episode records its sha256 as it is written: a byte flipped later (in the vectors,
+    or in a frame's pixel on the digest's 4x4 grid) still reads, but verify=True, the
+    dataset's contents check and a token store's build refuse the episode, naming it."""
+    folder = written / "episodes" / "000001"
+    ds = open_dataset(written)
+    ds.validate(contents=True)  # as written: passes
+    if file.startswith("frames_"):  # the pixel at row 8 (on the grid), column 0, of the last frame
+        h, w = ds.cameras["static"]
+        back = (h - 8) * w * 3
+    _flip_byte(folder / file, back)
+    ds.episode(1)  # shapes and values are still valid: only the digest can tell
+    with pytest.raises(DatasetError, match="differ from the sha256 recorded") as e:
+        ds.episode(1, verify=True)
+    assert e.value.field == "sha256" and "000001" in e.value.file
+    with pytest.raises(DatasetError, match="000001"):
+        ds.validate(contents=True)
+    ds.validate()  # headers only: no contents read
+    for i in (0, 2, 3):
+        ds.episode(i, verify=True)  # the other episodes verify
+    from gr2jax.tokenizer.data import iter_episodes  # what a token store is built from
+
+    with pytest.raises(DatasetError, match="000001.*differ from the sha256"):
+        list(iter_episodes(str(written)))
+
+
+def test_an_episode_written_before_the_digest_still_verifies(written):
+    info = written / "episodes" / "000000" / "episode.json"
+    meta = json.loads(info.read_text())
+    del meta["sha256"]
+    info.write_text(json.dumps(meta))
+    open_dataset(written).validate(contents=True)
+
+
 def test_missing_episode_folder(written):
     import shutil
 
