@@ -155,3 +155,36 @@ def test_a_generation_killed_mid_write_resumes_to_the_uninterrupted_dataset(tmp_
     assert len(a) == len(b) == 3
     assert [a.record(i)["source"] for i in range(3)] == [b.record(i)["source"] for i in range(3)]
     assert a.meta["fingerprint"] == b.meta["fingerprint"]
+
+
+@pytest.mark.slow
+def test_two_generations_into_one_folder_race_and_the_second_is_refused(tmp_path):
+    """Two `make_data` processes on one out=: the second, started while the first holds the
+    dataset's lock, exits 2 at once naming the first one's pid (it used to race the first and
+    report `[Errno 39]` as an input error); the first finishes a whole dataset, untouched."""
+    from gr2jax.data import open_dataset
+    from gr2jax.locks import lock_file_of
+
+    env = _env(tmp_path)
+    out = tmp_path / "data"
+    cmd = [sys.executable, str(REPO / "experiments" / "make_data.py"), *DATA_ARGS, f"out={out}"]
+    first = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    lock = lock_file_of(out / "demos_default")
+    t0 = time.monotonic()
+    try:
+        while f'"pid": {first.pid}' not in (lock.read_text() if lock.is_file() else ""):
+            assert first.poll() is None, "the first generation ended before taking its lock"
+            assert time.monotonic() - t0 < 120, "no lock taken in 120 s"
+            time.sleep(0.05)
+        second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        assert first.poll() is None, "the first generation ended before the second was refused"
+        assert second.returncode == 2, second.stderr[-2000:]
+        assert "being written by another dataset generation" in second.stderr
+        assert f"pid {first.pid}" in second.stderr
+        assert first.wait(timeout=600) == 0, first.stderr.read()[-2000:]
+    finally:
+        first.kill()
+        first.wait()
+    ds = open_dataset(out / "demos_default")
+    assert len(ds) == 3
+    ds.validate(contents=True)

@@ -25,14 +25,25 @@ def test_every_scale_builds_every_stage_with_its_ablation_settings(tmp_path):
 
 
 def test_bad_arguments_are_refused(capsys):
+    """Usage errors are one line on stderr with exit 2, as every entry point's are."""
     assert issue9.main(["scale=M"]) == 2
-    assert "or scale (choose tiny" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert "scale='M': expected scale= (one of tiny" in err and len(err.splitlines()) == 1
     assert issue9.main(["bogus"]) == 2
-    assert "unknown arguments ['bogus']" in capsys.readouterr().out
+    assert "unknown arguments ['bogus']" in capsys.readouterr().err
     assert issue9.main(["only=nothing", "root=/tmp/issue9_args_test"]) == 2
-    assert "unknown stages" in capsys.readouterr().out
+    assert "only=: unknown stages ['nothing']" in capsys.readouterr().err
     assert issue9.main(["budget_s=9m"]) == 2
     assert "budget_s='9m': expected seconds" in capsys.readouterr().err
+
+
+def test_a_second_caller_on_one_root_is_refused(tmp_path, capsys):
+    from gr2jax import locks
+
+    with locks.exclusive(tmp_path, "issue-9 recipe", option="root"):
+        assert issue9.main([f"root={tmp_path}", "only=data"]) == 2
+    assert "being written by another issue-9 recipe" in capsys.readouterr().err
+    assert not (tmp_path / "recipe.json").exists()  # refused before anything was written
 
 
 def test_a_root_of_another_scale_is_refused(tmp_path, capsys):

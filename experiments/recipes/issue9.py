@@ -162,7 +162,7 @@ def run_stage(name: str, cmd: list[str], root: Path, remaining: float | None) ->
     with open(log, "a") as f:
         f.write(json.dumps({"stage": name, "rc": rc, "seconds": round(seconds, 1)}) + "\n")
     if rc == 0:
-        (root / f"{name}.done").write_text(json.dumps({"seconds": seconds}) + "\n")
+        atomic_write_text(root / f"{name}.done", json.dumps({"seconds": seconds}) + "\n")
     return rc
 
 
@@ -208,7 +208,7 @@ def results_table(root: Path, scale_name: str) -> dict:
         )
     pre = _summary(root / "pretrain")
     report = {"scale": scale_name, "pretrain": pre, "runs": rows, "published": PUBLISHED}
-    (root / "results.json").write_text(json.dumps(report, indent=1))
+    atomic_write_text(root / "results.json", json.dumps(report, indent=1))
     fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
     lines = [
         f"# Issue 9 runs, scale {scale_name}",
@@ -230,7 +230,7 @@ def results_table(root: Path, scale_name: str) -> dict:
     lines += ["", "Published (PyBullet CALVIN, 1000 sequences; a different simulator):", ""]
     lines += ["| model | 1 ... 5 in a row | avg len |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in PUBLISHED]
-    (root / "results.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(root / "results.md", "\n".join(lines) + "\n")
     return report
 
 
@@ -265,9 +265,10 @@ def _main(argv: list[str]) -> int:
         k for k in opts if k not in ("scale", "root", "budget_s", "only")
     ]
     if bad or opts.get("scale", "tiny") not in SCALES:
-        print(__doc__)
-        print(f"error: unknown arguments {bad} or scale (choose {', '.join(SCALES)})")
-        return 2
+        raise InputError(
+            f"unknown arguments {bad} or scale={opts.get('scale')!r}: expected scale= (one of "
+            f"{', '.join(SCALES)}), root=, budget_s=, only= (see the docstring of {__file__})"
+        )
     scale_name = opts.get("scale", "tiny")
     root = Path(opts.get("root", f"runs/issue9_{scale_name}")).resolve()
     try:
@@ -278,9 +279,15 @@ def _main(argv: list[str]) -> int:
     only = opts["only"].split(",") if opts.get("only") else list(todo)
     unknown = [s for s in only if s not in todo]
     if unknown:
-        print(f"error: unknown stages {unknown}; stages: {', '.join(todo)}")
-        return 2
+        raise InputError(f"only=: unknown stages {unknown}; stages: {', '.join(todo)}")
+    from gr2jax.locks import exclusive
+
     root.mkdir(parents=True, exist_ok=True)
+    with exclusive(root, "issue-9 recipe", option="root"):  # one caller per root
+        return _run(root, scale_name, todo, only, budget)
+
+
+def _run(root: Path, scale_name: str, todo: dict, only: list[str], budget: float | None) -> int:
     check_root_scale(root, scale_name)
     t0 = time.time()
     for name in only:
