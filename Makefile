@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # only where the installed jaxlib knows them, so nothing is exported here.
 export PYTHONUNBUFFERED := 1
 
-.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease embeddings bench clean
+.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease claims embeddings bench clean
 
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
@@ -30,6 +30,7 @@ help:
 	@echo "make tokenizer  train the image tokenizer on TOKENIZER_DATA and write its report (TOKENIZER_PRESET=default|default_gan|f8|tiny)"
 	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
 	@echo "make one-lease  data -> codes -> GR-2 from scratch -> CALVIN on D in one GPU lease (ARGS=\"scale=cpu\" on a CPU)"
+	@echo "make claims     pre-trained vs scratch arms of GR-2's claims, a pair per lease (ARGS=\"arms=c,d seed=0\"; docs/gpu.md)"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
 	@echo "make embeddings rebuild the instruction-embedding table (ARGS=\"check=true\" or add=TEXT)"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
@@ -80,6 +81,9 @@ tokenizer: $(STAMP)
 
 one-lease: $(STAMP)
 	$(PY) experiments/recipes/one_lease.py $(ARGS)
+
+claims: $(STAMP)
+	$(PY) experiments/recipes/claims.py $(ARGS)
 
 eval-sim: $(STAMP)
 	$(PY) experiments/eval_sim.py policy=$(if $(CKPT),gr2,$(POLICY)) n=$(N) variant=$(VARIANT) $(if $(CKPT),ckpt=$(CKPT),) $(ARGS)

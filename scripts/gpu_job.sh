@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Detach-and-poll for a GPU machine lent in calls of <= 10 minutes (docs/gpu.md).
 #   bash scripts/gpu_job.sh start NAME CMD...   start CMD detached (setsid) unless NAME already
-#                                               runs or has finished; returns at once
+#                                               runs or has finished (a job that paused itself,
+#                                               exit 75, starts again); returns at once
 #   bash scripts/gpu_job.sh wait NAME SECONDS   poll until NAME finishes or SECONDS pass; prints
 #                                               the log's tail; exit 0 = finished (its rc in
 #                                               JOBS/NAME/rc), 3 = still running, 4 = unknown job
@@ -17,7 +18,11 @@ running() { [ -f "$dir/pid" ] && kill -0 "$(cat "$dir/pid")" 2>/dev/null; }
 tail_log() { [ -f "$dir/log" ] && tr '\r' '\n' < "$dir/log" | grep -v '^[[:space:]]*$' | tail -n "${TAIL:-30}"; }
 case $verb in
   start)
-    if [ -f "$dir/done" ]; then echo "job $name finished earlier (rc $(cat "$dir/rc"))"; exit 0; fi
+    # Exit status 75: the job paused itself (max_seconds) and the same command resumes it.
+    if [ -f "$dir/done" ] && [ "$(cat "$dir/rc")" != 75 ]; then
+      echo "job $name finished earlier (rc $(cat "$dir/rc"))"; exit 0
+    fi
+    rm -f "$dir/done"
     if running; then echo "job $name is running (pid $(cat "$dir/pid"))"; exit 0; fi
     mkdir -p "$dir"; rm -f "$dir/rc"
     printf '%q ' "$@" > "$dir/cmd"
