@@ -42,7 +42,7 @@ from typing import NamedTuple
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # run as a script from anywhere
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from one_lease import run_stage, stage_seconds, training_summary  # noqa: E402
+from one_lease import run_stage, stage_seconds, training_summary, typed  # noqa: E402
 
 from gr2jax.errors import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
 from gr2jax.errors import InputError, report_errors  # noqa: E402
@@ -337,17 +337,10 @@ def parse(argv: list[str]) -> tuple[dict, Path]:
             f"arms={','.join(arms)}: a-d train on A-D with the shipped tokenizer, e and f on A, B, "
             "C with their own: run them in two roots"
         )
-    o = dict(SCALES[scale])
     for key in ("table", "out"):
         opts.pop(key, None)
     root = Path(opts.pop("root", f"runs/claims_{scale}_{''.join(arms)}")).resolve()
-    for key, text in opts.items():
-        kind = OPTIONS[key]
-        try:
-            o[key] = text.lower() in ("1", "true") if kind is bool else kind(text)
-        except ValueError:
-            raise InputError(f"{key}={text!r}: expected a {kind.__name__}") from None
-    o.setdefault("seed", 0)
+    o = {**SCALES[scale], "seed": 0, **typed(opts, OPTIONS)}
     o["arms"], o["scale"] = arms, scale
     return o, root
 

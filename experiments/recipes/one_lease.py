@@ -284,15 +284,21 @@ def parse(argv: list[str]) -> tuple[dict, Path, float | None]:
     if scale not in SCALES:
         raise InputError(f"scale={scale!r}: expected one of {', '.join(SCALES)}")
     root = Path(opts.pop("root", f"runs/one_lease_{scale}")).resolve()
-    o = dict(SCALES[scale])
-    for key, text in opts.items():
-        kind = OPTIONS[key]
-        try:
-            o[key] = text.lower() in ("1", "true") if kind is bool else kind(text)
-        except ValueError:
-            raise InputError(f"{key}={text!r}: expected a {kind.__name__}") from None
+    o = dict(SCALES[scale]) | typed(opts, OPTIONS)
     o["ft_extra"], o["scale"] = extra, scale
     return o, root, setup
+
+
+def typed(opts: dict[str, str], kinds: dict[str, type]) -> dict:
+    """key=value texts -> values of each key's type (bool: 1 / true), or one InputError."""
+    out = {}
+    for key, text in opts.items():
+        kind = kinds[key]
+        try:
+            out[key] = text.lower() in ("1", "true") if kind is bool else kind(text)
+        except ValueError:
+            raise InputError(f"{key}={text!r}: expected a {kind.__name__}") from None
+    return out
 
 
 def _main(argv: list[str]) -> int:
