@@ -70,11 +70,14 @@ def init_state(key: jax.Array, cfg: TokenizerTrainConfig) -> dict:
 def config_differences(saved: dict, cfg: TokenizerConfig) -> list[str]:
     """'field: saved -> now' for every model field that changes the tokenizer (dtype excluded)."""
     now = to_dict(cfg)
+    # A field newer than the checkpoint was what its default says (encoder_res_blocks=0: the
+    # encoder had num_res_blocks, as every checkpoint before the field).
+    defaults = {f.name: f.default for f in dataclasses.fields(TokenizerConfig)}
     out = []
     for name, value in now.items():
         if name in _COMPATIBLE_FIELDS:
             continue
-        old = saved.get(name)
+        old = saved.get(name, defaults.get(name))
         if (list(old) if isinstance(old, list | tuple) else old) != (
             list(value) if isinstance(value, tuple) else value
         ):

@@ -27,6 +27,11 @@ class TokenizerConfig:
     channel_mult: tuple[int, ...] = (1, 2, 2, 4)  # one entry per resolution, fine to coarse
     downsample: int = 8  # must equal 2 ** (len(channel_mult) - 1)
     num_res_blocks: int = 2  # residual blocks per resolution
+    # The encoder's own count (0: num_res_blocks). The data engine runs only the encoder, on
+    # every live frame, and there it is half of a world-step's device time (~24.5 of ~49 us
+    # on an H200, profile_datagen_h200_2048_codes.json); one block instead of two halves it,
+    # the decoder (training, video predictions) unchanged.
+    encoder_res_blocks: int = 0
     groups: int = 32  # GroupNorm groups
     quantizer: Literal["fsq", "vq"] = "fsq"
     fsq_levels: tuple[int, ...] = (8, 5, 5, 5)  # prod = codebook size (1000)
@@ -41,6 +46,11 @@ class TokenizerConfig:
 
     def __post_init__(self):
         check_choices(self)  # dtype / quantizer set by `dataclasses.replace` (load_tokenizer)
+        if self.encoder_res_blocks < 0:
+            raise ConfigError(
+                f"TokenizerConfig.encoder_res_blocks must be >= 0 (0: num_res_blocks), got "
+                f"{self.encoder_res_blocks}"
+            )
         for name in ("channels", "downsample", "num_res_blocks", "groups", "vq_dim"):
             if getattr(self, name) <= 0:
                 raise ConfigError(
@@ -220,8 +230,14 @@ F4 = dataclasses.replace(F8, downsample=4, channel_mult=(1, 2, 4))
 # (tokenizer_default_h200_w122_video_2048x120/, tokenizer_h200_w112_video_2048x120/).
 DEFAULT = dataclasses.replace(F4, channel_mult=(1, 2, 2))
 
+# DEFAULT with one residual block per resolution in the encoder instead of two: 1.6 instead of
+# 3.0 GFLOP a frame (tests/tokenizer/test_model.py), for the data engine's in-pass encoding;
+# its held-out PSNR against DEFAULT's is for a GPU run to measure (scripts/lease_tokenizer.sh).
+LEAN = dataclasses.replace(DEFAULT, encoder_res_blocks=1)
+
 register_preset("tokenizer", "tiny", TINY)
 register_preset("tokenizer", "default", DEFAULT)
+register_preset("tokenizer", "lean", LEAN)
 register_preset("tokenizer", "f4", F4)  # the default of session 25 (13.3M parameters)
 register_preset("tokenizer", "f8", F8)
 register_preset(
@@ -265,6 +281,9 @@ register_preset(
 )
 register_preset(  # session 25's default: the wider F4 (30.24 / 38.81 dB, 26.6 MB in bf16)
     "tokenizer_train", "f4", dataclasses.replace(DEFAULT_TRAIN, model=F4)
+)
+register_preset(  # the default run with the lean encoder (LEAN above)
+    "tokenizer_train", "lean", dataclasses.replace(DEFAULT_TRAIN, model=LEAN)
 )
 register_preset(  # the default run with 8 x 8 codes (F8 above)
     "tokenizer_train", "f8", dataclasses.replace(DEFAULT_TRAIN, model=F8)

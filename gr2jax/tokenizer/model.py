@@ -1,6 +1,7 @@
 """The conv autoencoder and the jitted `encode` / `decode` of the image tokenizer.
 
-Encoder: conv_in -> per resolution [num_res_blocks resblocks, stride-2 conv] -> 2 mid resblocks
+Encoder: conv_in -> per resolution [encoder_res_blocks (default num_res_blocks) resblocks,
+stride-2 conv] -> 2 mid resblocks
 -> GN, swish, conv to code_dim. Decoder mirrors it with nearest upsampling + conv. No attention:
 an 8x8 or 16x16 latent of a 64x64 frame is covered by the receptive field of the conv stack.
 
@@ -35,13 +36,17 @@ def _widths(cfg: TokenizerConfig) -> list[int]:
 
 
 # --- encoder -------------------------------------------------------------------------------------
+def _encoder_blocks(cfg: TokenizerConfig) -> int:
+    return cfg.encoder_res_blocks or cfg.num_res_blocks
+
+
 def init_encoder(key: Array, cfg: TokenizerConfig) -> dict:
     widths = _widths(cfg)
-    keys = iter(jax.random.split(key, 4 + len(widths) * (cfg.num_res_blocks + 1)))
+    keys = iter(jax.random.split(key, 4 + len(widths) * (_encoder_blocks(cfg) + 1)))
     levels, c = [], widths[0]
     for i, w in enumerate(widths):
         blocks = []
-        for _ in range(cfg.num_res_blocks):
+        for _ in range(_encoder_blocks(cfg)):
             blocks.append(nn.init_resblock(next(keys), c, w))
             c = w
         level = {"blocks": blocks}

@@ -153,3 +153,34 @@ def test_default_preset_codes_a_64x64_frame_as_16x16_and_f8_as_8x8():
         assert codes.shape == (2, side, side) and codes.dtype == jnp.uint16
         out = jax.eval_shape(lambda p, c_, c=cfg: decode(p, c_, c), params, codes)
         assert out.shape == (2, 64, 64, 3) and out.dtype == jnp.uint8
+
+
+def test_the_lean_encoder_halves_the_encoders_flops_and_keeps_the_decoder():
+    """`lean` = the default with one residual block per resolution in the encoder: the data
+    engine encodes every live frame, and there the encoder is half a world-step's time."""
+    from gr2jax.tokenizer.checkpoints import config_differences
+    from gr2jax.tokenizer.model import encoder, init_encoder
+
+    default, lean = get_preset("tokenizer", "default"), get_preset("tokenizer", "lean")
+    assert dataclasses.replace(lean, encoder_res_blocks=0) == default
+    x = jax.ShapeDtypeStruct((1, 64, 64, 3), jnp.float32)
+
+    def gflop(cfg):
+        params = jax.eval_shape(lambda: init_encoder(jax.random.PRNGKey(0), cfg))
+        cost = jax.jit(lambda p, f: encoder(p, f, cfg)).lower(params, x).cost_analysis()
+        return float((cost[0] if isinstance(cost, list) else cost)["flops"]) / 1e9
+
+    full, half = gflop(default), gflop(lean)
+    assert 2.8 < full < 3.2 and half < 0.6 * full  # 3.0 vs 1.6 GFLOP a 64x64 frame
+    p_default = init_tokenizer(jax.random.PRNGKey(0), default)["shared"]
+    p_lean = init_tokenizer(jax.random.PRNGKey(0), lean)["shared"]
+    assert jax.tree.structure(p_lean["decoder"]) == jax.tree.structure(p_default["decoder"])
+    assert len(p_lean["encoder"]["levels"][0]["blocks"]) == 1
+    frames = jnp.zeros((2, 64, 64, 3), jnp.uint8)
+    assert encode({"shared": p_lean}, frames, lean).shape == (2, 16, 16)
+    # a checkpoint written before the field existed was the default's encoder
+    saved = {k: v for k, v in dataclasses.asdict(default).items() if k != "encoder_res_blocks"}
+    assert config_differences(saved, default) == []
+    assert config_differences(saved, lean) == ["encoder_res_blocks: 0 -> 1"]
+    with pytest.raises(ConfigError, match="encoder_res_blocks must be >= 0"):
+        dataclasses.replace(default, encoder_res_blocks=-1)
