@@ -144,3 +144,8 @@ def test_the_table_gathers_the_roots_rows_means_and_gaps(tmp_path):
     assert Image.open(out / "chart.png").size == (980, 420)
     with pytest.raises(InputError, match="missing; expected a claims root"):
         claims_table.write_table([tmp_path / "nowhere"], out)
+
+
+def test_help_prints_the_recipe(capsys):
+    assert claims.main(["-h"]) == 0
+    assert "Arms (issue 40's a-f)" in capsys.readouterr().out

@@ -363,6 +363,9 @@ def _main(argv: list[str]) -> int:
 
 
 def main(argv: list[str]) -> int:
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
     return report_errors("claims", lambda: _main(argv))
 
 

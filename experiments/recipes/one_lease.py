@@ -351,6 +351,9 @@ def _run(o: dict, root: Path, setup: float | None) -> int:
 
 
 def main(argv: list[str]) -> int:
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
     return report_errors("one_lease", lambda: _main(argv))
 
 
