@@ -1,4 +1,13 @@
-"""Import a real text-video corpus (Something-Something style) into the episode store.
+"""Import other people's data into the episode store: a text-video corpus, CALVIN's dataset.
+
+CALVIN (`import_calvin`): a split folder of CALVIN's release (one episode_XXXXXXX.npz per frame,
+lang_annotations/auto_lang_ann.npy, scene_info.npy), each language-annotated window one
+demonstration; CALVIN's arrays are our store's (robot_obs [15], scene_obs [24], its
+rel_actions as our actions [7]), its cameras resized to the store's resolution.
+
+    report = import_calvin("task_ABC_D", "data/calvin_abc", split="training")
+
+A text-video corpus (Something-Something style, `import_video_corpus`):
 
 Input: a folder of video files and an index, CSV (with a header) or JSONL (one object a line),
 giving each video's path (relative to the index's folder, or `video_root`) and caption. Each
@@ -16,6 +25,7 @@ import csv
 import dataclasses
 import functools
 import json
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -290,9 +300,177 @@ def import_video_corpus(
         return ImportReport(ds.path, len(ds), frames_total, skipped)
 
 
-def _progress(items: list, enabled: bool):
+def _progress(items: list, enabled: bool, desc: str = "importing videos"):
     if not enabled:
         return items
     from tqdm import tqdm
 
-    return tqdm(items, desc="importing videos", unit="video")
+    return tqdm(items, desc=desc, unit="episode")
+
+
+# --- CALVIN's dataset (mees/calvin: a split folder of one episode_XXXXXXX.npz per frame)
+
+# Our store's cameras <- CALVIN's image keys; the arrays a demonstration needs <- CALVIN's keys
+# (our actions are CALVIN's rel_actions: scaled relative tcp motion and the gripper, -1 / 1).
+CALVIN_CAMERAS = {"static": "rgb_static", "wrist": "rgb_gripper"}
+CALVIN_VECTORS = {"actions": ("rel_actions", 7), "robot_obs": ("robot_obs", 15)}
+CALVIN_VECTORS["scene_obs"] = ("scene_obs", 24)
+CALVIN_ANNOTATIONS = Path("lang_annotations") / "auto_lang_ann.npy"
+
+
+@dataclasses.dataclass(frozen=True)
+class CalvinWindow:
+    """One language-annotated window: frames start..end (inclusive ids), its text and task."""
+
+    start: int
+    end: int
+    instruction: str
+    task: str
+
+
+def calvin_split_dir(src: str | Path, split: str = "training") -> Path:
+    """The split folder of a CALVIN dataset: `src` itself when it holds the annotations, else
+    `src/split` (a dataset root such as task_ABC_D/)."""
+    src = Path(src)
+    if not src.is_dir():
+        raise DatasetError(src, None, "missing folder", "a CALVIN dataset root or split folder")
+    if (src / CALVIN_ANNOTATIONS).is_file() or not (src / split).is_dir():
+        return src
+    return src / split
+
+
+def read_calvin_windows(split_dir: Path) -> list[CalvinWindow]:
+    """The language-annotated windows of a split (lang_annotations/auto_lang_ann.npy: a
+    pickled dict, CALVIN's own format, so it is loaded with allow_pickle: import only data you
+    trust)."""
+    path = split_dir / CALVIN_ANNOTATIONS
+    if not path.is_file():
+        raise DatasetError(
+            path, None, "missing file", "CALVIN's language annotations (a language-free split "
+            "has no instruction to train a language-conditioned policy on)"
+        )  # fmt: skip
+    try:
+        ann = np.load(path, allow_pickle=True).item()
+        texts, tasks = ann["language"]["ann"], ann["language"]["task"]
+        spans = ann["info"]["indx"]
+    except (KeyError, TypeError, ValueError, AttributeError, OSError) as e:
+        raise DatasetError(
+            path, "language.ann / language.task / info.indx", f"unreadable: {e}",
+            "a dict with language.ann, language.task and info.indx, as CALVIN writes it"
+        ) from None  # fmt: skip
+    if not len(texts) == len(tasks) == len(spans):
+        raise DatasetError(
+            path, "info.indx", f"{len(spans)} windows for {len(texts)} texts, {len(tasks)} tasks",
+            "one (start, end) per annotation"
+        )  # fmt: skip
+    windows = []
+    for i, (span, text, task) in enumerate(zip(spans, texts, tasks, strict=True)):
+        start, end = (int(x) for x in span)
+        if end < start:
+            raise DatasetError(path, f"info.indx[{i}]", f"({start}, {end})", "start <= end")
+        windows.append(CalvinWindow(start, end, str(text).strip(), str(task)))
+    return windows
+
+
+def calvin_variants(split_dir: Path) -> dict[int, str]:
+    """Frame id range start -> desk variant letter, from scene_info.npy ({"calvin_scene_A":
+    [first, last], ...}); {} when the split has none (the variant is then unrecorded)."""
+    path = split_dir / "scene_info.npy"
+    if not path.is_file():
+        return {}
+    info = np.load(path, allow_pickle=True).item()
+    return {int(v[0]): str(k)[-1] for k, v in info.items() if str(k).startswith("calvin_scene_")}
+
+
+def _variant_of(frame_id: int, scenes: dict[int, str]) -> str | None:
+    starts = [s for s in sorted(scenes) if s <= frame_id]
+    return scenes[starts[-1]] if starts else None
+
+
+def read_calvin_frame(path: Path) -> dict[str, np.ndarray]:
+    """One frame's arrays, checked: the vectors' sizes, the images uint8 [H, W, 3]."""
+    if not path.is_file():
+        raise DatasetError(path, None, "missing frame file", "an episode_XXXXXXX.npz per frame id")
+    try:
+        with np.load(path) as f:
+            out = {key: f[key] for key in f.files}
+    except (OSError, ValueError) as e:
+        raise DatasetError(path, None, f"unreadable: {e}", "a CALVIN frame .npz") from None
+    for key, size in CALVIN_VECTORS.values():
+        if key not in out:
+            raise DatasetError(path, key, "missing", f"float [{size}] (CALVIN's {key})")
+        if out[key].shape != (size,) or not np.isfinite(out[key]).all():
+            raise DatasetError(path, key, f"shape {out[key].shape}", f"{size} finite numbers")
+    for key in CALVIN_CAMERAS.values():
+        img = out.get(key)
+        if img is None or img.dtype != np.uint8 or img.ndim != 3 or img.shape[-1] != 3:
+            got = "missing" if img is None else f"{img.dtype} {img.shape}"
+            raise DatasetError(path, key, got, "uint8 [H, W, 3]")
+    return out
+
+
+def import_calvin(
+    src: str | Path,
+    out: str | Path,
+    *,
+    split: str = "training",
+    resolution: tuple[int, int] = (64, 64),
+    max_episodes: int | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> ImportReport:
+    """Import a CALVIN split's language-annotated windows as demonstrations at `out`: each
+    window (CALVIN trains on these, ~64 frames each) becomes one episode whose instruction is
+    its annotation and task its task name, with both cameras resized to `resolution`, CALVIN's
+    rel_actions as actions, robot_obs and scene_obs, and the desk variant from scene_info.npy.
+    All windows are checked before anything is written; the dataset is written atomically."""
+    split_dir = calvin_split_dir(src, split)
+    windows = read_calvin_windows(split_dir)[:max_episodes]
+    if not windows:
+        raise DatasetError(split_dir / CALVIN_ANNOTATIONS, None, "no windows", ">= 1 annotation")
+    missing = [w.start for w in windows if not (split_dir / f"episode_{w.start:07d}.npz").is_file()]
+    if missing:
+        raise DatasetError(
+            split_dir / f"episode_{missing[0]:07d}.npz", None,
+            f"missing ({len(missing)} windows start at a frame without its file)",
+            "the frames of every annotated window",
+        )  # fmt: skip
+    scenes = calvin_variants(split_dir)
+    template = {
+        "kind": "demonstrations",
+        "cameras": {cam: list(resolution) for cam in CALVIN_CAMERAS},
+        "control_rate_hz": 30.0,  # CALVIN's released data
+        "info": {"importer": "gr2jax.data.importers.import_calvin", "source": str(split_dir)},
+    }
+    with exclusive(out, "CALVIN import", option="out"):
+        writer = DatasetWriter(out, template, overwrite=overwrite)
+        try:
+            _write_calvin(writer, split_dir, windows, scenes, resolution, progress)
+        except DatasetError:  # a damaged frame: the episodes before it are of no use alone
+            shutil.rmtree(writer.staging, ignore_errors=True)
+            raise
+        ds = writer.finalize(info={"windows": len(windows)})
+    frames_total = int(sum(w.end - w.start + 1 for w in windows))
+    return ImportReport(ds.path, len(ds), frames_total, [])
+
+
+def _write_calvin(writer, split_dir: Path, windows, scenes, resolution, progress) -> None:
+    for w in _progress(windows, progress, "importing CALVIN windows"):
+        steps = [
+            read_calvin_frame(split_dir / f"episode_{i:07d}.npz") for i in range(w.start, w.end + 1)
+        ]
+        writer.add_episode(
+            frames={
+                cam: resize_frames(np.stack([s[key] for s in steps]), resolution)
+                for cam, key in CALVIN_CAMERAS.items()
+            },
+            **{
+                ours: np.stack([s[key] for s in steps]).astype(np.float32)
+                for ours, (key, _) in CALVIN_VECTORS.items()
+            },
+            instruction=w.instruction,
+            task=w.task,
+            success=True,  # an annotated window is one where its task was done
+            variant=_variant_of(w.start, scenes),
+            source=f"{split_dir.name}:{w.start}-{w.end}",
+        )

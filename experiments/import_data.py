@@ -1,0 +1,67 @@
+"""Import other people's data into our episode store (issue 42).
+
+    python experiments/import_data.py format=calvin src=task_ABC_D out=data/calvin_abc \
+        [split=training] [resolution=64] [max_episodes=0] [overwrite=false]
+    python experiments/import_data.py format=video src=ssv2/train.csv out=data/ssv2 [fps=10]
+
+format=calvin: a CALVIN dataset root (its `split` folder is read) or a split folder; each
+language-annotated window becomes one demonstration (both cameras resized to resolution x
+resolution, CALVIN's rel_actions as actions, robot_obs, scene_obs, its annotation as the
+instruction and its task, the desk variant from scene_info.npy). format=video: a CSV or JSONL
+index of videos and captions (gr2jax/data/importers.py). The dataset is written atomically
+(`<out>.partial` until it is finalized). Exit status 2: a missing file, an unknown or
+inconsistent field, mismatched lengths, named with the file and field; nothing is left written.
+"""
+
+import dataclasses
+import sys
+from typing import Literal
+
+import gr2jax  # noqa: F401  (before jax: XLA flags)
+from gr2jax import cli
+from gr2jax.config import ConfigError
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    format: Literal["calvin", "video"] = "calvin"  # what src holds
+    src: str = ""  # the dataset root, split folder or video index (required)
+    out: str = ""  # the new dataset's folder (required)
+    split: str = "training"  # calvin: the split folder of a dataset root
+    resolution: int = 64  # frames are resized to resolution x resolution
+    fps: float = 10.0  # video: frames per second kept
+    max_episodes: int = 0  # calvin: import only the first N windows (0: all)
+    overwrite: bool = False  # replace a finalized dataset at out
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.resolution < 8:
+            raise ConfigError(f"resolution={self.resolution}: expected >= 8 pixels")
+        if self.max_episodes < 0:
+            raise ConfigError(f"max_episodes={self.max_episodes}: expected >= 0 (0: all)")
+
+
+def run(o: Options) -> int:
+    from gr2jax.data import importers
+
+    size = (o.resolution, o.resolution)
+    if o.format == "calvin":
+        report = importers.import_calvin(
+            o.src, o.out, split=o.split, resolution=size, max_episodes=o.max_episodes or None,
+            overwrite=o.overwrite, progress=o.progress,
+        )  # fmt: skip
+    else:
+        report = importers.import_video_corpus(
+            o.src, o.out, resolution=size, fps=o.fps, overwrite=o.overwrite, progress=o.progress
+        )
+    skipped = f", {len(report.skipped)} skipped" if report.skipped else ""
+    print(f"{report.path}: {report.episodes} episodes, {report.frames} frames{skipped}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    return cli.main("import_data", __doc__, Options(), run, argv, required=("src", "out"))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
