@@ -2,12 +2,18 @@
 
     python experiments/import_data.py format=calvin src=task_ABC_D out=data/calvin_abc \
         [split=training] [resolution=64] [max_episodes=0] [overwrite=false]
+    python experiments/import_data.py format=lerobot src=DATASET_DIR out=data/mine \
+        [static_camera=observation.images.top] [wrist_camera=...] [default_instruction=...]
     python experiments/import_data.py format=video src=ssv2/train.csv out=data/ssv2 [fps=10]
 
 format=calvin: a CALVIN dataset root (its `split` folder is read) or a split folder; each
 language-annotated window becomes one demonstration (both cameras resized to resolution x
 resolution, CALVIN's rel_actions as actions, robot_obs, scene_obs, its annotation as the
-instruction and its task, the desk variant from scene_info.npy). format=video: a CSV or JSONL
+instruction and its task, the desk variant from scene_info.npy). format=lerobot: a LeRobot v2.1
+dataset folder (meta/info.json, parquet, one mp4 per camera and episode; gr2jax/data/lerobot.py):
+observation.state, action and observation.environment_state as our arrays (our robot's sizes),
+the cameras named (default: a "wrist" or "hand" key as the wrist, the first other as the static
+one), the task string as the instruction. format=video: a CSV or JSONL
 index of videos and captions (gr2jax/data/importers.py). The dataset is written atomically
 (`<out>.partial` until it is finalized). Exit status 2: a missing file, an unknown or
 inconsistent field, mismatched lengths, named with the file and field; nothing is left written.
@@ -24,13 +30,16 @@ from gr2jax.config import ConfigError
 
 @dataclasses.dataclass(frozen=True)
 class Options:
-    format: Literal["calvin", "video"] = "calvin"  # what src holds
+    format: Literal["calvin", "lerobot", "video"] = "calvin"  # what src holds
     src: str = ""  # the dataset root, split folder or video index (required)
     out: str = ""  # the new dataset's folder (required)
     split: str = "training"  # calvin: the split folder of a dataset root
     resolution: int = 64  # frames are resized to resolution x resolution
     fps: float = 10.0  # video: frames per second kept
     max_episodes: int = 0  # calvin: import only the first N windows (0: all)
+    static_camera: str = ""  # lerobot: the video feature to store as "static" ("": guessed)
+    wrist_camera: str = ""  # lerobot: the video feature to store as "wrist" ("": guessed)
+    default_instruction: str = ""  # lerobot: the instruction of an episode without a task
     overwrite: bool = False  # replace a finalized dataset at out
     progress: bool = True
 
@@ -50,6 +59,16 @@ def run(o: Options) -> int:
             o.src, o.out, split=o.split, resolution=size, max_episodes=o.max_episodes or None,
             overwrite=o.overwrite, progress=o.progress,
         )  # fmt: skip
+    elif o.format == "lerobot":
+        from gr2jax.data.lerobot import import_lerobot
+
+        n = import_lerobot(
+            o.src, o.out, static_camera=o.static_camera, wrist_camera=o.wrist_camera,
+            resolution=size, default_instruction=o.default_instruction,
+            overwrite=o.overwrite, progress=o.progress,
+        )  # fmt: skip
+        print(f"{o.out}: {n} episodes")
+        return 0
     else:
         report = importers.import_video_corpus(
             o.src, o.out, resolution=size, fps=o.fps, overwrite=o.overwrite, progress=o.progress

@@ -7,6 +7,8 @@ rel_actions as our actions [7]), its cameras resized to the store's resolution.
 
     report = import_calvin("task_ABC_D", "data/calvin_abc", split="training")
 
+LeRobot v2.1 datasets are read (and ours written) by gr2jax/data/lerobot.py.
+
 A text-video corpus (Something-Something style, `import_video_corpus`):
 
 Input: a folder of video files and an index, CSV (with a header) or JSONL (one object a line),

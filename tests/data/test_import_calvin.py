@@ -103,7 +103,7 @@ def test_the_command_imports_a_split_and_names_a_damaged_file(tmp_path, capsys):
     argv = ["format=calvin", f"src={tmp_path / 'calvin'}", f"out={out}", "resolution=8"]
     assert cli.main([*argv, "progress=false"]) == 0
     assert f"{out}: 2 episodes, 28 frames" in capsys.readouterr().out
-    assert cli.main([*argv, "format=lerobot"]) == 2
+    assert cli.main([*argv, "format=rlds"]) == 2
     assert "format" in capsys.readouterr().err
     np.savez(split / "episode_0000120.npz", rel_actions=np.zeros(7))
     assert cli.main([*argv, f"out={tmp_path / 'again'}", "progress=false"]) == 2
