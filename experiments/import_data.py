@@ -83,4 +83,7 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
+    from gr2jax.compile_cache import enable_compilation_cache
+
+    enable_compilation_cache()  # as every entry point: a rerun loads its programs from disk
     sys.exit(main(sys.argv[1:]))
