@@ -15,17 +15,23 @@ observation.state, action and observation.environment_state as our arrays (our r
 the cameras named (default: a "wrist" or "hand" key as the wrist, the first other as the static
 one), the task string as the instruction. format=video: a CSV or JSONL
 index of videos and captions (gr2jax/data/importers.py). The dataset is written atomically
-(`<out>.partial` until it is finalized). Exit status 2: a missing file, an unknown or
-inconsistent field, mismatched lengths, named with the file and field; nothing is left written.
+(`<out>.partial` until it is finalized). Then the shipped tokenizer (`check_tokenizer=`; "" skips
+it) encodes and decodes a sample of the imported frames and its PSNR per camera is printed, with
+a note when it is poor there (a camera unlike our desk's: train a tokenizer on the data).
+Exit status 2: a missing file, an unknown or inconsistent field, mismatched lengths, named with
+the file and field; nothing is left written.
 """
 
 import dataclasses
 import sys
+from pathlib import Path
 from typing import Literal
 
 import gr2jax  # noqa: F401  (before jax: XLA flags)
 from gr2jax import cli
 from gr2jax.config import ConfigError
+
+SHIPPED_TOKENIZER = Path(__file__).resolve().parents[1] / "checkpoints" / "tokenizer_default"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +48,9 @@ class Options:
     default_instruction: str = ""  # lerobot: the instruction of an episode without a task
     overwrite: bool = False  # replace a finalized dataset at out
     progress: bool = True
+    # The tokenizer checked on a sample of the imported frames (its PSNR, with a note when the
+    # camera is far from what it was trained on); "" skips the check.
+    check_tokenizer: str = str(SHIPPED_TOKENIZER)
 
     def __post_init__(self):
         if self.resolution < 8:
@@ -68,13 +77,31 @@ def run(o: Options) -> int:
             overwrite=o.overwrite, progress=o.progress,
         )  # fmt: skip
         print(f"{o.out}: {n} episodes")
-        return 0
+        return _check_tokenizer(o)
     else:
         report = importers.import_video_corpus(
             o.src, o.out, resolution=size, fps=o.fps, overwrite=o.overwrite, progress=o.progress
         )
     skipped = f", {len(report.skipped)} skipped" if report.skipped else ""
     print(f"{report.path}: {report.episodes} episodes, {report.frames} frames{skipped}")
+    return _check_tokenizer(o)
+
+
+def _check_tokenizer(o: Options) -> int:
+    if not o.check_tokenizer:
+        return 0
+    from gr2jax.tokenizer.report import POOR_PSNR_DB, psnr_on_dataset
+
+    scores = psnr_on_dataset(o.out, o.check_tokenizer)
+    shown = ", ".join(f"{v} {db:.1f} dB" for v, db in scores.items())
+    print(f"{o.check_tokenizer} reconstructs a sample of these frames at {shown}")
+    poor = [v for v, db in scores.items() if db < POOR_PSNR_DB]
+    if poor:
+        print(
+            f"note: below {POOR_PSNR_DB:.0f} dB on {', '.join(poor)}: the codes may lose what a "
+            f"policy needs; train a tokenizer on this data (make tokenizer TOKENIZER_DATA={o.out})",
+            file=sys.stderr,
+        )
     return 0
 
 

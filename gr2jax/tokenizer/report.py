@@ -271,3 +271,21 @@ def write_report(
     atomic_write_text(run_dir / "report.json", json.dumps(report, indent=1))
     atomic_write_text(run_dir / "report.md", _markdown(report))
     return report
+
+
+# The shipped tokenizer scores ~30 / 39 dB (static / wrist) on our desk's held-out scenes; well
+# below that, a dataset's codes lose what a policy needs to see: train a tokenizer on it.
+POOR_PSNR_DB = 26.0
+
+
+def psnr_on_dataset(data: str, tokenizer, max_frames: int = 128, batch: int = 64) -> dict:
+    """{view: mean PSNR (dB) of the tokenizer's reconstructions} on up to `max_frames` frames
+    per view spread over the dataset (an import's check that the shipped tokenizer suits the
+    new camera)."""
+    from gr2jax.tokenizer.checkpoints import Tokenizer, load_tokenizer
+    from gr2jax.tokenizer.data import load_frames
+
+    tok = tokenizer if isinstance(tokenizer, Tokenizer) else load_tokenizer(tokenizer)
+    frames, _ = load_frames(str(data), [], max_frames)
+    results, _ = evaluate(tok.params, tok.cfg, frames, batch=batch)
+    return {v: r["psnr_db"] for v, r in results.items()}

@@ -101,6 +101,7 @@ def test_the_command_imports_a_split_and_names_a_damaged_file(tmp_path, capsys):
     split = write_calvin_split(tmp_path / "calvin")
     out = tmp_path / "ours"
     argv = ["format=calvin", f"src={tmp_path / 'calvin'}", f"out={out}", "resolution=8"]
+    argv.append("check_tokenizer=")  # the tokenizer's check: tests/data/test_lerobot.py
     assert cli.main([*argv, "progress=false"]) == 0
     assert f"{out}: 2 episodes, 28 frames" in capsys.readouterr().out
     assert cli.main([*argv, "format=rlds"]) == 2

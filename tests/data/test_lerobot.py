@@ -209,3 +209,20 @@ def test_the_programs_export_and_import_as_a_user_runs_them(ours, tmp_path, caps
     assert "no video feature 'observation.images.side'" in capsys.readouterr().err
     assert imp.main(argv) == 0
     assert open_dataset(back).cameras == {"static": (16, 16), "wrist": (16, 16)}
+    out = capsys.readouterr().out  # the shipped tokenizer checked on a sample of the frames
+    assert "tokenizer_default reconstructs a sample of these frames at static " in out
+    from gr2jax.tokenizer.report import psnr_on_dataset
+
+    scores = psnr_on_dataset(str(back), imp.SHIPPED_TOKENIZER, max_frames=8)
+    assert set(scores) == {"static", "wrist"} and all(10 < db < 60 for db in scores.values())
+
+
+def test_a_camera_the_tokenizer_codes_poorly_gets_a_note(monkeypatch, capsys):
+    from gr2jax.tokenizer import report
+
+    imp = _program("import_data")
+    monkeypatch.setattr(report, "psnr_on_dataset", lambda data, tok: {"top": 21.5, "hand": 31.0})
+    assert imp._check_tokenizer(imp.Options(src="x", out="data/mine")) == 0
+    got = capsys.readouterr()
+    assert "top 21.5 dB, hand 31.0 dB" in got.out
+    assert "below 26 dB on top" in got.err and "TOKENIZER_DATA=data/mine" in got.err
