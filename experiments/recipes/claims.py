@@ -42,7 +42,7 @@ from typing import NamedTuple
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # run as a script from anywhere
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from one_lease import run_stage, stage_seconds, training_summary, typed  # noqa: E402
+from one_lease import read_recipe, run_stage, stage_seconds, training_summary, typed  # noqa: E402
 
 from gr2jax.errors import PAUSED_EXIT_STATUS as PAUSED  # noqa: E402
 from gr2jax.errors import InputError, report_errors  # noqa: E402
@@ -289,11 +289,7 @@ def _run(o: dict, root: Path) -> int:
     root.mkdir(parents=True, exist_ok=True)
     saved = root / "recipe.json"
     if saved.is_file():
-        try:
-            had = json.loads(saved.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            msg = f"{saved} is damaged: repair or remove it, or name another root="
-            raise InputError(msg) from None
+        had = read_recipe(saved)
         if had != o:
             raise InputError(
                 f"root={root} holds the stages of other options ({saved}: arms {had.get('arms')}, "

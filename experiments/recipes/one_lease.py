@@ -309,7 +309,7 @@ def _main(argv: list[str]) -> int:
         return _run(o, root, setup)
 
 
-def _read_recipe(saved: Path) -> dict:
+def read_recipe(saved: Path) -> dict:
     try:
         return json.loads(saved.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError):
@@ -322,7 +322,7 @@ def _read_recipe(saved: Path) -> dict:
 def _run(o: dict, root: Path, setup: float | None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     saved = root / "recipe.json"
-    if saved.is_file() and _read_recipe(saved) != o:
+    if saved.is_file() and read_recipe(saved) != o:
         raise InputError(
             f"root={root} holds the stages of another recipe ({saved}): name another root="
         )

@@ -276,7 +276,7 @@ def import_video_corpus(
         }
         writer = DatasetWriter(out, template, overwrite=overwrite)
         skipped, frames_total = [], 0
-        for entry in _progress(entries, progress):
+        for entry in progress_bar(entries, progress, "importing videos"):
             try:
                 frames = decode_video(
                     entry.path, fps=fps, resolution=resolution, max_frames=max_frames
@@ -302,7 +302,8 @@ def import_video_corpus(
         return ImportReport(ds.path, len(ds), frames_total, skipped)
 
 
-def _progress(items: list, enabled: bool, desc: str = "importing videos"):
+def progress_bar(items, enabled: bool, desc: str):
+    """`items`, shown as a tqdm bar of episodes where `enabled`."""
     if not enabled:
         return items
     from tqdm import tqdm
@@ -425,7 +426,8 @@ def import_calvin(
     window (CALVIN trains on these, ~64 frames each) becomes one episode whose instruction is
     its annotation and task its task name, with both cameras resized to `resolution`, CALVIN's
     rel_actions as actions, robot_obs and scene_obs, and the desk variant from scene_info.npy.
-    All windows are checked before anything is written; the dataset is written atomically."""
+    The annotations and every window's first frame are checked before anything is written; a
+    frame found damaged later removes the partial write; the dataset is written atomically."""
     split_dir = calvin_split_dir(src, split)
     windows = read_calvin_windows(split_dir)[:max_episodes]
     if not windows:
@@ -457,7 +459,7 @@ def import_calvin(
 
 
 def _write_calvin(writer, split_dir: Path, windows, scenes, resolution, progress) -> None:
-    for w in _progress(windows, progress, "importing CALVIN windows"):
+    for w in progress_bar(windows, progress, "importing CALVIN windows"):
         steps = [
             read_calvin_frame(split_dir / f"episode_{i:07d}.npz") for i in range(w.start, w.end + 1)
         ]

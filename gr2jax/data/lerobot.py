@@ -19,12 +19,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from gr2jax.data.importers import resize_frames
+from gr2jax.data.importers import progress_bar, resize_frames
 from gr2jax.data.store import VECTORS, DatasetError, open_dataset
 from gr2jax.data.writer import DatasetWriter
 from gr2jax.locks import exclusive
@@ -40,8 +39,7 @@ FEATURES = {
     "scene_obs": "observation.environment_state",
     "actions": "action",
 }
-LAYOUT_KEYS = {"robot_obs": "robot_obs_layout", "scene_obs": "scene_obs_layout"}
-LAYOUT_KEYS["actions"] = "action_layout"
+LAYOUT_KEYS = {name: key for name, (key, _) in VECTORS.items()}  # meta.json's layout keys
 IMAGE_PREFIX = "observation.images."
 
 
@@ -92,7 +90,7 @@ def _write(ds, root: Path, codec: str, robot_type: str, progress: bool) -> None:
     cams = ds.cameras
     tasks: dict[str, int] = {}
     episodes, stats_lines, total = [], [], 0
-    for i in _progress(range(len(ds)), progress):
+    for i in progress_bar(range(len(ds)), progress, "exporting to LeRobot"):
         ep = ds.episode(i)
         n = int(ep["length"])
         task_index = tasks.setdefault(ep["instruction"], len(tasks))
@@ -230,14 +228,6 @@ def read_mp4(path: Path) -> np.ndarray:
         return np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
 
 
-def _progress(items, enabled: bool) -> Iterator:
-    if not enabled:
-        return iter(items)
-    from tqdm import tqdm
-
-    return iter(tqdm(items, desc="exporting to LeRobot", unit="episode"))
-
-
 # --- LeRobot v2.1 in
 
 
@@ -331,7 +321,7 @@ def import_lerobot(
     with exclusive(out, "LeRobot import", option="out"):
         writer = DatasetWriter(out, template, overwrite=overwrite)
         try:
-            for ep in _progress(episodes, progress):
+            for ep in progress_bar(episodes, progress, "importing LeRobot episodes"):
                 i = int(ep["episode_index"])
                 chunk = i // int(info.get("chunks_size", CHUNKS_SIZE))
                 table = root / info["data_path"].format(episode_chunk=chunk, episode_index=i)
@@ -396,7 +386,7 @@ def _layouts(feats: dict, where: Path) -> dict[str, list[str]]:
 
 def _names(feature: dict | None) -> list[str]:
     """A feature's dimension names (LeRobot's "names": a list, or {"motors": [...]}), else
-    name_0..name_{d-1}; an absent feature has none."""
+    dim_0..dim_{d-1}; an absent feature has none."""
     if not feature:
         return []
     names = feature.get("names")

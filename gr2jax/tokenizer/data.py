@@ -170,8 +170,8 @@ def iter_episodes(
                 "its codes exist only in the token store made in the same pass; regenerate "
                 "the dataset with frames=all to encode it with another tokenizer"
             )
-        # Only the rows taken are read; the episode's sha256 is checked first, so a store is
-        # never built from an episode changed on disk since it was written.
+        # The episode's sha256 is checked first, so a store is never built from an episode
+        # changed on disk since it was written.
         frames = ds.episode(i, mmap=True, verify=True)["frames"]
         yield (
             i,
