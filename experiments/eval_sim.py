@@ -1,16 +1,19 @@
 """CALVIN-protocol evaluation in the MJX desk world (`make eval-sim`).
 
     python experiments/eval_sim.py [policy=expert|random|gr2] [ckpt=runs/finetune_tiny] [n=8]
-        [variant=D] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0] [exec=first]
-        [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...] [attention=...]
-        [policy_batch=256] [wall_contacts=false] [worlds=0] [stream=false] [max_seconds=0]
+        [variant=D] [setting=simple] [chunk_steps=60] [out=runs/eval/<policy>_D_n8] [record=0]
+        [exec=first] [max_steps=360] [seed=0] [tokenizer=...] [progress=true] [dtype=...]
+        [attention=...] [policy_batch=256] [wall_contacts=false] [worlds=0] [stream=false]
+        [max_seconds=0]
 
 policy  expert (default; the scripted experts, the world's upper bound), random (lower bound),
         gr2 (a GR-2 fine-tuning checkpoint `ckpt=`, which alone implies policy=gr2; without
         ckpt= the shipped checkpoints/gr2_calvin_abcd; its
         tokenizer comes from the checkpoint's metadata unless `tokenizer=` is given).
-out     default runs/eval/<policy>_<variant>_n<n>; for gr2 with the run's name (and step dir)
-        after the policy, e.g. runs/eval/gr2_finetune_tiny_D_n8.
+setting an evaluation setting (gr2jax/sim/settings.py, docs/generalisation.md): simple (the
+        world as trained), distractor, unseen_background, unseen_environment.
+out     default runs/eval/<policy>_<variant>[_<setting>]_n<n>; for gr2 with the run's name (and
+        step dir) after the policy, e.g. runs/eval/gr2_finetune_tiny_D_n8.
 n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), run as
         parallel worlds (all at once, or `worlds` at a time).
 exec    first | chunk:M | stride:M | ensemble[:COEF] (how an action chunk is executed; GR-2 only

@@ -13,7 +13,8 @@
 #   datagen_c16  (on request) the datagen stage with 16 control steps per chunk instead of 32
 #   tok_lean (on request) the default and the lean tokenizer (one residual block per resolution
 #            in the encoder) trained side by side on one video corpus, each exported in bf16
-#            with its held-out PSNR (scripts/lease_tokenizer.sh; $ROOT/tok)
+#            with its held-out PSNR (scripts/lease_tokenizer.sh; $ROOT/tok);
+#            LEAN_RUNS="lean:model.encoder_res_blocks=1" trains the lean one alone (faster)
 #   datagen_lean (on request, after tok_lean) the datagen stage with the lean tokenizer's codes
 #   datagen_base (on request) the datagen stage with the package in baseline_src/ (an untracked
 #            copy of an earlier commit's gr2jax/: `git archive REV gr2jax | tar x -C baseline_src`),
@@ -50,7 +51,7 @@ if [ "${1:-}" = job ]; then
       datagen_base) PYTHONPATH=/tmp/site:$PWD/baseline_src python3 benchmarks/bench_datagen.py \
                  demos=20000 video=4096 batch=2048 tokenizer=$TOK \
                  out="$ROOT/datagen_${card:-gpu}_baseline.json" ;;
-      tok_lean) R="$ROOT/tok" TOK_RUNS="default:;lean:model.encoder_res_blocks=1" \
+      tok_lean) R="$ROOT/tok" TOK_RUNS=${LEAN_RUNS:-"default:;lean:model.encoder_res_blocks=1"} \
                  bash scripts/lease_tokenizer.sh ;;
       datagen_lean) python3 benchmarks/bench_datagen.py demos=20000 video=4096 batch=2048 \
                  tokenizer="$ROOT/tok/ship_lean" out="$ROOT/datagen_${card:-gpu}_lean.json" ;;
@@ -70,7 +71,7 @@ if [ ! -d /tmp/site/mujoco ]; then
 fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
-bash scripts/gpu_job.sh start engine_bench env ROOT="$ROOT" STAGES="$STAGES" \
+bash scripts/gpu_job.sh start engine_bench env ROOT="$ROOT" STAGES="$STAGES" LEAN_RUNS="${LEAN_RUNS:-}" \
   bash scripts/lease_engine_bench.sh job
 # No corpus, and no tokenizer run's checkpoints (optimizer state): the exports come back.
 WAIT=$WAIT TAIL_LINES=30 exec bash scripts/lease_poll.sh engine_bench "$ROOT" engine_bench \

@@ -1,10 +1,12 @@
-"""Write a PNG of both camera views (static | wrist) for each desk variant A-D.
+"""Write a PNG of both camera views (static | wrist) for each desk variant A-D and for each
+evaluation setting (gr2jax/sim/settings.py) on D.
 
     python scripts/sim_figures.py --out-dir docs/figures --resolution 128
 
 Each file `sim_views_<variant>.png` shows the reset layout of one symbolic state (LED on, bulb
-on in B/D, door left in B/D, drawer open in A/B) so fixtures and lights are visible. PNGs are
-written with zlib alone (no imaging dependency).
+on in B/D, door left in B/D, drawer open in A/B) so fixtures and lights are visible. Each
+`setting_<name>.png` shows three worlds of the setting on D (rows: seeds 0, 1, 2; the layout of
+sim_views_D.png). PNGs are written with zlib alone (no imaging dependency).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 
 import gr2jax  # noqa: F401  (XLA flags before jax initialises)
 from gr2jax.sim import env as sim_env
-from gr2jax.sim import render, scene
+from gr2jax.sim import render, scene, settings
 
 
 def write_png(path: str, rgb: np.ndarray) -> None:
@@ -48,16 +50,18 @@ def write_png(path: str, rgb: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-def variant_views(resolution: int = 128) -> dict[str, np.ndarray]:
-    """Variant name -> uint8 [R, 2R, 3] (static view left, wrist view right)."""
-    cfg = sim_env.EnvConfig(
+def _views_config(resolution: int, setting: str = "simple") -> sim_env.EnvConfig:
+    return sim_env.EnvConfig(
         cameras=(
             render.CameraSpec("static", resolution, resolution),
             render.CameraSpec("wrist", resolution, resolution),
-        )
+        ),
+        setting=setting,
     )
-    env = sim_env.make_env(cfg)
-    specs = [
+
+
+def _layout_specs():
+    return [
         sim_env.make_spec(
             v,
             led=1,
@@ -71,6 +75,12 @@ def variant_views(resolution: int = 128) -> dict[str, np.ndarray]:
         )
         for i, v in enumerate(scene.VARIANTS)
     ]
+
+
+def variant_views(resolution: int = 128) -> dict[str, np.ndarray]:
+    """Variant name -> uint8 [R, 2R, 3] (static view left, wrist view right)."""
+    env = sim_env.make_env(_views_config(resolution))
+    specs = _layout_specs()
     spec = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *specs)
     state = env.reset_batch(jax.random.split(jax.random.PRNGKey(0), len(specs)), spec)
     obs = env.observe_batch(state)
@@ -80,6 +90,21 @@ def variant_views(resolution: int = 128) -> dict[str, np.ndarray]:
         )
         for i, v in enumerate(scene.VARIANTS)
     }
+
+
+def setting_views(name: str, resolution: int = 128, worlds: int = 3) -> np.ndarray:
+    """uint8 [worlds * R, 2R, 3]: `worlds` worlds of setting `name` on D (seeds 0, 1, ...), each
+    row static | wrist."""
+    env = sim_env.make_env(_views_config(resolution, name))
+    specs = [_layout_specs()[3]._replace(seed=jnp.int32(i)) for i in range(worlds)]
+    spec = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *specs)
+    keys = jnp.stack([jax.random.PRNGKey(i) for i in range(worlds)])
+    obs = env.observe_batch(env.reset_batch(keys, spec))
+    rows = [
+        np.concatenate([np.asarray(obs.rgb["static"][i]), np.asarray(obs.rgb["wrist"][i])], 1)
+        for i in range(worlds)
+    ]
+    return np.concatenate(rows, axis=0)
 
 
 def main(argv=None) -> None:
@@ -92,6 +117,11 @@ def main(argv=None) -> None:
         path = os.path.join(args.out_dir, f"sim_views_{v}.png")
         write_png(path, img)
         print(f"wrote {path}")
+    for name in settings.SETTINGS:
+        if name != "simple":  # simple is sim_views_D.png
+            path = os.path.join(args.out_dir, f"setting_{name}.png")
+            write_png(path, setting_views(name, args.resolution))
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ class Options:
     tokenizer: str = ""  # a GR-2 policy's tokenizer ("": the one its checkpoint records)
     n: int = 8  # the first n of CALVIN's evaluation list for n (1000: the benchmark)
     variant: str = "D"
+    setting: str = "simple"  # an evaluation setting (gr2jax/sim/settings.py; simple: as trained)
     chunk_steps: int = 60  # control steps per jitted call
     out: str = ""  # "": runs/eval/<policy>[_<run>]_<variant>_n<n>
     record: int = 0  # sequences (the first ones) recorded into out/recording.rrd
@@ -78,6 +79,12 @@ def parse(argv: list[str]) -> dict:
 
     if args["variant"] not in VARIANTS:
         raise ConfigError(f"variant={args['variant']!r}; expected one of {', '.join(VARIANTS)}")
+    from gr2jax.sim import settings
+
+    if args["setting"] not in settings.SETTINGS:
+        raise ConfigError(
+            f"setting={args['setting']!r}; expected one of {', '.join(settings.SETTINGS)}"
+        )
     if not 0 <= args["record"] <= args["n"]:
         raise ConfigError(f"record={args['record']} must be in 0..n={args['n']}")
     if args["worlds"] < 0 or args["max_seconds"] < 0:
@@ -110,15 +117,16 @@ def check_writable(out: str) -> None:
 
 
 def default_out(args: dict) -> str:
-    """runs/eval/<policy>_<variant>_n<n>; a GR-2 policy's also names its run (and step), so
-    runs of different names do not overwrite each other's results (two runs of one name in
-    different folders still would: name out= for those)."""
+    """runs/eval/<policy>_<variant>_n<n> (with _<setting> unless simple); a GR-2 policy's also
+    names its run (and step), so runs of different names do not overwrite each other's results
+    (two runs of one name in different folders still would: name out= for those)."""
     name = args["policy"]
     if name == "gr2":
         ckpt = Path(args["ckpt"]).resolve()
         run = f"{ckpt.parent.name}_{ckpt.name}" if ckpt.name.startswith("step_") else ckpt.name
         name += f"_{run}"
-    return f"runs/eval/{name}_{args['variant']}_n{args['n']}"
+    setting = "" if args.get("setting", "simple") == "simple" else f"_{args['setting']}"
+    return f"runs/eval/{name}_{args['variant']}{setting}_n{args['n']}"
 
 
 def build(args: dict):
@@ -139,13 +147,18 @@ def build(args: dict):
         cameras = tuple(render.CameraSpec(v, size, size) for v in info["views"])
         env = sim_env.make_env(
             sim_env.EnvConfig(
-                cameras=cameras, render_images=True, wall_contacts=args["wall_contacts"]
+                cameras=cameras,
+                render_images=True,
+                wall_contacts=args["wall_contacts"],
+                setting=args["setting"],
             )
         )
         return env, policy, params, info
     # Images are rendered only for recordings (the expert and random policy ignore them).
     env = sim_env.make_env(
-        sim_env.EnvConfig(render_images=False, wall_contacts=args["wall_contacts"])
+        sim_env.EnvConfig(
+            render_images=False, wall_contacts=args["wall_contacts"], setting=args["setting"]
+        )
     )
     if args["policy"] == "expert":
         if not policies.experts_available():
@@ -167,6 +180,7 @@ def run(args: dict) -> int:
         "policy": args["policy"],
         "n": args["n"],
         "variant": args["variant"],
+        "setting": args["setting"],
         "exec": rule.describe(),
         "max_steps": args["max_steps"],
         "chunk_steps": args["chunk_steps"],

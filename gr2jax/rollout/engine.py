@@ -173,6 +173,7 @@ class Runner:
         rp = self._render.randomize_render_params(
             k_dr, env.model.ngeom, env.model.ncam, dr[0], dr[1], dr[2], dr[3]
         )
+        rp = self._render.with_jitter(state.render_params, rp)
         state = state._replace(render_params=tree_where(dr[4] > 0, rp, state.render_params))
         ts = self._tasks.task_state(env, state)
         z = jnp.int32(0)

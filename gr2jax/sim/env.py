@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from gr2jax.angles import wrap_pi
-from gr2jax.sim import render, robot, scene
+from gr2jax.sim import render, robot, scene, settings
 from gr2jax.sim._mjx import mjx
 
 POS_SCALE = 0.02
@@ -75,6 +75,8 @@ class EnvConfig:
     light_jitter: float = 0.0
     cam_pos_jitter: float = 0.0
     cam_rot_jitter: float = 0.0
+    # An evaluation setting (settings.SETTINGS): "simple" is the world as trained.
+    setting: str = "simple"
 
     @property
     def timestep(self) -> float:
@@ -235,6 +237,9 @@ class Env:
     block_half: jax.Array  # [4, 3, 3] block half sizes per variant
     layout: jax.Array  # [4, 3] drawer_y, cabinet_y, unused per variant
     camera_ids: tuple[int, ...]
+    setting: settings.Setting  # what config.setting names
+    setting_geoms: settings.Geoms
+    distractor_spots: jax.Array  # [4, S, 2] desk xy a distractor may stand on, per variant
 
     # -- model per world ------------------------------------------------------------------
     def model_for(self, variant) -> mjx.Model:
@@ -294,14 +299,6 @@ class Env:
             .set(jnp.asarray(robot.READY_QPOS, jnp.float32))
         )
         ctrl = ctrl.at[self.index.gripper_actuator].set(robot.FINGER_TRAVEL)
-        d = self.data0.replace(
-            qpos=qpos,
-            qvel=jnp.zeros_like(self.data0.qvel),
-            ctrl=ctrl,
-            time=jnp.zeros_like(self.data0.time),
-        )
-        d = mjx.forward(m, d)
-        tcp_pos, tcp_rot = robot.fk(jnp.asarray(robot.READY_QPOS, jnp.float32))
         cfg = self.config
         rp = render.randomize_render_params(
             key,
@@ -311,7 +308,31 @@ class Env:
             cfg.light_jitter,
             cfg.cam_pos_jitter,
             cfg.cam_rot_jitter,
+        )._replace(texture=self.textures[spec.variant])
+        d = self.data0.replace(
+            qpos=qpos,
+            qvel=jnp.zeros_like(self.data0.qvel),
+            ctrl=ctrl,
+            time=jnp.zeros_like(self.data0.time),
         )
+        if self.setting.name != "simple":  # its own key: simple worlds stay as they were
+            rp, mocap = settings.apply_at_reset(
+                self.setting,
+                self.setting_geoms,
+                jax.random.fold_in(key, 41),
+                spec.variant,
+                rp,
+                render.geom_albedo(m),
+                self.distractor_spots,
+            )
+            if mocap is not None:
+                ids = np.asarray(self.setting_geoms.distractor_mocap)
+                d = d.replace(
+                    mocap_pos=d.mocap_pos.at[ids].set(mocap[0]),
+                    mocap_quat=d.mocap_quat.at[ids].set(mocap[1]),
+                )
+        d = mjx.forward(m, d)
+        tcp_pos, tcp_rot = robot.fk(jnp.asarray(robot.READY_QPOS, jnp.float32))
         return EnvState(
             data=d,
             variant=jnp.asarray(spec.variant, jnp.int32),
@@ -427,7 +448,6 @@ class Env:
                 state.render_params,
                 albedo=albedo,
                 emissive=emissive,
-                texture=self.textures[state.variant],
             )
         return out
 
@@ -458,13 +478,16 @@ class Env:
 def make_env(config: EnvConfig | None = None) -> Env:
     """Compile the four variants and build the Env (a few seconds; no JAX tracing yet)."""
     config = EnvConfig() if config is None else config
+    setting = settings.get(config.setting)
+    specs = [setting.variant(v) for v in scene.VARIANTS]
     kw = dict(
         timestep=config.timestep,
         solver_iterations=config.solver_iterations,
         max_contact_points=config.max_contact_points,
         wall_contacts=config.wall_contacts,
+        extra_bodies=settings.distractor_xml(setting.distractors),
     )
-    models = [scene.build_model(v, **kw) for v in scene.VARIANTS]
+    models = [scene.build_model(v, **kw) for v in specs]
     mxs = [mjx.put_model(m) for m in models]
     fields = {}
     for f in dataclasses.fields(mxs[0]):
@@ -480,13 +503,7 @@ def make_env(config: EnvConfig | None = None) -> Env:
     idx = scene.scene_index(base)
     d = mujoco.MjData(base)
     mujoco.mj_forward(base, d)
-    layout = np.array(
-        [
-            [scene.VARIANT_SPECS[v].drawer_y, scene.VARIANT_SPECS[v].cabinet_y, 0.0]
-            for v in scene.VARIANTS
-        ],
-        np.float32,
-    )
+    layout = np.array([[v.drawer_y, v.cabinet_y, 0.0] for v in specs], np.float32)
     cam_ids = []
     for spec in config.cameras:
         cid = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_CAMERA, spec.name)
@@ -503,14 +520,28 @@ def make_env(config: EnvConfig | None = None) -> Env:
         index=idx,
         data0=mjx.put_data(base, d),
         textures=jnp.stack(
-            [
-                jnp.asarray(scene.geom_textures(m, v))
-                for m, v in zip(models, scene.VARIANTS, strict=True)
-            ]
+            [jnp.asarray(scene.geom_textures(m, v)) for m, v in zip(models, specs, strict=True)]
         ),
-        block_half=jnp.asarray(
-            np.stack([scene.block_half_sizes(v) for v in scene.VARIANTS]), jnp.float32
-        ),
+        block_half=jnp.asarray(np.stack([scene.block_half_sizes(v) for v in specs]), jnp.float32),
         layout=jnp.asarray(layout),
         camera_ids=tuple(cam_ids),
+        setting=setting,
+        setting_geoms=_setting_geoms(base, setting),
+        distractor_spots=jnp.asarray(np.stack([settings.distractor_spots(v) for v in specs])),
+    )
+
+
+def _setting_geoms(m: mujoco.MjModel, setting: settings.Setting) -> settings.Geoms:
+    def gid(name):
+        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    names = [f"distractor_{k}" for k in range(setting.distractors)]
+    return settings.Geoms(
+        desk=gid("desk_top"),
+        floor=gid("floor"),
+        distractors=tuple(gid(n) for n in names),
+        distractor_mocap=tuple(
+            int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)]) for n in names
+        ),
+        static_camera=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "static"),
     )

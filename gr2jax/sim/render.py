@@ -15,8 +15,9 @@ No shadows or reflections. Emissive geoms (the LED and lightbulb when on) skip s
 Rays only see geom group 1 (the renderable group in scene.py): cost grows with pixels x geoms.
 At 64 x 64 the default tokenizer's 4x downsampling gives 16 x 16 codes per view (8 x 8 GR-2 tokens).
 
-Domain randomisation enters through `RenderParams` (per world, a pytree): colour gains per
-geom, the light direction, and a per-camera position offset and rotation (axis-angle).
+Domain randomisation and the evaluation settings (settings.py) enter through `RenderParams` (per
+world, a pytree): colour gains per geom, the light direction, a per-camera position offset and
+rotation (axis-angle), each geom's stripe texture and checker pattern, and the background colour.
 """
 
 from __future__ import annotations
@@ -54,22 +55,44 @@ class RenderParams(NamedTuple):
 
     rgb_gain [G, 3] multiplies each geom's albedo; light_dir [3] is the direction the light
     travels; cam_pos_offset [C, 3] (world, metres) and cam_rot_offset [C, 3] (axis-angle in the
-    camera frame, radians) perturb each model camera.
+    camera frame, radians) perturb each model camera. texture [G, 3] is each geom's stripe
+    (amplitude, cycles/m along local x, along local y: the desk's variant texture), checker
+    [G, 2] a checkerboard (amplitude, squares/m; zero in every training variant) and
+    background_rgb [3] the colour where a ray hits nothing.
     """
 
     rgb_gain: jax.Array
     light_dir: jax.Array
     cam_pos_offset: jax.Array
     cam_rot_offset: jax.Array
+    texture: jax.Array
+    checker: jax.Array
+    background_rgb: jax.Array
 
 
-def default_render_params(ngeom: int, ncam: int) -> RenderParams:
-    """No randomisation: unit gains, the default light, cameras where the model puts them."""
+def default_render_params(ngeom: int, ncam: int, texture=None) -> RenderParams:
+    """No randomisation: unit gains, the default light, cameras where the model puts them, the
+    given stripe texture [G, 3] (default none), no checker, the default background."""
     return RenderParams(
         rgb_gain=jnp.ones((ngeom, 3), jnp.float32),
         light_dir=jnp.asarray(DEFAULT_LIGHT_DIR, jnp.float32) / np.linalg.norm(DEFAULT_LIGHT_DIR),
         cam_pos_offset=jnp.zeros((ncam, 3), jnp.float32),
         cam_rot_offset=jnp.zeros((ncam, 3), jnp.float32),
+        texture=jnp.zeros((ngeom, 3), jnp.float32) if texture is None else jnp.asarray(texture),
+        checker=jnp.zeros((ngeom, 2), jnp.float32),
+        background_rgb=jnp.asarray(BACKGROUND_RGB, jnp.float32),
+    )
+
+
+def with_jitter(base: RenderParams, jittered: RenderParams) -> RenderParams:
+    """base with jittered's domain randomisation on top: gains multiply, camera offsets add, the
+    light is jittered's. A world's textures, checker and background (its variant's and its
+    setting's) stay base's; on base = default_render_params the result is jittered itself."""
+    return base._replace(
+        rgb_gain=base.rgb_gain * jittered.rgb_gain,
+        light_dir=jittered.light_dir,
+        cam_pos_offset=base.cam_pos_offset + jittered.cam_pos_offset,
+        cam_rot_offset=base.cam_rot_offset + jittered.cam_rot_offset,
     )
 
 
@@ -89,7 +112,7 @@ def randomize_render_params(
     gain = 1.0 + colour_jitter * jax.random.uniform(k_gain, (ngeom, 3), minval=-1.0, maxval=1.0)
     light = base.light_dir + light_jitter * jax.random.normal(k_light, (3,))
     light = light.at[2].set(-jnp.abs(light[2]) - 0.2)  # keep the light coming from above
-    return RenderParams(
+    return base._replace(
         rgb_gain=gain,
         light_dir=light / jnp.linalg.norm(light),
         cam_pos_offset=cam_pos_jitter * jax.random.normal(k_pos, (ncam, 3)),
@@ -188,8 +211,8 @@ def render_camera(
     """Render one camera of one world.
 
     albedo [G, 3] overrides the model colours (e.g. LED on/off), emissive [G] in [0, 1] mixes in
-    unshaded colour, texture [G, 3] = stripe (amplitude, cycles/m along local x, along local y).
-    Returns rgb uint8 [H, W, 3], depth float32 [H, W], seg int32 [H, W].
+    unshaded colour, texture [G, 3] (stripe: amplitude, cycles/m along local x, along local y)
+    overrides params.texture. Returns rgb uint8 [H, W, 3], depth float32 [H, W], seg int32 [H, W].
     """
     origin, dirs, local = camera_rays(m, d, cam_id, spec, params)
     flat = dirs.reshape(-1, 3)
@@ -209,17 +232,19 @@ def render_camera(
 
     base = geom_albedo(m) if albedo is None else albedo
     colour = base[g] * params.rgb_gain[g]
-    if texture is not None:
-        tex = texture[g]
-        phase = 2 * jnp.pi * (tex[:, 1] * p_local[:, 0] + tex[:, 2] * p_local[:, 1])
-        colour = colour * (1.0 + tex[:, 0:1] * jnp.sin(phase)[:, None])
+    tex = (params.texture if texture is None else texture)[g]
+    phase = 2 * jnp.pi * (tex[:, 1] * p_local[:, 0] + tex[:, 2] * p_local[:, 1])
+    colour = colour * (1.0 + tex[:, 0:1] * jnp.sin(phase)[:, None])
+    amp, squares = params.checker[g, 0:1], params.checker[g, 1]
+    cell = jnp.floor(squares * p_local[:, 0]) + jnp.floor(squares * p_local[:, 1])
+    colour = colour * (1.0 + amp * jnp.where(jnp.mod(cell, 2.0) > 0.5, 1.0, -1.0)[:, None])
     lambert = jnp.maximum(0.0, -jnp.sum(normal * params.light_dir, -1))
     head = jnp.maximum(0.0, -jnp.sum(normal * flat, -1))
     shade = AMBIENT + DIFFUSE * lambert + HEADLIGHT * head
     if emissive is not None:
         e = emissive[g]
         shade = shade * (1 - e) + e
-    rgb = jnp.where(hit[:, None], colour * shade[:, None], jnp.asarray(BACKGROUND_RGB))
+    rgb = jnp.where(hit[:, None], colour * shade[:, None], params.background_rgb)
     rgb = jnp.clip(rgb * 255.0 + 0.5, 0, 255).astype(jnp.uint8)
     # Depth along the optical axis (what a depth camera reports), not along the ray.
     depth = jnp.where(hit, dist * -local.reshape(-1, 3)[:, 2], FAR)

@@ -93,6 +93,8 @@ class Variant:
     button_xy: tuple[float, float]
     switch_xy: tuple[float, float]
     block_size: dict  # colour -> "small" | "middle" | "big"
+    desk_half_y: float = DESK_HALF_Y  # the desk top's half width (A-D: 0.55)
+    floor_rgba: tuple[float, float, float, float] = (0.32, 0.32, 0.34, 1)
 
 
 VARIANT_SPECS: dict[str, Variant] = {
@@ -180,7 +182,7 @@ def _materials(v: Variant) -> str:
         "wood": v.wood_rgba,
         "metal": (0.6, 0.6, 0.62, 1),
         "handle": (0.2, 0.2, 0.22, 1),
-        "floor": (0.32, 0.32, 0.34, 1),
+        "floor": v.floor_rgba,
         "button": (0.9, 0.9, 0.9, 1),
         "switch": (0.25, 0.25, 0.28, 1),
         "led": (0.05, 0.25, 0.05, 1),
@@ -197,8 +199,8 @@ def _desk_xml(v: Variant) -> str:
     return (
         '<geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.75" material="floor" '
         'group="1" contype="0" conaffinity="0"/>'
-        + _box("desk_top", (cx, 0, -DESK_THICK / 2), (hx, DESK_HALF_Y, DESK_THICK / 2), "desk")
-        + _box("desk_body", (cx + 0.02, 0, -0.40), (hx - 0.02, DESK_HALF_Y - 0.02, 0.35), "wood")
+        + _box("desk_top", (cx, 0, -DESK_THICK / 2), (hx, v.desk_half_y, DESK_THICK / 2), "desk")
+        + _box("desk_body", (cx + 0.02, 0, -0.40), (hx - 0.02, v.desk_half_y - 0.02, 0.35), "wood")
         + _box("pedestal", (0, 0, -0.375), (0.09, 0.09, 0.375), "metal")
     )
 
@@ -352,17 +354,28 @@ def contact_pairs(wall_contacts: bool = False) -> tuple[tuple[str, str], ...]:
     return tuple(re.findall(r'geom1="([^"]+)" geom2="([^"]+)"', _pairs_xml(wall_contacts)))
 
 
+def variant_spec(variant: str | Variant) -> Variant:
+    """A variant's numbers: by name (A-D), or a Variant itself (an evaluation setting's desk)."""
+    if isinstance(variant, Variant):
+        return variant
+    if variant not in VARIANT_SPECS:
+        raise KeyError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
+    return VARIANT_SPECS[variant]
+
+
 def scene_xml(
-    variant: str = "D",
+    variant: str | Variant = "D",
     timestep: float = 1 / 210,
     solver_iterations: int = 6,
     max_contact_points: int = 32,
     wall_contacts: bool = False,
+    extra_bodies: str = "",
 ) -> str:
     """The full MJCF (robot + desk) of one variant as a string. wall_contacts: the blocks also
     collide with the drawer's front and side walls and the sliding door (`WALL_GEOMS`; 12 more
-    box-box pairs, off by default: module docstring)."""
-    v = VARIANT_SPECS[variant]
+    box-box pairs, off by default: module docstring). extra_bodies: MJCF bodies appended to the
+    worldbody after every desk body (settings.py's distractors), so the desk's ids are kept."""
+    v = variant_spec(variant)
     cam = STATIC_CAMERA
     return (
         f'<mujoco model="gr2jax_desk_{v.name}">'
@@ -383,6 +396,7 @@ def scene_xml(
         + _button_xml(v)
         + _switch_xml(v)
         + _blocks_xml(v)
+        + extra_bodies
         + "</worldbody>"
         + robot.coupling_xml()
         + _pairs_xml(wall_contacts)
@@ -391,11 +405,9 @@ def scene_xml(
     )
 
 
-def build_model(variant: str = "D", **kw) -> mujoco.MjModel:
+def build_model(variant: str | Variant = "D", **kw) -> mujoco.MjModel:
     """Compile one variant with MuJoCo. Raises KeyError naming the valid variants."""
-    if variant not in VARIANT_SPECS:
-        raise KeyError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
-    return mujoco.MjModel.from_xml_string(scene_xml(variant, **kw))
+    return mujoco.MjModel.from_xml_string(scene_xml(variant_spec(variant), **kw))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -480,16 +492,16 @@ def _has_ancestor(m: mujoco.MjModel, body: int, ancestor: int) -> bool:
     return False
 
 
-def block_half_sizes(variant: str) -> np.ndarray:
+def block_half_sizes(variant: str | Variant) -> np.ndarray:
     """[3, 3] half sizes of the red, blue, pink blocks in a variant."""
-    v = VARIANT_SPECS[variant]
+    v = variant_spec(variant)
     return np.array([np.asarray(BLOCK_DIMS[v.block_size[c]]) / 2 for c in BLOCKS])
 
 
-def geom_textures(m: mujoco.MjModel, variant: str) -> np.ndarray:
+def geom_textures(m: mujoco.MjModel, variant: str | Variant) -> np.ndarray:
     """[ngeom, 3] stripe texture per geom (amplitude, cycles/m along local x, y); desk only."""
     tex = np.zeros((m.ngeom, 3), np.float32)
-    tex[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "desk_top")] = VARIANT_SPECS[
+    tex[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "desk_top")] = variant_spec(
         variant
-    ].desk_texture
+    ).desk_texture
     return tex
