@@ -11,7 +11,7 @@ policy  expert (default; the scripted experts, the world's upper bound), random 
         ckpt= the shipped checkpoints/gr2_calvin_abcd; its
         tokenizer comes from the checkpoint's metadata unless `tokenizer=` is given).
 setting an evaluation setting (gr2jax/sim/settings.py, docs/generalisation.md): simple (the
-        world as trained), distractor, unseen_background, unseen_environment.
+        world as trained), distractor, unseen_background, unseen_environment, unseen_objects.
 out     default runs/eval/<policy>_<variant>[_<setting>]_n<n>; for gr2 with the run's name (and
         step dir) after the policy, e.g. runs/eval/gr2_finetune_tiny_D_n8.
 n       the first n of CALVIN's evaluation list for n (n=1000 is the benchmark), run as

@@ -6,6 +6,8 @@
 #            in the same pass, at 2,048 worlds (benchmarks/results/datagen_<card>.json)
 #   eval_s5  the shipped policy, CALVIN's 1000 sequences on D, exec=stride:5, streamed
 #   eval_1   the same with exec=first
+#   eval_<setting>  (on request) eval_s5 in an evaluation setting (gr2jax/sim/settings.py), e.g.
+#            eval_unseen_background ($ROOT/eval_<setting>)
 #   datagen_4096  (on request) the datagen stage at 4,096 worlds (datagen_<card>_4096.json)
 #   profile  (on request) benchmarks/profile_datagen.py, 2,048 worlds, the encoder on: per phase,
 #            and the encoder's batchings timed against each other
@@ -57,6 +59,7 @@ if [ "${1:-}" = job ]; then
                  tokenizer="$ROOT/tok/ship_lean" out="$ROOT/datagen_${card:-gpu}_lean.json" ;;
       eval_s5) eval_cmd exec=stride:5 out="$ROOT/eval_stride5" ;;
       eval_1) eval_cmd exec=first out="$ROOT/eval_first" ;;
+      eval_*) eval_cmd exec=stride:5 setting="${stage#eval_}" out="$ROOT/$stage" ;;
       profile) python3 benchmarks/profile_datagen.py batch=2048 chunks=6 tokenizer=$TOK \
                  out="$ROOT/profile_datagen_${card:-gpu}_2048_codes.json" ;;
     esac

@@ -37,14 +37,24 @@ from gr2jax.sim.instructions import EVAL_INSTRUCTION
 from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
 
 
-def instruction_table(embed: bool) -> np.ndarray:
+def instruction_table(embed: bool, instructions=None) -> np.ndarray:
     """[34, 384] MiniLM embeddings of the held-out eval instruction of each task (row = task
-    id); `embed=False` gives a [34, 1] zero table for policies that ignore language."""
+    id; `instructions`: task -> text, default CALVIN's, an evaluation setting's where it names
+    other objects); `embed=False` gives a [34, 1] zero table for policies that ignore language."""
     if not embed:
         return np.zeros((len(TASK_NAMES), 1), np.float32)
     from gr2jax.text.table import instruction_embeddings
 
-    return instruction_embeddings([EVAL_INSTRUCTION[t] for t in TASK_NAMES])
+    texts = EVAL_INSTRUCTION if instructions is None else instructions
+    return instruction_embeddings([texts[t] for t in TASK_NAMES])
+
+
+def env_instructions(env) -> dict[str, str]:
+    """Task -> evaluation instruction in the env's setting (CALVIN's unless it names objects)."""
+    from gr2jax.sim import settings
+
+    setting = getattr(env, "setting", None)
+    return dict(EVAL_INSTRUCTION) if setting is None else settings.eval_instructions(setting)
 
 
 def task_id_array(sequences) -> np.ndarray:
@@ -95,7 +105,9 @@ def evaluate(
     key = jax.random.PRNGKey(seed)
     if 0 < worlds < num:
         if table is None:
-            table = instruction_table(policy.needs_images if embed is None else embed)
+            table = instruction_table(
+                policy.needs_images if embed is None else embed, env_instructions(env)
+            )
         result = _streamed(
             policy,
             params,
@@ -126,7 +138,9 @@ def evaluate(
     reset_keys = jax.random.split(jax.random.fold_in(key, 1), width)
     env_state = env.reset_batch(reset_keys, jax.tree_util.tree_map(jnp.asarray, specs))
     if table is None:
-        table = instruction_table(policy.needs_images if embed is None else embed)
+        table = instruction_table(
+            policy.needs_images if embed is None else embed, env_instructions(env)
+        )
     result = stream.run_rollout(
         rollout.mjx_world(env),
         policy,

@@ -25,7 +25,6 @@ from gr2jax.config import ConfigError
 from gr2jax.eval import benchmark, metrics, report
 from gr2jax.eval.sequences import evaluation_sequences
 from gr2jax.fileio import atomic_write_text
-from gr2jax.sim.instructions import EVAL_INSTRUCTION
 
 PART_SEED_STRIDE = 1_000_003  # a prime: parts' seeds never meet for seeds below it
 SUMMED_TIMING = (
@@ -228,7 +227,7 @@ def evaluate_in_parts(
                 out["result"].recording,
                 recorded,
                 [s["tasks"] for s in out["sequences"]],
-                EVAL_INSTRUCTION,
+                benchmark.env_instructions(env),
                 imagined_ahead=imagined_ahead,
             )
             print(f"recording: {rrd}")
@@ -262,7 +261,7 @@ def _streamed(policy, params, env, n, variant, worlds, out_dir, seed, record, ah
             out["result"].recording,
             recorded,
             [s["tasks"] for s in out["sequences"][:record]],
-            EVAL_INSTRUCTION,
+            benchmark.env_instructions(env),
             imagined_ahead=ahead,
         )
         print(f"recording: {rrd}")

@@ -95,6 +95,14 @@ class Variant:
     block_size: dict  # colour -> "small" | "middle" | "big"
     desk_half_y: float = DESK_HALF_Y  # the desk top's half width (A-D: 0.55)
     floor_rgba: tuple[float, float, float, float] = (0.32, 0.32, 0.34, 1)
+    # Other objects in the blocks' places (settings.py's unseen objects): per colour slot, full
+    # dimensions (x, y, z; boxes, the one shape MJX collides with the desk) and rgba.
+    block_dims: dict | None = None  # colour -> (x, y, z); None: BLOCK_DIMS[block_size[c]]
+    block_rgba: dict | None = None  # colour -> rgba; None: BLOCK_RGBA
+
+    def block_full_dims(self, colour: str) -> tuple[float, float, float]:
+        dims = self.block_dims or {}
+        return dims.get(colour, BLOCK_DIMS[self.block_size[colour]])
 
 
 VARIANT_SPECS: dict[str, Variant] = {
@@ -187,7 +195,7 @@ def _materials(v: Variant) -> str:
         "switch": (0.25, 0.25, 0.28, 1),
         "led": (0.05, 0.25, 0.05, 1),
         "bulb": (0.35, 0.33, 0.2, 1),
-        **{f"{c}_block": BLOCK_RGBA[c] for c in BLOCKS},
+        **{f"{c}_block": (v.block_rgba or BLOCK_RGBA)[c] for c in BLOCKS},
     }
     return robot.ROBOT_MATERIALS + "".join(
         f'<material name="{k}" rgba="{_fmt(r)}"/>' for k, r in mats.items()
@@ -316,7 +324,7 @@ def _switch_xml(v: Variant) -> str:
 def _blocks_xml(v: Variant) -> str:
     rows = []
     for i, c in enumerate(BLOCKS):
-        half = np.asarray(BLOCK_DIMS[v.block_size[c]]) / 2
+        half = np.asarray(v.block_full_dims(c)) / 2
         slot = TABLE_SLOTS[min(i, 1)]
         rows.append(
             f'<body name="{c}_block" pos="{slot[0]} {slot[1] + 0.2 * (i == 2)} {half[2]}">'
@@ -495,7 +503,7 @@ def _has_ancestor(m: mujoco.MjModel, body: int, ancestor: int) -> bool:
 def block_half_sizes(variant: str | Variant) -> np.ndarray:
     """[3, 3] half sizes of the red, blue, pink blocks in a variant."""
     v = variant_spec(variant)
-    return np.array([np.asarray(BLOCK_DIMS[v.block_size[c]]) / 2 for c in BLOCKS])
+    return np.array([np.asarray(v.block_full_dims(c)) / 2 for c in BLOCKS])
 
 
 def geom_textures(m: mujoco.MjModel, variant: str | Variant) -> np.ndarray:

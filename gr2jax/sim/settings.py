@@ -52,6 +52,9 @@ class Setting:
     light_tilt: tuple[float, float] = (0.0, 0.0)  # rad the light is turned from the default
     camera_shift: tuple[float, float] = (0.0, 0.0)  # m the static camera is moved
     camera_turn: tuple[float, float] = (0.0, 0.0)  # rad the static camera is turned
+    # What the instructions call the objects in the red, blue and pink blocks' places (() =
+    # "red block", ...): the evaluation instructions name them so (`eval_instructions`).
+    object_names: tuple[str, ...] = ()
 
     def variant(self, name: str) -> scene.Variant:
         """The desk this setting builds for variant `name`."""
@@ -97,6 +100,25 @@ UNSEEN_DESK = scene.Variant(
     floor_rgba=(0.45, 0.42, 0.38, 1),
 )
 
+# Objects of shapes, sizes and colours no variant has, in the blocks' places (boxes: MJX collides
+# no cylinder with a box): a cube, a long bar and a flat slab (A-D's blocks are 6-8 cm long,
+# 4-5 cm wide and high, red, blue and pink).
+UNSEEN_OBJECTS = {
+    "red": ("green cube", (0.05, 0.05, 0.05), (0.15, 0.65, 0.20, 1)),
+    "blue": ("orange bar", (0.10, 0.035, 0.035), (0.95, 0.50, 0.08, 1)),
+    "pink": ("cyan slab", (0.075, 0.06, 0.03), (0.10, 0.75, 0.85, 1)),
+}
+
+
+def _with_objects(v: scene.Variant) -> scene.Variant:
+    return dataclasses.replace(
+        v,
+        name=f"{v.name}_objects",
+        block_dims={c: dims for c, (_, dims, _) in UNSEEN_OBJECTS.items()},
+        block_rgba={c: rgba for c, (_, _, rgba) in UNSEEN_OBJECTS.items()},
+    )
+
+
 SETTINGS: dict[str, Setting] = {}
 
 
@@ -132,12 +154,47 @@ register(
     )
 )
 
+register(
+    Setting(
+        "unseen_objects",
+        "a green cube, an orange bar and a cyan slab in the blocks' places, named so by the "
+        "evaluation instructions",
+        layouts=tuple((v, _with_objects(scene.VARIANT_SPECS[v])) for v in scene.VARIANTS),
+        object_names=tuple(UNSEEN_OBJECTS[c][0] for c in scene.BLOCKS),
+    )
+)
+
 
 def get(name: str) -> Setting:
     """The registered setting `name`; a ValueError naming the known ones otherwise."""
     if name not in SETTINGS:
         raise ValueError(f"setting={name!r}; expected one of {', '.join(SETTINGS)}")
     return SETTINGS[name]
+
+
+def eval_instructions(setting: Setting) -> dict[str, str]:
+    """Task -> the held-out evaluation instruction in this setting: CALVIN's phrasing with each
+    block named as the setting calls the object in its place."""
+    from gr2jax.sim.instructions import EVAL_INSTRUCTION
+
+    if not setting.object_names:
+        return dict(EVAL_INSTRUCTION)
+    out = {}
+    for task, text in EVAL_INSTRUCTION.items():
+        for colour, name in zip(scene.BLOCKS, setting.object_names, strict=True):
+            text = text.replace(f"{colour} block", name)
+        out[task] = text
+    return out
+
+
+def all_eval_instructions() -> list[str]:
+    """Every setting's evaluation instructions that CALVIN's do not already hold (for the
+    instruction-embedding table)."""
+    from gr2jax.sim.instructions import EVAL_INSTRUCTION
+
+    known = set(EVAL_INSTRUCTION.values())
+    texts = [t for s in SETTINGS.values() for t in eval_instructions(s).values()]
+    return [t for t in dict.fromkeys(texts) if t not in known]
 
 
 # -- distractors ----------------------------------------------------------------------------

@@ -71,15 +71,19 @@ def text_hashes(texts: Sequence[str]) -> list[str]:
 
 def sim_instructions() -> list[str]:
     """Every instruction the simulated world uses, in a fixed order: per task (CALVIN's order)
-    its training paraphrases then its evaluation phrasing, then the generic video caption."""
+    its training paraphrases then its evaluation phrasing, then the generic video caption, then
+    the evaluation settings' instructions that name other objects (appended: rows before them
+    keep their place)."""
     from gr2jax.data.generate import GENERIC_CAPTION
     from gr2jax.sim.instructions import EVAL_INSTRUCTION, TRAIN_INSTRUCTIONS
+    from gr2jax.sim.settings import all_eval_instructions
     from gr2jax.sim.task_catalog import TASK_NAMES
 
     texts = []
     for task in TASK_NAMES:
         texts += [*TRAIN_INSTRUCTIONS[task], EVAL_INSTRUCTION[task]]
     texts.append(GENERIC_CAPTION)
+    texts += all_eval_instructions()
     return list(dict.fromkeys(texts))
 
 

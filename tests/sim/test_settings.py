@@ -159,3 +159,30 @@ def test_settings_registry_is_described():
     ]
     for s in settings.SETTINGS.values():
         assert s.summary and dataclasses.is_dataclass(s)
+
+
+def test_unseen_objects_are_new_shapes_named_by_the_instructions():
+    setting = settings.get("unseen_objects")
+    texts = settings.eval_instructions(setting)
+    assert (
+        texts["lift_red_block_table"]
+        == "hold the green cube up after picking it from the table top"
+    )
+    assert texts["open_drawer"] == "pull the handle to open the drawer"
+    assert not any(f"{c} block" in t for t in texts.values() for c in scene.BLOCKS)
+    v = setting.variant("D")
+    trained = {scene.BLOCK_DIMS[s] for s in scene.VARIANT_SPECS["D"].block_size.values()}
+    for i, c in enumerate(scene.BLOCKS):
+        name, dims, rgba = settings.UNSEEN_OBJECTS[c]
+        np.testing.assert_allclose(scene.block_half_sizes(v)[i], np.asarray(dims) / 2)
+        assert tuple(dims) not in trained and v.block_rgba[c] == rgba
+        assert min(dims[:2]) <= 2 * 0.0425  # the short side fits the 85 mm gripper
+
+
+def test_every_setting_instruction_is_in_the_committed_table():
+    from gr2jax.text.table import load_table
+
+    table = set(load_table().texts)
+    for s in settings.SETTINGS.values():
+        missing = set(settings.eval_instructions(s).values()) - table
+        assert not missing, f"{s.name}: {sorted(missing)[:2]}; run experiments/instruction_table.py"
