@@ -58,6 +58,9 @@ SCALES = {
         # the frames stay on the device) with 13 min, 1.08
         "demos": 20000,
         "frames": "sample",  # codes of every frame; frames of every 64th rollout (disk: 64 GiB)
+        # The data's world (gr2jax/sim/settings.py): "augmented" for GR-2's augmentation
+        # (issue 41's gr2_augmented), new desk looks and distractors in about half the rollouts
+        "data_setting": "simple",
         "preset": "XS",
         "batch": 64,
         "steps": 30000,
@@ -79,6 +82,7 @@ SCALES = {
         "data_batch": 0,
         "demos": 16,
         "frames": "sample",
+        "data_setting": "simple",
         "preset": "tiny",
         "batch": 4,
         "steps": 20,
@@ -115,6 +119,7 @@ def stage_commands(o: dict, root: Path) -> dict[str, list[str]]:
             *([f"batch={o['data_batch']}"] if o["data_batch"] else []),
             f"tokenizer={TOKENIZER}",
             f"frames={o['frames']}",
+            *([f"setting={o['data_setting']}"] if o["data_setting"] != "simple" else []),
         ],
         "finetune": [
             *[PY, "experiments/finetune.py", f"preset={o['preset']}", f"data={data}"],

@@ -126,6 +126,10 @@ class DataConfig:
     # leave the device. 20k demonstrations' frames are ~50 GB, their codes ~2 GB: a lent
     # GPU's disk holds 64 GiB.
     frames: str = "all"
+    # The world (gr2jax/sim/settings.py): "augmented" draws a new desk look and distractors
+    # for about half the rollouts, each fixed over its episodes' frames (GR-2's augmentation,
+    # made exact by rendering rather than inpainting; the evaluation settings stay unseen).
+    setting: str = "simple"
     demos: DemoConfig = DemoConfig()
     video: VideoConfig = VideoConfig()
 
@@ -133,6 +137,12 @@ class DataConfig:
         if self.frames not in FRAME_CHOICES:
             raise ValueError(
                 f"DataConfig.frames={self.frames!r}; expected one of {', '.join(FRAME_CHOICES)}"
+            )
+        from gr2jax.sim.settings import SETTINGS
+
+        if self.setting not in SETTINGS:
+            raise ValueError(
+                f"DataConfig.setting={self.setting!r}; expected one of {', '.join(SETTINGS)}"
             )
         bad = [v for v in self.variants if v not in ("A", "B", "C", "D")]
         if bad or not self.variants:
@@ -190,8 +200,9 @@ def _hashed_config(cfg: DataConfig, what: str) -> dict:
     shared = {k: v for k, v in to_dict(cfg).items() if k not in ("demos", "video")}
     for k in _EXECUTION_FIELDS:
         shared.pop(k)
-    if shared.get("frames") == "all":
-        shared.pop("frames")  # the default: the hash of a dataset written before the option
+    for key, default in (("frames", "all"), ("setting", "simple")):
+        if shared.get(key) == default:
+            shared.pop(key)  # the default: the hash of a dataset written before the option
     return {"what": what, **shared, what: to_dict(getattr(cfg, what))}
 
 

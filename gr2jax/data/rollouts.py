@@ -24,7 +24,7 @@ from gr2jax.sim.task_catalog import TASK_INDEX, TASK_NAMES
 
 
 def engine_shape(cfg: DataConfig) -> EngineShape:
-    return EngineShape(cfg.image_size, cfg.batch, cfg.chunk, cfg.chain_length)
+    return EngineShape(cfg.image_size, cfg.batch, cfg.chunk, cfg.chain_length, cfg.setting)
 
 
 def runner_for(cfg: DataConfig, policy: Policy | Callable[[Any], Policy] | None = None) -> Runner:
@@ -35,10 +35,11 @@ def runner_for(cfg: DataConfig, policy: Policy | Callable[[Any], Policy] | None 
 
 
 def check_runner(runner: Runner, cfg: DataConfig) -> None:
-    """A Runner serves every config with its shapes (image_size, batch, chunk, chain_length)."""
+    """A Runner serves every config with its shapes (image_size, batch, chunk, chain_length)
+    and world setting."""
     if tuple(runner.shape) != tuple(engine_shape(cfg)):
         raise GenerationError(
-            f"the Runner was built for (image_size, batch, chunk, chain_length) = "
+            f"the Runner was built for (image_size, batch, chunk, chain_length, setting) = "
             f"{tuple(runner.shape)}, the config has {tuple(engine_shape(cfg))}"
         )
 

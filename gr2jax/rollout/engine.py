@@ -47,6 +47,7 @@ class EngineShape(NamedTuple):
     batch: int  # worlds stepped together
     chunk: int  # control steps per jitted call
     chain_length: int  # subtasks per rollout (SlotParams.tasks is padded to it)
+    setting: str = "simple"  # the world's setting (gr2jax/sim/settings.py; augmented for data)
 
 
 class SlotParams(NamedTuple):
@@ -134,7 +135,8 @@ class Runner:
             cameras=(
                 render.CameraSpec("static", size, size),
                 render.CameraSpec("wrist", size, size),
-            )
+            ),
+            setting=shape.setting,
         )
         self.env = sim_env.make_env(self.env_config)
         if policy is None:

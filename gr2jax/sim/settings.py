@@ -55,6 +55,11 @@ class Setting:
     # What the instructions call the objects in the red, blue and pink blocks' places (() =
     # "red block", ...): the evaluation instructions name them so (`eval_instructions`).
     object_names: tuple[str, ...] = ()
+    # Training augmentation: the share of worlds that draw a random desk look (`random_look`;
+    # never an evaluation look) and the chance each distractor is on the desk (else hidden).
+    random_look_share: float = 0.0
+    distractor_share: float = 1.0
+    role: str = "eval"  # eval: a world to score a policy in; train: a data option
 
     def variant(self, name: str) -> scene.Variant:
         """The desk this setting builds for variant `name`."""
@@ -163,6 +168,19 @@ register(
         object_names=tuple(UNSEEN_OBJECTS[c][0] for c in scene.BLOCKS),
     )
 )
+register(
+    Setting(
+        "augmented",
+        "training data: about half the worlds draw a random desk, floor and wall look (stripes, "
+        "never a checker or an evaluation colour) and each of four distractors stands on the "
+        "desk with probability 0.5",
+        distractors=4,
+        random_look_share=0.5,
+        distractor_share=0.5,
+        role="train",
+    )
+)
+EVAL_SETTINGS = tuple(n for n, s in SETTINGS.items() if s.role == "eval")
 
 
 def get(name: str) -> Setting:
@@ -280,13 +298,54 @@ class Geoms:
     static_camera: int  # the camera a setting moves (the wrist camera rides on the robot)
 
 
+LOOK_FIELDS = ("desk_rgb", "desk_stripe", "desk_checker", "floor_rgb", "background_rgb")
+HIDDEN_Z = -5.0  # a distractor left out stands here, under the floor plane (never seen)
+
+
+def _with_look(rp, geoms: Geoms, base_albedo, look: dict):
+    """rp with a look's colours (as gains on the model's, keeping rp's jitter) and textures."""
+    gain = rp.rgb_gain
+    for geom, field in ((geoms.desk, "desk_rgb"), (geoms.floor, "floor_rgb")):
+        target = look[field] / jnp.maximum(base_albedo[geom], 1e-3)
+        gain = gain.at[geom].set(gain[geom] * target)
+    return rp._replace(
+        rgb_gain=gain,
+        texture=rp.texture.at[geoms.desk].set(look["desk_stripe"]),
+        checker=rp.checker.at[geoms.desk].set(look["desk_checker"]),
+        background_rgb=look["background_rgb"],
+    )
+
+
+def random_look(key, candidates: int = 8) -> dict:
+    """A random desk look for training: colours uniform, a random stripe, no checker (the
+    evaluation looks' pattern), and a desk colour more than 0.15 (in some channel) from every
+    evaluation look's: the first of `candidates` draws that is (the last if none is)."""
+    k_desk, k_amp, k_freq, k_floor, k_back = jax.random.split(key, 5)
+    desks = jax.random.uniform(k_desk, (candidates, 3), minval=0.1, maxval=0.9)
+    held_out = jnp.asarray([look.desk_rgb for look in UNSEEN_LOOKS], jnp.float32)
+    far = jnp.abs(desks[:, None] - held_out[None]).max(-1).min(-1) > 0.15
+    desk = desks[jnp.where(far.any(), jnp.argmax(far), candidates - 1)]
+    return {
+        "desk_rgb": desk,
+        "desk_stripe": jnp.concatenate(
+            [
+                jax.random.uniform(k_amp, (1,), maxval=0.2),
+                jax.random.uniform(k_freq, (2,), maxval=25.0),
+            ]
+        ),
+        "desk_checker": jnp.zeros(2, jnp.float32),
+        "floor_rgb": jax.random.uniform(k_floor, (3,), minval=0.1, maxval=0.8),
+        "background_rgb": jax.random.uniform(k_back, (3,), minval=0.3, maxval=0.95),
+    }
+
+
 def apply_at_reset(setting: Setting, geoms: Geoms, key, variant, rp, base_albedo, spots):
     """RenderParams rp and mocap (pos [M, 3], quat [M, 4]) for one world of `setting`.
 
     variant: the world's variant index (traced); base_albedo [G, 3]: its model colours (the
     gains are relative to them); spots [V, S, 2]: distractor_spots per variant.
     """
-    k_look, k_light, k_pos, k_rot, k_spot, k_col, k_yaw = jax.random.split(key, 7)
+    k_look, k_light, k_pos, k_rot, k_spot, k_col, k_yaw, k_rand, k_on = jax.random.split(key, 9)
     if setting.looks:
         looks = setting.looks
         pick = jax.random.randint(k_look, (), 0, len(looks))
@@ -294,20 +353,13 @@ def apply_at_reset(setting: Setting, geoms: Geoms, key, variant, rp, base_albedo
         def table(field):
             return jnp.asarray([getattr(look, field) for look in looks], jnp.float32)[pick]
 
-        gain = rp.rgb_gain
-        jitter_desk, jitter_floor = gain[geoms.desk], gain[geoms.floor]
-        gain = gain.at[geoms.desk].set(
-            jitter_desk * table("desk_rgb") / jnp.maximum(base_albedo[geoms.desk], 1e-3)
-        )
-        gain = gain.at[geoms.floor].set(
-            jitter_floor * table("floor_rgb") / jnp.maximum(base_albedo[geoms.floor], 1e-3)
-        )
-        rp = rp._replace(
-            rgb_gain=gain,
-            texture=rp.texture.at[geoms.desk].set(table("desk_stripe")),
-            checker=rp.checker.at[geoms.desk].set(table("desk_checker")),
-            background_rgb=table("background_rgb"),
-        )
+        look = {f: table(f) for f in LOOK_FIELDS}
+        rp = _with_look(rp, geoms, base_albedo, look)
+    if setting.random_look_share > 0:
+        k_draw, k_use = jax.random.split(k_rand)
+        drawn = _with_look(rp, geoms, base_albedo, random_look(k_draw))
+        use = jax.random.uniform(k_use) < setting.random_look_share
+        rp = jax.tree.map(lambda a, b: jnp.where(use, a, b), drawn, rp)
     if max(setting.light_tilt) > 0:
         light = _turned(k_light, rp.light_dir, *setting.light_tilt)
         light = light.at[2].set(-jnp.maximum(jnp.abs(light[2]), 0.3))  # still from above
@@ -326,6 +378,8 @@ def apply_at_reset(setting: Setting, geoms: Geoms, key, variant, rp, base_albedo
     order = jax.random.permutation(k_spot, here.shape[0])[:n]
     half_z = jnp.asarray([distractor_half_height(k) for k in range(n)], jnp.float32)
     pos = jnp.concatenate([here[order], half_z[:, None]], -1)
+    present = jax.random.uniform(k_on, (n,)) < setting.distractor_share
+    pos = jnp.where(present[:, None], pos, jnp.array([0.0, 0.0, HIDDEN_Z]))
     yaw = jax.random.uniform(k_yaw, (n,), maxval=2 * jnp.pi)
     # Capsules and cylinders stand upright: MJCF's local z is their axis, so a yaw about z.
     quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], -1)

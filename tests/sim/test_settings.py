@@ -186,3 +186,41 @@ def test_every_setting_instruction_is_in_the_committed_table():
     for s in settings.SETTINGS.values():
         missing = set(settings.eval_instructions(s).values()) - table
         assert not missing, f"{s.name}: {sorted(missing)[:2]}; run experiments/instruction_table.py"
+
+
+def test_augmented_draws_training_looks_and_hides_some_distractors():
+    env = sim_env.make_env(sim_env.EnvConfig(cameras=CAMERAS[:1], setting="augmented"))
+    n = 64
+    spec = jax.tree.map(
+        lambda *x: jnp.stack(x), *[sim_env.make_spec("D", seed=i) for i in range(n)]
+    )
+    state = env.reset_batch(jax.random.split(jax.random.PRNGKey(3), n), spec)
+    rp, desk = state.render_params, env.index.desk_geom
+    drawn = np.abs(np.asarray(rp.texture[:, desk]) - np.asarray(env.textures[3, desk])).max(-1) > 0
+    assert 0.25 < drawn.mean() < 0.75  # about half the worlds draw a look
+    assert not np.asarray(rp.checker).any()  # the evaluation looks' pattern never appears
+    albedo = np.asarray(env.model.mat_rgba)[env.model.geom_matid[desk], :3]
+    colours = np.asarray(rp.rgb_gain[:, desk]) * albedo
+    held_out = np.array([look.desk_rgb for look in settings.UNSEEN_LOOKS])
+    assert (np.abs(colours[:, None] - held_out[None]).max(-1) > 0.15).all()
+    z = np.asarray(state.data.mocap_pos)[:, :, 2]
+    on_desk = z > 0
+    assert 0.3 < on_desk.mean() < 0.7 and (z[~on_desk] == settings.HIDDEN_Z).all()
+    assert settings.EVAL_SETTINGS == ("simple", "distractor", "unseen_background",
+                                      "unseen_environment", "unseen_objects")  # fmt: skip
+
+
+def test_data_config_takes_a_setting_and_keeps_old_hashes():
+    from gr2jax.data.datagen_config import DataConfig, config_hash
+
+    with pytest.raises(ValueError, match="DataConfig.setting='kitchen'; expected one of"):
+        DataConfig(setting="kitchen")
+    plain, augmented = DataConfig(), DataConfig(setting="augmented")
+    assert "setting" not in json_of(plain)  # the default leaves a dataset's hash as it was
+    assert config_hash(plain, "demos", "expert") != config_hash(augmented, "demos", "expert")
+
+
+def json_of(cfg):
+    from gr2jax.data.datagen_config import _hashed_config
+
+    return _hashed_config(cfg, "demos")
