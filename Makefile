@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # only where the installed jaxlib knows them, so nothing is exported here.
 export PYTHONUNBUFFERED := 1
 
-.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease claims import-data export-data embeddings bench clean
+.PHONY: help install test test-slow lint format pretrain finetune tokenizer data eval-sim one-lease claims import-data export-data open-loop embeddings bench clean
 
 # Overridable on the command line, e.g. `make pretrain ARGS="preset=S steps=20000"`.
 ARGS ?=
@@ -33,6 +33,7 @@ help:
 	@echo "make claims     pre-trained vs scratch arms of GR-2's claims, a pair per lease (ARGS=\"arms=c,d seed=0\"; docs/gpu.md)"
 	@echo "make import-data  CALVIN's or a LeRobot v2.1 dataset, or a video corpus, into our store (ARGS=\"format=calvin|lerobot|video src=... out=DIR\")"
 	@echo "make export-data  our demonstrations as a LeRobot v2.1 dataset (ARGS=\"src=DIR out=DIR\")"
+	@echo "make open-loop    a GR-2 policy's actions and frames against recorded episodes (ARGS=\"data=DIR [ckpt=RUN]\")"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"
 	@echo "make embeddings rebuild the instruction-embedding table (ARGS=\"check=true\" or add=TEXT)"
 	@echo "make test       run the default test suite (CPU, < 20 min)"
@@ -92,6 +93,9 @@ import-data: $(STAMP)
 
 export-data: $(STAMP)
 	$(PY) experiments/export_data.py $(ARGS)
+
+open-loop: $(STAMP)
+	$(PY) experiments/open_loop.py $(ARGS)
 
 eval-sim: $(STAMP)
 	$(PY) experiments/eval_sim.py policy=$(if $(CKPT),gr2,$(POLICY)) n=$(N) variant=$(VARIANT) $(if $(CKPT),ckpt=$(CKPT),) $(ARGS)
