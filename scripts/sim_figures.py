@@ -6,7 +6,8 @@ evaluation setting (gr2jax/sim/settings.py) on D.
 Each file `sim_views_<variant>.png` shows the reset layout of one symbolic state (LED on, bulb
 on in B/D, door left in B/D, drawer open in A/B) so fixtures and lights are visible. Each
 `setting_<name>.png` shows three worlds of the setting on D (rows: seeds 0, 1, 2; the layout of
-sim_views_D.png). PNGs are written with zlib alone (no imaging dependency).
+sim_views_D.png), in 128 colours (a third of the bytes: the tracked tree's size is budgeted).
+PNGs are written with zlib alone, the settings' through Pillow's palette.
 """
 
 from __future__ import annotations
@@ -48,6 +49,15 @@ def write_png(path: str, rgb: np.ndarray) -> None:
     with open(tmp, "wb") as f:
         f.write(png)
     os.replace(tmp, path)
+
+
+def write_palette_png(path: str, rgb: np.ndarray, colours: int = 128) -> None:
+    """rgb uint8 [H, W, 3] -> a palette PNG of `colours` colours (median cut, no dither)."""
+    from PIL import Image
+
+    img = Image.fromarray(rgb).quantize(colours, Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    img.save(path + ".tmp.png", optimize=True)
+    os.replace(path + ".tmp.png", path)
 
 
 def _views_config(resolution: int, setting: str = "simple") -> sim_env.EnvConfig:
@@ -120,7 +130,7 @@ def main(argv=None) -> None:
     for name in settings.SETTINGS:
         if name != "simple":  # simple is sim_views_D.png
             path = os.path.join(args.out_dir, f"setting_{name}.png")
-            write_png(path, setting_views(name, args.resolution))
+            write_palette_png(path, setting_views(name, args.resolution))
             print(f"wrote {path}")
 
 
