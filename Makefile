@@ -31,7 +31,7 @@ help:
 	@echo "make eval-sim   CALVIN-protocol evaluation (POLICY=expert|random|gr2 CKPT=... N=8 VARIANT=D; N=1000 is the benchmark)"
 	@echo "make one-lease  data -> codes -> GR-2 from scratch -> CALVIN on D in one GPU lease (ARGS=\"scale=cpu\" on a CPU)"
 	@echo "make claims     pre-trained vs scratch arms of GR-2's claims, a pair per lease (ARGS=\"arms=c,d seed=0\"; docs/gpu.md)"
-	@echo "make import-data  CALVIN's or a LeRobot v2.1 dataset, or a video corpus, into our store (ARGS=\"format=calvin|lerobot|video src=... out=DIR\")"
+	@echo "make import-data  CALVIN's or a LeRobot v2.1 / v3.0 dataset, or a video corpus, into our store (ARGS=\"format=calvin|lerobot|video src=... out=DIR\")"
 	@echo "make export-data  our demonstrations as a LeRobot v2.1 dataset (ARGS=\"src=DIR out=DIR\")"
 	@echo "make open-loop    a GR-2 policy's actions and frames against recorded episodes (ARGS=\"data=DIR [ckpt=RUN]\")"
 	@echo "make bench      re-run the benchmarks, results under benchmarks/results/"

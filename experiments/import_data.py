@@ -10,7 +10,7 @@ format=calvin: a CALVIN dataset root (its `split` folder is read) or a split fol
 language-annotated window becomes one demonstration (both cameras resized to resolution x
 resolution, CALVIN's rel_actions as actions, robot_obs, scene_obs, its annotation as the
 instruction and its task, the desk variant from scene_info.npy). format=lerobot: a LeRobot v2.1
-dataset folder (meta/info.json, parquet, one mp4 per camera and episode; gr2jax/data/lerobot.py):
+or v3.0 dataset folder (meta/info.json, parquet, mp4s per camera; gr2jax/data/lerobot.py):
 observation.state, action and observation.environment_state as our arrays (our robot's sizes),
 the cameras named (default: a "wrist" or "hand" key as the wrist, the first other as the static
 one), the task string as the instruction. format=video: a CSV or JSONL

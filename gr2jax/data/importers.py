@@ -302,13 +302,13 @@ def import_video_corpus(
         return ImportReport(ds.path, len(ds), frames_total, skipped)
 
 
-def progress_bar(items, enabled: bool, desc: str):
-    """`items`, shown as a tqdm bar of episodes where `enabled`."""
+def progress_bar(items, enabled: bool, desc: str, total: int | None = None):
+    """`items`, shown as a tqdm bar of episodes where `enabled` (`total` for a generator)."""
     if not enabled:
         return items
     from tqdm import tqdm
 
-    return tqdm(items, desc=desc, unit="episode")
+    return tqdm(items, desc=desc, unit="episode", total=total)
 
 
 # --- CALVIN's dataset (mees/calvin: a split folder of one episode_XXXXXXX.npz per frame)

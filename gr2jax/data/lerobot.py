@@ -1,5 +1,6 @@
 """LeRobot's dataset format, v2.1 (huggingface/lerobot, codebase_version "v2.1"): our
-demonstrations out, so LeRobot's tools read them, and LeRobot datasets back in.
+demonstrations out, so LeRobot's tools read them, and LeRobot datasets (v2.1, and v3.0 through
+gr2jax/data/lerobot_v3.py) back in.
 
     export_lerobot("data/demos_default", "exports/demos_lerobot")   # ours -> LeRobot v2.1
     import_lerobot("exports/demos_lerobot", "data/from_lerobot")     # LeRobot v2.1 -> ours
@@ -28,7 +29,8 @@ from gr2jax.data.store import VECTORS, DatasetError, open_dataset
 from gr2jax.data.writer import DatasetWriter
 from gr2jax.locks import exclusive
 
-CODEBASE_VERSION = "v2.1"
+CODEBASE_VERSION = "v2.1"  # what the export writes
+READ_VERSIONS = ("v2.1", "v3.0")  # what the import reads (v3.0: gr2jax/data/lerobot_v3.py)
 CHUNKS_SIZE = 1000  # episodes per chunk folder, as LeRobot writes them
 DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
@@ -253,12 +255,42 @@ def read_info(root: Path) -> dict:
     except json.JSONDecodeError as e:
         raise DatasetError(path, None, f"invalid JSON: {e}", "LeRobot's info.json") from None
     version = info.get("codebase_version")
-    if version != CODEBASE_VERSION:
-        raise DatasetError(path, "codebase_version", repr(version), f"{CODEBASE_VERSION!r}")
+    if version not in READ_VERSIONS:
+        raise DatasetError(path, "codebase_version", repr(version), " or ".join(READ_VERSIONS))
     for key in ("fps", "features", "data_path"):
         if key not in info:
-            raise DatasetError(path, key, "missing", "LeRobot v2.1's info.json field")
+            raise DatasetError(path, key, "missing", f"LeRobot {version}'s info.json field")
     return info
+
+
+def _v21_episodes(root: Path, info: dict, cams: dict[str, str]):
+    """(episode row, its parquet, its rows, {our camera: frames}) per episode of v2.1."""
+    import pyarrow.parquet as pq
+
+    for ep in _read_jsonl(root / "meta" / "episodes.jsonl"):
+        i = int(ep["episode_index"])
+        chunk = i // int(info.get("chunks_size", CHUNKS_SIZE))
+        table = root / info["data_path"].format(episode_chunk=chunk, episode_index=i)
+        if not table.is_file():
+            raise DatasetError(table, None, "missing file", "the episode's parquet")
+        rows = pq.read_table(table)
+        if rows.num_rows != int(ep.get("length", rows.num_rows)):
+            raise DatasetError(
+                table, "length", f"{rows.num_rows} rows", f"{ep['length']} (episodes.jsonl)"
+            )
+        frames = {}
+        for name, key in cams.items():
+            video = root / info["video_path"].format(
+                episode_chunk=chunk, video_key=key, episode_index=i
+            )
+            if not video.is_file():
+                raise DatasetError(video, key, "missing video", "an mp4 per camera")
+            frames[name] = read_mp4(video)
+            if len(frames[name]) != rows.num_rows:
+                raise DatasetError(
+                    video, key, f"{len(frames[name])} frames", f"{rows.num_rows} (its parquet rows)"
+                )
+        yield ep, table, rows, frames
 
 
 def camera_keys(info: dict, static: str = "", wrist: str = "", where="meta/info.json") -> dict:
@@ -288,7 +320,8 @@ def import_lerobot(
     overwrite: bool = False,
     progress: bool = True,
 ) -> int:
-    """Import a LeRobot v2.1 dataset as demonstrations at `out`; returns the episode count.
+    """Import a LeRobot v2.1 or v3.0 dataset as demonstrations at `out`; returns the episode
+    count.
 
     observation.state -> robot_obs, action -> actions and observation.environment_state ->
     scene_obs (absent: zeros, noted in meta info), with their names from the features as the
@@ -296,23 +329,30 @@ def import_lerobot(
     its instruction (and its task), `default_instruction` where it has none; each camera
     decoded with PyAV and resized.
     """
-    import pyarrow.parquet as pq
+    from gr2jax.data import lerobot_v3
 
     root = Path(src)
     info = read_info(root)
+    v3 = info["codebase_version"] == lerobot_v3.CODEBASE_VERSION
     feats = info["features"]
     for key in (FEATURES["robot_obs"], FEATURES["actions"]):
         if key not in feats:
             raise DatasetError(root / "meta" / "info.json", f"features.{key}", "missing", "float")
     cams = camera_keys(info, static_camera, wrist_camera, root / "meta" / "info.json")
-    tasks = {r["task_index"]: r["task"] for r in _read_jsonl(root / "meta" / "tasks.jsonl")}
-    episodes = _read_jsonl(root / "meta" / "episodes.jsonl")
+    if v3:
+        tasks, source = lerobot_v3.tasks(root), lerobot_v3.episodes(root, info, cams)
+        count = len(lerobot_v3.episode_rows(root))
+    else:
+        tasks = {r["task_index"]: r["task"] for r in _read_jsonl(root / "meta" / "tasks.jsonl")}
+        count = len(_read_jsonl(root / "meta" / "episodes.jsonl"))
+        source = _v21_episodes(root, info, cams)
     layouts = _layouts(feats, root / "meta" / "info.json")
     template = {
         "kind": "demonstrations",
         "cameras": {name: list(resolution) for name in cams},
         "control_rate_hz": float(info["fps"]),
         "info": {"importer": "gr2jax.data.lerobot", "source": str(root),
+                 "codebase_version": info["codebase_version"],
                  "robot_type": info.get("robot_type"), "cameras": cams,
                  "scene_obs": "from the source" if FEATURES["scene_obs"] in feats
                  else "absent in the source: zeros (privileged state; no policy reads it)"},
@@ -321,18 +361,9 @@ def import_lerobot(
     with exclusive(out, "LeRobot import", option="out"):
         writer = DatasetWriter(out, template, overwrite=overwrite)
         try:
-            for ep in progress_bar(episodes, progress, "importing LeRobot episodes"):
-                i = int(ep["episode_index"])
-                chunk = i // int(info.get("chunks_size", CHUNKS_SIZE))
-                table = root / info["data_path"].format(episode_chunk=chunk, episode_index=i)
-                if not table.is_file():
-                    raise DatasetError(table, None, "missing file", "the episode's parquet")
-                rows = pq.read_table(table)
+            bar = progress_bar(source, progress, "importing LeRobot episodes", total=count)
+            for ep, table, rows, decoded in bar:
                 n = rows.num_rows
-                if n != int(ep.get("length", n)):
-                    raise DatasetError(
-                        table, "length", f"{n} rows", f"{ep['length']} (episodes.jsonl)"
-                    )
                 arrays = {}
                 for ours, key in FEATURES.items():
                     width = len(layouts[LAYOUT_KEYS[ours]])
@@ -341,23 +372,11 @@ def import_lerobot(
                     else:
                         arrays[ours] = np.zeros((n, width), np.float32)
                     arrays[ours] = arrays[ours].reshape(n, width)
-                frames = {}
-                for name, key in cams.items():
-                    video = root / info["video_path"].format(
-                        episode_chunk=chunk, video_key=key, episode_index=i
-                    )
-                    if not video.is_file():
-                        raise DatasetError(video, key, "missing video", "an mp4 per camera")
-                    got = read_mp4(video)
-                    if len(got) != n:
-                        raise DatasetError(
-                            video, key, f"{len(got)} frames", f"{n} (its parquet rows)"
-                        )
-                    frames[name] = resize_frames(got, resolution)
+                frames = {name: resize_frames(f, resolution) for name, f in decoded.items()}
                 text = _episode_text(rows, tasks, ep, default_instruction, table)
                 writer.add_episode(
                     frames=frames, **arrays, instruction=text, task=text, success=True,
-                    source=f"{root.name}:{i}",
+                    source=f"{root.name}:{int(ep['episode_index'])}",
                 )  # fmt: skip
         except DatasetError:
             shutil.rmtree(writer.staging, ignore_errors=True)

@@ -159,7 +159,7 @@ def _edit_info(root: Path, **changes) -> None:
          "episode_000000.mp4", "missing video"),
         (lambda r: write_mp4(r / "videos/chunk-000/observation.images.top/episode_000000.mp4",
                              _smooth(4, 16, 16, 0), 15.0), "episode_000000.mp4", "4 frames"),
-        (lambda r: _edit_info(r, codebase_version="v3.0"), "info.json", "'v3.0'"),
+        (lambda r: _edit_info(r, codebase_version="v4.0"), "info.json", "'v4.0'"),
         (lambda r: (r / "data/chunk-000/episode_000000.parquet").unlink(),
          "episode_000000.parquet", "missing file"),
         (lambda r: (r / "meta/tasks.jsonl").write_text("{bad\n"), "tasks.jsonl", "invalid JSON"),
@@ -226,3 +226,77 @@ def test_a_camera_the_tokenizer_codes_poorly_gets_a_note(monkeypatch, capsys):
     got = capsys.readouterr()
     assert "top 21.5 dB, hand 31.0 dB" in got.out
     assert "below 26 dB on top" in got.err and "TOKENIZER_DATA=data/mine" in got.err
+
+
+V3_DATA = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+V3_VIDEO = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+
+
+def _to_v3(v21: Path, root: Path) -> Path:
+    """LeRobot v2.1 -> v3.0 as LeRobot's converter lays it out: the episodes' rows in one data
+    file, each camera's episodes one after the other in one mp4, the spans in meta/episodes,
+    the tasks as a parquet whose strings are pandas' index."""
+    info = json.loads((v21 / "meta/info.json").read_text())
+    eps = [json.loads(x) for x in (v21 / "meta/episodes.jsonl").read_text().splitlines()]
+    tasks = [json.loads(x) for x in (v21 / "meta/tasks.jsonl").read_text().splitlines()]
+    cams = [k for k, f in info["features"].items() if f["dtype"] == "video"]
+    tables, videos, rows, start = [], {k: [] for k in cams}, [], 0
+    for ep in eps:
+        i, n = ep["episode_index"], ep["length"]
+        tables.append(pq.read_table(v21 / DATA_PATH.format(episode_chunk=0, episode_index=i)))
+        row = {
+            "episode_index": i, "tasks": ep["tasks"], "length": n, "data/chunk_index": 0,
+            "data/file_index": 0, "dataset_from_index": start, "dataset_to_index": start + n,
+        }  # fmt: skip
+        for k in cams:
+            path = v21 / VIDEO_PATH.format(episode_chunk=0, video_key=k, episode_index=i)
+            t0 = sum(len(v) for v in videos[k]) / info["fps"]
+            videos[k].append(read_mp4(path))
+            row.update({f"videos/{k}/chunk_index": 0, f"videos/{k}/file_index": 0,
+                        f"videos/{k}/from_timestamp": t0,
+                        f"videos/{k}/to_timestamp": t0 + n / info["fps"]})  # fmt: skip
+        rows.append(row)
+        start += n
+    info.update(codebase_version="v3.0", data_path=V3_DATA, video_path=V3_VIDEO)
+    (root / "meta/episodes/chunk-000").mkdir(parents=True)
+    (root / "meta/info.json").write_text(json.dumps(info))
+    pq.write_table(pa.Table.from_pylist(rows), root / "meta/episodes/chunk-000/file-000.parquet")
+    pq.write_table(
+        pa.table({"task_index": [t["task_index"] for t in tasks],
+                  "__index_level_0__": [t["task"] for t in tasks]}),
+        root / "meta/tasks.parquet",
+    )  # fmt: skip
+    (root / "data/chunk-000").mkdir(parents=True)
+    pq.write_table(pa.concat_tables(tables), root / V3_DATA.format(chunk_index=0, file_index=0))
+    for k in cams:
+        write_mp4(root / V3_VIDEO.format(video_key=k, chunk_index=0, file_index=0),
+                  np.concatenate(videos[k]), info["fps"])  # fmt: skip
+    return root
+
+
+def test_lerobot_v3_imports_as_v2_1_does(ours, tmp_path):
+    v21 = export_lerobot(ours, tmp_path / "le", progress=False)
+    v3 = _to_v3(v21, tmp_path / "le_v3")
+    assert import_lerobot(v3, tmp_path / "from_v3", resolution=(16, 16), progress=False) == 2
+    import_lerobot(v21, tmp_path / "from_v21", resolution=(16, 16), progress=False)
+    a, b = open_dataset(tmp_path / "from_v21"), open_dataset(tmp_path / "from_v3")
+    assert b.meta["info"]["codebase_version"] == "v3.0"
+    for i in range(2):
+        x, y = a.episode(i), b.episode(i)
+        for k in ("robot_obs", "scene_obs", "actions"):
+            np.testing.assert_array_equal(x[k], y[k])
+        assert y["instruction"] == x["instruction"] and y["length"] == x["length"]
+        for c in CAMS:  # the second episode's frames come from the middle of one mp4
+            err = np.abs(x["frames"][c].astype(int) - y["frames"][c].astype(int)).mean()
+            assert err < 3.0, (i, c, err)
+
+
+def test_a_v3_episode_short_of_frames_is_one_error(ours, tmp_path):
+    v3 = _to_v3(export_lerobot(ours, tmp_path / "le", progress=False), tmp_path / "le_v3")
+    table = pq.read_table(v3 / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    table[1]["videos/observation.images.wrist/from_timestamp"] = 20 / 30  # past the file's end
+    pq.write_table(pa.Table.from_pylist(table), v3 / "meta/episodes/chunk-000/file-000.parquet")
+    with pytest.raises(DatasetError, match="frames of episode 1 from frame 20") as e:
+        import_lerobot(v3, tmp_path / "imported", progress=False)
+    assert str(e.value.file).endswith("file-000.mp4")
+    assert not (tmp_path / "imported").exists() and not (tmp_path / "imported.partial").exists()
