@@ -8,6 +8,9 @@
 #   eval_1   the same with exec=first
 #   eval_<setting>  (on request) eval_s5 in an evaluation setting (gr2jax/sim/settings.py), e.g.
 #            eval_unseen_background ($ROOT/eval_<setting>)
+#   expert_<setting>  (on request) the scripted experts' 1000 sequences there ($ROOT/expert_<setting>)
+#   generalisation  (on request, last) issue 41's table from every eval_* / expert_* folder made
+#            ($ROOT/generalisation_<card>/table.json, .md, chart.png)
 #   datagen_4096  (on request) the datagen stage at 4,096 worlds (datagen_<card>_4096.json)
 #   profile  (on request) benchmarks/profile_datagen.py, 2,048 worlds, the encoder on: per phase,
 #            and the encoder's batchings timed against each other
@@ -60,6 +63,14 @@ if [ "${1:-}" = job ]; then
       eval_s5) eval_cmd exec=stride:5 out="$ROOT/eval_stride5" ;;
       eval_1) eval_cmd exec=first out="$ROOT/eval_first" ;;
       eval_*) eval_cmd exec=stride:5 setting="${stage#eval_}" out="$ROOT/$stage" ;;
+      expert_*) python3 experiments/eval_sim.py policy=expert variant=D n=1000 progress=false \
+                 setting="${stage#expert_}" out="$ROOT/$stage" ;;
+      generalisation) runs=""  # stride:5 rows only: eval_first ran another execution rule
+                 for d in "$ROOT"/eval_* "$ROOT"/expert_*; do
+                   [ -f "$d/results.json" ] && [ "${d##*/}" != eval_first ] && runs="$runs,$d"
+                 done
+                 python3 experiments/generalisation_table.py runs="${runs#,}" \
+                   out="$ROOT/generalisation_${card:-gpu}" ;;
       profile) python3 benchmarks/profile_datagen.py batch=2048 chunks=6 tokenizer=$TOK \
                  out="$ROOT/profile_datagen_${card:-gpu}_2048_codes.json" ;;
     esac
