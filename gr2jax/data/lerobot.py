@@ -340,7 +340,7 @@ def import_lerobot(
             raise DatasetError(root / "meta" / "info.json", f"features.{key}", "missing", "float")
     cams = camera_keys(info, static_camera, wrist_camera, root / "meta" / "info.json")
     if v3:
-        tasks, source = lerobot_v3.tasks(root), lerobot_v3.episodes(root, info, cams)
+        tasks, source = lerobot_v3.tasks(root), lerobot_v3.episodes(root, info, cams, read_mp4)
         count = len(lerobot_v3.episode_rows(root))
     else:
         tasks = {r["task_index"]: r["task"] for r in _read_jsonl(root / "meta" / "tasks.jsonl")}

@@ -10,8 +10,9 @@ several episodes per data and video file, found through the episode table.
 - videos/K/chunk-XXX/file-XXX.mp4: the frames of several episodes, one after the other.
 info.json's data_path and video_path format chunk_index and file_index (and video_key).
 
-`episodes(root, info, cameras)` yields what lerobot.import_lerobot needs of each episode; files
-are read once each, in episode order (one data file and one video per camera kept at a time).
+`episodes(root, info, cameras, read_mp4)` yields what lerobot.import_lerobot needs of each
+episode; files are read once each, in episode order (one data file and one video per camera kept
+at a time). It imports nothing of lerobot.py (which imports it): the decoder is passed in.
 """
 
 from __future__ import annotations
@@ -63,13 +64,11 @@ def tasks(root: Path) -> dict[int, str]:
     return {int(i): str(t) for i, t in zip(index, strings, strict=True)}
 
 
-def episodes(root: Path, info: dict, cameras: dict[str, str]) -> Iterator[tuple]:
+def episodes(root: Path, info: dict, cameras: dict[str, str], read_mp4) -> Iterator[tuple]:
     """(episode row, data file, rows of this episode (a pyarrow table), {our camera: uint8
-    [n, H, W, 3]}) per episode. An episode whose rows or frames fall short is one error naming
-    the file and the episode."""
+    [n, H, W, 3]}) per episode; read_mp4(path) -> uint8 [T, H, W, 3] decodes a video file. An
+    episode whose rows or frames fall short is one error naming the file and the episode."""
     import pyarrow.compute as pc
-
-    from gr2jax.data.lerobot import read_mp4
 
     fps = float(info["fps"])
     data_file, table, videos = None, None, {}
