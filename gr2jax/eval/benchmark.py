@@ -57,6 +57,12 @@ def env_instructions(env) -> dict[str, str]:
     return dict(EVAL_INSTRUCTION) if setting is None else settings.eval_instructions(setting)
 
 
+def _default_table(policy, embed: bool | None, env) -> np.ndarray:
+    """`evaluate`'s table where none is given: the env setting's instructions, embedded where
+    the policy reads images (or as `embed` says)."""
+    return instruction_table(policy.needs_images if embed is None else embed, env_instructions(env))
+
+
 def task_id_array(sequences) -> np.ndarray:
     """[N, 5] int32 task ids of (state, tasks) pairs or of task tuples."""
     return np.array(
@@ -104,10 +110,7 @@ def evaluate(
     num = len(seqs)
     key = jax.random.PRNGKey(seed)
     if 0 < worlds < num:
-        if table is None:
-            table = instruction_table(
-                policy.needs_images if embed is None else embed, env_instructions(env)
-            )
+        table = _default_table(policy, embed, env) if table is None else table
         result = _streamed(
             policy,
             params,
@@ -137,10 +140,7 @@ def evaluate(
     done = np.arange(width) >= num
     reset_keys = jax.random.split(jax.random.fold_in(key, 1), width)
     env_state = env.reset_batch(reset_keys, jax.tree_util.tree_map(jnp.asarray, specs))
-    if table is None:
-        table = instruction_table(
-            policy.needs_images if embed is None else embed, env_instructions(env)
-        )
+    table = _default_table(policy, embed, env) if table is None else table
     result = stream.run_rollout(
         rollout.mjx_world(env),
         policy,

@@ -526,22 +526,24 @@ def make_env(config: EnvConfig | None = None) -> Env:
         layout=jnp.asarray(layout),
         camera_ids=tuple(cam_ids),
         setting=setting,
-        setting_geoms=_setting_geoms(base, setting),
+        setting_geoms=_setting_geoms(base, idx, setting),
         distractor_spots=jnp.asarray(np.stack([settings.distractor_spots(v) for v in specs])),
     )
 
 
-def _setting_geoms(m: mujoco.MjModel, setting: settings.Setting) -> settings.Geoms:
+def _setting_geoms(
+    m: mujoco.MjModel, idx: scene.SceneIndex, setting: settings.Setting
+) -> settings.Geoms:
     def gid(name):
         return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
 
     names = [f"distractor_{k}" for k in range(setting.distractors)]
     return settings.Geoms(
-        desk=gid("desk_top"),
+        desk=idx.desk_geom,
         floor=gid("floor"),
         distractors=tuple(gid(n) for n in names),
         distractor_mocap=tuple(
             int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)]) for n in names
         ),
-        static_camera=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "static"),
+        static_camera=idx.static_camera,
     )

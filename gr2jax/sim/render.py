@@ -70,15 +70,15 @@ class RenderParams(NamedTuple):
     background_rgb: jax.Array
 
 
-def default_render_params(ngeom: int, ncam: int, texture=None) -> RenderParams:
-    """No randomisation: unit gains, the default light, cameras where the model puts them, the
-    given stripe texture [G, 3] (default none), no checker, the default background."""
+def default_render_params(ngeom: int, ncam: int) -> RenderParams:
+    """No randomisation: unit gains, the default light, cameras where the model puts them, no
+    texture or checker, the default background (a world's texture comes from its variant)."""
     return RenderParams(
         rgb_gain=jnp.ones((ngeom, 3), jnp.float32),
         light_dir=jnp.asarray(DEFAULT_LIGHT_DIR, jnp.float32) / np.linalg.norm(DEFAULT_LIGHT_DIR),
         cam_pos_offset=jnp.zeros((ncam, 3), jnp.float32),
         cam_rot_offset=jnp.zeros((ncam, 3), jnp.float32),
-        texture=jnp.zeros((ngeom, 3), jnp.float32) if texture is None else jnp.asarray(texture),
+        texture=jnp.zeros((ngeom, 3), jnp.float32),
         checker=jnp.zeros((ngeom, 2), jnp.float32),
         background_rgb=jnp.asarray(BACKGROUND_RGB, jnp.float32),
     )
@@ -206,13 +206,12 @@ def render_camera(
     params: RenderParams,
     albedo=None,
     emissive=None,
-    texture=None,
 ):
     """Render one camera of one world.
 
     albedo [G, 3] overrides the model colours (e.g. LED on/off), emissive [G] in [0, 1] mixes in
-    unshaded colour, texture [G, 3] (stripe: amplitude, cycles/m along local x, along local y)
-    overrides params.texture. Returns rgb uint8 [H, W, 3], depth float32 [H, W], seg int32 [H, W].
+    unshaded colour; textures, checker and background come from params.
+    Returns rgb uint8 [H, W, 3], depth float32 [H, W], seg int32 [H, W].
     """
     origin, dirs, local = camera_rays(m, d, cam_id, spec, params)
     flat = dirs.reshape(-1, 3)
@@ -232,7 +231,7 @@ def render_camera(
 
     base = geom_albedo(m) if albedo is None else albedo
     colour = base[g] * params.rgb_gain[g]
-    tex = (params.texture if texture is None else texture)[g]
+    tex = params.texture[g]
     phase = 2 * jnp.pi * (tex[:, 1] * p_local[:, 0] + tex[:, 2] * p_local[:, 1])
     colour = colour * (1.0 + tex[:, 0:1] * jnp.sin(phase)[:, None])
     amp, squares = params.checker[g, 0:1], params.checker[g, 1]
