@@ -94,7 +94,7 @@ def run(o: Options) -> int:
     out.mkdir(parents=True, exist_ok=True)
     got = ol.open_loop(policy, params, dataset, episodes, max_steps=o.max_steps)
     metrics, batch, replay = got["metrics"], got["batch"], got["replay"]
-    names = list(dataset.meta.get("action_layout") or [f"a{d}" for d in range(7)])
+    names = got["names"]
     report = {"ckpt": ckpt, "data": o.data, "episodes": episodes, "metrics": metrics}
     atomic_write_text(out / "open_loop.json", json.dumps(report, indent=1) + "\n")
     ol.actions_png(replay["predicted"], batch["actions"], batch["mask"], names, out / "actions.png")

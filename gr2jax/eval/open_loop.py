@@ -100,7 +100,8 @@ def action_metrics(predicted, recorded, mask, names: Sequence[str]) -> dict:
 
 
 def open_loop(policy, params, dataset, episodes: Sequence[int], *, max_steps: int = 200, emb=None):
-    """The check on `episodes` of `dataset`: {"metrics", "batch", "replay"} (see module doc).
+    """The check on `episodes` of `dataset`: {"metrics", "batch", "replay", "names" (the action
+    dimensions' names)} (see module doc).
     emb [W, D]: instruction embeddings (default: the episodes' instructions, embedded)."""
     batch = episode_batch(dataset, episodes, max_steps)
     if emb is None:
@@ -116,7 +117,7 @@ def open_loop(policy, params, dataset, episodes: Sequence[int], *, max_steps: in
             c: float(np.nanmean(got["psnr"][:, :-1, v][valid[..., v]]))
             for v, c in enumerate(batch["frames"])
         }
-    return {"metrics": metrics, "batch": batch, "replay": got}
+    return {"metrics": metrics, "batch": batch, "replay": got, "names": list(names)}
 
 
 # -- what a person reads ----------------------------------------------------------------------
